@@ -1,0 +1,5 @@
+import sys
+
+from magman.cli.main import main
+
+sys.exit(main())
