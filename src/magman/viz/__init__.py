@@ -1,0 +1,1 @@
+"""Figures and plots (matplotlib); one module per topic."""
