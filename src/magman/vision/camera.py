@@ -1,0 +1,335 @@
+"""Pinhole camera with lens distortion, in OpenCV's conventions.
+
+A world point X maps to camera coordinates x_cam = R X + t, to normalized coordinates
+(x, y) = (x_cam / z_cam, y_cam / z_cam), is distorted by the Brown-Conrady model with
+``dist = (k1, k2, p1, p2, k3)``::
+
+    r2 = x^2 + y^2,  radial = 1 + k1 r2 + k2 r2^2 + k3 r2^3
+    x_d = x radial + 2 p1 x y + p2 (r2 + 2 x^2)
+    y_d = y radial + p1 (r2 + 2 y^2) + 2 p2 x y
+
+and lands on the pixel (u, v) = K (x_d, y_d, 1). Pixel centres sit at integer coordinates
+(the top-left pixel covers [-0.5, 0.5]^2), exactly like ``cv2.projectPoints``; projection is
+reimplemented in vectorized numpy (any batch shape, NaN behind the camera) and checked against
+``cv2.projectPoints`` in the tests. Back-projection inverts the distortion with
+``cv2.undistortPoints`` followed by Newton steps on the exact model, so a round trip is
+exact to ~1e-10 px even for strong distortion.
+
+A camera file is TOML with the keys of :class:`magman.config.Camera`: ``K`` (3x3), ``dist``
+(5), ``R`` (3x3), ``t`` (m), ``resolution`` (width, height), ``rate`` (Hz), ``exposure`` (s),
+``latency`` (s). A ``[camera]`` table (as in a platform file) is accepted as well.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import tomli_w
+from numpy.typing import ArrayLike, NDArray
+from pydantic import ValidationError
+
+from magman.config import Camera
+from magman.errors import ConfigError
+
+Array = NDArray[np.float64]
+
+
+def _readonly(values: ArrayLike, shape: tuple[int, ...]) -> Array:
+    array = np.array(values, dtype=float).reshape(shape)
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class CameraModel:
+    """Calibrated camera: intrinsics ``K``, distortion ``dist``, pose ``R``, ``t`` and timing.
+
+    Parameters
+    ----------
+    K : (3, 3) array
+        Intrinsic matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] in pixels.
+    dist : (5,) array
+        OpenCV distortion coefficients (k1, k2, p1, p2, k3).
+    R, t : (3, 3), (3,) arrays
+        World-to-camera rotation and translation (m): x_cam = R x_world + t.
+    resolution : (int, int)
+        Image width and height in pixels.
+    rate, exposure, latency : float
+        Frame rate (Hz), exposure time (s), time from exposure start to measurement (s).
+    """
+
+    K: Array
+    dist: Array = field(default_factory=lambda: np.zeros(5))
+    R: Array = field(default_factory=lambda: np.diag([1.0, -1.0, -1.0]))
+    t: Array = field(default_factory=lambda: np.array([0.0, 0.0, 0.385]))
+    resolution: tuple[int, int] = (640, 480)
+    rate: float = 45.0
+    exposure: float = 0.0075
+    latency: float = 0.0261
+
+    def __post_init__(self):
+        object.__setattr__(self, "K", _readonly(self.K, (3, 3)))
+        object.__setattr__(self, "dist", _readonly(self.dist, (5,)))
+        object.__setattr__(self, "R", _readonly(self.R, (3, 3)))
+        object.__setattr__(self, "t", _readonly(self.t, (3,)))
+        object.__setattr__(self, "resolution", (int(self.resolution[0]), int(self.resolution[1])))
+
+    # -- construction and files --------------------------------------------------------------------
+
+    @classmethod
+    def from_config(cls, camera: Camera) -> CameraModel:
+        """The camera of a platform description (``platform.camera``)."""
+        return cls(
+            K=np.array(camera.K),
+            dist=np.array(camera.dist),
+            R=np.array(camera.R),
+            t=np.array(camera.t),
+            resolution=tuple(camera.resolution),
+            rate=camera.rate,
+            exposure=camera.exposure,
+            latency=camera.latency,
+        )
+
+    def to_config(self) -> Camera:
+        """A validated :class:`magman.config.Camera` (raises ConfigError if the values are invalid)."""
+        return _validated(self.to_dict(), "camera")
+
+    def to_dict(self) -> dict:
+        """Plain TOML-ready values (lists and floats)."""
+        return {
+            "resolution": list(self.resolution),
+            "K": self.K.tolist(),
+            "dist": self.dist.tolist(),
+            "R": self.R.tolist(),
+            "t": self.t.tolist(),
+            "rate": float(self.rate),
+            "exposure": float(self.exposure),
+            "latency": float(self.latency),
+        }
+
+    @classmethod
+    def load(cls, path: str | Path) -> CameraModel:
+        """Read a camera TOML file (top-level keys or a ``[camera]`` table); ConfigError if invalid."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: no such camera file") from None
+        except tomllib.TOMLDecodeError as error:
+            raise ConfigError(f"{path}: not valid TOML ({error})") from None
+        if "camera" in data and isinstance(data["camera"], dict):
+            data = data["camera"]
+        return cls.from_config(_validated(data, str(path)))
+
+    def save(self, path: str | Path) -> Path:
+        """Write the camera as TOML (validated first, so a saved file always loads)."""
+        self.to_config()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("# magman camera: x_cam = R x_world + t (m), OpenCV pixel conventions\n" + tomli_w.dumps(self.to_dict()))
+        return path
+
+    @classmethod
+    def look_at(
+        cls,
+        eye: ArrayLike,
+        target: ArrayLike = (0.0, 0.0, 0.0),
+        up: ArrayLike = (0.0, 1.0, 0.0),
+        *,
+        focal: float = 800.0,
+        resolution: tuple[int, int] = (640, 480),
+        dist: ArrayLike = (0.0, 0.0, 0.0, 0.0, 0.0),
+        **timing,
+    ) -> CameraModel:
+        """A camera at ``eye`` looking at ``target``; image "up" (-v) towards ``up`` (tests, studies).
+
+        The principal point is the image centre ((w - 1) / 2, (h - 1) / 2) in pixel-centre
+        coordinates.
+        """
+        eye, target, up = (np.asarray(a, dtype=float) for a in (eye, target, up))
+        forward = target - eye
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, up)
+        if np.linalg.norm(right) < 1e-9:
+            raise ConfigError(f"up = {up.tolist()}: parallel to the viewing direction")
+        right /= np.linalg.norm(right)
+        down = np.cross(forward, right)
+        rotation = np.vstack([right, down, forward])  # rows: camera x (right), y (down), z (forward)
+        width, height = resolution
+        k = np.array([[focal, 0.0, (width - 1) / 2], [0.0, focal, (height - 1) / 2], [0.0, 0.0, 1.0]])
+        return cls(K=k, dist=np.asarray(dist, dtype=float), R=rotation, t=-rotation @ eye, resolution=resolution, **timing)
+
+    def with_pose(self, R: ArrayLike, t: ArrayLike) -> CameraModel:
+        return replace(self, R=np.asarray(R, dtype=float), t=np.asarray(t, dtype=float))
+
+    def scaled(self, factor: float) -> CameraModel:
+        """The same camera for an image resized by ``factor`` (pixel centres stay at integers).
+
+        A pixel coordinate maps as u' = (u + 0.5) factor - 0.5, so fx' = factor fx and
+        cx' = (cx + 0.5) factor - 0.5.
+        """
+        k = self.K.copy()
+        k[:2, :] *= factor
+        k[0, 2] += 0.5 * factor - 0.5
+        k[1, 2] += 0.5 * factor - 0.5
+        width, height = self.resolution
+        return replace(self, K=k, resolution=(round(width * factor), round(height * factor)))
+
+    # -- geometry -------------------------------------------------------------------------------
+
+    @property
+    def centre(self) -> Array:
+        """Projection centre in world coordinates, -R^T t (m)."""
+        return -self.R.T @ self.t
+
+    @property
+    def focal(self) -> float:
+        """Mean focal length (fx + fy) / 2 in pixels."""
+        return 0.5 * (self.K[0, 0] + self.K[1, 1])
+
+    def to_camera(self, points_world: ArrayLike) -> Array:
+        """Camera coordinates R X + t, shape (..., 3)."""
+        points = np.asarray(points_world, dtype=float)
+        return points @ self.R.T + self.t
+
+    def distort(self, normalized: ArrayLike) -> Array:
+        """Undistorted normalized coordinates (..., 2) -> distorted normalized coordinates."""
+        xy = np.asarray(normalized, dtype=float)
+        k1, k2, p1, p2, k3 = self.dist
+        x, y = xy[..., 0], xy[..., 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return np.stack([xd, yd], axis=-1)
+
+    def _distortion_jacobian(self, x: Array, y: Array) -> Array:
+        k1, k2, p1, p2, k3 = self.dist
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
+        j = np.empty(x.shape + (2, 2))
+        j[..., 0, 0] = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
+        j[..., 0, 1] = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+        j[..., 1, 0] = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+        j[..., 1, 1] = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
+        return j
+
+    def project_normalized(self, normalized: ArrayLike) -> Array:
+        """Undistorted normalized coordinates (..., 2) -> pixels (..., 2)."""
+        xd = self.distort(normalized)
+        k = self.K
+        u = k[0, 0] * xd[..., 0] + k[0, 1] * xd[..., 1] + k[0, 2]
+        v = k[1, 1] * xd[..., 1] + k[1, 2]
+        return np.stack([u, v], axis=-1)
+
+    def project(self, points_world: ArrayLike) -> Array:
+        """World points (..., 3) -> pixels (..., 2); NaN for points not in front of the camera."""
+        cam = self.to_camera(points_world)
+        z = cam[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z_safe = np.where(z > 1e-12, z, np.nan)
+            normalized = cam[..., :2] / z_safe[..., None]
+        return self.project_normalized(normalized)
+
+    def normalized(self, pixels: ArrayLike) -> Array:
+        """Pixels (..., 2) -> undistorted normalized coordinates (..., 2) (inverse of project_normalized)."""
+        pixels = np.asarray(pixels, dtype=float)
+        shape = pixels.shape
+        flat = np.ascontiguousarray(pixels.reshape(-1, 2))
+        if not np.any(self.dist):
+            kinv = np.linalg.inv(self.K)
+            xy = flat @ kinv[:2, :2].T + kinv[:2, 2]
+            return xy.reshape(shape)
+        if len(flat) == 0:
+            return flat.reshape(shape)
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-12)
+        guess = cv2.undistortPoints(flat[:, None, :], self.K, self.dist, criteria=criteria)[:, 0, :].astype(float)
+        # Newton on the exact forward model: cv2's fixed-point iteration stalls at strong distortion.
+        kinv = np.linalg.inv(self.K)
+        target = flat @ kinv[:2, :2].T + kinv[:2, 2]
+        xy = guess
+        for _ in range(4):
+            residual = self.distort(xy) - target
+            jac = self._distortion_jacobian(xy[:, 0], xy[:, 1])
+            xy = xy - np.linalg.solve(jac, residual[..., None])[..., 0]
+        return xy.reshape(shape)
+
+    def rays(self, pixels: ArrayLike) -> tuple[Array, Array]:
+        """Viewing rays of pixels (..., 2): origins (..., 3) (the camera centre) and unit directions (..., 3)."""
+        xy = self.normalized(pixels)
+        direction_cam = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
+        direction = direction_cam @ self.R  # R^T d for row vectors
+        direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+        origins = np.broadcast_to(self.centre, direction.shape).copy()
+        return origins, direction
+
+    def in_image(self, pixels: ArrayLike, margin: float = 0.0) -> NDArray[np.bool_]:
+        """True where a pixel lies inside the image (at least ``margin`` from the border)."""
+        pixels = np.asarray(pixels, dtype=float)
+        width, height = self.resolution
+        u, v = pixels[..., 0], pixels[..., 1]
+        return (u >= -0.5 + margin) & (u <= width - 0.5 - margin) & (v >= -0.5 + margin) & (v <= height - 0.5 - margin)
+
+    def sphere_outline(self, centres: ArrayLike, radius: float, samples: int = 64) -> Array:
+        """Image outline of spheres of ``radius`` at ``centres`` (..., 3): (..., samples, 2) pixels.
+
+        The silhouette of a sphere is the circle where the tangent cone from the camera centre
+        touches it: centre C' = C - (r^2 / D^2) (C - O), radius r sqrt(1 - r^2 / D^2), in the plane
+        normal to C - O (D = |C - O|). Its projection (an ellipse without distortion) is the blob a
+        perfect detector sees; its centroid is not the projection of C (perspective bias, ~0.3 px
+        at the thesis rim).
+        """
+        centres = np.asarray(centres, dtype=float)
+        offset = centres - self.centre
+        distance2 = np.sum(offset**2, axis=-1, keepdims=True)
+        axis = offset / np.sqrt(distance2)
+        ratio = radius**2 / distance2
+        touch_centre = centres - ratio * offset
+        touch_radius = radius * np.sqrt(np.clip(1.0 - ratio, 0.0, None))
+        helper = np.where(np.abs(axis[..., 2:3]) < 0.9, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]))
+        e1 = np.cross(axis, helper)
+        e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
+        e2 = np.cross(axis, e1)
+        angles = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
+        ring = np.cos(angles)[:, None] * e1[..., None, :] + np.sin(angles)[:, None] * e2[..., None, :]
+        points = touch_centre[..., None, :] + touch_radius[..., None, :] * ring
+        return self.project(points)
+
+    def sphere_image_centre(self, centres: ArrayLike, radius: float, samples: int = 64) -> Array:
+        """Area centroid of the image of spheres (..., 3) -> (..., 2) pixels (what a blob detector measures)."""
+        outline = self.sphere_outline(centres, radius, samples)
+        return polygon_centroid(outline)
+
+    def sphere_pixel_radius(self, centres: ArrayLike, radius: float) -> Array:
+        """Approximate image radius (pixels) of spheres at ``centres`` (..., 3): f tan(asin(r / D))."""
+        offset = np.asarray(centres, dtype=float) - self.centre
+        distance = np.linalg.norm(offset, axis=-1)
+        return self.focal * radius / np.sqrt(np.maximum(distance**2 - radius**2, 1e-300))
+
+
+def polygon_centroid(polygon: ArrayLike) -> Array:
+    """Area centroid of closed polygons (..., N, 2) given by their vertices in order."""
+    p = np.asarray(polygon, dtype=float)
+    x, y = p[..., 0], p[..., 1]
+    xn, yn = np.roll(x, -1, axis=-1), np.roll(y, -1, axis=-1)
+    cross = x * yn - xn * y
+    area = 0.5 * np.sum(cross, axis=-1)
+    cx = np.sum((x + xn) * cross, axis=-1) / (6 * area)
+    cy = np.sum((y + yn) * cross, axis=-1) / (6 * area)
+    return np.stack([cx, cy], axis=-1)
+
+
+def _validated(data: dict, source: str) -> Camera:
+    from magman.config.loader import _describe  # the platform loader's one-line error wording
+
+    try:
+        return Camera(**data)
+    except ValidationError as error:
+        raise ConfigError(f"{source}: {_describe(error, Camera)}") from None
+    except TypeError as error:
+        raise ConfigError(f"{source}: {error}") from None
