@@ -1,0 +1,288 @@
+"""Cascade controller for synchronized oscillations of several balls (thesis §5.7.1, built).
+
+Each ball b oscillates along its own radial axis e_b (unit vector at angle theta_b); s_b = p.e_b
+is its position along the axis, c_b = p.e_b_perp across it. Two loops:
+
+* **Inner loop** (per ball, every control step): a velocity loop along the axis,
+  F_axis = M (k_v (v_ref - v_s)) + b v_s, with v_ref = sign(v_s) V_ref,b on the flat (the ball
+  keeps the direction it has, like the thesis's natural oscillations; from rest it starts toward
+  the centre) and no axial force beyond the flat, where the rim turns the ball around; a PD loop
+  holds the cross axis at zero, F_cross = -M (k_c c + d_c v_c). M = (1 + k) m is the inertance.
+* **Outer loop** (phase): each ball's oscillation phase phi_b (0 at the centre crossing in the +e_b
+  direction, pi/2 at the + apex, ...) is estimated by :class:`OrbitPhase`, an action-angle map of
+  the frictionless orbit on the real meridian profile, so the phase advances uniformly in time and
+  two balls on the same orbit a quarter period apart stay exactly 90 deg apart all along the cycle.
+  The common phase is the circular mean of phi_b + psi_b (psi_b the commanded lag of ball b), the
+  phase error e_b = wrap(phi_b + psi_b - mean); a ball ahead (e_b > 0) gets a lower flat speed, a
+  ball behind a higher one: V_ref,b = V_nom (1 - k_phi e_b), clipped. A slower ball has a longer
+  period (the flat crossing takes 2R / V), so the error closes.
+
+Collision avoidance is not this controller's job: the pair barrier (``magman.control.barrier``)
+acts inside the allocation QP on whatever this controller asks for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from magman.errors import ConfigError
+from magman.geometry.profiles import FlatProfile, centre_profile
+
+Array = NDArray[np.float64]
+
+GRAVITY = 9.81
+TWO_PI = 2.0 * np.pi
+
+
+def wrap_angle(angle: ArrayLike) -> Array:
+    """Angle wrapped to [-pi, pi)."""
+    return (np.asarray(angle, dtype=float) + np.pi) % TWO_PI - np.pi
+
+
+def phase_plane_angle(position: ArrayLike, velocity: ArrayLike, amplitude: ArrayLike, peak_speed: ArrayLike) -> Array:
+    """Phase of an oscillation from its phase-plane angle, in [0, 2 pi).
+
+    phi = atan2(s / A, v / V): exact for a harmonic oscillation s = A sin(phi), v = V cos(phi)
+    (V = A omega). For the bowl's non-harmonic orbit it is exact only at the centre crossings and
+    apexes; :class:`OrbitPhase` is uniform in time there too.
+    """
+    s = np.asarray(position, dtype=float) / np.asarray(amplitude, dtype=float)
+    v = np.asarray(velocity, dtype=float) / np.asarray(peak_speed, dtype=float)
+    return np.arctan2(s, v) % TWO_PI
+
+
+class OrbitPhase:
+    """Action-angle phase of radial oscillations on a surface of revolution (frictionless orbit).
+
+    Along a radial axis (chart coordinate s, chart velocity v) the rolling ball's energy per unit
+    inertance gives the *energy speed* V, the speed it has on the flat:
+
+        V^2 = v^2 (1 + z'(|s|)^2) + (10 / 7) g z(|s|)       (k = 2/5; in general 2 g z / (1 + k))
+
+    On the flat the ball moves at V, so the time from the centre is |s| / V; on the rim it is
+    R / V + t_rim(|s|, V) with t_rim = int_R^|s| sqrt(1 + z'^2) / sqrt(V^2 - 2 g z / (1 + k)) drho,
+    tabulated once over (V, sigma) with the substitution rho = rho_apex - (rho_apex - R) sigma^2
+    that removes the turning-point singularity. The quarter period is Q(V) = R / V + t_rim(apex),
+    and the phase is phi = (pi / 2) tau / Q in the first quadrant, mirrored into the others.
+
+    Parameters
+    ----------
+    platform
+        Surface and ball (``ball``-th ball of the platform) define the centre profile.
+    ball
+        Index of the ball whose radius / inertia factor is used.
+    speeds
+        Grid of energy speeds V (m/s) to tabulate; default 0.03 m/s up to just below escape.
+    """
+
+    def __init__(self, platform, ball: int = 0, *, speeds: ArrayLike | None = None, samples: int = 96):
+        ball_cfg = platform.balls[min(ball, len(platform.balls) - 1)]
+        profile = centre_profile(platform.surface, ball_cfg.radius)
+        if isinstance(profile, FlatProfile) or profile.join_radius is None:
+            raise ConfigError(f"surface.kind = {platform.surface.kind!r}: oscillation phase needs a rim (bowl or parabolic)")
+        self.profile = profile
+        self.flat_radius = float(profile.join_radius)
+        self.energy_gain = 2.0 * GRAVITY / (1.0 + ball_cfg.inertia_factor)
+        rho = np.linspace(self.flat_radius, profile.rho_max, 2001)
+        z = profile.height(rho)
+        self._rho_grid, self._z_grid = rho, z
+        escape = float(np.sqrt(self.energy_gain * z[-1]))
+        grid = np.linspace(0.03, 0.97 * escape, 64) if speeds is None else np.asarray(speeds, dtype=float)
+        self.speeds = grid
+        self.escape_speed = escape
+        apex = np.interp(grid**2 / self.energy_gain, z, rho)  # z is increasing on the rim
+        self.apex = apex
+        # sigma in [0, 1]: 1 at the flat edge, 0 at the apex; midpoint rule removes the 0/0 there.
+        sigma = np.linspace(0.0, 1.0, samples + 1)
+        mid = 0.5 * (sigma[1:] + sigma[:-1])
+        span = (apex - self.flat_radius)[:, None]
+        rho_mid = apex[:, None] - span * mid**2
+        zp = profile.slope(rho_mid)
+        kinetic = np.maximum(grid[:, None] ** 2 - self.energy_gain * profile.height(rho_mid), 0.0)
+        # d rho = -2 span sigma d sigma; integrand sqrt(1+z'^2) / sqrt(kinetic) finite as sigma -> 0
+        # because kinetic ~ sigma^2 near the apex.
+        dt = 2.0 * span * mid * np.sqrt(1.0 + zp**2) / np.sqrt(np.maximum(kinetic, 1e-30)) * (sigma[1] - sigma[0])
+        # time from the flat edge (sigma = 1) to sigma: cumulative from the top of the sigma grid
+        from_edge = np.concatenate([np.cumsum(dt[:, ::-1], axis=1)[:, ::-1], np.zeros((grid.size, 1))], axis=1)
+        self._sigma = sigma
+        self._rim_time = from_edge  # (V, sigma): time from the flat edge to the point sigma
+        self.rim_time_to_apex = from_edge[:, 0]
+
+    def quarter_period(self, speed: ArrayLike) -> Array:
+        """Q(V): time from the centre crossing to the apex (s) for energy speed V."""
+        v = np.clip(np.asarray(speed, dtype=float), self.speeds[0], self.speeds[-1])
+        return self.flat_radius / v + np.interp(v, self.speeds, self.rim_time_to_apex)
+
+    def period(self, speed: ArrayLike) -> Array:
+        """Full oscillation period 4 Q(V) (s)."""
+        return 4.0 * self.quarter_period(speed)
+
+    def energy_speed(self, position: ArrayLike, velocity: ArrayLike) -> Array:
+        """V from the axial position and chart velocity (m/s)."""
+        rho = np.abs(np.asarray(position, dtype=float))
+        v = np.asarray(velocity, dtype=float)
+        rho_c = np.minimum(rho, self.profile.rho_max)
+        zp = self.profile.slope(rho_c)
+        return np.sqrt(v * v * (1.0 + zp * zp) + self.energy_gain * self.profile.height(rho_c))
+
+    def amplitude(self, speed: ArrayLike) -> Array:
+        """Apex radius rho_apex(V) of the frictionless orbit (m)."""
+        return np.interp(np.asarray(speed, dtype=float), self.speeds, self.apex)
+
+    def estimate(self, position: ArrayLike, velocity: ArrayLike) -> tuple[Array, Array, Array]:
+        """(phase in [0, 2 pi), energy speed V, amplitude rho_apex) for axial (s, v), any shape."""
+        s = np.asarray(position, dtype=float)
+        v = np.asarray(velocity, dtype=float)
+        speed = self.energy_speed(s, v)
+        vc = np.clip(speed, self.speeds[0], self.speeds[-1])
+        rho = np.abs(s)
+        R = self.flat_radius
+        on_flat = rho <= R
+        # rim: bilinear lookup in (V, sigma)
+        apex = np.interp(vc, self.speeds, self.apex)
+        sigma = np.sqrt(np.clip((apex - rho) / np.maximum(apex - R, 1e-12), 0.0, 1.0))
+        fi = np.interp(vc, self.speeds, np.arange(self.speeds.size))
+        i0 = np.minimum(np.floor(fi).astype(int), self.speeds.size - 2)
+        wf = fi - i0
+        sj = sigma * (self._sigma.size - 1)
+        j0 = np.minimum(np.floor(sj).astype(int), self._sigma.size - 2)
+        ws = sj - j0
+        tab = self._rim_time
+        rim = (
+            (1 - wf) * ((1 - ws) * tab[i0, j0] + ws * tab[i0, j0 + 1])
+            + wf * ((1 - ws) * tab[i0 + 1, j0] + ws * tab[i0 + 1, j0 + 1])
+        )
+        tau = np.where(on_flat, rho / vc, R / vc + rim)
+        quarter = R / vc + np.interp(vc, self.speeds, self.rim_time_to_apex)
+        frac = np.clip(tau / quarter, 0.0, 1.0) * (np.pi / 2)
+        outward = s * v >= 0
+        positive = s >= 0
+        phase = np.where(
+            positive,
+            np.where(outward, frac, np.pi - frac),
+            np.where(outward, np.pi + frac, TWO_PI - frac),
+        )
+        return phase % TWO_PI, speed, apex
+
+
+@dataclass(frozen=True)
+class CascadeGains:
+    """Gains of the cascade (accelerations per error, so they carry over between ball masses)."""
+
+    speed: float = 0.24
+    """Nominal flat speed V_nom (m/s); thesis: 24 cm/s."""
+    velocity_gain: float = 12.0
+    """k_v (1/s) of the inner velocity loop."""
+    cross_stiffness: float = 40.0
+    """k_c (1/s^2) of the cross-axis PD."""
+    cross_damping: float = 10.0
+    """d_c (1/s) of the cross-axis PD."""
+    phase_gain: float = 0.25
+    """k_phi (1/rad): relative change of the flat speed per radian of phase error."""
+    speed_authority: float = 0.25
+    """Largest relative change of the flat speed the phase loop may ask for."""
+    force_limit: float = 0.2
+    """Largest desired force per ball for a 110 g ball (N); scaled with the mass (thesis eq. 5.10)."""
+    active_speed: float = 0.12
+    """Energy speed (m/s) above which a ball counts as oscillating (its phase is meaningful)."""
+
+
+class CascadeController:
+    """Synchronized radial oscillations of B balls: inner velocity loops + an outer phase loop.
+
+    Parameters
+    ----------
+    platform
+        The controller's platform (balls, surface, drag estimate ``plant.viscous_drag``).
+    axis_angles
+        (B,) axis angle theta_b of each ball (rad), axis e_b = (cos, sin).
+    phase_lags
+        (B,) commanded lag psi_b of each ball (rad): ball b passes its centre psi_b / (2 pi)
+        periods after the reference ball does.
+    gains
+        :class:`CascadeGains`.
+    auto_sign
+        Quarter-period (or third-period) apart holds for lags psi and -psi alike; with
+        ``auto_sign`` the controller picks, once every ball oscillates, the sign with the smaller
+        initial error and keeps it.
+    """
+
+    def __init__(self, platform, axis_angles: ArrayLike, phase_lags: ArrayLike, *, gains: CascadeGains | None = None,
+                 auto_sign: bool = True):
+        self.gains = gains or CascadeGains()
+        angles = np.asarray(axis_angles, dtype=float)
+        self.ball_count = angles.size
+        platform = platform.with_ball_count(self.ball_count)
+        self.axes = np.column_stack([np.cos(angles), np.sin(angles)])
+        self.cross = np.column_stack([-np.sin(angles), np.cos(angles)])
+        self.commanded_lags = np.asarray(phase_lags, dtype=float)
+        self.auto_sign = auto_sign
+        self.inertance = np.array([(1.0 + b.inertia_factor) * b.mass for b in platform.balls])
+        self.force_limit = self.gains.force_limit * np.array([b.mass for b in platform.balls]) / 0.110
+        self.drag = platform.plant.viscous_drag
+        self.orbit = OrbitPhase(platform, 0)
+        self.flat_radius = self.orbit.flat_radius
+        self.reset()
+
+    def reset(self) -> None:
+        self.lags = self.commanded_lags.copy()
+        self.sign_chosen = not self.auto_sign
+        self.last_phase = np.zeros(self.ball_count)
+        self.last_error = np.zeros(self.ball_count)
+        self.last_speed_ref = np.full(self.ball_count, self.gains.speed)
+        self.synchronizing = False
+
+    def phases(self, positions: ArrayLike, velocities: ArrayLike) -> tuple[Array, Array, Array]:
+        """(phase, energy speed, amplitude) of every ball, each (B,)."""
+        p = np.asarray(positions, dtype=float)
+        v = np.asarray(velocities, dtype=float)
+        s = np.einsum("bi,bi->b", p, self.axes)
+        vs = np.einsum("bi,bi->b", v, self.axes)
+        return self.orbit.estimate(s, vs)
+
+    def phase_errors(self, phases: ArrayLike, lags: ArrayLike | None = None) -> Array:
+        """e_b = wrap(phi_b + psi_b - circular mean of (phi + psi)) (rad)."""
+        lags = self.lags if lags is None else np.asarray(lags, dtype=float)
+        aligned = np.asarray(phases, dtype=float) + lags
+        mean = np.angle(np.mean(np.exp(1j * aligned)))
+        return wrap_angle(aligned - mean)
+
+    def update(self, t: float, positions: ArrayLike, velocities: ArrayLike) -> Array:
+        """Desired force (B, 2) N for estimated positions and velocities (B, 2)."""
+        g = self.gains
+        p = np.asarray(positions, dtype=float)
+        v = np.asarray(velocities, dtype=float)
+        s = np.einsum("bi,bi->b", p, self.axes)
+        vs = np.einsum("bi,bi->b", v, self.axes)
+        c = np.einsum("bi,bi->b", p, self.cross)
+        vc = np.einsum("bi,bi->b", v, self.cross)
+        phase, energy, _ = self.orbit.estimate(s, vs)
+        oscillating = bool(np.all(energy > g.active_speed))
+        if oscillating and not self.sign_chosen:
+            plus = np.sum(self.phase_errors(phase, self.commanded_lags) ** 2)
+            minus = np.sum(self.phase_errors(phase, -self.commanded_lags) ** 2)
+            self.lags = self.commanded_lags if plus <= minus else -self.commanded_lags
+            self.sign_chosen = True
+        if oscillating:
+            error = self.phase_errors(phase)
+            factor = np.clip(1.0 - g.phase_gain * error, 1.0 - g.speed_authority, 1.0 + g.speed_authority)
+        else:
+            error = np.zeros(self.ball_count)
+            factor = np.ones(self.ball_count)
+        speed_ref = g.speed * factor
+        # direction of travel; a ball (nearly) at rest starts toward the centre
+        moving = np.abs(vs) > 0.02
+        direction = np.where(moving, np.sign(vs), -np.sign(s + 1e-12))
+        on_flat = np.abs(s) < self.flat_radius
+        axial_acc = np.where(on_flat, g.velocity_gain * (direction * speed_ref - vs), 0.0)
+        axial = self.inertance * axial_acc + np.where(on_flat, self.drag * vs, 0.0)
+        cross = -self.inertance * (g.cross_stiffness * c + g.cross_damping * vc) + self.drag * vc
+        force = axial[:, None] * self.axes + cross[:, None] * self.cross
+        norm = np.sqrt(np.sum(force**2, axis=1))
+        force *= np.minimum(1.0, self.force_limit / np.maximum(norm, 1e-12))[:, None]
+        self.last_phase, self.last_error, self.last_speed_ref = phase, error, speed_ref
+        self.synchronizing = oscillating
+        return force
