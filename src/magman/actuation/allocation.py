@@ -1,0 +1,596 @@
+"""Force allocation: the coil weights that produce the desired forces on the balls (physics.md §4).
+
+The thesis's "feedback linearization" (its §5.1): with the coil model F = G(p) w, linear in the
+coil weights w_k = f(i_k)^2 (:mod:`magman.actuation.coils`), choose w for desired forces F_des on
+B balls by the box-constrained quadratic program
+
+    minimize    |G(p) w - F_des|^2_Q + lambda sum_k w_k / w_max + gamma sum_k (w_k / w_max)^2
+                (+ slack_weight sum_m s_m + sum_m s_m^2 / F_ref^2  with soft constraints)
+    subject to  0 <= w_k <= w_max,   w_k = 0 for coils closer than the exclusion radius to any ball,
+                C G(p) w + s >= l,   s >= 0            (optional linear force constraints)
+
+G(p) is (2B, K): every coil acts on every ball, so several balls couple through the shared
+coils. Q is diagonal, ``force_weights[b]`` on both axes of ball b (default 1).
+
+Terms and units
+---------------
+* ``activation_penalty`` lambda, in N^2 per fully excited coil (w_k = w_max). Default 1e-5 N^2:
+  a coil that is fully on costs as much as a 3 mN force error. It picks, among the many weight
+  vectors that give the same force (G has rank 2B < K), the one with the least total activation
+  (sparse: the coils that pull best in the wanted direction). It biases the produced force by
+  about lambda / (2 |g_k . e| w_max) for the best coil's pull g_k along the wanted direction e:
+  0.01 mN where that pull is 0.5 N, 0.06 mN for 0.05 N at 10 mm from a coil.
+* ``regularization`` gamma, in N^2 per fully excited coil squared. Default 1e-6 N^2. It makes the
+  Hessian positive definite, so the optimum is unique (the same input always gives the same
+  currents, whatever the solver's path) and DAQP can factor it; its bias is smaller than lambda's.
+  With gamma > 0 the linear term folds into a least-squares term exactly:
+  gamma |x|^2 + lambda 1'x = gamma |x + lambda / (2 gamma) 1|^2 - const, which is what lets
+  :meth:`Allocator.reference_problem` hand the same problem to ``scipy.optimize.lsq_linear``.
+
+Scaling
+-------
+The raw entries of G are of order 1e8 per metre times c; DAQP works on x = w / w_max in [0, 1]
+and forces in units of F_ref, the peak force of one fully excited coil on the flat (0.71 N for
+the thesis platform), so A = sqrt(Q) G w_max / F_ref has entries <= 1 and the Hessian
+2 (A'A + gamma/F_ref^2 I) is O(1).
+
+Saturated and invalid requests
+------------------------------
+A request beyond what the coils can give needs no special case: the QP returns the reachable
+force closest to F_des in the Q-norm (with the clamps above), deterministically. The status is
+``"saturated"`` when for some ball |F - F_des| > ``saturation_tolerance`` + ``saturation_fraction``
+|F_des| (defaults 1 mN and 2 %). Desired forces longer than ``force_limit`` (default 100 F_ref) are
+shortened to it first, keeping their direction, so huge or overflowing requests stay well scaled.
+Positions, forces or heights that are NaN or infinite give all coils off and status
+``"invalid-input"``; a ball beyond the rim of its centre surface (rho > rho_max) or farther than
+``reach`` (default 3 coil pitches, where a full coil gives < 0.1 % of its peak force) from every
+coil gives all coils off and status ``"off-surface"``. Nothing in here raises for bad numbers; only
+arrays of the wrong shape raise ``ValueError`` (a programming error, not data).
+
+Statuses: ``"optimal"``, ``"saturated"``, ``"relaxed"`` (a soft constraint had to be violated,
+``constraint_slack`` > 0), ``"infeasible"`` (hard constraints that no excitation satisfies: coils
+off), ``"solver-failed"`` (DAQP did not converge: coils off), ``"invalid-input"``, ``"off-surface"``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import daqp
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from magman.geometry.profiles import centre_profile
+
+from .coils import CoilModel
+
+Array = NDArray[np.float64]
+
+STATUSES = ("optimal", "saturated", "relaxed", "infeasible", "solver-failed", "invalid-input", "off-surface")
+"""Every value ``AllocationResult.status`` can take."""
+
+USABLE_STATUSES = frozenset({"optimal", "saturated", "relaxed"})
+"""Statuses whose excitation is the QP's answer (all others: every coil off)."""
+
+DEFAULT_ACTIVATION_PENALTY = 1e-5  # N^2 per fully excited coil
+DEFAULT_REGULARIZATION = 1e-6  # N^2 per fully excited coil, squared
+DEFAULT_SLACK_WEIGHT = 1e3  # N^2 of objective per N of constraint violation
+DEFAULT_SATURATION_TOLERANCE = 1e-3  # N
+DEFAULT_SATURATION_FRACTION = 0.02
+DEFAULT_REACH_PITCHES = 3.0
+DEFAULT_FORCE_LIMIT_FACTOR = 100.0
+
+_DAQP_INFINITY = 1e30
+# DAQP's sense flags: bit 0 = active, bit 1 = the active side is the lower bound.
+_ACTIVE_AT_LOWER = 3
+
+_CODE_OK, _CODE_INVALID, _CODE_OFF_SURFACE = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class LinearForceConstraints:
+    """Linear constraints on the produced forces: ``matrix @ F_stacked >= lower``.
+
+    ``F_stacked`` is the (2B,) vector of produced forces [F0x, F0y, F1x, F1y, ...] (N). ``soft``
+    constraints get a non-negative slack s_m (N, per unit row norm of ``matrix``) penalised by
+    ``slack_weight`` * s_m (N^2 of objective per N; an exact penalty: the slack is zero whenever the
+    constraint can be met at a marginal cost below that) plus s_m^2 / F_ref^2, so the QP is always
+    feasible. Hard constraints (``soft=False``) that cannot be met give status ``"infeasible"``.
+    """
+
+    matrix: ArrayLike  # (M, 2B)
+    lower: ArrayLike  # (M,)
+    soft: bool = True
+    slack_weight: float = DEFAULT_SLACK_WEIGHT
+
+
+@dataclass(frozen=True)
+class AllocationResult:
+    """Excitations for one control step and what they do.
+
+    ``u`` (K,) in [0, 1], ``w`` (K,) in [0, w_max], ``current`` (K,) in [0, i_max] A, ``force`` (B, 2)
+    N produced by ``w`` (the model G(p) w; zeros when the input was invalid), ``status`` (see
+    :data:`STATUSES`), ``residual`` (B, 2) = force - desired (the clipped desired force),
+    ``objective`` (N^2, the physical QP objective), ``iterations`` of DAQP, ``excluded`` (K,) bool
+    coils held off by the exclusion radius, ``constraint_slack`` (M,) N.
+    """
+
+    u: Array
+    w: Array
+    current: Array
+    force: Array
+    status: str
+    residual: Array
+    objective: float = math.nan
+    iterations: int = 0
+    excluded: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    constraint_slack: Array = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def ok(self) -> bool:
+        """True when the excitation is the optimiser's answer (not the all-off fallback)."""
+        return self.status in USABLE_STATUSES
+
+
+@dataclass(frozen=True)
+class ReferenceProblem:
+    """The scaled QP of one allocation, for independent solvers (tests, benchmarks).
+
+    minimize |A x - b|^2 + mu 1'x + g |x|^2 over 0 <= x <= upper, with x = w / w_max; the physical
+    objective is ``force_scale**2`` times this. ``least_squares()`` gives the exactly equivalent
+    bounded least-squares problem (the linear term folded into the ridge), for ``lsq_linear``.
+    """
+
+    A: Array  # (2B, K)
+    b: Array  # (2B,)
+    mu: float
+    g: float
+    upper: Array  # (K,) 1 or 0 (excluded)
+    force_scale: float
+
+    def objective(self, x: ArrayLike) -> float:
+        """Scaled objective at x (no constant dropped)."""
+        x = np.asarray(x, dtype=float)
+        r = self.A @ x - self.b
+        return float(r @ r + self.mu * x.sum() + self.g * (x @ x))
+
+    def least_squares(self) -> tuple[Array, Array, Array]:
+        """(M, y, free): minimize |M z - y|^2 over 0 <= z <= 1 for the free (not excluded) coils.
+
+        Its minimizer z is the QP's minimizer x restricted to the free coils (x = 0 elsewhere):
+        |A x - b|^2 + g |x + mu/(2g) 1|^2 differs from the QP objective by a constant.
+        """
+        free = self.upper > 0
+        k = int(free.sum())
+        root = math.sqrt(self.g)
+        matrix = np.vstack([self.A[:, free], root * np.eye(k)])
+        target = np.concatenate([self.b, np.full(k, -self.mu / (2.0 * root))])
+        return matrix, target, free
+
+
+# --------------------------------------------------------------------------- numba kernels
+
+
+@numba.njit(cache=True)
+def _force_matrix_kernel(positions, heights, coil_xy, scale, out):
+    """G(p) into ``out`` (2B, K): out[2b + i, k] = scale[b] (p_b - c_k)_i / (|p_b - c_k|^2 + z_b^2)^3."""
+    balls = positions.shape[0]
+    coils = coil_xy.shape[0]
+    for b in range(balls):
+        z2 = heights[b] * heights[b]
+        for k in range(coils):
+            dx = positions[b, 0] - coil_xy[k, 0]
+            dy = positions[b, 1] - coil_xy[k, 1]
+            q = dx * dx + dy * dy + z2
+            gain = scale[b] / (q * q * q)
+            out[2 * b, k] = gain * dx
+            out[2 * b + 1, k] = gain * dy
+
+
+@numba.njit(cache=True)
+def _assemble(
+    positions, forces, heights, coil_xy, scale, row_gain, rhs_gain, exclusion2, rho_max, reach2, force_limit,
+    mu, g, G, desired, A, b, H, f, upper,
+):
+    """Check the input and fill the scaled QP (its unconstrained part) in place; returns a status code.
+
+    ``G`` (2B, K) gets the physical G(p) (N per unit weight), ``desired`` (B, 2) the desired forces
+    shortened to ``force_limit``, ``A`` = sqrt(Q) G w_max / F_ref (``row_gain`` per ball), ``b`` =
+    sqrt(Q) desired / F_ref (``rhs_gain``), H = 2 (A'A + g I), f = -2 A'b + mu 1, ``upper`` 0 for
+    excluded coils, else 1.
+    """
+    balls = positions.shape[0]
+    coils = coil_xy.shape[0]
+    for j in range(balls):
+        for i in range(2):
+            if not (math.isfinite(positions[j, i]) and math.isfinite(forces[j, i])):
+                return _CODE_INVALID
+        if not (math.isfinite(heights[j]) and heights[j] > 0.0):
+            return _CODE_INVALID
+    for j in range(balls):
+        if math.hypot(positions[j, 0], positions[j, 1]) > rho_max[j]:
+            return _CODE_OFF_SURFACE
+        nearest = math.inf
+        for k in range(coils):
+            dx = positions[j, 0] - coil_xy[k, 0]
+            dy = positions[j, 1] - coil_xy[k, 1]
+            nearest = min(nearest, dx * dx + dy * dy)
+        if nearest > reach2:
+            return _CODE_OFF_SURFACE
+    for k in range(coils):
+        upper[k] = 1.0
+        for j in range(balls):
+            dx = positions[j, 0] - coil_xy[k, 0]
+            dy = positions[j, 1] - coil_xy[k, 1]
+            if dx * dx + dy * dy < exclusion2:
+                upper[k] = 0.0
+    _force_matrix_kernel(positions, heights, coil_xy, scale, G)
+    for j in range(balls):
+        fx = forces[j, 0]
+        fy = forces[j, 1]
+        # hypot does not overflow; a request longer than force_limit keeps its direction.
+        length = math.hypot(fx, fy)
+        shrink = 1.0 if length <= force_limit else force_limit / length
+        desired[j, 0] = fx * shrink
+        desired[j, 1] = fy * shrink
+        b[2 * j] = desired[j, 0] * rhs_gain[j]
+        b[2 * j + 1] = desired[j, 1] * rhs_gain[j]
+        for k in range(coils):
+            A[2 * j, k] = G[2 * j, k] * row_gain[j]
+            A[2 * j + 1, k] = G[2 * j + 1, k] * row_gain[j]
+    rows = 2 * balls
+    for k in range(coils):
+        acc = 0.0
+        for r in range(rows):
+            acc += A[r, k] * b[r]
+        f[k] = -2.0 * acc + mu
+        for m in range(k, coils):
+            acc = 0.0
+            for r in range(rows):
+                acc += A[r, k] * A[r, m]
+            H[k, m] = 2.0 * acc
+            H[m, k] = 2.0 * acc
+        H[k, k] += 2.0 * g
+    return _CODE_OK
+
+
+@numba.njit(cache=True)
+def _currents(x, upper, w_max, i_max, a, c3, w, current, u):
+    """Weights, currents and excitations from the scaled solution x (clipped to its bounds).
+
+    i = f^-1(sqrt(w)) by Newton's method from sqrt(w / a), below the root on the increasing branch
+    of a i^2 - c3 i^3, so the iterates rise monotonically (the scalar version of
+    :func:`magman.actuation.coils.current_for_weight`, inlined for the hot path).
+    """
+    for k in range(x.shape[0]):
+        xk = min(max(x[k], 0.0), upper[k])
+        wk = xk * w_max
+        w[k] = wk
+        if wk <= 0.0:
+            current[k] = 0.0
+            u[k] = 0.0
+            continue
+        i = math.sqrt(wk / a)
+        for _ in range(8):
+            derivative = 2.0 * a * i - 3.0 * c3 * i * i
+            if derivative <= 0.0:
+                break
+            i -= (a * i * i - c3 * i * i * i - wk) / derivative
+        i = min(max(i, 0.0), i_max)
+        current[k] = i
+        u[k] = i / i_max
+
+
+@numba.njit(cache=True)
+def _produced(G, w, desired, force, residual, tolerance, fraction):
+    """Force G w per ball into ``force``, ``residual`` = force - desired; True if any ball is saturated."""
+    balls = force.shape[0]
+    saturated = False
+    for j in range(balls):
+        for i in range(2):
+            acc = 0.0
+            for k in range(w.shape[0]):
+                acc += G[2 * j + i, k] * w[k]
+            force[j, i] = acc
+            residual[j, i] = acc - desired[j, i]
+        wanted = math.hypot(desired[j, 0], desired[j, 1])
+        if math.hypot(residual[j, 0], residual[j, 1]) > tolerance + fraction * wanted:
+            saturated = True
+    return saturated
+
+
+# --------------------------------------------------------------------------- the allocator
+
+
+def peak_coil_force(model: CoilModel, ball: int = 0) -> float:
+    """Peak horizontal force of one fully excited coil on the flat (N): at r = d / sqrt(5).
+
+    |F| = w_max |c| r / (r^2 + d^2)^3 is largest where d/dr vanishes, r^2 + d^2 = 6 r^2.
+    """
+    d = model.height
+    r = d / math.sqrt(5.0)
+    return float(model.w_max * abs(model.scale[ball]) * r / (r * r + d * d) ** 3)
+
+
+class Allocator:
+    """Force allocation for a fixed platform and ball count, built once, solved every step.
+
+    Parameters
+    ----------
+    platform : magman.config.Platform
+    ball_count : int
+        B; the balls are ``platform.with_ball_count(B).balls``.
+    exclusion_radius : float, optional
+        Coils closer than this (m) to any ball stay off. Default: the coil radius r_c for one ball,
+        r_c / 5 for several (thesis §5.6-5.7).
+    activation_penalty : float, optional
+        lambda (N^2 per fully excited coil); default :data:`DEFAULT_ACTIVATION_PENALTY`.
+    regularization : float, optional
+        gamma (N^2 per fully excited coil squared); must be > 0. Default 1e-5.
+    force_weights : (B,) array, optional
+        Q = diag(q_b, q_b): relative weight of each ball's force error (default 1).
+    reach : float, optional
+        A ball farther than this (m) from every coil is "off-surface". Default 3 pitches.
+    saturation_tolerance, saturation_fraction : float
+        The "saturated" test |F - F_des| > tolerance + fraction |F_des| (N, -).
+    force_limit : float, optional
+        Desired forces are shortened to at most this (N). Default 100 x the peak coil force.
+    """
+
+    def __init__(
+        self,
+        platform,
+        ball_count: int = 1,
+        exclusion_radius: float | None = None,
+        activation_penalty: float | None = None,
+        *,
+        regularization: float | None = None,
+        force_weights: ArrayLike | None = None,
+        reach: float | None = None,
+        saturation_tolerance: float = DEFAULT_SATURATION_TOLERANCE,
+        saturation_fraction: float = DEFAULT_SATURATION_FRACTION,
+        force_limit: float | None = None,
+    ):
+        if int(ball_count) < 1:
+            raise ValueError(f"ball_count = {ball_count}: must be >= 1")
+        self.platform = platform.with_ball_count(int(ball_count))
+        self.ball_count = int(ball_count)
+        self.model = CoilModel.from_platform(self.platform)
+        coil_radius = platform.coils.radius
+        if exclusion_radius is None:
+            exclusion_radius = coil_radius if self.ball_count == 1 else coil_radius / 5.0
+        self.exclusion_radius = float(exclusion_radius)
+        self.activation_penalty = DEFAULT_ACTIVATION_PENALTY if activation_penalty is None else float(activation_penalty)
+        self.regularization = DEFAULT_REGULARIZATION if regularization is None else float(regularization)
+        if not self.regularization > 0:
+            raise ValueError(f"regularization = {regularization}: must be > 0 (it makes the optimum unique)")
+        if self.activation_penalty < 0:
+            raise ValueError(f"activation_penalty = {activation_penalty}: must be >= 0")
+        weights = np.ones(self.ball_count) if force_weights is None else np.asarray(force_weights, dtype=float)
+        if weights.shape != (self.ball_count,) or not np.all(weights > 0):
+            raise ValueError(f"force_weights = {force_weights}: must be {self.ball_count} positive numbers")
+        self.force_weights = weights
+
+        self.coil_positions = np.ascontiguousarray(self.model.positions, dtype=float)
+        self.coil_count = self.coil_positions.shape[0]
+        self.w_max = self.model.w_max
+        self.i_max = self.model.i_max
+        self.coefficients = self.model.coefficients
+        self.force_scale = peak_coil_force(self.model)  # F_ref, N
+        self.scale = np.ascontiguousarray(self.model.scale, dtype=float)  # c * force_scale per ball
+        root_q = np.sqrt(weights)
+        # A = sqrt(Q) G w_max / F_ref: the per-ball factor applied to the physical G(p).
+        self._row_gain = root_q * self.w_max / self.force_scale
+        self._rhs_gain = root_q / self.force_scale
+        self._mu = self.activation_penalty / self.force_scale**2
+        self._g = self.regularization / self.force_scale**2
+        self.reach = DEFAULT_REACH_PITCHES * platform.coils.pitch if reach is None else float(reach)
+        self.rho_max = np.array([centre_profile(platform.surface, ball.radius).rho_max for ball in self.platform.balls])
+        self.force_limit = DEFAULT_FORCE_LIMIT_FACTOR * self.force_scale if force_limit is None else float(force_limit)
+        self.saturation_tolerance = float(saturation_tolerance)
+        self.saturation_fraction = float(saturation_fraction)
+        self._default_heights = np.full(self.ball_count, self.model.height)
+
+        rows, k = 2 * self.ball_count, self.coil_count
+        self._G = np.zeros((rows, k))
+        self._desired = np.zeros((self.ball_count, 2))
+        self._A = np.zeros((rows, k))
+        self._b = np.zeros(rows)
+        self._H = np.zeros((k, k))
+        self._f = np.zeros(k)
+        self._upper = np.ones(k)
+        self._lower = np.zeros(k)
+        self._sense = np.full(k, _ACTIVE_AT_LOWER, dtype=np.int32)
+        self._no_rows = np.zeros((0, k))
+        self._model = daqp.Model()
+        self._model.setup(np.eye(k), np.zeros(k), self._no_rows, self._upper.copy(), self._lower.copy(), self._sense.copy())
+
+    # ------------------------------------------------------------------ the hot path
+
+    def solve(
+        self,
+        positions: ArrayLike,
+        forces: ArrayLike,
+        constraints: LinearForceConstraints | None = None,
+        heights: ArrayLike | None = None,
+    ) -> AllocationResult:
+        """Excitations for desired ``forces`` (B, 2) N on balls at ``positions`` (B, 2) m.
+
+        ``heights`` (B,) are the ball-centre heights above the coil plane (default d, the flat).
+        Never raises for bad numbers: see the module docstring for the statuses.
+        """
+        p = self._as_pairs(positions, "positions")
+        F = self._as_pairs(forces, "forces")
+        if heights is None:
+            z = self._default_heights
+        else:
+            z = np.ascontiguousarray(heights, dtype=float).reshape(-1)
+            if z.shape != (self.ball_count,):
+                raise ValueError(f"heights: expected shape ({self.ball_count},), got {np.shape(heights)}")
+        code = self._assemble(p, F, z)
+        if code == _CODE_INVALID:
+            return self._all_off("invalid-input")
+        if code == _CODE_OFF_SURFACE:
+            return self._all_off("off-surface")
+        if constraints is None:
+            self._model.update(H=self._H, f=self._f, bupper=self._upper, blower=self._lower, sense=self._sense)
+            x, _, exitflag, info = self._model.solve()
+            slack = np.zeros(0)
+        else:
+            x, slack, exitflag, info = self._solve_constrained(constraints)
+        if exitflag == -1 and constraints is not None and not constraints.soft:
+            return self._all_off("infeasible")
+        if exitflag < 1:
+            return self._all_off("solver-failed")
+        return self._finish(x, slack, int(info.get("iterations", 0)), constraints)
+
+    def _assemble(self, p: Array, F: Array, z: Array) -> int:
+        return _assemble(
+            p, F, z, self.coil_positions, self.scale, self._row_gain, self._rhs_gain, self.exclusion_radius**2,
+            self.rho_max, self.reach**2, self.force_limit, self._mu, self._g, self._G, self._desired, self._A,
+            self._b, self._H, self._f, self._upper,
+        )
+
+    def _solve_constrained(self, constraints: LinearForceConstraints):
+        matrix = np.asarray(constraints.matrix, dtype=float)
+        lower = np.asarray(constraints.lower, dtype=float).reshape(-1)
+        rows = 2 * self.ball_count
+        if matrix.ndim != 2 or matrix.shape[1] != rows or lower.shape != (matrix.shape[0],):
+            raise ValueError(
+                f"constraints: matrix must be (M, {rows}) and lower (M,), got {matrix.shape} and {lower.shape}"
+            )
+        k = self.coil_count
+        count = matrix.shape[0]
+        # Rows with NaN/inf entries or a zero row carry no usable constraint: drop them (lower = -inf).
+        norms = np.linalg.norm(matrix, axis=1)
+        usable = np.isfinite(norms) & (norms > 0) & ~np.isnan(lower)
+        safe_norms = np.where(usable, norms, 1.0)
+        unit = np.where(usable[:, None], matrix / safe_norms[:, None], 0.0)
+        # matrix @ F >= lower  <=>  unit @ (F_ref * Ghat x) >= lower / norm, Ghat = G w_max / F_ref.
+        rows_x = unit @ (self._G * (self.w_max / self.force_scale))
+        bound = np.where(usable, lower / safe_norms / self.force_scale, -_DAQP_INFINITY)
+        # An unreachable lower bound (even +inf) stays finite: hard -> infeasible, soft -> a finite slack.
+        bound = np.clip(bound, -_DAQP_INFINITY, 10.0 * self.force_limit / self.force_scale)
+        if constraints.soft:
+            n = k + count
+            H = np.zeros((n, n))
+            H[:k, :k] = self._H
+            H[k:, k:] = 2.0 * np.eye(count)
+            f = np.concatenate([self._f, np.full(count, float(constraints.slack_weight) / self.force_scale)])
+            general = np.hstack([rows_x, np.eye(count)])
+            upper = np.concatenate([self._upper, np.full(count, _DAQP_INFINITY), np.full(count, _DAQP_INFINITY)])
+            lower_b = np.concatenate([self._lower, np.zeros(count), bound])
+            sense = np.zeros(n + count, dtype=np.int32)
+            sense[:n] = _ACTIVE_AT_LOWER
+        else:
+            H, f, general = self._H, self._f, rows_x
+            upper = np.concatenate([self._upper, np.full(count, _DAQP_INFINITY)])
+            lower_b = np.concatenate([self._lower, bound])
+            sense = np.zeros(k + count, dtype=np.int32)
+            sense[:k] = _ACTIVE_AT_LOWER
+        x, _, exitflag, info = daqp.solve(H, f, general, upper, lower_b, sense)
+        x = np.asarray(x, dtype=float)
+        slack = np.maximum(x[k:], 0.0) * self.force_scale if constraints.soft else np.zeros(count)
+        return x[:k], slack, exitflag, info
+
+    def _finish(self, x, slack, iterations, constraints) -> AllocationResult:
+        k = self.coil_count
+        w = np.empty(k)
+        current = np.empty(k)
+        u = np.empty(k)
+        a, c3 = self.coefficients
+        _currents(np.asarray(x, dtype=float), self._upper, self.w_max, self.i_max, a, c3, w, current, u)
+        force = np.empty((self.ball_count, 2))
+        residual = np.empty((self.ball_count, 2))
+        saturated = _produced(
+            self._G, w, self._desired, force, residual, self.saturation_tolerance, self.saturation_fraction
+        )
+        xs = w / self.w_max
+        r = self._A @ xs - self._b
+        objective = self.force_scale**2 * float(r @ r + self._mu * xs.sum() + self._g * (xs @ xs))
+        status = "saturated" if saturated else "optimal"
+        if constraints is not None and constraints.soft and slack.size and slack.max() > 1e-6:
+            status = "relaxed"
+        return AllocationResult(
+            u=u, w=w, current=current, force=force, status=status, residual=residual, objective=objective,
+            iterations=iterations, excluded=self._upper == 0.0, constraint_slack=slack,
+        )
+
+    def _all_off(self, status: str) -> AllocationResult:
+        k = self.coil_count
+        zeros = np.zeros((self.ball_count, 2))
+        return AllocationResult(
+            u=np.zeros(k), w=np.zeros(k), current=np.zeros(k), force=zeros, status=status,
+            residual=np.full((self.ball_count, 2), np.nan), excluded=np.zeros(k, dtype=bool),
+        )
+
+    def _as_pairs(self, value: ArrayLike, name: str) -> Array:
+        try:
+            array = np.ascontiguousarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected numbers of shape ({self.ball_count}, 2)") from None
+        if array.shape == (2,) and self.ball_count == 1:
+            array = array.reshape(1, 2)
+        if array.shape != (self.ball_count, 2):
+            raise ValueError(f"{name}: expected shape ({self.ball_count}, 2), got {array.shape}")
+        return array
+
+    # ------------------------------------------------------------------ helpers for checks
+
+    def force_matrix(self, positions: ArrayLike, heights: ArrayLike | None = None) -> Array:
+        """G(p) (2B, K) in N per unit weight, from the hot-path kernel (equals CoilModel.force_matrix)."""
+        p = self._as_pairs(positions, "positions")
+        z = self._default_heights if heights is None else np.ascontiguousarray(heights, dtype=float).reshape(-1)
+        out = np.empty((2 * self.ball_count, self.coil_count))
+        _force_matrix_kernel(p, z, self.coil_positions, self.scale, out)
+        return out
+
+    def reference_problem(
+        self, positions: ArrayLike, forces: ArrayLike, heights: ArrayLike | None = None
+    ) -> ReferenceProblem | None:
+        """The scaled QP that :meth:`solve` hands DAQP (no constraints); None for invalid input."""
+        p = self._as_pairs(positions, "positions")
+        F = self._as_pairs(forces, "forces")
+        z = self._default_heights if heights is None else np.ascontiguousarray(heights, dtype=float).reshape(-1)
+        code = self._assemble(p, F, z)
+        if code != _CODE_OK:
+            return None
+        return ReferenceProblem(
+            A=self._A.copy(), b=self._b.copy(), mu=self._mu, g=self._g, upper=self._upper.copy(),
+            force_scale=self.force_scale,
+        )
+
+
+_ALLOCATORS: dict = {}
+
+
+def allocate(
+    platform,
+    positions: ArrayLike,
+    forces: ArrayLike,
+    *,
+    exclusion_radius: float | None = None,
+    activation_penalty: float | None = None,
+    constraints: LinearForceConstraints | None = None,
+    heights: ArrayLike | None = None,
+) -> AllocationResult:
+    """One allocation (contract A): excitations for desired ``forces`` (B, 2) at ``positions`` (B, 2).
+
+    Builds (and caches, per platform and settings) an :class:`Allocator`; use one directly in loops.
+    """
+    shape = np.shape(positions)
+    ball_count = 1 if len(shape) == 1 else int(shape[0])
+    key = (platform, ball_count, exclusion_radius, activation_penalty)
+    try:
+        allocator = _ALLOCATORS.get(key)
+    except TypeError:  # an unhashable platform: no caching
+        key, allocator = None, None
+    if allocator is None:
+        allocator = Allocator(platform, ball_count, exclusion_radius, activation_penalty)
+        if key is not None:
+            if len(_ALLOCATORS) > 16:
+                _ALLOCATORS.clear()
+            _ALLOCATORS[key] = allocator
+    return allocator.solve(positions, forces, constraints=constraints, heights=heights)
