@@ -1,0 +1,350 @@
+"""The exact rolling model of a homogeneous ball on the centre surface (physics.md §6), as numba kernels.
+
+State of one ball: ``(x, y, vx, vy, s)``, the horizontal centre position, its horizontal velocity
+and the spin ``s = omega . n`` about the surface normal. The centre lies on ``z = f(x, y)``, so
+(x, y) is a global chart and no orientation coordinates are needed. With ``n`` the unit normal
+(contact -> centre), ``ndot = (dn/dr) v``, ``J = k m r_b^2`` and ``F`` the applied force through the
+centre (gravity, coils, drag) with tangential part ``F_t``:
+
+    vdot = -(v . ndot) n + (k / (1 + k)) r_b s (n x ndot) + F_t / ((1 + k) m)
+    sdot = (1 / r_b) (n x v) . ndot
+
+The x, y components of ``vdot`` are the chart accelerations (the z component is implied by the
+surface). The *simplified* model (thesis §3.9) drops the spin: s = 0 and the point of inertance
+(1 + k) m moves on the same surface.
+
+Surface evaluation is analytic for the flat disc and the circular-arc rim, and a dense table for
+any other rim (see :func:`surface_kernel`). The profiles are only C1 at the join rho = R, where the
+curvature jumps; every kernel therefore takes a *branch* (0: the inner flat formula, 1: the outer
+rim formula) and evaluates that formula's smooth extension, so an integration step never straddles
+the jump (the integrators split steps at the join, :mod:`magman.dynamics.integrate`).
+
+Packed parameters (all float64 so one numba signature serves every configuration):
+
+``ball`` (6,): mass, radius, inertia factor k, coil scale c*force_scale, profile index, spare.
+``prof_kind`` (P,): 0 flat, 1 arc rim, 2 tabulated rim.
+``prof_par`` (P, 6): R (join radius), arc radius, rho_max, z0, boundary (0 edge, 1 wall), table step.
+``prof_table`` (P, T, 3): z, z', z'' at rho = R + i * step (tabulated rims only).
+``env`` (ENV_SIZE,): see the ``ENV_*`` indices.
+``bumps`` (J, 4): amplitude, kx, ky, phase of the unevenness sum  h = sum a sin(kx x + ky y + phase).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+STATE_SIZE = 5
+
+# indices into the packed per-ball parameter row
+BALL_MASS, BALL_RADIUS, BALL_K, BALL_COIL_SCALE, BALL_PROFILE = 0, 1, 2, 3, 4
+BALL_SIZE = 6
+
+# indices into the packed environment vector
+ENV_GX, ENV_GY, ENV_GZ = 0, 1, 2  # gravity vector (m/s^2)
+ENV_DRAG = 3  # viscous drag b (kg/s), eddy damping included
+ENV_ROLLING = 4  # rolling-resistance coefficient (force / normal load)
+ENV_PULL = 5  # extra rolling resistance per newton of downward coil pull
+ENV_COIL_MODE = 6  # 0 off, 1 planar law at height d (horizontal only), 2 3-D law at the true height
+ENV_COIL_HEIGHT = 7  # d (m)
+ENV_RESTITUTION_WALL = 8
+ENV_RESTITUTION_BALL = 9
+ENV_ATTRACTION = 10  # peak mutual attraction at contact (N)
+ENV_ATTRACTION_RANGE = 11  # decay length of the attraction (m)
+ENV_MODEL = 12  # 0 exact, 1 simplified (s = 0)
+ENV_MU_S = 13  # static friction coefficient for the slip check
+ENV_ROLLING_SPEED = 14  # speed below which the rolling resistance fades linearly (m/s)
+ENV_SIZE = 16
+
+KIND_FLAT, KIND_ARC, KIND_TABLE = 0, 1, 2
+PROF_R, PROF_ARC, PROF_RHO_MAX, PROF_Z0, PROF_BOUNDARY, PROF_STEP = 0, 1, 2, 3, 4, 5
+BOUNDARY_EDGE, BOUNDARY_WALL = 0, 1
+
+# diagnostics written by the right-hand side
+DIAG_NORMAL_LOAD = 0  # N . n (N), > 0 while in contact
+DIAG_TANGENTIAL = 1  # |N_t| (N), the friction force the rolling constraint demands
+DIAG_PULL = 2  # downward coil pull along -n (N)
+DIAG_SIZE = 4
+
+jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
+
+
+@jit
+def _meridian(kind, par, table, rho, branch):
+    """z, z', z'' of the meridian at ``rho`` on the given branch (smooth extensions across the join)."""
+    join = par[PROF_R]
+    z0 = par[PROF_Z0]
+    if kind == KIND_FLAT or branch == 0:
+        return z0, 0.0, 0.0
+    u = rho - join
+    if kind == KIND_ARC:
+        r = par[PROF_ARC]
+        root = math.sqrt(max(r * r - u * u, 1e-300))
+        return z0 + r - root, u / root, r * r / (root * root * root)
+    # Tabulated rim: cubic Hermite of z' (nodes z', z'') so z'' is its exact derivative; z by the cubic
+    # Hermite of (z, z'). Below the join and beyond the table the rim continues by its Taylor quadratic.
+    step = par[PROF_STEP]
+    last = table.shape[0] - 1
+    if u <= 0.0:
+        zpp = table[0, 2]
+        return table[0, 0] + 0.5 * zpp * u * u, zpp * u, zpp
+    position = u / step
+    i = int(position)
+    if i >= last:
+        du = u - last * step
+        zpp = table[last, 2]
+        return table[last, 0] + table[last, 1] * du + 0.5 * zpp * du * du, table[last, 1] + zpp * du, zpp
+    t = position - i
+    h = step
+    z_a, d_a, c_a = table[i, 0], table[i, 1], table[i, 2]
+    z_b, d_b, c_b = table[i + 1, 0], table[i + 1, 1], table[i + 1, 2]
+    t2 = t * t
+    t3 = t2 * t
+    h00 = 2 * t3 - 3 * t2 + 1
+    h10 = t3 - 2 * t2 + t
+    h01 = -2 * t3 + 3 * t2
+    h11 = t3 - t2
+    z = h00 * z_a + h10 * h * d_a + h01 * z_b + h11 * h * d_b
+    zp = h00 * d_a + h10 * h * c_a + h01 * d_b + h11 * h * c_b
+    g00 = (6 * t2 - 6 * t) / h
+    g10 = 3 * t2 - 4 * t + 1
+    g01 = (-6 * t2 + 6 * t) / h
+    g11 = 3 * t2 - 2 * t
+    zpp = g00 * d_a + g10 * c_a + g01 * d_b + g11 * c_b
+    return z, zp, zpp
+
+
+@jit
+def surface_kernel(kind, par, table, bumps, x, y, branch):
+    """Height, gradient and Hessian of the centre surface z = f(x, y) (profile plus unevenness).
+
+    Returns (z, fx, fy, fxx, fxy, fyy). The Hessian of a surface of revolution is
+    z'' e e^T + (z'/rho)(I - e e^T) with e = (x, y)/rho; on the axis it is z''(0) I.
+    """
+    rho = math.sqrt(x * x + y * y)
+    z, zp, zpp = _meridian(kind, par, table, rho, branch)
+    if rho > 1e-12:
+        ex = x / rho
+        ey = y / rho
+        ratio = zp / rho
+        fx = zp * ex
+        fy = zp * ey
+        fxx = zpp * ex * ex + ratio * (1.0 - ex * ex)
+        fxy = (zpp - ratio) * ex * ey
+        fyy = zpp * ey * ey + ratio * (1.0 - ey * ey)
+    else:
+        fx = 0.0
+        fy = 0.0
+        fxx = zpp
+        fxy = 0.0
+        fyy = zpp
+    for j in range(bumps.shape[0]):
+        a = bumps[j, 0]
+        kx = bumps[j, 1]
+        ky = bumps[j, 2]
+        phase = kx * x + ky * y + bumps[j, 3]
+        sn = math.sin(phase)
+        cs = math.cos(phase)
+        z += a * sn
+        fx += a * kx * cs
+        fy += a * ky * cs
+        fxx -= a * kx * kx * sn
+        fxy -= a * kx * ky * sn
+        fyy -= a * ky * ky * sn
+    return z, fx, fy, fxx, fxy, fyy
+
+
+@jit
+def ball_derivative(state, ball, kind, par, table, bumps, env, coils, weights, external, branch, out, diag):
+    """Time derivative of one ball's state (x, y, vx, vy, s) into ``out``; contact diagnostics into ``diag``.
+
+    ``external`` (3,) is an extra force through the centre (mutual attraction of balls).
+    """
+    x, y, vx, vy, s = state[0], state[1], state[2], state[3], state[4]
+    m = ball[BALL_MASS]
+    rb = ball[BALL_RADIUS]
+    k = ball[BALL_K]
+    z, fx, fy, fxx, fxy, fyy = surface_kernel(kind, par, table, bumps, x, y, branch)
+    w = math.sqrt(1.0 + fx * fx + fy * fy)
+    nx, ny, nz = -fx / w, -fy / w, 1.0 / w
+    vz = fx * vx + fy * vy
+    # ndot = (gdot - n (n . gdot)) / w with g = (-fx, -fy, 1)
+    gx = -(fxx * vx + fxy * vy)
+    gy = -(fxy * vx + fyy * vy)
+    ng = nx * gx + ny * gy
+    ndx = (gx - nx * ng) / w
+    ndy = (gy - ny * ng) / w
+    ndz = (-nz * ng) / w
+    v_ndot = vx * ndx + vy * ndy + vz * ndz
+
+    # applied force through the centre (without the rolling resistance, which needs the normal load)
+    Fx = m * env[ENV_GX] + external[0]
+    Fy = m * env[ENV_GY] + external[1]
+    Fz = m * env[ENV_GZ] + external[2]
+    pull = 0.0
+    mode = env[ENV_COIL_MODE]
+    if mode > 0.0:
+        d = env[ENV_COIL_HEIGHT]
+        height = d + z if mode > 1.5 else d
+        cx = 0.0
+        cy = 0.0
+        cz = 0.0
+        for j in range(coils.shape[0]):
+            wj = weights[j]
+            if wj != 0.0:
+                rx = x - coils[j, 0]
+                ry = y - coils[j, 1]
+                q = rx * rx + ry * ry + height * height
+                gain = wj / (q * q * q)
+                cx += gain * rx
+                cy += gain * ry
+                cz += gain * height
+        scale = ball[BALL_COIL_SCALE]
+        cx *= scale
+        cy *= scale
+        if mode > 1.5:
+            cz *= scale
+            pull = -(cx * nx + cy * ny + cz * nz)
+            if pull < 0.0:
+                pull = 0.0
+        else:
+            cz = 0.0
+        Fx += cx
+        Fy += cy
+        Fz += cz
+    b = env[ENV_DRAG]
+    if b != 0.0:
+        Fx -= b * vx
+        Fy -= b * vy
+        Fz -= b * vz
+    F_n = Fx * nx + Fy * ny + Fz * nz
+    normal_load = -m * v_ndot - F_n
+    resist = env[ENV_ROLLING] * max(normal_load, 0.0) + env[ENV_PULL] * pull
+    if resist != 0.0:
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        fade = env[ENV_ROLLING_SPEED]
+        # Coulomb-like resistance opposing v, faded linearly below a small speed so it stays Lipschitz.
+        factor = resist / speed if speed > fade else resist / fade
+        Fx -= factor * vx
+        Fy -= factor * vy
+        Fz -= factor * vz
+    # tangential part F_t = F - (F . n) n   (the resistance is tangential, F . n is unchanged)
+    Ftx = Fx - F_n * nx
+    Fty = Fy - F_n * ny
+    Ftz = Fz - F_n * nz
+    inertance = (1.0 + k) * m
+    simplified = env[ENV_MODEL] > 0.5
+    spin = 0.0 if simplified else s
+    # n x ndot
+    cnx = ny * ndz - nz * ndy
+    cny = nz * ndx - nx * ndz
+    cnz = nx * ndy - ny * ndx
+    spin_gain = (k / (1.0 + k)) * rb * spin
+    ax = -v_ndot * nx + spin_gain * cnx + Ftx / inertance
+    ay = -v_ndot * ny + spin_gain * cny + Fty / inertance
+    out[0] = vx
+    out[1] = vy
+    out[2] = ax
+    out[3] = ay
+    if simplified:
+        out[4] = 0.0
+    else:
+        # (n x v) . ndot
+        out[4] = ((ny * vz - nz * vy) * ndx + (nz * vx - nx * vz) * ndy + (nx * vy - ny * vx) * ndz) / rb
+    # contact force N = m vdot - F: its tangential part (k/(1+k)) (m r_b s n x ndot - F_t)
+    share = k / (1.0 + k)
+    ntx = share * (m * rb * spin * cnx - Ftx)
+    nty = share * (m * rb * spin * cny - Fty)
+    ntz = share * (m * rb * spin * cnz - Ftz)
+    diag[DIAG_NORMAL_LOAD] = normal_load
+    diag[DIAG_TANGENTIAL] = math.sqrt(ntx * ntx + nty * nty + ntz * ntz)
+    diag[DIAG_PULL] = pull
+
+
+@jit
+def ball_energy(state, ball, kind, par, table, bumps, env, branch):
+    """E = (1+k)/2 m |v|^2 + k/2 m r_b^2 s^2 - m g . r (the spin term is absent in the simplified model)."""
+    x, y, vx, vy, s = state[0], state[1], state[2], state[3], state[4]
+    m = ball[BALL_MASS]
+    rb = ball[BALL_RADIUS]
+    k = ball[BALL_K]
+    z, fx, fy, _, _, _ = surface_kernel(kind, par, table, bumps, x, y, branch)
+    vz = fx * vx + fy * vy
+    kinetic = 0.5 * (1.0 + k) * m * (vx * vx + vy * vy + vz * vz)
+    if env[ENV_MODEL] < 0.5:
+        kinetic += 0.5 * k * m * rb * rb * s * s
+    return kinetic - m * (env[ENV_GX] * x + env[ENV_GY] * y + env[ENV_GZ] * z)
+
+
+@jit
+def branch_of(state, join):
+    """Which formula the ball is on: 1 outside the join, 0 inside; at the join itself, where it is heading."""
+    x, y = state[0], state[1]
+    rho = math.sqrt(x * x + y * y)
+    if abs(rho - join) > 1e-9 * max(join, 1e-3):
+        return 1 if rho > join else 0
+    return 1 if x * state[2] + y * state[3] > 0.0 else 0
+
+
+def reference_derivative(states, platform_arrays, profiles, coil_model, weights, env, bumps):
+    """Second formulation of the exact model in vectorized numpy, for cross-checks (not a hot path).
+
+    Uses the geometry profiles' own ``gradient_xy``/``hessian_xy`` and the 2 x 2 chart system of
+    physics.md §6:  (I + grad f grad f^T) [xdd, ydd] = [a_t . e1 - f_x Q, a_t . e2 - f_y Q],
+    e1 = (1, 0, f_x), e2 = (0, 1, f_y), Q = v^T Hess f v, a_t the tangential acceleration.
+    ``states`` (B, 5); ``profiles`` one Profile per ball; returns (B, 5).
+    """
+    states = np.asarray(states, dtype=float)
+    xy = states[:, :2]
+    v2 = states[:, 2:4]
+    s = states[:, 4]
+    mass, radius, k = platform_arrays["mass"], platform_arrays["radius"], platform_arrays["k"]
+    grad = np.stack([p.gradient_xy(xy[i]) for i, p in enumerate(profiles)])
+    hess = np.stack([p.hessian_xy(xy[i]) for i, p in enumerate(profiles)])
+    z = np.array([p.height_xy(xy[i]) for i, p in enumerate(profiles)])
+    if bumps is not None and len(bumps):
+        phase = xy @ bumps[:, 1:3].T + bumps[:, 3]
+        z = z + np.sin(phase) @ bumps[:, 0]
+        kvec = bumps[:, 1:3]
+        grad = grad + (np.cos(phase) * bumps[:, 0]) @ kvec
+        hess = hess - np.einsum("bj,ji,jk->bik", np.sin(phase) * bumps[:, 0], kvec, kvec)
+    n = np.concatenate([-grad, np.ones((len(states), 1))], axis=1)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    w = np.sqrt(1 + np.sum(grad**2, axis=1))
+    v3 = np.concatenate([v2, np.sum(grad * v2, axis=1, keepdims=True)], axis=1)
+    gdot = np.concatenate([-(hess @ v2[:, :, None])[:, :, 0], np.zeros((len(states), 1))], axis=1)
+    ndot = (gdot - n * np.sum(n * gdot, axis=1, keepdims=True)) / w[:, None]
+    gravity = np.array([env[ENV_GX], env[ENV_GY], env[ENV_GZ]])
+    force = mass[:, None] * gravity
+    mode = env[ENV_COIL_MODE]
+    if mode > 0 and weights is not None and np.any(weights):
+        if mode > 1.5:
+            heights = env[ENV_COIL_HEIGHT] + z
+            g3 = coil_model.force_matrix_3d(xy, heights)
+            force = force + np.einsum("bik,k->bi", g3, weights)
+        else:
+            g2 = coil_model.force_matrix(xy)
+            force[:, :2] += np.einsum("bik,k->bi", g2, weights)
+    force = force - env[ENV_DRAG] * v3
+    f_n = np.sum(force * n, axis=1)
+    load = -mass * np.sum(v3 * ndot, axis=1) - f_n
+    resist = env[ENV_ROLLING] * np.maximum(load, 0.0)
+    if env[ENV_PULL] and mode > 1.5 and weights is not None and np.any(weights):
+        coil_force = np.einsum("bik,k->bi", coil_model.force_matrix_3d(xy, env[ENV_COIL_HEIGHT] + z), weights)
+        resist = resist + env[ENV_PULL] * np.maximum(-np.sum(coil_force * n, axis=1), 0.0)
+    speed = np.linalg.norm(v3, axis=1)
+    force = force - (resist / np.maximum(speed, env[ENV_ROLLING_SPEED]))[:, None] * v3
+    f_t = force - n * np.sum(force * n, axis=1, keepdims=True)
+    spin = np.zeros_like(s) if env[ENV_MODEL] > 0.5 else s
+    a_t = (k / (1 + k) * radius * spin)[:, None] * np.cross(n, ndot) + f_t / ((1 + k) * mass)[:, None]
+    q = np.einsum("bi,bij,bj->b", v2, hess, v2)
+    rhs = np.stack([a_t[:, 0] + a_t[:, 2] * grad[:, 0], a_t[:, 1] + a_t[:, 2] * grad[:, 1]], axis=1)
+    rhs -= grad * q[:, None]
+    metric = np.eye(2) + grad[:, :, None] * grad[:, None, :]
+    acc = np.linalg.solve(metric, rhs[:, :, None])[:, :, 0]
+    sdot = np.sum(np.cross(n, v3) * ndot, axis=1) / radius
+    if env[ENV_MODEL] > 0.5:
+        sdot = np.zeros_like(sdot)
+    return np.concatenate([v2, acc, sdot[:, None]], axis=1)

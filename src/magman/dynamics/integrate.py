@@ -1,0 +1,556 @@
+"""Integrators of the rolling model: a fast fixed-step batched kernel and an accurate adaptive engine.
+
+**Fast engine** (:func:`run_fixed_step`): classical RK4 at a fixed step over E independent
+*episodes* of B balls each (balls of one episode interact through impacts and attraction, episodes
+never do), numba-compiled, parallel over episodes. The curvature of the profile jumps at the C1
+join rho = R, which would cut RK4 to first order on every crossing step; each step is therefore
+taken with every ball on a fixed formula branch (the smooth extension of the side it starts on),
+and when a ball ends on the other side of the join, or beyond the rim, the crossing time is found
+by regula falsi (Illinois) on RK4 sub-steps, the episode is advanced to it, the event is applied
+(branch switch, escape, wall bounce) and the rest of the step is taken. Ball-ball impacts are
+applied at the end of the step in which two balls touch.
+
+**Accurate engine** (:func:`integrate_accurate`): scipy's DOP853 (rtol 1e-10, atol 1e-12) on the
+same right-hand side with terminal events at the join, at the rim edge / wall and at ball-ball
+contact, restarting after each, so the adaptive steps never straddle a discontinuity.
+
+Events: escaped (ball frozen at rho = rho_max, never NaN), wall bounce (radial velocity reversed
+times the restitution, spin kept), collision (impulse along the horizontal line of centres between
+the rolling inertances (1+k) m, restitution e; spins kept).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numba as nb
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from . import exact as ex
+from .exact import ball_derivative, ball_energy, branch_of, jit, surface_kernel
+
+EVENT_ESCAPED, EVENT_COLLISION, EVENT_WALL = 1.0, 2.0, 3.0
+EVENT_FIELDS = 5  # t, kind, ball, other ball (or -1), detail (impact / escape speed)
+MAX_EVENTS = 256
+LIFT_OFF_RATIO = 1e6  # slip ratio reported when the normal load is not positive
+
+
+@jit
+def _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, branches, active, out, diag, ext, pos3):
+    count = st.shape[0]
+    attraction = env[ex.ENV_ATTRACTION]
+    if attraction > 0.0 and count > 1:
+        for b in range(count):
+            p = int(ball[b, ex.BALL_PROFILE])
+            z = surface_kernel(kind[p], par[p], table[p], bumps, st[b, 0], st[b, 1], branches[b])[0]
+            pos3[b, 0] = st[b, 0]
+            pos3[b, 1] = st[b, 1]
+            pos3[b, 2] = z
+            ext[b, 0] = 0.0
+            ext[b, 1] = 0.0
+            ext[b, 2] = 0.0
+        reach = env[ex.ENV_ATTRACTION_RANGE]
+        for i in range(count):
+            if not active[i]:
+                continue
+            for j in range(i + 1, count):
+                if not active[j]:
+                    continue
+                dx = pos3[j, 0] - pos3[i, 0]
+                dy = pos3[j, 1] - pos3[i, 1]
+                dz = pos3[j, 2] - pos3[i, 2]
+                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+                gap = dist - ball[i, ex.BALL_RADIUS] - ball[j, ex.BALL_RADIUS]
+                if gap < 20.0 * reach and dist > 1e-12:
+                    f = attraction * math.exp(-max(gap, 0.0) / reach) / dist
+                    ext[i, 0] += f * dx
+                    ext[i, 1] += f * dy
+                    ext[i, 2] += f * dz
+                    ext[j, 0] -= f * dx
+                    ext[j, 1] -= f * dy
+                    ext[j, 2] -= f * dz
+    else:
+        for b in range(count):
+            ext[b, 0] = 0.0
+            ext[b, 1] = 0.0
+            ext[b, 2] = 0.0
+    for b in range(count):
+        if not active[b]:
+            for c in range(5):
+                out[b, c] = 0.0
+            continue
+        p = int(ball[b, ex.BALL_PROFILE])
+        ball_derivative(st[b], ball[b], kind[p], par[p], table[p], bumps, env, coils, weights, ext[b], branches[b], out[b], diag[b])
+
+
+@jit
+def _rk4(st, h, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3):
+    """One RK4 step of size h from ``st`` into ``res`` (branches fixed)."""
+    count = st.shape[0]
+    _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, branches, active, k1, diag, ext, pos3)
+    for b in range(count):
+        for c in range(5):
+            tmp[b, c] = st[b, c] + 0.5 * h * k1[b, c]
+    _episode_derivative(tmp, ball, kind, par, table, bumps, env, coils, weights, branches, active, k2, diag, ext, pos3)
+    for b in range(count):
+        for c in range(5):
+            tmp[b, c] = st[b, c] + 0.5 * h * k2[b, c]
+    _episode_derivative(tmp, ball, kind, par, table, bumps, env, coils, weights, branches, active, k3, diag, ext, pos3)
+    for b in range(count):
+        for c in range(5):
+            tmp[b, c] = st[b, c] + h * k3[b, c]
+    _episode_derivative(tmp, ball, kind, par, table, bumps, env, coils, weights, branches, active, k4, diag, ext, pos3)
+    for b in range(count):
+        for c in range(5):
+            res[b, c] = st[b, c] + h / 6.0 * (k1[b, c] + 2.0 * k2[b, c] + 2.0 * k3[b, c] + k4[b, c])
+
+
+@jit
+def _rho(row):
+    return math.sqrt(row[0] * row[0] + row[1] * row[1])
+
+
+@jit
+def _crossing(st, b, target, h, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3):
+    """Time tau in (0, h] at which ball b reaches rho = target, by Illinois regula falsi on RK4 sub-steps."""
+    a = 0.0
+    ga = _rho(st[b]) - target
+    c = h
+    _rk4(st, h, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
+    gc = _rho(res[b]) - target
+    if ga == 0.0 or ga * gc > 0.0:
+        # the start sits on the target within rounding: nudge the bracket's sign
+        ga = -gc * 1e-9
+    side = 0
+    tau = h
+    for _ in range(40):
+        tau = (a * gc - c * ga) / (gc - ga)
+        if not (tau > a and tau < c):
+            tau = 0.5 * (a + c)
+        _rk4(st, tau, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
+        g = _rho(res[b]) - target
+        if abs(g) < 1e-13 or c - a < 1e-13:
+            break
+        if g * gc > 0.0:
+            c = tau
+            gc = g
+            if side == -1:
+                ga *= 0.5
+            side = -1
+        else:
+            a = tau
+            ga = g
+            if side == 1:
+                gc *= 0.5
+            side = 1
+    return tau
+
+
+@jit
+def _collide(st, ball, kind, par, table, bumps, branches, active, touching, env, t, events, event_count, e_index, contact_count):
+    """Impulsive ball-ball impacts at the end of a step; returns the smallest centre distance."""
+    count = st.shape[0]
+    smallest = 1e300
+    restitution = env[ex.ENV_RESTITUTION_BALL]
+    for i in range(count):
+        if not active[i]:
+            continue
+        pi = int(ball[i, ex.BALL_PROFILE])
+        zi = surface_kernel(kind[pi], par[pi], table[pi], bumps, st[i, 0], st[i, 1], branches[i])[0]
+        for j in range(i + 1, count):
+            if not active[j]:
+                continue
+            pj = int(ball[j, ex.BALL_PROFILE])
+            zj = surface_kernel(kind[pj], par[pj], table[pj], bumps, st[j, 0], st[j, 1], branches[j])[0]
+            dx = st[j, 0] - st[i, 0]
+            dy = st[j, 1] - st[i, 1]
+            dz = zj - zi
+            dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if dist < smallest:
+                smallest = dist
+            contact = ball[i, ex.BALL_RADIUS] + ball[j, ex.BALL_RADIUS]
+            if dist >= contact:
+                touching[i, j] = False
+                continue
+            horizontal = math.sqrt(dx * dx + dy * dy)
+            if horizontal < 1e-12:
+                continue
+            ux = dx / horizontal
+            uy = dy / horizontal
+            closing = (st[j, 2] - st[i, 2]) * ux + (st[j, 3] - st[i, 3]) * uy
+            if closing < 0.0:
+                mi = (1.0 + ball[i, ex.BALL_K]) * ball[i, ex.BALL_MASS]
+                mj = (1.0 + ball[j, ex.BALL_K]) * ball[j, ex.BALL_MASS]
+                impulse = -(1.0 + restitution) * closing / (1.0 / mi + 1.0 / mj)
+                st[i, 2] -= impulse / mi * ux
+                st[i, 3] -= impulse / mi * uy
+                st[j, 2] += impulse / mj * ux
+                st[j, 3] += impulse / mj * uy
+            if not touching[i, j]:
+                touching[i, j] = True
+                contact_count[e_index] += 1
+                n = event_count[e_index]
+                if n < events.shape[1]:
+                    events[e_index, n, 0] = t
+                    events[e_index, n, 1] = EVENT_COLLISION
+                    events[e_index, n, 2] = i
+                    events[e_index, n, 3] = j
+                    events[e_index, n, 4] = -closing
+                event_count[e_index] = n + 1
+    return smallest
+
+
+@jit
+def _record(events, event_count, e, t, kind_code, b, other, detail):
+    n = event_count[e]
+    if n < events.shape[1]:
+        events[e, n, 0] = t
+        events[e, n, 1] = kind_code
+        events[e, n, 2] = b
+        events[e, n, 3] = other
+        events[e, n, 4] = detail
+    event_count[e] = n + 1
+
+
+@jit
+def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3, events, event_count, e):
+    """Advance one episode by dt, splitting the step at join crossings, the rim edge and the wall."""
+    count = st.shape[0]
+    remaining = dt
+    now = t
+    for _ in range(4 * count + 8):
+        for b in range(count):
+            p = int(ball[b, ex.BALL_PROFILE])
+            branches[b] = branch_of(st[b], par[p, ex.PROF_R]) if kind[p] != ex.KIND_FLAT else 0
+        _rk4(st, remaining, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
+        first = -1
+        first_fraction = 2.0
+        first_target = 0.0
+        first_kind = 0
+        for b in range(count):
+            if not active[b]:
+                continue
+            p = int(ball[b, ex.BALL_PROFILE])
+            rho0 = _rho(st[b])
+            rho1 = _rho(res[b])
+            rim = par[p, ex.PROF_RHO_MAX]
+            if rho1 > rim and rho0 <= rim * (1.0 + 1e-12):
+                fraction = (rim - rho0) / (rho1 - rho0) if rho1 > rho0 else 0.0
+                if fraction < first_fraction:
+                    first, first_fraction, first_target = b, fraction, rim
+                    first_kind = 2 if par[p, ex.PROF_BOUNDARY] == ex.BOUNDARY_WALL else 1
+            if kind[p] != ex.KIND_FLAT:
+                join = par[p, ex.PROF_R]
+                if (rho1 > join) != (branches[b] == 1):
+                    fraction = (join - rho0) / (rho1 - rho0) if rho1 != rho0 else 0.0
+                    if fraction < first_fraction:
+                        first, first_fraction, first_target, first_kind = b, fraction, join, 0
+        if first < 0:
+            for b in range(count):
+                for c in range(5):
+                    st[b, c] = res[b, c]
+            return
+        tau = _crossing(st, first, first_target, remaining, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
+        for b in range(count):
+            for c in range(5):
+                st[b, c] = res[b, c]
+        now += tau
+        remaining -= tau
+        if first_kind == 1:
+            active[first] = False
+            speed = math.sqrt(st[first, 2] ** 2 + st[first, 3] ** 2)
+            _record(events, event_count, e, now, EVENT_ESCAPED, first, -1, speed)
+        elif first_kind == 2:
+            rho = _rho(st[first])
+            ux = st[first, 0] / rho
+            uy = st[first, 1] / rho
+            radial = st[first, 2] * ux + st[first, 3] * uy
+            if radial > 0.0:
+                kick = (1.0 + env[ex.ENV_RESTITUTION_WALL]) * radial
+                st[first, 2] -= kick * ux
+                st[first, 3] -= kick * uy
+            _record(events, event_count, e, now, EVENT_WALL, first, -1, radial)
+        if remaining <= 1e-12 * dt:
+            return
+    # the step could not be completed event by event (pathological grazing): finish it plainly
+    _rk4(st, remaining, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
+    for b in range(count):
+        for c in range(5):
+            st[b, c] = res[b, c]
+
+
+def _run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, kind, par, table, bumps, env, coils, weights,
+                    states_out, energy_out, slip_out, load_out, record_contact, events, event_count, contact_count, min_distance):
+    episodes = states.shape[0]
+    count = states.shape[1]
+    for e in nb.prange(episodes):
+        st = states[e]
+        act = active[e]
+        branches = np.zeros(count, dtype=np.int64)
+        res = np.empty((count, 5))
+        k1 = np.empty((count, 5))
+        k2 = np.empty((count, 5))
+        k3 = np.empty((count, 5))
+        k4 = np.empty((count, 5))
+        tmp = np.empty((count, 5))
+        diag = np.zeros((count, ex.DIAG_SIZE))
+        ext = np.zeros((count, 3))
+        pos3 = np.zeros((count, 3))
+        w = weights[e]
+        slot = 0
+        for step in range(n_steps + 1):
+            if step > 0:
+                _step_episode(st, t0 + (step - 1) * dt, dt, ball[e], kind, par, table, bumps, env, coils, w, branches, act,
+                              res, k1, k2, k3, k4, tmp, diag, ext, pos3, events, event_count, e)
+                if count > 1:
+                    d = _collide(st, ball[e], kind, par, table, bumps, branches, act, touching[e], env, t0 + step * dt,
+                                 events, event_count, e, contact_count)
+                    if d < min_distance[e]:
+                        min_distance[e] = d
+            if step % save_every == 0:
+                for b in range(count):
+                    p = int(ball[e, b, ex.BALL_PROFILE])
+                    branches[b] = branch_of(st[b], par[p, ex.PROF_R]) if kind[p] != ex.KIND_FLAT else 0
+                    for c in range(5):
+                        states_out[slot, e, b, c] = st[b, c]
+                    energy_out[slot, e, b] = ball_energy(st[b], ball[e, b], kind[p], par[p], table[p], bumps, env, branches[b])
+                if record_contact:
+                    _episode_derivative(st, ball[e], kind, par, table, bumps, env, coils, w, branches, act, k1, diag, ext, pos3)
+                    for b in range(count):
+                        load = diag[b, ex.DIAG_NORMAL_LOAD]
+                        load_out[slot, e, b] = load
+                        if not act[b]:
+                            slip_out[slot, e, b] = 0.0
+                        elif load > 0.0:
+                            slip_out[slot, e, b] = diag[b, ex.DIAG_TANGENTIAL] / (load * env[ex.ENV_MU_S])
+                        else:
+                            slip_out[slot, e, b] = LIFT_OFF_RATIO
+                slot += 1
+
+
+run_fixed_step_serial = nb.njit(cache=True, error_model="numpy")(_run_fixed_step)
+run_fixed_step_parallel = nb.njit(cache=True, parallel=True, error_model="numpy")(_run_fixed_step)
+
+
+def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, profiles, bumps, env, coils, weights,
+                   *, record_contact=True, parallel=None):
+    """Run the fast engine in place on ``states`` (E, B, 5); returns the saved arrays and events.
+
+    ``ball`` (E, B, 6); ``weights`` (E, K). Saves the initial state and every ``save_every``-th
+    step. Returns dict with states (S, E, B, 5), energy (S, E, B), slip (S, E, B) (friction demand
+    / mu_s), load (S, E, B) (normal load N.n), events (E, M, 5), event_count (E,),
+    contacts (E,), min_distance (E,).
+    """
+    episodes, count = states.shape[:2]
+    slots = n_steps // save_every + 1
+    out = {
+        "states": np.empty((slots, episodes, count, 5)),
+        "energy": np.empty((slots, episodes, count)),
+        "slip": np.zeros((slots, episodes, count)) if record_contact else np.zeros((1, 1, 1)),
+        "load": np.zeros((slots, episodes, count)) if record_contact else np.zeros((1, 1, 1)),
+        "events": np.zeros((episodes, MAX_EVENTS, EVENT_FIELDS)),
+        "event_count": np.zeros(episodes, dtype=np.int64),
+        "contacts": np.zeros(episodes, dtype=np.int64),
+        "min_distance": np.full(episodes, np.inf),
+    }
+    use_parallel = episodes >= 64 if parallel is None else parallel
+    kernel = run_fixed_step_parallel if use_parallel else run_fixed_step_serial
+    kernel(states, active, touching, float(t0), float(dt), int(n_steps), int(save_every), ball, profiles.kind, profiles.par,
+           profiles.table, bumps, env, coils, weights, out["states"], out["energy"], out["slip"], out["load"],
+           bool(record_contact), out["events"], out["event_count"], out["contacts"], out["min_distance"])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# accurate engine
+
+
+@jit
+def episode_derivative_flat(y, ball, kind, par, table, bumps, env, coils, weights, branches, active):
+    """d/dt of the flattened episode state (B*5,), for scipy (the same kernel as the fast engine)."""
+    count = ball.shape[0]
+    st = y.reshape((count, 5))
+    out = np.empty((count, 5))
+    diag = np.zeros((count, ex.DIAG_SIZE))
+    ext = np.zeros((count, 3))
+    pos3 = np.zeros((count, 3))
+    _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, branches, active, out, diag, ext, pos3)
+    return out.reshape(count * 5)
+
+
+@jit
+def episode_diagnostics(st, ball, kind, par, table, bumps, env, coils, weights, active):
+    """Energy (B,), normal load (B,), slip ratio (B,) of an episode state (B, 5)."""
+    count = st.shape[0]
+    branches = np.zeros(count, dtype=np.int64)
+    for b in range(count):
+        p = int(ball[b, ex.BALL_PROFILE])
+        branches[b] = branch_of(st[b], par[p, ex.PROF_R]) if kind[p] != ex.KIND_FLAT else 0
+    out = np.empty((count, 5))
+    diag = np.zeros((count, ex.DIAG_SIZE))
+    ext = np.zeros((count, 3))
+    pos3 = np.zeros((count, 3))
+    _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, branches, active, out, diag, ext, pos3)
+    energy = np.empty(count)
+    load = np.empty(count)
+    slip = np.empty(count)
+    for b in range(count):
+        p = int(ball[b, ex.BALL_PROFILE])
+        energy[b] = ball_energy(st[b], ball[b], kind[p], par[p], table[p], bumps, env, branches[b])
+        load[b] = diag[b, ex.DIAG_NORMAL_LOAD]
+        if not active[b]:
+            slip[b] = 0.0
+        elif load[b] > 0.0:
+            slip[b] = diag[b, ex.DIAG_TANGENTIAL] / (load[b] * env[ex.ENV_MU_S])
+        else:
+            slip[b] = LIFT_OFF_RATIO
+    return energy, load, slip
+
+
+def _branches(st, ball, profiles):
+    out = np.zeros(st.shape[0], dtype=np.int64)
+    for b in range(st.shape[0]):
+        p = int(ball[b, ex.BALL_PROFILE])
+        if profiles.kind[p] != ex.KIND_FLAT:
+            out[b] = branch_of(st[b], profiles.par[p, ex.PROF_R])
+    return out
+
+
+def integrate_accurate(ball, profiles, bumps, env_for: Callable[[np.ndarray], np.ndarray], coils, y0, t_eval,
+                       weights_at: Callable[[float, np.ndarray], np.ndarray],
+                       hold: float | None = None, rtol: float = 1e-10, atol: float = 1e-12):
+    """Adaptive DOP853 with terminal events; returns states (N, B, 5), escaped flags, events, contact count.
+
+    ``weights_at(t, states)`` gives the coil weights; with ``hold`` they are sampled every ``hold``
+    seconds and held (zero-order hold), else sampled once at t = t_eval[0].
+    """
+    count = ball.shape[0]
+    st = np.array(y0, dtype=float).reshape(count, 5)
+    active = np.ones(count, dtype=np.bool_)
+    t_eval = np.asarray(t_eval, dtype=float)
+    states = np.empty((len(t_eval), count, 5))
+    states[0] = st
+    filled = 1
+    t = float(t_eval[0])
+    t_end = float(t_eval[-1])
+    events: list[tuple[float, str, int, int, float]] = []
+    touching = np.zeros((count, count), dtype=bool)
+    contacts = 0
+    min_distance = np.inf
+    hold_edges = np.arange(t, t_end, hold)[1:] if hold else np.array([])
+    weights = np.asarray(weights_at(t, st.copy()), dtype=float)
+    env = env_for(weights)
+    par = profiles.par
+    radius = ball[:, ex.BALL_RADIUS]
+
+    while t < t_end - 1e-14:
+        branches = _branches(st, ball, profiles)
+        next_hold = hold_edges[hold_edges > t + 1e-12]
+        segment_end = min(t_end, float(next_hold[0])) if len(next_hold) else t_end
+
+        def rhs(_t, y, branches=branches, active=active.copy(), weights=weights, env=env):
+            return episode_derivative_flat(y, ball, profiles.kind, par, profiles.table, bumps, env, coils, weights, branches, active)
+
+        handlers = []
+        for b in range(count):
+            if not active[b]:
+                continue
+            p = int(ball[b, ex.BALL_PROFILE])
+            rim = par[p, ex.PROF_RHO_MAX]
+
+            def edge(_t, y, b=b, rim=rim):
+                return math.hypot(y[5 * b], y[5 * b + 1]) - rim
+
+            edge.terminal = True
+            edge.direction = 1
+            handlers.append((edge, ("wall" if par[p, ex.PROF_BOUNDARY] == ex.BOUNDARY_WALL else "escaped", b, -1)))
+            if profiles.kind[p] != ex.KIND_FLAT:
+                join = par[p, ex.PROF_R]
+
+                def joint(_t, y, b=b, join=join):
+                    return math.hypot(y[5 * b], y[5 * b + 1]) - join
+
+                joint.terminal = True
+                joint.direction = -1 if branches[b] == 1 else 1
+                handlers.append((joint, ("join", b, -1)))
+        for i in range(count):
+            for j in range(i + 1, count):
+                if not (active[i] and active[j]):
+                    continue
+
+                def contact(_t, y, i=i, j=j):
+                    return _distance(y, i, j, ball, profiles, bumps, branches) - radius[i] - radius[j]
+
+                contact.terminal = True
+                contact.direction = -1
+                handlers.append((contact, ("collision", i, j)))
+        solution = solve_ivp(rhs, (t, segment_end), st.reshape(-1), method="DOP853", rtol=rtol, atol=atol,
+                             dense_output=True, events=[h for h, _ in handlers] or None)
+        t_stop = float(solution.t[-1])
+        take = (t_eval > t + 1e-15) & (t_eval <= t_stop + 1e-15)
+        index = np.nonzero(take)[0]
+        index = index[index >= filled]
+        if len(index):
+            states[index] = solution.sol(t_eval[index]).T.reshape(len(index), count, 5)
+            filled = index[-1] + 1
+        st = solution.y[:, -1].reshape(count, 5).copy()
+        if solution.status == 1:
+            fired = [k for k, times in enumerate(solution.t_events) if len(times)]
+            k = min(fired, key=lambda k: solution.t_events[k][0])
+            t_stop = float(solution.t_events[k][0])
+            st = solution.y_events[k][0].reshape(count, 5).copy()
+            kind_name, b, other = handlers[k][1]
+            if kind_name == "escaped":
+                active[b] = False
+                events.append((t_stop, "escaped", b, -1, float(np.hypot(st[b, 2], st[b, 3]))))
+            elif kind_name == "wall":
+                rho = math.hypot(st[b, 0], st[b, 1])
+                u = st[b, :2] / rho
+                radial = float(st[b, 2:4] @ u)
+                if radial > 0:
+                    st[b, 2:4] -= (1 + env[ex.ENV_RESTITUTION_WALL]) * radial * u
+                events.append((t_stop, "wall", b, -1, radial))
+            elif kind_name == "collision":
+                closing = _impulse(st, b, other, ball, env[ex.ENV_RESTITUTION_BALL])
+                if not touching[b, other]:
+                    contacts += 1
+                    touching[b, other] = True
+                events.append((t_stop, "collision", b, other, closing))
+        elif solution.status < 0:
+            raise RuntimeError(f"accurate integration failed at t = {t_stop}: {solution.message}")
+        t = t_stop
+        if hold and t >= segment_end - 1e-14:
+            weights = np.asarray(weights_at(t, st.copy()), dtype=float)
+            env = env_for(weights)
+        for i in range(count):
+            for j in range(i + 1, count):
+                d = _distance(st.reshape(-1), i, j, ball, profiles, bumps, _branches(st, ball, profiles))
+                min_distance = min(min_distance, d)
+                if d > radius[i] + radius[j] + 1e-9:
+                    touching[i, j] = False
+    if filled < len(t_eval):
+        states[filled:] = st
+    return states, ~active, events, contacts, min_distance
+
+
+def _distance(y, i, j, ball, profiles, bumps, branches):
+    pi = int(ball[i, ex.BALL_PROFILE])
+    pj = int(ball[j, ex.BALL_PROFILE])
+    zi = surface_kernel(profiles.kind[pi], profiles.par[pi], profiles.table[pi], bumps, y[5 * i], y[5 * i + 1], branches[i])[0]
+    zj = surface_kernel(profiles.kind[pj], profiles.par[pj], profiles.table[pj], bumps, y[5 * j], y[5 * j + 1], branches[j])[0]
+    return math.sqrt((y[5 * j] - y[5 * i]) ** 2 + (y[5 * j + 1] - y[5 * i + 1]) ** 2 + (zj - zi) ** 2)
+
+
+def _impulse(st, i, j, ball, restitution):
+    d = st[j, :2] - st[i, :2]
+    u = d / np.linalg.norm(d)
+    closing = float((st[j, 2:4] - st[i, 2:4]) @ u)
+    if closing < 0:
+        mi = (1 + ball[i, ex.BALL_K]) * ball[i, ex.BALL_MASS]
+        mj = (1 + ball[j, ex.BALL_K]) * ball[j, ex.BALL_MASS]
+        impulse = -(1 + restitution) * closing / (1 / mi + 1 / mj)
+        st[i, 2:4] -= impulse / mi * u
+        st[j, 2:4] += impulse / mj * u
+    return -closing
