@@ -77,7 +77,7 @@ class PairBarrier:
         *,
         margin: float = 0.006,
         rate: float = 5.0,
-        slack_weight: float = 1e6,
+        slack_weight: float = 1e3,
         drag: float | None = None,
         include_gravity: bool = True,
     ) -> None:

@@ -1,0 +1,428 @@
+"""Several balls in the loop: the sync2, sync3 and swap scenarios (issue 6, thesis §5.7).
+
+The loop is the closed-loop engineer's multirate scheduler (``magman.loop.scheduler``) with the
+shared camera block (``magman.loop.camera``), plus the multi-ball blocks of this module:
+
+    camera (35 Hz frames, exposure, latency, noise, drops)  -- samples the plant every control step
+    detector      drops the identities: the frame's centres as an unordered set (seeded shuffle)
+    estimator     gated Hungarian association to the predictions, one delay-compensated
+                  estimator per ball (contract E)
+    controller    the task (cascade oscillations or swap paths) -> desired forces (B, 2)
+    allocator     the pair barrier's rows as soft LinearForceConstraints in the coupled allocation
+                  (contract A, exclusion radius r_c / 5) -> coil weights
+    plant         PlantSimulator (contract B) held at the weights over one control period
+
+Rates: camera 35 Hz, control 210 Hz (6 steps per frame), plant 1050 Hz (5 steps per control
+step): ``multiball_platform`` sets them. Scenarios:
+
+* ``sync2``: two balls on perpendicular axes, a quarter period apart (thesis's demonstration);
+* ``sync3``: three balls on axes 60 deg apart, a third of a period apart;
+* ``swap``: two balls exchange their positions without touching: both follow a half turn about
+  their midpoint (the distance stays that of the start), the barrier guards the rest.
+
+Starts are random (seeded): balls at rest on the flat, at least 30 mm apart.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from magman import config
+from magman.actuation import Allocator
+from magman.control.barrier import PairBarrier
+from magman.control.cascade import CascadeController, CascadeGains
+from magman.errors import MagmanError
+from magman.estimation.association import DetectionAssociator
+
+from .blocks import Block, Measurement, period_from_rate
+from .camera import CameraBlock
+from .scheduler import Scheduler
+
+SCENARIOS = ("sync2", "sync3", "swap")
+
+#: Multi-ball rates (thesis §5.7: camera 35 Hz with two balls), integer multiples of each other.
+CAMERA_RATE = 35.0
+CONTROL_RATE = 210.0
+PLANT_RATE = 1050.0
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """What a scenario asks of the balls."""
+
+    name: str
+    ball_count: int
+    axis_angles: tuple[float, ...] = ()
+    phase_lags: tuple[float, ...] = ()
+    default_duration: float = 75.0
+
+
+SPECS = {
+    "sync2": ScenarioSpec("sync2", 2, (0.0, np.pi / 2), (0.0, np.pi / 2)),
+    "sync3": ScenarioSpec("sync3", 3, (0.0, np.pi / 3, 2 * np.pi / 3), (0.0, 2 * np.pi / 3, 4 * np.pi / 3)),
+    "swap": ScenarioSpec("swap", 2, default_duration=8.0),
+}
+
+
+def multiball_platform(platform, ball_count: int):
+    """``platform`` with ``ball_count`` balls and the multi-ball rates (35 / 210 / 1050 Hz)."""
+    platform = platform.with_ball_count(ball_count)
+    return config.replace(platform, camera={"rate": CAMERA_RATE}, rates={"control": CONTROL_RATE, "plant": PLANT_RATE})
+
+
+def random_start(platform, ball_count: int, rng: np.random.Generator, *, min_separation: float = 0.03,
+                 radius: float | None = None, attempts: int = 10_000) -> np.ndarray:
+    """(B, 2) positions at rest on the flat, pairwise >= ``min_separation`` apart (rejection sampling).
+
+    ``radius``: largest distance from the centre (default: flat radius minus the ball radius, so
+    every ball starts fully on the flat).
+    """
+    limit = platform.surface.flat_radius - max(b.radius for b in platform.balls) if radius is None else radius
+    positions = np.zeros((ball_count, 2))
+    for _ in range(attempts):
+        rho = limit * np.sqrt(rng.random(ball_count))
+        angle = rng.uniform(0, 2 * np.pi, ball_count)
+        positions = np.column_stack([rho * np.cos(angle), rho * np.sin(angle)])
+        d = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+        if np.all(d[np.triu_indices(ball_count, 1)] >= min_separation):
+            return positions
+    raise MagmanError(f"no start with {ball_count} balls {min_separation} m apart within {limit} m")
+
+
+def plant_platform(platform, *, mass_scale: float = 1.0, force_scale: float = 1.0, **plant: Any):
+    """The simulated plant's platform: ball masses and force scales multiplied, ``plant`` section edits."""
+    balls = tuple(
+        b.model_copy(update={"mass": b.mass * mass_scale, "force_scale": b.force_scale * force_scale})
+        for b in platform.balls
+    )
+    modified = platform.model_copy(update={"balls": balls})
+    return config.replace(modified, plant=plant) if plant else config.replace(modified)
+
+
+# --------------------------------------------------------------------------------------- blocks
+class DetectorBlock(Block):
+    """The blob detector's view of a frame: centres without identities, in a random order.
+
+    Input ``measurement`` (the camera block's, rows in ball order); output ``detections``: a
+    :class:`Measurement` whose ``positions`` are the found centres (N <= B rows) shuffled.
+    """
+
+    name = "detector"
+    inputs = ("measurement",)
+    outputs = ("detections",)
+
+    def __init__(self, period, seed: int = 0):
+        self.period = period
+        self.seed = seed
+        self.reset()
+
+    def reset(self) -> None:
+        self._rng = np.random.default_rng(self.seed + 7919)
+        self._last = -1
+
+    def initial_outputs(self):
+        return {"detections": None}
+
+    def step(self, t, inputs):
+        m: Measurement = inputs["measurement"]
+        if m is None or m.sequence == self._last or m.sequence < 0:
+            return {}
+        self._last = m.sequence
+        found = m.positions[np.all(np.isfinite(m.positions), axis=1)]
+        shuffled = found[self._rng.permutation(len(found))]
+        return {"detections": Measurement(m.sequence, m.time, m.arrival, shuffled)}
+
+
+class MultiBallEstimatorBlock(Block):
+    """Association + one delay-compensated estimator per ball.
+
+    Inputs ``detections``, ``force_applied`` (B, 2) (held over the last control period); output
+    ``estimates``: dict with ``position`` (B, 2), ``velocity`` (B, 2), ``matched`` (B,) of the last frame.
+    """
+
+    name = "estimator"
+    inputs = ("detections", "force_applied")
+    outputs = ("estimates",)
+
+    def __init__(self, platform, initial_positions: np.ndarray, *, gate: float = 0.02):
+        from magman.estimation import DelayCompensatedEstimator
+
+        self.platform = platform
+        self.period = period_from_rate(platform.rates.control)
+        self.ball_count = len(platform.balls)
+        self.initial = np.asarray(initial_positions, dtype=float)
+        self.estimators = [
+            DelayCompensatedEstimator(platform, float(self.period), ball_index=b)
+            for b in range(self.ball_count)
+        ]
+        self.associator = DetectionAssociator(self.ball_count, gate=gate)
+        self.reset()
+
+    def reset(self) -> None:
+        for b, est in enumerate(self.estimators):
+            est.reset(self.initial[b], np.zeros(2), 0.0)
+        self.associator.reset(0.0)
+        self._last = -1
+        self._matched = np.ones(self.ball_count, dtype=bool)
+        self.misses = 0
+
+    def _current(self) -> dict:
+        return {
+            "position": np.array([e.position for e in self.estimators]),
+            "velocity": np.array([e.velocity for e in self.estimators]),
+            "matched": self._matched.copy(),
+        }
+
+    def initial_outputs(self):
+        return {"estimates": self._current(), "force_applied": np.zeros((self.ball_count, 2))}
+
+    def step(self, t, inputs):
+        det: Measurement | None = inputs["detections"]
+        if det is not None and det.sequence != self._last:
+            self._last = det.sequence
+            now = self._current()
+            # where each ball was at the exposure: the estimate now, back along its velocity
+            predicted = now["position"] - now["velocity"] * max(t - det.time, 0.0)
+            result = self.associator.assign(det.positions, predicted, det.time)
+            self._matched = result.matched
+            self.misses += int(np.count_nonzero(~result.matched))
+            for b, est in enumerate(self.estimators):
+                if result.matched[b]:
+                    est.correct(result.measured[b], det.time)
+        out = self._current()
+        force = np.asarray(inputs["force_applied"], dtype=float)
+        for b, est in enumerate(self.estimators):
+            est.predict(force[b])
+        return {"estimates": out}
+
+
+class SwapController:
+    """Both balls follow a half turn about their midpoint, so their distance stays the start's.
+
+    The angle follows a minimum-jerk profile over ``duration``. Tracking: F = M (a_ref + k_p e + k_d edot) + b v.
+    """
+
+    def __init__(self, platform, start: np.ndarray, *, t_start: float = 0.5, duration: float = 5.0,
+                 stiffness: float = 30.0, damping: float = 11.0, force_limit: float = 0.2):
+        self.start = np.asarray(start, dtype=float)
+        self.mid = self.start.mean(axis=0)
+        self.offset = self.start - self.mid  # (2, 2): +r and -r
+        self.t_start, self.duration = t_start, duration
+        self.stiffness, self.damping = stiffness, damping
+        balls = platform.balls
+        self.inertance = np.array([(1 + b.inertia_factor) * b.mass for b in balls])
+        self.force_limit = force_limit * np.array([b.mass for b in balls]) / 0.110
+        self.drag = platform.plant.viscous_drag
+        # Either turn direction sweeps the same circle (one ball each half), so the direction is free.
+        self.direction = 1.0
+
+    def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        tau = np.clip((t - self.t_start) / self.duration, 0.0, 1.0)
+        inside = 0.0 < (t - self.t_start) < self.duration
+        shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        dshape = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / self.duration if inside else 0.0
+        ddshape = (60 * tau - 180 * tau**2 + 120 * tau**3) / self.duration**2 if inside else 0.0
+        angle = self.direction * np.pi * shape
+        rate = self.direction * np.pi * dshape
+        accel = self.direction * np.pi * ddshape
+        c, s = np.cos(angle), np.sin(angle)
+        rot = np.array([[c, -s], [s, c]])
+        p = self.mid + self.offset @ rot.T
+        radial = self.offset @ rot.T
+        tangential = radial @ np.array([[0.0, 1.0], [-1.0, 0.0]])  # rotate by +90 deg: (-y, x)
+        v = rate * tangential
+        a = accel * tangential - rate**2 * radial
+        return p, v, a
+
+    def update(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+        p_ref, v_ref, a_ref = self.reference(t)
+        acc = a_ref + self.stiffness * (p_ref - positions) + self.damping * (v_ref - velocities)
+        force = self.inertance[:, None] * acc + self.drag * velocities
+        norm = np.linalg.norm(force, axis=1)
+        return force * np.minimum(1.0, self.force_limit / np.maximum(norm, 1e-12))[:, None]
+
+    def reset(self) -> None:
+        """Stateless: the reference is a function of time."""
+
+
+class MultiBallControlBlock(Block):
+    """Task controller + pair barrier + coupled allocation, at the control rate.
+
+    Input ``estimates``; outputs ``weights`` (K,), ``excitation`` (K,), ``force_applied`` (B, 2),
+    ``force_desired`` (B, 2), ``barrier_slack`` (P,).
+    """
+
+    name = "controller"
+    inputs = ("estimates",)
+    outputs = ("weights", "excitation", "force_applied", "force_desired", "barrier_slack")
+
+    def __init__(self, platform, task, *, barrier: PairBarrier | None, allocator: Allocator):
+        self.period = period_from_rate(platform.rates.control)
+        self.task = task
+        self.barrier = barrier
+        self.allocator = allocator
+        self.ball_count = len(platform.balls)
+        self.coil_count = len(platform.coil_positions)
+        self.statuses: dict[str, int] = {}
+
+    def reset(self) -> None:
+        self.task.reset()
+        self.statuses = {}
+
+    def initial_outputs(self):
+        return {"weights": np.zeros(self.coil_count), "excitation": np.zeros(self.coil_count)}
+
+    def step(self, t, inputs):
+        est = inputs["estimates"]
+        p, v = est["position"], est["velocity"]
+        desired = self.task.update(t, p, v)
+        constraints = self.barrier.constraints(p, v) if self.barrier is not None else None
+        result = self.allocator.solve(p, desired, constraints=constraints)
+        self.statuses[result.status] = self.statuses.get(result.status, 0) + 1
+        slack = result.constraint_slack if constraints is not None else np.zeros(0)
+        return {"weights": result.w, "excitation": result.u, "force_applied": result.force,
+                "force_desired": desired, "barrier_slack": slack}
+
+
+class MultiBallPlantBlock(Block):
+    """Contract B's PlantSimulator held at the coil weights for one control period."""
+
+    name = "plant"
+    inputs = ("weights",)
+    outputs = ("plant_state", "escaped")
+
+    def __init__(self, platform, initial_states: np.ndarray, *, seed: int = 0, plant: str = "realistic"):
+        from magman.dynamics import PlantSimulator
+
+        self.period = period_from_rate(platform.rates.control)
+        self._args = (platform, np.asarray(initial_states, dtype=float))
+        self._kwargs = {"plant": plant, "seed": seed}
+        self._factory = PlantSimulator
+        self.reset()
+
+    def reset(self) -> None:
+        platform, states = self._args
+        self.sim = self._factory(platform, states.copy(), **self._kwargs)
+        self.events: list = []
+
+    def initial_outputs(self):
+        return {"plant_state": self.sim.states, "escaped": self.sim.escaped}
+
+    def step(self, t, inputs):
+        self.events.extend(self.sim.advance(float(self.period), np.asarray(inputs["weights"], dtype=float)))
+        return {"plant_state": self.sim.states, "escaped": self.sim.escaped}
+
+
+# ------------------------------------------------------------------------------------- the run
+@dataclass
+class MultiBallRun:
+    """Everything a multi-ball run produced: traces at the control rate, metrics, the blocks."""
+
+    scenario: str
+    seed: int
+    platform: Any
+    t: np.ndarray
+    states: np.ndarray  # (N, B, 5) true
+    estimates: np.ndarray  # (N, B, 2) estimated positions
+    excitation: np.ndarray  # (N, K)
+    slack: np.ndarray  # (N, P)
+    lags: np.ndarray  # (B,) phase lags the controller held (sync scenarios)
+    axes: np.ndarray  # (B, 2) oscillation axes (sync scenarios)
+    start: np.ndarray  # (B, 2)
+    metrics: dict = field(default_factory=dict)
+    events: list = field(default_factory=list)
+    contacts: int = 0
+    min_distance: float = float("nan")
+    reference: Any = None
+
+
+def build_loop(scenario: str, platform, *, seed: int = 0, plant_overrides: Mapping[str, float] | None = None,
+               noise: float = 3e-4, drop_probability: float = 0.02, barrier: bool = True,
+               gains: CascadeGains | None = None):
+    """The scheduler and blocks of a scenario: (scheduler, blocks dict, start positions, task)."""
+    if scenario not in SPECS:
+        raise MagmanError(f"scenario = {scenario!r}: must be one of {', '.join(SCENARIOS)}")
+    spec = SPECS[scenario]
+    platform = multiball_platform(platform, spec.ball_count)
+    rng = np.random.default_rng(seed)
+    start = random_start(platform, spec.ball_count, rng)
+    states = np.zeros((spec.ball_count, 5))
+    states[:, :2] = start
+    overrides = dict(plant_overrides or {})
+    truth = plant_platform(platform, mass_scale=overrides.pop("mass_scale", 1.0),
+                           force_scale=overrides.pop("force_scale", 1.0),
+                           **{"seed": seed, **overrides})
+    if scenario == "swap":
+        task = SwapController(platform, start)
+    else:
+        task = CascadeController(platform, spec.axis_angles, spec.phase_lags, gains=gains)
+    period = period_from_rate(platform.rates.control)
+    camera = CameraBlock(platform, noise=noise, drop_probability=drop_probability, seed=seed,
+                         ball_count=spec.ball_count)
+    detector = DetectorBlock(period, seed=seed)
+    estimator = MultiBallEstimatorBlock(platform, start)
+    allocator = Allocator(platform, ball_count=spec.ball_count)
+    pair_barrier = PairBarrier(platform, spec.ball_count) if barrier else None
+    controller = MultiBallControlBlock(platform, task, barrier=pair_barrier, allocator=allocator)
+    plant = MultiBallPlantBlock(truth, states, seed=seed)
+    blocks = {"camera": camera, "detector": detector, "estimator": estimator, "controller": controller, "plant": plant}
+    scheduler = Scheduler(list(blocks.values()))
+    return scheduler, blocks, start, task, platform
+
+
+def run_scenario(scenario: str, platform, *, seed: int = 0, duration: float | None = None,
+                 plant_overrides: Mapping[str, float] | None = None, barrier: bool = True,
+                 gains: CascadeGains | None = None, progress=None) -> MultiBallRun:
+    """Run one scenario and compute its metrics (``magman.loop.multiball_metrics``)."""
+    from .multiball_metrics import scenario_metrics
+
+    spec = SPECS.get(scenario)
+    if spec is None:
+        raise MagmanError(f"scenario = {scenario!r}: must be one of {', '.join(SCENARIOS)}")
+    duration = spec.default_duration if duration is None else float(duration)
+    if not duration > 0:
+        raise MagmanError(f"duration = {duration}: must be > 0 s")
+    scheduler, blocks, start, task, platform = build_loop(scenario, platform, seed=seed, plant_overrides=plant_overrides,
+                                                          barrier=barrier, gains=gains)
+    steps = int(round(duration * platform.rates.control))
+    B, K = spec.ball_count, len(platform.coil_positions)
+    pairs = B * (B - 1) // 2
+    t = np.empty(steps)
+    states = np.empty((steps, B, 5))
+    estimates = np.empty((steps, B, 2))
+    excitation = np.empty((steps, K))
+    slack = np.zeros((steps, pairs))
+    board = scheduler.signals
+    chunk = max(1, steps // 100)
+    for k in range(steps):
+        scheduler.run_ticks(1)
+        t[k] = blocks["plant"].sim.t
+        states[k] = board["plant_state"]
+        estimates[k] = board["estimates"]["position"]
+        excitation[k] = board["excitation"]
+        s = board.get("barrier_slack")
+        if s is not None and len(s) == pairs:
+            slack[k] = s
+        if progress is not None and k % chunk == 0:
+            progress(k / steps)
+        if np.all(board["escaped"]):
+            t, states, estimates, excitation, slack = t[: k + 1], states[: k + 1], estimates[: k + 1], excitation[: k + 1], slack[: k + 1]
+            break
+    sim = blocks["plant"].sim
+    is_sync = scenario != "swap"
+    run = MultiBallRun(
+        scenario=scenario, seed=seed, platform=platform, t=t, states=states, estimates=estimates,
+        excitation=excitation, slack=slack,
+        lags=np.asarray(task.lags if is_sync else np.zeros(B)),
+        axes=np.asarray(task.axes if is_sync else np.zeros((B, 2))),
+        start=start, events=list(blocks["plant"].events), contacts=int(sim.contacts),
+        min_distance=float(sim.min_distance), reference=None if is_sync else task,
+    )
+    run.metrics = scenario_metrics(run)
+    run.metrics["allocation_statuses"] = dict(blocks["controller"].statuses)
+    run.metrics["association_misses"] = int(blocks["estimator"].misses)
+    return run
