@@ -20,6 +20,7 @@ from magman.geometry.design import (
     Design,
     climb_height,
     design_table,
+    smallest_curvature_radius,
 )
 from magman.geometry.mesh import ULTIMAKER2_BUILD_VOLUME_MM, print_report
 from magman.geometry.parts import LinkSpec, ShellSpec, build_link, build_shell, export_stl, shell_section
@@ -168,8 +169,7 @@ def design_checks(platform, spec: ShellSpec, build_volume_mm) -> list[dict]:
         design.alpha_max_deg, THESIS_OBSERVED_SLIP_ANGLE_DEG, "deg",
         "the thesis saw the ball lose rolling contact above about 30 deg on the first bowl")
     support = support_profile(surface)
-    rim_curvature = np.max(support.meridian_curvature(np.linspace(surface.flat_radius, support.rho_max, 512)))
-    smallest_radius = math.inf if rim_curvature <= 0 else float(1.0 / rim_curvature)
+    smallest_radius = smallest_curvature_radius(support, surface.flat_radius)
     for index, ball in enumerate(platform.balls):
         ok = ball.radius < smallest_radius
         add(f"ball {index} vs rim curvature", "pass" if ok else "fail", ball.radius, smallest_radius, "m",

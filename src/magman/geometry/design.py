@@ -165,6 +165,16 @@ def slip_limit_angle(static_friction: ArrayLike, inertia_factor: float = SOLID_B
     return np.arctan(static_friction * (1.0 + inertia_factor) / inertia_factor)
 
 
+def smallest_curvature_radius(profile, flat_radius: float, samples: int = 2049) -> float:
+    """Smallest meridian curvature radius of a rim on (R, rho_max] (m); inf for a rim without curvature.
+
+    Sampled just outside the C1 join, where profiles report the rim's one-sided curvature.
+    """
+    start = np.nextafter(float(flat_radius), np.inf)
+    curvature = np.max(profile.meridian_curvature(np.linspace(start, float(profile.rho_max), samples)))
+    return math.inf if curvature <= 0 else float(1.0 / curvature)
+
+
 @dataclass(frozen=True)
 class Design:
     """All design figures of one platform's surface, SI (angles in rad, ``*_deg`` in degrees).
@@ -207,7 +217,7 @@ class Design:
             if isinstance(support, ArcRimProfile):
                 rim_radius = float(support.arc_radius)
             else:
-                rim_radius = float(1.0 / np.max(support.meridian_curvature(np.linspace(surface.flat_radius, r_build, 512))))
+                rim_radius = smallest_curvature_radius(support, surface.flat_radius)
             centre_reach = float(centre.rho_max)
             contained_rise = float(centre.height(centre.rho_max))
         return cls(
