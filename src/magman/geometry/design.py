@@ -40,13 +40,15 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.constants import g as STANDARD_GRAVITY
 
 from magman.errors import MagmanError
 
 from .profiles import ArcRimProfile, centre_profile, support_profile
 
 Array = NDArray[np.float64]
+
+STANDARD_GRAVITY = 9.80665
+"""g (m/s^2), the standard value (exact by definition; scipy.constants.g, without importing scipy)."""
 
 SOLID_BALL_INERTIA_FACTOR = 0.4
 """k in J = k m r^2 for a homogeneous ball (2/5)."""

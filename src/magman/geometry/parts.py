@@ -44,6 +44,13 @@ MM = 1000.0
 """Millimetres per metre (meshes are in mm)."""
 
 
+def _require_positive_lengths(spec, names) -> None:
+    for name in names:
+        value = getattr(spec, name)
+        if not (np.isfinite(value) and value > 0):
+            raise MagmanError(f"{name} = {value}: must be a positive length (m)")
+
+
 @dataclass(frozen=True)
 class ShellSpec:
     """Printed shell around the support profile (SI lengths)."""
@@ -62,14 +69,12 @@ class ShellSpec:
     meridian_step: float = 0.001
     """Sampling step of the curved profile."""
     segments: int = 180
-    """Polygon segments around the axis (shell) ."""
+    """Polygon segments around the axis (shell)."""
     hole_segments: int = 64
 
     def __post_init__(self):
-        for name in ("wall", "hole_diameter", "hole_depth", "hole_square", "boss_diameter", "min_roof", "meridian_step"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise MagmanError(f"{name} = {value}: must be a positive length (m)")
+        _require_positive_lengths(self, ("wall", "hole_diameter", "hole_depth", "hole_square", "boss_diameter",
+                                         "min_roof", "meridian_step"))
         if self.boss_diameter <= self.hole_diameter + 2 * 0.001:
             raise MagmanError(
                 f"boss_diameter = {self.boss_diameter}: must exceed hole_diameter + 2 mm = {self.hole_diameter + 0.002:.4g} m"
@@ -98,10 +103,7 @@ class LinkSpec:
     segments: int = 64
 
     def __post_init__(self):
-        for name in ("peg_diameter", "peg_length", "centre_distance", "width", "thickness"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise MagmanError(f"{name} = {value}: must be a positive length (m)")
+        _require_positive_lengths(self, ("peg_diameter", "peg_length", "centre_distance", "width", "thickness"))
         if self.width <= self.peg_diameter:
             raise MagmanError(f"width = {self.width}: must exceed peg_diameter = {self.peg_diameter}")
         if self.centre_distance < self.peg_diameter:
