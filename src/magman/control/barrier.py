@@ -31,6 +31,7 @@ The camera delay and the finite control rate make the estimate late by a few mil
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -39,6 +40,65 @@ from magman.geometry.profiles import centre_profile
 Array = NDArray[np.float64]
 
 GRAVITY = 9.81
+
+
+@numba.njit(cache=True)
+def _barrier_kernel(p, v, mass, alpha, first, second, contact, d_min, drag, attraction, attraction_range,
+                    rho_step, slope_table, gravity_on, rate, matrix, lower, h, known):
+    """Rows of :meth:`PairBarrier.rows` and the known forces, as scalar loops (no temporaries)."""
+    B = p.shape[0]
+    n_tab = slope_table.shape[1]
+    for b in range(B):
+        known[b, 0] = -drag * v[b, 0]
+        known[b, 1] = -drag * v[b, 1]
+        if gravity_on:
+            rho = np.sqrt(p[b, 0] ** 2 + p[b, 1] ** 2)
+            f = rho / rho_step
+            if f >= n_tab - 1:
+                zp = slope_table[b, n_tab - 1]
+            else:
+                i = int(f)
+                w = f - i
+                zp = (1.0 - w) * slope_table[b, i] + w * slope_table[b, i + 1]
+            if rho > 1e-12:
+                gx = zp * p[b, 0] / rho
+                gy = zp * p[b, 1] / rho
+                pull = mass[b] * GRAVITY / (1.0 + gx * gx + gy * gy)
+                known[b, 0] -= pull * gx
+                known[b, 1] -= pull * gy
+    for k in range(first.shape[0]):
+        i = first[k]
+        j = second[k]
+        dx = p[i, 0] - p[j, 0]
+        dy = p[i, 1] - p[j, 1]
+        dist = np.sqrt(dx * dx + dy * dy)
+        gap = max(dist - contact[k], 0.0)
+        magnitude = attraction * np.exp(-gap / attraction_range)
+        ux = dx / max(dist, 1e-9)
+        uy = dy / max(dist, 1e-9)
+        known[i, 0] -= magnitude * ux
+        known[i, 1] -= magnitude * uy
+        known[j, 0] += magnitude * ux
+        known[j, 1] += magnitude * uy
+    lam = rate
+    for k in range(first.shape[0]):
+        i = first[k]
+        j = second[k]
+        dx = p[i, 0] - p[j, 0]
+        dy = p[i, 1] - p[j, 1]
+        dvx = v[i, 0] - v[j, 0]
+        dvy = v[i, 1] - v[j, 1]
+        hk = dx * dx + dy * dy - d_min[k] ** 2
+        hdot = 2.0 * (dx * dvx + dy * dvy)
+        rel = dx * (alpha[i] * known[i, 0] - alpha[j] * known[j, 0]) + dy * (alpha[i] * known[i, 1] - alpha[j] * known[j, 1])
+        h[k] = hk
+        lower[k] = -2.0 * (dvx * dvx + dvy * dvy) - 2.0 * rel - 2.0 * lam * hdot - lam * lam * hk
+        for c in range(matrix.shape[1]):
+            matrix[k, c] = 0.0
+        matrix[k, 2 * i] = 2.0 * alpha[i] * dx
+        matrix[k, 2 * i + 1] = 2.0 * alpha[i] * dy
+        matrix[k, 2 * j] = -2.0 * alpha[j] * dx
+        matrix[k, 2 * j + 1] = -2.0 * alpha[j] * dy
 
 
 def pair_indices(ball_count: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -97,13 +157,30 @@ class PairBarrier:
         self.first, self.second = pair_indices(ball_count)
         self.contact_distance = self.radius[self.first] + self.radius[self.second]
         self.d_min = self.contact_distance + margin
-        self.profiles = (
-            [centre_profile(platform.surface, float(r)) for r in self.radius] if include_gravity else None
-        )
+        self.include_gravity = include_gravity
+        # z'(rho) of each ball's centre surface, tabulated (the hot path interpolates).
+        self._rho_table = np.linspace(0.0, 0.2, 2001)
+        self._rho_step = float(self._rho_table[1])
+        self._slope_table = np.stack([
+            centre_profile(platform.surface, float(r)).slope(np.minimum(self._rho_table, centre_profile(platform.surface, float(r)).rho_max))
+            for r in self.radius
+        ])
 
     @property
     def pair_count(self) -> int:
         return self.first.shape[0]
+
+    def _evaluate(self, positions: ArrayLike, velocities: ArrayLike) -> tuple[Array, Array, Array, Array]:
+        p = np.ascontiguousarray(positions, dtype=float).reshape(self.ball_count, 2)
+        v = np.ascontiguousarray(velocities, dtype=float).reshape(self.ball_count, 2)
+        matrix = np.empty((self.pair_count, 2 * self.ball_count))
+        lower = np.empty(self.pair_count)
+        h = np.empty(self.pair_count)
+        known = np.empty((self.ball_count, 2))
+        _barrier_kernel(p, v, self.mass, self.alpha, self.first, self.second, self.contact_distance, self.d_min,
+                        self.drag, self.attraction, self.attraction_range, self._rho_step, self._slope_table,
+                        self.include_gravity, self.rate, matrix, lower, h, known)
+        return matrix, lower, h, known
 
     def known_forces(self, positions: ArrayLike, velocities: ArrayLike) -> Array:
         """D_i (B, 2): drag, rim gravity and pair attraction that act besides the coil force.
@@ -112,40 +189,11 @@ class PairBarrier:
         the attraction pulls each ball of a pair toward the other with a force that decays
         exponentially with the gap, peak ``platform.plant.attraction`` at contact.
         """
-        p = np.asarray(positions, dtype=float)
-        v = np.asarray(velocities, dtype=float)
-        forces = -self.drag * v
-        if self.profiles is not None:
-            grads = np.stack([prof.gradient_xy(p[b]) for b, prof in enumerate(self.profiles)])
-            forces = forces - (self.mass * GRAVITY / (1.0 + np.sum(grads**2, axis=-1)))[:, None] * grads
-        dp = p[self.first] - p[self.second]
-        dist = np.sqrt(np.sum(dp**2, axis=-1))
-        gap = np.maximum(dist - self.contact_distance, 0.0)
-        magnitude = self.attraction * np.exp(-gap / self.attraction_range)
-        unit = dp / np.maximum(dist, 1e-9)[:, None]
-        pull = magnitude[:, None] * unit  # on j toward i, and minus that on i
-        np.add.at(forces, self.first, -pull)
-        np.add.at(forces, self.second, pull)
-        return forces
+        return self._evaluate(positions, velocities)[3]
 
     def rows(self, positions: ArrayLike, velocities: ArrayLike) -> tuple[Array, Array, Array]:
         """(matrix (P, 2B), lower (P,), h (P,)): matrix @ F_stacked >= lower, one row per pair."""
-        p = np.asarray(positions, dtype=float)
-        v = np.asarray(velocities, dtype=float)
-        i, j = self.first, self.second
-        dp = p[i] - p[j]
-        dv = v[i] - v[j]
-        h = np.sum(dp**2, axis=-1) - self.d_min**2
-        hdot = 2.0 * np.sum(dp * dv, axis=-1)
-        known = self.alpha[:, None] * self.known_forces(p, v)
-        known_rel = np.sum(dp * (known[i] - known[j]), axis=-1)
-        lam = self.rate
-        lower = -2.0 * np.sum(dv**2, axis=-1) - 2.0 * known_rel - 2.0 * lam * hdot - lam**2 * h
-        matrix = np.zeros((self.pair_count, 2 * self.ball_count))
-        rows = np.arange(self.pair_count)
-        for axis in range(2):
-            matrix[rows, 2 * i + axis] = 2.0 * self.alpha[i] * dp[:, axis]
-            matrix[rows, 2 * j + axis] = -2.0 * self.alpha[j] * dp[:, axis]
+        matrix, lower, h, _ = self._evaluate(positions, velocities)
         return matrix, lower, h
 
     def constraints(self, positions: ArrayLike, velocities: ArrayLike):

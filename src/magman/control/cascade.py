@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -54,6 +55,59 @@ def phase_plane_angle(position: ArrayLike, velocity: ArrayLike, amplitude: Array
     return np.arctan2(s, v) % TWO_PI
 
 
+@numba.njit(cache=True, inline="always")
+def _uniform_interp(x, x0, step, table):
+    """Linear interpolation in a table sampled at x0 + k step, clamped at both ends."""
+    f = (x - x0) / step
+    n = table.shape[0]
+    if f <= 0.0:
+        return table[0]
+    if f >= n - 1:
+        return table[n - 1]
+    i = int(f)
+    w = f - i
+    return (1.0 - w) * table[i] + w * table[i + 1]
+
+
+@numba.njit(cache=True)
+def _orbit_phase_kernel(s, v, rho_step, z_table, zp_table, speed0, speed_step, apex, rim_time, rim_apex,
+                        flat_radius, energy_gain, phase, speed, amplitude):
+    """Scalar loop of :meth:`OrbitPhase.estimate` (same math, no temporaries)."""
+    n_speed = apex.shape[0]
+    n_sigma = rim_time.shape[1]
+    for b in range(s.shape[0]):
+        rho = abs(s[b])
+        zp = _uniform_interp(rho, 0.0, rho_step, zp_table)
+        z = _uniform_interp(rho, 0.0, rho_step, z_table)
+        V = np.sqrt(v[b] * v[b] * (1.0 + zp * zp) + energy_gain * z)
+        speed[b] = V
+        vc = min(max(V, speed0), speed0 + speed_step * (n_speed - 1))
+        a = _uniform_interp(vc, speed0, speed_step, apex)
+        amplitude[b] = a
+        t_apex = _uniform_interp(vc, speed0, speed_step, rim_apex)
+        quarter = flat_radius / vc + t_apex
+        if rho <= flat_radius:
+            tau = rho / vc
+        else:
+            sigma = np.sqrt(min(max((a - rho) / max(a - flat_radius, 1e-12), 0.0), 1.0))
+            fi = (vc - speed0) / speed_step
+            i0 = min(int(fi), n_speed - 2)
+            wf = fi - i0
+            sj = sigma * (n_sigma - 1)
+            j0 = min(int(sj), n_sigma - 2)
+            ws = sj - j0
+            rim = (1.0 - wf) * ((1.0 - ws) * rim_time[i0, j0] + ws * rim_time[i0, j0 + 1]) + wf * (
+                (1.0 - ws) * rim_time[i0 + 1, j0] + ws * rim_time[i0 + 1, j0 + 1])
+            tau = flat_radius / vc + rim
+        frac = min(max(tau / quarter, 0.0), 1.0) * (np.pi / 2)
+        outward = s[b] * v[b] >= 0.0
+        if s[b] >= 0.0:
+            ph = frac if outward else np.pi - frac
+        else:
+            ph = np.pi + frac if outward else TWO_PI - frac
+        phase[b] = ph % TWO_PI
+
+
 class OrbitPhase:
     """Action-angle phase of radial oscillations on a surface of revolution (frictionless orbit).
 
@@ -74,11 +128,12 @@ class OrbitPhase:
         Surface and ball (``ball``-th ball of the platform) define the centre profile.
     ball
         Index of the ball whose radius / inertia factor is used.
-    speeds
-        Grid of energy speeds V (m/s) to tabulate; default 0.03 m/s up to just below escape.
+    samples
+        Points of the sigma grid of the rim-time table (the speed grid has 64 points from
+        0.03 m/s to 97 % of the escape speed).
     """
 
-    def __init__(self, platform, ball: int = 0, *, speeds: ArrayLike | None = None, samples: int = 96):
+    def __init__(self, platform, ball: int = 0, *, samples: int = 96):
         ball_cfg = platform.balls[min(ball, len(platform.balls) - 1)]
         profile = centre_profile(platform.surface, ball_cfg.radius)
         if isinstance(profile, FlatProfile) or profile.join_radius is None:
@@ -90,7 +145,7 @@ class OrbitPhase:
         z = profile.height(rho)
         self._rho_grid, self._z_grid = rho, z
         escape = float(np.sqrt(self.energy_gain * z[-1]))
-        grid = np.linspace(0.03, 0.97 * escape, 64) if speeds is None else np.asarray(speeds, dtype=float)
+        grid = np.linspace(0.03, 0.97 * escape, 64)
         self.speeds = grid
         self.escape_speed = escape
         apex = np.interp(grid**2 / self.energy_gain, z, rho)  # z is increasing on the rim
@@ -110,6 +165,12 @@ class OrbitPhase:
         self._sigma = sigma
         self._rim_time = from_edge  # (V, sigma): time from the flat edge to the point sigma
         self.rim_time_to_apex = from_edge[:, 0]
+        # Fine tables of z and z' for the hot path (np.interp is several times faster than the
+        # profile's exact formulas with their clipping; the error is below 1e-8 m).
+        self._rho_table = np.linspace(0.0, profile.rho_max, 4001)
+        self._z_table = profile.height(self._rho_table)
+        self._zp_table = profile.slope(self._rho_table)
+        self._rho_step = float(self._rho_table[1] - self._rho_table[0])
 
     def quarter_period(self, speed: ArrayLike) -> Array:
         """Q(V): time from the centre crossing to the apex (s) for energy speed V."""
@@ -124,9 +185,8 @@ class OrbitPhase:
         """V from the axial position and chart velocity (m/s)."""
         rho = np.abs(np.asarray(position, dtype=float))
         v = np.asarray(velocity, dtype=float)
-        rho_c = np.minimum(rho, self.profile.rho_max)
-        zp = self.profile.slope(rho_c)
-        return np.sqrt(v * v * (1.0 + zp * zp) + self.energy_gain * self.profile.height(rho_c))
+        zp = np.interp(rho, self._rho_table, self._zp_table)
+        return np.sqrt(v * v * (1.0 + zp * zp) + self.energy_gain * np.interp(rho, self._rho_table, self._z_table))
 
     def amplitude(self, speed: ArrayLike) -> Array:
         """Apex radius rho_apex(V) of the frictionless orbit (m)."""
@@ -135,37 +195,62 @@ class OrbitPhase:
     def estimate(self, position: ArrayLike, velocity: ArrayLike) -> tuple[Array, Array, Array]:
         """(phase in [0, 2 pi), energy speed V, amplitude rho_apex) for axial (s, v), any shape."""
         s = np.asarray(position, dtype=float)
-        v = np.asarray(velocity, dtype=float)
-        speed = self.energy_speed(s, v)
-        vc = np.clip(speed, self.speeds[0], self.speeds[-1])
-        rho = np.abs(s)
-        R = self.flat_radius
-        on_flat = rho <= R
-        # rim: bilinear lookup in (V, sigma)
-        apex = np.interp(vc, self.speeds, self.apex)
-        sigma = np.sqrt(np.clip((apex - rho) / np.maximum(apex - R, 1e-12), 0.0, 1.0))
-        fi = np.interp(vc, self.speeds, np.arange(self.speeds.size))
-        i0 = np.minimum(np.floor(fi).astype(int), self.speeds.size - 2)
-        wf = fi - i0
-        sj = sigma * (self._sigma.size - 1)
-        j0 = np.minimum(np.floor(sj).astype(int), self._sigma.size - 2)
-        ws = sj - j0
-        tab = self._rim_time
-        rim = (
-            (1 - wf) * ((1 - ws) * tab[i0, j0] + ws * tab[i0, j0 + 1])
-            + wf * ((1 - ws) * tab[i0 + 1, j0] + ws * tab[i0 + 1, j0 + 1])
-        )
-        tau = np.where(on_flat, rho / vc, R / vc + rim)
-        quarter = R / vc + np.interp(vc, self.speeds, self.rim_time_to_apex)
-        frac = np.clip(tau / quarter, 0.0, 1.0) * (np.pi / 2)
-        outward = s * v >= 0
-        positive = s >= 0
-        phase = np.where(
-            positive,
-            np.where(outward, frac, np.pi - frac),
-            np.where(outward, np.pi + frac, TWO_PI - frac),
-        )
-        return phase % TWO_PI, speed, apex
+        v = np.broadcast_to(np.asarray(velocity, dtype=float), s.shape)
+        flat_s = np.ascontiguousarray(s.reshape(-1))
+        flat_v = np.ascontiguousarray(v.reshape(-1))
+        phase = np.empty_like(flat_s)
+        speed = np.empty_like(flat_s)
+        amplitude = np.empty_like(flat_s)
+        _orbit_phase_kernel(flat_s, flat_v, self._rho_step, self._z_table, self._zp_table, self.speeds[0],
+                            self.speeds[1] - self.speeds[0], self.apex, self._rim_time, self.rim_time_to_apex,
+                            self.flat_radius, self.energy_gain, phase, speed, amplitude)
+        return phase.reshape(s.shape), speed.reshape(s.shape), amplitude.reshape(s.shape)
+
+
+@numba.njit(cache=True)
+def _axial_kernel(p, v, axes, cross, out):
+    """out[:, 0..3] = (s, v_s, c, v_c): positions and velocities along and across each axis."""
+    for b in range(p.shape[0]):
+        out[b, 0] = p[b, 0] * axes[b, 0] + p[b, 1] * axes[b, 1]
+        out[b, 1] = v[b, 0] * axes[b, 0] + v[b, 1] * axes[b, 1]
+        out[b, 2] = p[b, 0] * cross[b, 0] + p[b, 1] * cross[b, 1]
+        out[b, 3] = v[b, 0] * cross[b, 0] + v[b, 1] * cross[b, 1]
+
+
+@numba.njit(cache=True)
+def _cascade_force_kernel(axial, speed_ref, axes, cross, inertance, drag, flat_radius, velocity_gain,
+                          cross_stiffness, cross_damping, force_limit, force):
+    """Inner loops of :meth:`CascadeController.update`: axial velocity loop, cross-axis PD, limit."""
+    for b in range(axial.shape[0]):
+        s, vs, c, vc = axial[b, 0], axial[b, 1], axial[b, 2], axial[b, 3]
+        if abs(vs) > 0.02:
+            direction = 1.0 if vs > 0 else -1.0
+        else:
+            direction = -1.0 if s + 1e-12 > 0 else 1.0  # from rest: toward the centre
+        if abs(s) < flat_radius:
+            along = inertance[b] * velocity_gain * (direction * speed_ref[b] - vs) + drag * vs
+        else:
+            along = 0.0
+        across = -inertance[b] * (cross_stiffness * c + cross_damping * vc) + drag * vc
+        fx = along * axes[b, 0] + across * cross[b, 0]
+        fy = along * axes[b, 1] + across * cross[b, 1]
+        norm = np.sqrt(fx * fx + fy * fy)
+        scale = min(1.0, force_limit[b] / max(norm, 1e-12))
+        force[b, 0] = fx * scale
+        force[b, 1] = fy * scale
+
+
+@numba.njit(cache=True)
+def _phase_error_kernel(phases, lags, out):
+    """out_b = wrap(phi_b + psi_b - atan2(mean sin, mean cos)) over the aligned phases."""
+    sx = 0.0
+    sy = 0.0
+    for b in range(phases.shape[0]):
+        sx += np.cos(phases[b] + lags[b])
+        sy += np.sin(phases[b] + lags[b])
+    mean = np.arctan2(sy, sx)
+    for b in range(phases.shape[0]):
+        out[b] = (phases[b] + lags[b] - mean + np.pi) % TWO_PI - np.pi
 
 
 @dataclass(frozen=True)
@@ -216,14 +301,15 @@ class CascadeController:
         angles = np.asarray(axis_angles, dtype=float)
         self.ball_count = angles.size
         platform = platform.with_ball_count(self.ball_count)
-        self.axes = np.column_stack([np.cos(angles), np.sin(angles)])
-        self.cross = np.column_stack([-np.sin(angles), np.cos(angles)])
+        self.axes = np.ascontiguousarray(np.column_stack([np.cos(angles), np.sin(angles)]))
+        self.cross = np.ascontiguousarray(np.column_stack([-np.sin(angles), np.cos(angles)]))
         self.commanded_lags = np.asarray(phase_lags, dtype=float)
         self.auto_sign = auto_sign
         self.inertance = np.array([(1.0 + b.inertia_factor) * b.mass for b in platform.balls])
         self.force_limit = self.gains.force_limit * np.array([b.mass for b in platform.balls]) / 0.110
         self.drag = platform.plant.viscous_drag
         self.orbit = OrbitPhase(platform, 0)
+        self._axial = np.empty((self.ball_count, 4))
         self.flat_radius = self.orbit.flat_radius
         self.reset()
 
@@ -246,20 +332,18 @@ class CascadeController:
     def phase_errors(self, phases: ArrayLike, lags: ArrayLike | None = None) -> Array:
         """e_b = wrap(phi_b + psi_b - circular mean of (phi + psi)) (rad)."""
         lags = self.lags if lags is None else np.asarray(lags, dtype=float)
-        aligned = np.asarray(phases, dtype=float) + lags
-        mean = np.angle(np.mean(np.exp(1j * aligned)))
-        return wrap_angle(aligned - mean)
+        out = np.empty(self.ball_count)
+        _phase_error_kernel(np.asarray(phases, dtype=float), lags, out)
+        return out
 
     def update(self, t: float, positions: ArrayLike, velocities: ArrayLike) -> Array:
         """Desired force (B, 2) N for estimated positions and velocities (B, 2)."""
         g = self.gains
-        p = np.asarray(positions, dtype=float)
-        v = np.asarray(velocities, dtype=float)
-        s = np.einsum("bi,bi->b", p, self.axes)
-        vs = np.einsum("bi,bi->b", v, self.axes)
-        c = np.einsum("bi,bi->b", p, self.cross)
-        vc = np.einsum("bi,bi->b", v, self.cross)
-        phase, energy, _ = self.orbit.estimate(s, vs)
+        p = np.ascontiguousarray(positions, dtype=float)
+        v = np.ascontiguousarray(velocities, dtype=float)
+        axial = self._axial
+        _axial_kernel(p, v, self.axes, self.cross, axial)
+        phase, energy, _ = self.orbit.estimate(axial[:, 0], axial[:, 1])
         oscillating = bool(np.all(energy > g.active_speed))
         if oscillating and not self.sign_chosen:
             plus = np.sum(self.phase_errors(phase, self.commanded_lags) ** 2)
@@ -273,16 +357,9 @@ class CascadeController:
             error = np.zeros(self.ball_count)
             factor = np.ones(self.ball_count)
         speed_ref = g.speed * factor
-        # direction of travel; a ball (nearly) at rest starts toward the centre
-        moving = np.abs(vs) > 0.02
-        direction = np.where(moving, np.sign(vs), -np.sign(s + 1e-12))
-        on_flat = np.abs(s) < self.flat_radius
-        axial_acc = np.where(on_flat, g.velocity_gain * (direction * speed_ref - vs), 0.0)
-        axial = self.inertance * axial_acc + np.where(on_flat, self.drag * vs, 0.0)
-        cross = -self.inertance * (g.cross_stiffness * c + g.cross_damping * vc) + self.drag * vc
-        force = axial[:, None] * self.axes + cross[:, None] * self.cross
-        norm = np.sqrt(np.sum(force**2, axis=1))
-        force *= np.minimum(1.0, self.force_limit / np.maximum(norm, 1e-12))[:, None]
+        force = np.empty((self.ball_count, 2))
+        _cascade_force_kernel(axial, speed_ref, self.axes, self.cross, self.inertance, self.drag, self.flat_radius,
+                              g.velocity_gain, g.cross_stiffness, g.cross_damping, self.force_limit, force)
         self.last_phase, self.last_error, self.last_speed_ref = phase, error, speed_ref
         self.synchronizing = oscillating
         return force
