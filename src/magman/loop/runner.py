@@ -1,0 +1,289 @@
+"""Assemble the one-ball closed loop from blocks, run it on the exact clock, record every signal.
+
+The controller side (estimator, task controller, allocator) uses the *nominal* platform; the
+simulated plant and its camera may differ (:class:`PlantMismatch`): heavier ball, weaker coils,
+more drag, tilt, later or noisier camera. That is how robustness to model error is studied.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from magman import config
+from magman.errors import MagmanError
+
+from .blocks import period_from_rate
+from .camera import CameraBlock
+from .components import AllocatorBlock, ControllerBlock, EstimatorBlock, PlantBlock, status_code
+from .scheduler import Scheduler
+
+#: Camera noise (m, per axis) of the realistic simulated camera (issue 5 targets: 0.3 mm).
+DEFAULT_NOISE = 3e-4
+
+
+@dataclass(frozen=True)
+class PlantMismatch:
+    """How the simulated plant (and its camera) differs from the controller's nominal platform.
+
+    Attributes
+    ----------
+    mass_scale, force_scale : float
+        Multiply every ball's mass and coil force scale.
+    b : float or None
+        Viscous drag of the plant (kg/s); None keeps ``platform.plant.viscous_drag``.
+    tilt_deg, tilt_azimuth_deg : float or None
+        Surface tilt; None keeps the platform's.
+    latency : float or None
+        True camera latency (s) on the plant side; the controller keeps assuming the nominal one.
+    noise : float
+        Camera noise (m per axis).
+    drop : float
+        Probability of a dropped frame.
+    unevenness : float or None
+        Amplitude of the surface bumps (m).
+    plant : str
+        ``realistic`` (friction, tilt, bumps) or ``ideal``.
+    """
+
+    mass_scale: float = 1.0
+    force_scale: float = 1.0
+    b: float | None = None
+    tilt_deg: float | None = None
+    tilt_azimuth_deg: float | None = None
+    latency: float | None = None
+    noise: float = DEFAULT_NOISE
+    drop: float = 0.0
+    unevenness: float | None = None
+    plant: str = "realistic"
+
+    def plant_platform(self, platform):
+        """The platform the simulator uses (the controller keeps ``platform``)."""
+        balls = [
+            ball.model_copy(update={"mass": ball.mass * self.mass_scale, "force_scale": ball.force_scale * self.force_scale})
+            for ball in platform.balls
+        ]
+        plant_changes: dict[str, Any] = {}
+        if self.b is not None:
+            plant_changes["viscous_drag"] = float(self.b)
+        if self.tilt_deg is not None:
+            plant_changes["tilt_deg"] = float(self.tilt_deg)
+        if self.tilt_azimuth_deg is not None:
+            plant_changes["tilt_azimuth_deg"] = float(self.tilt_azimuth_deg)
+        if self.unevenness is not None:
+            plant_changes["unevenness"] = float(self.unevenness)
+        data = {"balls": [b.model_dump() for b in balls]}
+        if plant_changes:
+            data["plant"] = plant_changes
+        return config.replace(platform, **data)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass
+class LoopRecord:
+    """Everything one run produced: one dict of arrays per channel, plus events.
+
+    ``channels[name]`` maps column name -> (N,) array; channels ``plant`` (t, x, y, vx, vy, s, z,
+    at the end of each plant period), ``control`` (t, estimate, desired and applied force,
+    allocation status), ``coils`` (t, u_0..u_{K-1}), ``camera`` (arrival, time, sequence, x, y).
+    """
+
+    channels: dict[str, dict[str, np.ndarray]]
+    events: list = field(default_factory=list)
+    escaped: bool = False
+    duration: float = 0.0
+    camera_stats: dict[str, int] = field(default_factory=dict)
+
+    def column(self, channel: str, name: str) -> np.ndarray:
+        return self.channels[channel][name]
+
+    def plant_positions(self) -> np.ndarray:
+        p = self.channels["plant"]
+        return np.column_stack([p["x"], p["y"]])
+
+    def plant_velocities(self) -> np.ndarray:
+        p = self.channels["plant"]
+        return np.column_stack([p["vx"], p["vy"]])
+
+
+class _Table:
+    """A growable float table of fixed width (rows appended by the recorders)."""
+
+    def __init__(self, columns, capacity):
+        self.columns = tuple(columns)
+        self.data = np.empty((max(int(capacity), 16), len(self.columns)))
+        self.count = 0
+        self.flushed = 0
+
+    def row(self) -> np.ndarray:
+        if self.count == len(self.data):
+            self.data = np.concatenate([self.data, np.empty_like(self.data)])
+        row = self.data[self.count]
+        self.count += 1
+        return row
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        view = self.data[: self.count]
+        return {name: view[:, i].copy() for i, name in enumerate(self.columns)}
+
+
+class ClosedLoop:
+    """The one-ball loop: camera -> estimator -> controller -> allocator -> plant.
+
+    Parameters
+    ----------
+    platform : Platform
+        Nominal platform (controller side).
+    controller : task controller (``update(t, p, v) -> F``, ``reset()``)
+    estimator : estimator of ``magman.estimation`` (``reset``, ``predict``, ``correct``)
+    initial_state : (5,) array
+        Initial plant state (x, y, vx, vy, s).
+    mismatch : PlantMismatch
+    seed : int
+        Seeds the camera noise and the plant.
+    allocator : optional ``Allocator``; default ``Allocator(platform, 1)``.
+    vision : bool
+        Render frames and run the detector in the loop (slow).
+    """
+
+    def __init__(self, platform, controller, estimator, initial_state, *, mismatch: PlantMismatch | None = None,
+                 seed: int = 0, allocator=None, vision: bool = False, allocation_lead: float = 0.5):
+        from magman.actuation import Allocator
+        from magman.dynamics import PlantSimulator
+
+        self.platform = platform
+        self.mismatch = mismatch or PlantMismatch()
+        self.plant_platform = self.mismatch.plant_platform(platform)
+        control_period = period_from_rate(platform.rates.control)
+        self.control_period = control_period
+        state = np.asarray(initial_state, dtype=float).reshape(1, 5)
+        plant_platform, plant_kind = self.plant_platform, self.mismatch.plant
+
+        def make_simulator():
+            return PlantSimulator(plant_platform, state, plant=plant_kind, seed=seed)
+
+        vision_pipeline = None
+        if vision:
+            from .camera import VisionPipeline
+
+            vision_pipeline = VisionPipeline(self.plant_platform, seed=seed)
+        self.camera = CameraBlock(
+            platform,
+            control_period,
+            latency=self.mismatch.latency,
+            assumed_latency=platform.camera.latency,
+            noise=self.mismatch.noise,
+            drop_probability=self.mismatch.drop,
+            seed=seed,
+            vision=vision_pipeline,
+        )
+        self.allocator = allocator if allocator is not None else Allocator(platform, 1)
+        self.estimator_block = EstimatorBlock(estimator, control_period)
+        self.controller_block = ControllerBlock(controller, control_period)
+        self.allocator_block = AllocatorBlock(self.allocator, control_period, lead=allocation_lead)
+        self.plant_block = PlantBlock(make_simulator, control_period)
+        self.scheduler = Scheduler(
+            [self.camera, self.estimator_block, self.controller_block, self.allocator_block, self.plant_block]
+        )
+        self._install_recorders()
+
+    # --- recording ----------------------------------------------------------------------------------
+    def _install_recorders(self) -> None:
+        coil_count = self.allocator.coil_count
+        capacity = 30 * int(self.platform.rates.control)
+        self.tables = {
+            "plant": _Table(("t", "x", "y", "vx", "vy", "s", "z"), capacity),
+            "control": _Table(
+                ("t", "x_est", "y_est", "vx_est", "vy_est", "fx_desired", "fy_desired", "fx_applied", "fy_applied",
+                 "status"),
+                capacity,
+            ),
+            "coils": _Table(("t", *(f"u{k}" for k in range(coil_count))), capacity),
+            "camera": _Table(("arrival", "time", "sequence", "x", "y"), capacity // 6 + 16),
+        }
+        plant_block = self.plant_block
+        simulator = plant_block.simulator
+        plant_period = float(self.control_period)
+        initial = self.tables["plant"].row()
+        initial[0] = 0.0
+        initial[1:6] = simulator.states[0]
+        initial[6] = simulator.positions3[0, 2]
+        tables = self.tables
+
+        def on_plant(t, block, outputs):
+            row = tables["plant"].row()
+            row[0] = t + plant_period
+            row[1:6] = outputs["plant_state"][0]
+            row[6] = plant_block.simulator.positions3[0, 2]
+
+        def on_allocator(t, block, outputs):
+            board = self.scheduler.signals
+            estimate = board["estimate"]
+            row = tables["control"].row()
+            row[0] = t
+            row[1:3] = estimate.position
+            row[3:5] = estimate.velocity
+            row[5:7] = board["force_desired"]
+            row[7:9] = outputs["force_applied"]
+            row[9] = status_code(outputs["allocation_status"]) if outputs["allocation_status"] != "off" else -1
+            coils = tables["coils"].row()
+            coils[0] = t
+            coils[1:] = outputs["excitation"]
+
+        def on_camera(t, block, outputs):
+            if outputs:
+                m = outputs["measurement"]
+                row = tables["camera"].row()
+                row[:] = (m.arrival, m.time, m.sequence, m.positions[0, 0], m.positions[0, 1])
+
+        self.scheduler.add_recorder("plant", on_plant)
+        self.scheduler.add_recorder("allocator", on_allocator)
+        self.scheduler.add_recorder("camera", on_camera)
+
+    # --- running ------------------------------------------------------------------------------------
+    def run(self, duration: float, *, log=None, chunk: float = 1.0, stop_on_escape: bool = True) -> LoopRecord:
+        """Run for ``duration`` s (stops early when the ball escapes); stream to ``log`` (RunLog) if given."""
+        if not np.isfinite(duration) or duration <= 0:
+            raise MagmanError(f"duration = {duration}: must be a positive number of seconds")
+        channels = {}
+        if log is not None:
+            channels = {name: log.channel(name, table.columns) for name, table in self.tables.items()}
+        total = self.scheduler.ticks_for(duration)
+        per_chunk = max(1, self.scheduler.ticks_for(chunk))
+        stop = (lambda board: bool(np.any(board["escaped"]))) if stop_on_escape else None
+        done = 0
+        escaped = False
+        while done < total:
+            ticks = self.scheduler.run_ticks(min(per_chunk, total - done), stop=stop)
+            done += ticks
+            if log is not None:
+                self._flush(channels)
+            if stop is not None and stop(self.scheduler.signals):
+                escaped = True
+                break
+        events = list(self.plant_block.events)
+        if log is not None:
+            for event in events:
+                log.event(float(event.t), str(event.kind), str(getattr(event, "detail", "")), ball=int(event.ball))
+        escaped = escaped or bool(np.any(self.scheduler.signals["escaped"]))
+        return LoopRecord(
+            channels={name: table.as_dict() for name, table in self.tables.items()},
+            events=events,
+            escaped=escaped,
+            duration=self.scheduler.t,
+            camera_stats={
+                "frames_taken": self.camera.frames_taken,
+                "frames_dropped": self.camera.frames_dropped,
+                "frames_delivered": self.camera.frames_delivered,
+            },
+        )
+
+    def _flush(self, channels) -> None:
+        for name, table in self.tables.items():
+            if table.count > table.flushed:
+                channels[name].extend(table.data[table.flushed : table.count])
+                table.flushed = table.count
