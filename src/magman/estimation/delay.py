@@ -1,0 +1,180 @@
+"""Camera-delay compensation (the thesis's future work, §5.4.3): fuse a late frame at its own time.
+
+A frame describes the ball at t_m (middle of the exposure) but reaches the controller about
+one frame period later (26.1 ms after the exposure starts on the thesis's platform). The
+thesis compared that old position with the estimate *now*, so its estimates lag. Here the
+estimator keeps a short history of its past estimates and of the forces it applied, and on a
+measurement:
+
+1. takes the stored estimate x_j at the last control step t_j <= t_m and propagates it over
+   t_m - t_j with the force then applied (exact ZOH of the model, any fraction of a step);
+2. fuses there, x(t_m)+ = x(t_m) + K (y - C x(t_m)) (a current-form update);
+3. re-runs the model from t_m to now with the stored forces, overwriting the history so a later
+   frame fuses with the corrected past.
+
+For the linear model step 3 adds Phi(now - t_m) K (y - C x(t_m)) to the estimate; with the rim
+model (gravity on the slope, evaluated along the re-run) it is the exact re-simulation.
+
+The gain K is by default the steady-state Kalman gain of the per-axis model sampled at the
+frame period (measurement noise ``measurement_noise``, an unknown force of std ``force_noise``
+held over each frame, a random-walk bias); ``poles`` places the eigenvalues of the error
+matrix Phi_f - K C Phi_f instead. With ``bias=True`` (default) a constant disturbance force per
+axis (tilt, force-constant error, unmodelled drag) is estimated; :attr:`bias_force` reports it.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Sequence
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from magman.errors import MagmanError
+
+from .base import Estimator, as_force, valid_measurement
+from .model import AxisModel
+from .observer import observer_gain
+
+Array = NDArray[np.float64]
+
+
+def kalman_gain(
+    model: AxisModel,
+    frame_period: float,
+    measurement_noise: float,
+    force_noise: float,
+    bias_drift: float = 0.0,
+) -> Array:
+    """Steady-state Kalman gain K (n,) of the current-form update at the frame period.
+
+    Process noise: an acceleration of std force_noise / M held over each frame enters like the
+    input (Q = sigma_a^2 Gamma Gamma^T), the bias (if any) is a random walk with
+    std ``bias_drift`` (m/s^2) per sqrt(s). R = measurement_noise^2.
+    """
+    if measurement_noise <= 0 or force_noise <= 0:
+        raise MagmanError(
+            f"measurement_noise = {measurement_noise}, force_noise = {force_noise}: both must be > 0"
+        )
+    phi, gamma = model.matrices(frame_period)
+    c = model.output
+    sigma_a = force_noise / model.inertance
+    q = sigma_a**2 * np.outer(gamma, gamma)
+    if model.bias:
+        q[2, 2] += max(bias_drift, 1e-9) ** 2 * frame_period
+    q += 1e-15 * np.eye(model.size)  # keeps the Riccati equation well posed
+    r = np.array([[measurement_noise**2]])
+    prior = scipy.linalg.solve_discrete_are(phi.T, c.T, q, r)
+    return (prior @ c.T / (c @ prior @ c.T + r)).reshape(-1)
+
+
+class DelayCompensatedEstimator(Estimator):
+    """Kalman-type estimator that fuses each frame at the time it describes, then predicts to now.
+
+    Parameters
+    ----------
+    platform : magman.config.Platform
+        Masses, geometry and the camera (frame rate, latency, exposure).
+    period : float, optional
+        Control period T_s (s); default 1 / platform.rates.control.
+    latency : float, optional
+        Age of a measurement when it arrives (s), used when ``correct`` gets no measurement time;
+        default camera.latency - camera.exposure / 2 (exposure middle to availability).
+    frame_period : float, optional
+        Camera period used to design the gain; default 1 / camera.rate.
+    measurement_noise : float
+        Std of the measured position (m) for the Kalman design (default 0.3 mm).
+    force_noise : float
+        Std of the unmodelled force (N) for the Kalman design (default 0.03 N: allocation error).
+    bias : bool
+        Estimate a constant disturbance force per axis.
+    bias_drift : float
+        Random-walk intensity of the bias acceleration (m/s^2/sqrt(s)) in the design.
+    poles : sequence of complex, optional
+        Place the eigenvalues of Phi_f - K C Phi_f (frame period) instead of the Kalman design.
+    drag : float, optional
+        Viscous drag b (kg/s) of the model; default the platform's nominal plant.viscous_drag.
+    rim_model : bool
+        Include the surface's pull on the rim (default True).
+    compensate : bool
+        Fuse at the measurement time (True) or, for comparison, at the arrival time (False).
+    history : float
+        Seconds of past estimates and forces kept (at least 3 latencies).
+    ball_index : int
+        Ball of the platform.
+    """
+
+    def __init__(
+        self,
+        platform,
+        period: float | None = None,
+        *,
+        latency: float | None = None,
+        frame_period: float | None = None,
+        measurement_noise: float = 3e-4,
+        force_noise: float = 0.03,
+        bias: bool = True,
+        bias_drift: float = 0.05,
+        poles: Sequence[complex] | None = None,
+        drag: float | None = None,
+        rim_model: bool = True,
+        compensate: bool = True,
+        history: float = 0.25,
+        ball_index: int = 0,
+    ):
+        drag = platform.plant.viscous_drag if drag is None else float(drag)
+        super().__init__(platform, period, drag=drag, bias=bias, rim_model=rim_model, ball_index=ball_index)
+        camera = platform.camera
+        self.latency = camera.latency - camera.exposure / 2 if latency is None else float(latency)
+        if not np.isfinite(self.latency) or self.latency < 0:
+            raise MagmanError(f"latency = {latency}: must be a non-negative number of seconds")
+        self.frame_period = camera.period if frame_period is None else float(frame_period)
+        if poles is None:
+            self.gain = kalman_gain(self.model, self.frame_period, measurement_noise, force_noise, bias_drift)
+        else:
+            self.gain = observer_gain(self.model, self.frame_period, poles, form="current")
+        self.compensate = bool(compensate)
+        span = max(float(history), 3 * self.latency + self.frame_period)
+        self._history: deque[tuple[float, Array, Array]] = deque(maxlen=int(np.ceil(span / self.period)) + 2)
+
+    @property
+    def error_matrix(self) -> Array:
+        """(I - K C) Phi_f: estimation-error dynamics from one frame to the next (no delay)."""
+        phi, _ = self.model.matrices(self.frame_period)
+        return (np.eye(self.model.size) - np.outer(self.gain, self.model.output[0])) @ phi
+
+    def reset(self, position=(0.0, 0.0), velocity=(0.0, 0.0), t: float = 0.0) -> None:
+        super().reset(position, velocity, t)
+        self._history.clear()
+
+    def predict(self, force_applied: ArrayLike) -> None:
+        force = as_force(force_applied)
+        self._history.append((self.t, self._state.copy(), force))
+        self._state = self._step(self._state, force)
+        self.t += self.period
+
+    def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> None:
+        y = valid_measurement(measured_position)
+        if y is None:
+            return
+        t_m = self.t - self.latency if measurement_time is None else float(measurement_time)
+        if not self.compensate or t_m >= self.t or not self._history:
+            self._state += np.outer(self.gain, y - self._state[0])
+            return
+        entries = self._history
+        j = len(entries) - 1
+        while j > 0 and entries[j][0] > t_m:
+            j -= 1
+        t_j, x_j, force_j = entries[j]
+        offset = min(max(t_m - t_j, 0.0), self.period)  # older than the history: fuse at its start
+        phi, gamma = self.model.matrices(offset)
+        x = self._step(x_j, force_j, phi, gamma)
+        x += np.outer(self.gain, y - x[0])
+        phi, gamma = self.model.matrices(self.period - offset)
+        x = self._step(x, force_j, phi, gamma)
+        for i in range(j + 1, len(entries)):
+            t_i, _, force_i = entries[i]
+            entries[i] = (t_i, x, force_i)
+            x = self._step(x, force_i)
+        self._state = x
