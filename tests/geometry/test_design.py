@@ -95,6 +95,46 @@ def test_h_max_is_the_escape_rise_over_the_rim_edge():
     assert design.v_contained < design.v_max
 
 
+def _escapes(design, speed):
+    """Roll a ball from the flat at ``speed``: up the centre arc, then pivoting about the rim edge.
+
+    Phase 1: the centre moves on the arc of radius r_e = r_s - r_b, (1 + k) r_e phi'' = -g sin(phi),
+    until the contact point reaches r_build (phi = alpha_max). Phase 2: it pivots about the edge,
+    theta = tilt of edge->centre from the vertical, (1 + k) r_b theta'' = g sin(theta); it escapes
+    when theta passes 0. Returns (escaped, least normal force per mass on the edge).
+    """
+    g, k, r_b = STANDARD_GRAVITY, design.inertia_factor, design.ball_radius
+    r_e = design.rim_radius - r_b
+    at_edge = lambda t, y: y[0] - design.alpha_max  # noqa: E731
+    at_edge.terminal = True
+    stopped = lambda t, y: y[1]  # noqa: E731
+    stopped.terminal, stopped.direction = True, -1
+    arc = solve_ivp(lambda t, y: [y[1], -g * np.sin(y[0]) / ((1 + k) * r_e)], (0, 5), [0.0, speed / r_e],
+                    events=[at_edge, stopped], rtol=1e-11, atol=1e-13)
+    if arc.t_events[0].size == 0:
+        return False, math.inf
+    omega = arc.y_events[0][0][1] * r_e / r_b  # same centre speed on the pivot circle
+    over = lambda t, y: y[0]  # noqa: E731
+    over.terminal = True
+    back = lambda t, y: y[1]  # noqa: E731
+    back.terminal, back.direction = True, 1
+    pivot = solve_ivp(lambda t, y: [y[1], g * np.sin(y[0]) / ((1 + k) * r_b)], (0, 5), [design.alpha_max, -omega],
+                      events=[over, back], rtol=1e-11, atol=1e-13, dense_output=True)
+    theta, rate = pivot.y
+    normal = g * np.cos(theta) - r_b * rate**2  # centripetal need on the edge
+    return pivot.t_events[0].size > 0, float(normal.min())
+
+
+def test_v_max_separates_rolling_back_from_escaping():
+    design = Design.from_platform(config.load("filip2015"))
+    escaped, normal = _escapes(design, 0.995 * design.v_max)
+    assert not escaped and normal > 0  # stays on the edge and rolls back in
+    escaped, _ = _escapes(design, 1.005 * design.v_max)
+    assert escaped
+    # Below v_contained the contact point never reaches the edge.
+    assert _escapes(design, 0.99 * design.v_contained) == (False, math.inf)
+
+
 def test_slip_limit_from_the_friction_needed_to_roll():
     # Rolling down a slope alpha needs friction F = k/(1+k) m g sin(alpha) <= mu m g cos(alpha).
     for mu, k in ((0.3, 0.4), (0.1, 2 / 3)):
