@@ -243,10 +243,12 @@ def run_scenario(
     estimator: str = "delay",
     log=None,
     vision: bool = False,
+    task: Task | None = None,
 ) -> ScenarioResult:
     """Run one scenario on the nominal ``platform`` against a (mismatched) simulated plant.
 
     ``log``: a :class:`magman.io.RunLog` to stream every signal into (plus metrics.json).
+    ``task``: the scenario's task if already built (:func:`build_task` with the same seed).
     """
     scenario = get_scenario(name)
     duration = scenario.duration if duration is None else float(duration)
@@ -258,7 +260,8 @@ def run_scenario(
             f"--plant latency = {mismatch.latency}: must be >= the exposure {platform.camera.exposure} s "
             "(the frame ends before it can be delivered)"
         )
-    task = scenario.build(platform, np.random.default_rng(seed))
+    if task is None:
+        task = scenario.build(platform, np.random.default_rng(seed))
     loop = ClosedLoop(platform, task.controller, make_estimator(estimator, platform), task.initial_state,
                       mismatch=mismatch, seed=seed, vision=vision)
     record = loop.run(duration, log=log)
