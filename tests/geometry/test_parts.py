@@ -202,8 +202,12 @@ def test_shell_fits_the_ultimaker(bowl):
     # footprint: the outer wall ends at R + (r_s + t) sin(alpha_max)
     alpha = math.asin(50.0 / 104.5)
     assert report.extents_mm[0] == pytest.approx(2 * (53.0 + 106.5 * math.sin(alpha)), abs=0.05)
-    # under the rim the shell overhangs by 90 - alpha from vertical: more than 45 deg
-    assert report.max_overhang_deg > 90 - math.degrees(alpha)
+    # under the rim the shell overhangs by 90 - alpha from vertical; it is steepest where the
+    # base fill ends (R + 15 mm); the hole ceilings are horizontal: 4 discs of 8.2 mm
+    alpha_base = math.asin(15.0 / 104.5)
+    assert report.max_sloped_overhang_deg == pytest.approx(90 - math.degrees(alpha_base), abs=0.5)
+    assert report.max_overhang_deg == pytest.approx(90.0)
+    assert report.ceiling_area_mm2 == pytest.approx(4 * math.pi * 4.1**2, rel=2e-3)
     assert not print_report(shell.mesh, (200.0, 200.0, 205.0)).fits_build_volume
 
 

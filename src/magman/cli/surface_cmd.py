@@ -269,6 +269,8 @@ def export_command(
                     ("build volume", " x ".join(f"{v:g}" for v in report["build_volume_mm"]), "mm"),
                     ("fits", "yes" if report["fits_build_volume"] else "NO", ""),
                     ("largest overhang (from vertical)", report["max_overhang_deg"], "deg"),
+                    ("largest overhang of sloped faces", report["max_sloped_overhang_deg"], "deg"),
+                    ("horizontal ceilings (bridged)", report["ceiling_area_mm2"], "mm^2"),
                     ("downward area steeper than 45 deg (needs support)", report["support_area_mm2"], "mm^2"),
                     ("volume", report["volume_mm3"] / 1000.0, "cm^3"),
                     ("triangles", report["triangles"], ""),

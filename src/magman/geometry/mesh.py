@@ -20,6 +20,9 @@ ULTIMAKER2_BUILD_VOLUME_MM = (230.0, 225.0, 205.0)
 SUPPORT_THRESHOLD_DEG = 45.0
 """Overhang (from vertical) beyond which the thesis added support structures."""
 
+CEILING_ANGLE_DEG = 89.9
+"""Downward faces flatter than this count as horizontal ceilings."""
+
 
 def to_trimesh(solid: manifold3d.Manifold) -> trimesh.Trimesh:
     """The triangle mesh of a manifold solid (double precision, outward normals)."""
@@ -38,6 +41,8 @@ class PrintReport:
     ``max_overhang_deg``: largest angle between a downward face and the vertical (0 = vertical
     wall, 90 = horizontal ceiling), faces on the build plate excluded. ``support_area_mm2``:
     area of the downward faces steeper than ``SUPPORT_THRESHOLD_DEG`` (what would need support).
+    Horizontal ceilings (hole tops, which slicers bridge) are also counted apart:
+    ``ceiling_area_mm2``, and ``max_sloped_overhang_deg`` is the largest overhang without them.
     """
 
     triangles: int
@@ -49,6 +54,8 @@ class PrintReport:
     fits_build_volume: bool
     max_overhang_deg: float
     support_area_mm2: float
+    max_sloped_overhang_deg: float
+    ceiling_area_mm2: float
     watertight: bool
     winding_consistent: bool
 
@@ -75,6 +82,7 @@ def print_report(mesh: trimesh.Trimesh, build_volume_mm=ULTIMAKER2_BUILD_VOLUME_
     lower, upper = mesh.bounds
     extents = upper - lower
     angles, areas = overhang_angles(mesh)
+    ceiling = angles > CEILING_ANGLE_DEG
     return PrintReport(
         triangles=len(mesh.faces),
         volume_mm3=float(mesh.volume),
@@ -85,6 +93,8 @@ def print_report(mesh: trimesh.Trimesh, build_volume_mm=ULTIMAKER2_BUILD_VOLUME_
         fits_build_volume=bool(np.all(extents <= np.asarray(build) + 1e-9)),
         max_overhang_deg=float(angles.max()) if len(angles) else 0.0,
         support_area_mm2=float(areas[angles > SUPPORT_THRESHOLD_DEG].sum()),
+        max_sloped_overhang_deg=float(angles[~ceiling].max()) if np.any(~ceiling) else 0.0,
+        ceiling_area_mm2=float(areas[ceiling].sum()),
         watertight=bool(mesh.is_watertight),
         winding_consistent=bool(mesh.is_winding_consistent),
     )
