@@ -114,6 +114,9 @@ class SimulatedCoilDriver(CoilDriver):
         else:
             raise TypeError("plant must have advance(duration, weights) or be callable(duration, weights)")
         self.plant = plant
+        step = getattr(plant, "dt", None)
+        self._step = float(step) if step else None
+        self._advanced = 0.0
         self.weights = np.zeros(self.coil_count)
         self.excitations = np.zeros(self.coil_count)
         self._last = None
@@ -131,9 +134,21 @@ class SimulatedCoilDriver(CoilDriver):
             return
         elapsed = min(now - self._last, self.max_step)
         self._last = now
-        if elapsed > 0 and self._advance is not None:
+        if elapsed <= 0:
+            return
+        self.simulated_time += elapsed
+        if self._advance is None:
+            return
+        if self._step is None:
             self._advance(elapsed, self.weights)
-        self.simulated_time += max(elapsed, 0.0)
+            self._advanced = self.simulated_time
+            return
+        # The plant integrates whole fixed steps: advance by as many as fit, carry the remainder, so the
+        # plant stays locked to the wall clock (within one step) however the calls are spaced.
+        steps = math.floor((self.simulated_time - self._advanced) / self._step + 1e-9)
+        if steps >= 1:
+            self._advance(steps * self._step, self.weights)
+            self._advanced += steps * self._step
 
     def _apply(self, u: np.ndarray) -> DriverReply:
         start = self.clock()
@@ -142,6 +157,10 @@ class SimulatedCoilDriver(CoilDriver):
         self.weights[:] = self.coils.weights_from_excitation(u)
         self._sequence = (self._sequence + 1) & 0xFFFF
         return DriverReply(True, u * self.i_max, 0, self._sequence, self.clock() - start)
+
+    def sync(self) -> None:
+        """Advance the plant to the present wall-clock moment with the weights held since the last send."""
+        self._catch_up()
 
     def send(self, excitations: np.ndarray) -> DriverReply:
         return self._apply(self._safe_excitations(excitations))
@@ -178,6 +197,8 @@ class SerialCoilDriver(CoilDriver):
         self._sequence = 0
         self.replies = 0
         self.timeouts = 0
+        self.last_write = math.nan
+        """``time.monotonic()`` when the latest command had been handed to the port."""
 
     @property
     def is_open(self) -> bool:
@@ -212,17 +233,17 @@ class SerialCoilDriver(CoilDriver):
 
     def send(self, excitations: np.ndarray) -> DriverReply:
         u = self._safe_excitations(excitations)
-        return self._transact(lambda sequence: self.protocol.encode_command(sequence, u))
+        return self._transact(lambda sequence: self.protocol.encode_command(sequence, u), all_off=False)
 
     def all_off(self) -> DriverReply:
         if self._serial is None:
             return DriverReply(False, np.full(self.coil_count, math.nan), -1, self._sequence, math.nan, "not open")
         try:
-            return self._transact(self.protocol.encode_all_off)
+            return self._transact(self.protocol.encode_all_off, all_off=True)
         except LinkError as error:
             return DriverReply(False, np.full(self.coil_count, math.nan), -1, self._sequence, math.nan, str(error))
 
-    def _transact(self, encode: Callable[[int], bytes]) -> DriverReply:
+    def _transact(self, encode: Callable[[int], bytes], *, all_off: bool) -> DriverReply:
         if self._serial is None:
             raise LinkError("serial driver is not open")
         self._sequence = (self._sequence + 1) & 0xFFFF
@@ -234,6 +255,7 @@ class SerialCoilDriver(CoilDriver):
             serial_port.write(frame)
         except Exception as error:  # pyserial raises SerialException/SerialTimeoutException/OSError
             raise LinkError(f"write to {self.port} failed: {error}") from None
+        self.last_write = time.monotonic()
         deadline = start + self.reply_timeout
         fd = serial_port.fileno()
         while True:
@@ -257,10 +279,11 @@ class SerialCoilDriver(CoilDriver):
                 currents = np.full(self.coil_count, math.nan)
                 count = min(len(reply.currents), self.coil_count)
                 currents[:count] = reply.currents[:count]
-                if len(reply.currents) != self.coil_count and encode is not self.protocol.encode_all_off:
+                if len(reply.currents) != self.coil_count and not all_off:
                     return DriverReply(False, currents, reply.status, sequence, round_trip,
                                        f"device reports {len(reply.currents)} coils, expected {self.coil_count}")
-                if reply.status & STATUS_ERROR_MASK:
+                if reply.status & STATUS_ERROR_MASK and not all_off:
+                    # (an answered all-off is a confirmed all-off, whatever else the board reports)
                     return DriverReply(False, currents, reply.status, sequence, round_trip,
                                        f"status {describe_status(reply.status)}")
                 return DriverReply(True, currents, reply.status, sequence, round_trip)

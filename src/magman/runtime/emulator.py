@@ -13,6 +13,7 @@ coil off when no valid command arrived for ``--watchdog`` seconds (50 ms) and re
 the next reply; a CRC error sets STATUS_BAD_FRAME. Fault injection for tests of the host side:
 
     --drop-every N         do not answer every N-th command (it is still applied)
+    --drop-after N         from the N-th command on, apply commands but never answer (broken return line)
     --corrupt-every N      answer every N-th command with a wrong CRC
     --error-after N        from the N-th command on, report --error-status (default overcurrent)
     --silent-after N       from the N-th command on, ignore everything (a hung firmware; watchdog still on)
@@ -52,7 +53,7 @@ class DeviceModel:
 
     def __init__(self, protocol: CoilProtocol, coil_count: int, *, i_max: float = 0.42,
                  time_constant: float = 0.002, noise: float = 0.0, watchdog: float = 0.05,
-                 drop_every: int = 0, corrupt_every: int = 0, error_after: int = 0,
+                 drop_every: int = 0, drop_after: int = 0, corrupt_every: int = 0, error_after: int = 0,
                  error_status: int = STATUS_OVERCURRENT, silent_after: int = 0, seed: int = 0,
                  trace: Any = None):
         self.protocol = protocol
@@ -63,6 +64,7 @@ class DeviceModel:
         self.noise = noise
         self.watchdog = watchdog
         self.drop_every = drop_every
+        self.drop_after = drop_after
         self.corrupt_every = corrupt_every
         self.error_after = error_after
         self.error_status = error_status
@@ -139,7 +141,8 @@ class DeviceModel:
             if self.error_after and self.commands >= self.error_after:
                 status |= self.error_status
             measured = self.currents + (self.rng.normal(0.0, self.noise, self.coil_count) if self.noise else 0.0)
-            if self.drop_every and self.commands % self.drop_every == 0:
+            if (self.drop_every and self.commands % self.drop_every == 0) or (
+                    self.drop_after and self.commands >= self.drop_after):
                 self._record(now, "dropped-reply", sequence=command.sequence)
                 continue
             frame = bytearray(self.protocol.encode_reply(command.sequence, status, measured))
@@ -184,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--noise", type=float, default=0.0, help="current measurement noise std (A)")
     parser.add_argument("--watchdog", type=float, default=0.05)
     parser.add_argument("--drop-every", type=int, default=0)
+    parser.add_argument("--drop-after", type=int, default=0)
     parser.add_argument("--corrupt-every", type=int, default=0)
     parser.add_argument("--error-after", type=int, default=0)
     parser.add_argument("--error-status", type=lambda s: int(s, 0), default=STATUS_OVERCURRENT)
@@ -195,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     trace = open(args.trace, "a", buffering=1) if args.trace else None
     device = DeviceModel(PROTOCOLS[args.protocol](), args.coils, i_max=args.i_max,
                          time_constant=args.time_constant, noise=args.noise, watchdog=args.watchdog,
-                         drop_every=args.drop_every, corrupt_every=args.corrupt_every,
+                         drop_every=args.drop_every, drop_after=args.drop_after, corrupt_every=args.corrupt_every,
                          error_after=args.error_after, error_status=args.error_status,
                          silent_after=args.silent_after, seed=args.seed, trace=trace)
     if args.fd is not None:

@@ -1,0 +1,215 @@
+"""Camera capture on the wall clock: frames in, timestamped ball measurements out.
+
+The loop needs, for every frame, *when the picture was taken* (the middle of the exposure) besides
+when it arrived: the estimators' delay compensation propagates a measurement from that moment to now
+with the inputs applied since (``magman.estimation``). A frame source gives the arrival time (the
+grabber thread stamps it with ``time.monotonic()`` as soon as ``read`` returns) and, where the driver
+knows it, the exposure start; otherwise the exposure start is arrival - latency (the camera's
+measured pipeline latency, ``platform.camera.latency``), and the frame time is exposure start +
+exposure / 2 -- the same stamp the simulated camera block gives (``magman.loop.camera``).
+
+Frame grabbing and detection run in a thread (OpenCV releases the GIL in ``read`` and the tracker's
+kernels are numba), so the control tick only picks up the newest finished measurement: ``poll()``
+never blocks and never allocates more than the Measurement it returns.
+
+Frame sources themselves (device with manual exposure and a one-frame buffer, video file, image
+folder) belong to the vision layer (``magman.vision.sources``); :func:`open_frame_source` uses it when
+it is installed, and otherwise opens ``cv2.VideoCapture`` directly.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from magman.errors import MagmanError
+
+
+def _measurement(sequence: int, frame_time: float, arrival: float, positions: np.ndarray) -> Any:
+    from magman.loop.blocks import Measurement
+
+    return Measurement(sequence=sequence, time=frame_time, arrival=arrival, positions=positions)
+
+
+class VisionLocator:
+    """Frame -> (B, 2) ball centres (m) with the vision layer's tracker and the exact ray cast.
+
+    Parameters
+    ----------
+    platform : the platform (camera model, surface, balls and their colours).
+    camera : a :class:`magman.vision.CameraModel` (default from ``platform.camera``).
+    """
+
+    def __init__(self, platform: Any, camera: Any = None):
+        from magman import vision
+        from magman.geometry.profiles import centre_profile
+        from magman.vision.tracking import BallTracker
+
+        self.camera = camera or vision.CameraModel.from_config(platform.camera)
+        self.profile = centre_profile(platform.surface, platform.ball.radius)
+        self.ball_count = len(platform.balls)
+        self.tracker = BallTracker([ball.color for ball in platform.balls], camera=self.camera,
+                                   profile=self.profile, ball_radius=platform.ball.radius)
+
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        positions = np.full((self.ball_count, 2), np.nan)
+        for detection in self.tracker.update(frame):
+            index = detection.track if detection.track >= 0 else 0
+            if index < self.ball_count and detection.world is not None:
+                positions[index] = detection.world[:2]
+        return positions
+
+
+def open_frame_source(spec: str, platform: Any) -> Any:
+    """A frame source from ``--camera``: a device index or path (``0``, ``/dev/video0``) or a video file.
+
+    Returns an object with ``read() -> (ok, frame)`` and ``release()``; frames may also come as
+    ``(frame, exposure_start)`` pairs from sources that know the exposure time.
+    """
+    try:
+        from magman.vision import sources  # the vision layer's sources, when present
+    except ImportError:
+        sources = None
+    if sources is not None and hasattr(sources, "open_source"):
+        return sources.open_source(spec, platform=platform)
+    import cv2
+
+    target: Any = int(spec) if spec.isdigit() else spec
+    if isinstance(target, str) and not target.startswith("/dev/") and not Path(target).exists():
+        raise MagmanError(f"camera = {spec!r}: no such device or file (use sim, a device index, /dev/videoN or a video)")
+    capture = cv2.VideoCapture(target)
+    if not capture.isOpened():
+        raise MagmanError(f"camera = {spec!r}: OpenCV cannot open it")
+    if isinstance(target, int) or str(target).startswith("/dev/"):
+        # Newest frame only, fixed exposure: a stale buffered frame is worse than none.
+        capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+        capture.set(cv2.CAP_PROP_FPS, float(platform.camera.rate))
+    return capture
+
+
+class FrameCapture:
+    """Grabs frames in a thread, locates the balls, keeps the newest timestamped measurement.
+
+    Parameters
+    ----------
+    source : ``read() -> (ok, frame)`` (cv2.VideoCapture-like); ``frame`` may be ``(image, exposure_start)``
+        with the exposure start on the ``time.monotonic()`` clock.
+    locate : ``locate(image) -> (B, 2)`` centres in metres, NaN rows for balls not found.
+    latency : seconds from exposure start to the frame being available (used when the source does not
+        stamp its frames).
+    exposure : exposure time (s).
+    pace : for a video file, deliver frames at this rate (Hz) instead of as fast as they decode.
+
+    ``start(epoch)`` starts the thread; measurement times are ``time.monotonic() - epoch`` (loop time).
+    ``poll()`` returns the newest measurement not returned before, or None.
+    """
+
+    def __init__(self, source: Any, locate: Callable[[np.ndarray], np.ndarray], *, latency: float,
+                 exposure: float, pace: float | None = None, clock: Callable[[], float] = time.monotonic):
+        self.source = source
+        self.locate = locate
+        self.latency = float(latency)
+        self.exposure = float(exposure)
+        self.pace = pace
+        self.clock = clock
+        self.epoch = 0.0
+        self.frames = 0
+        self.failures = 0
+        self.error: BaseException | None = None
+        self._newest: Any = None
+        self._taken = -1
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self, epoch: float) -> FrameCapture:
+        self.epoch = float(epoch)
+        self._thread = threading.Thread(target=self._grab, name="frame-capture", daemon=True)
+        self._thread.start()
+        return self
+
+    def _grab(self) -> None:
+        next_due = self.clock()
+        while not self._stop.is_set():
+            try:
+                ok, frame = self.source.read()
+            except Exception as error:  # a vanished device: the supervisor sees the frames stop
+                self.error = error
+                return
+            arrival = self.clock()
+            if not ok:
+                self.failures += 1
+                if self.failures > 100:
+                    return
+                time.sleep(0.001)
+                continue
+            if isinstance(frame, tuple):
+                image, exposure_start = frame
+            else:
+                image, exposure_start = frame, arrival - self.latency
+            try:
+                positions = np.asarray(self.locate(image), dtype=float)
+            except Exception as error:
+                self.error = error
+                return
+            frame_time = exposure_start + self.exposure / 2 - self.epoch
+            measurement = _measurement(self.frames, frame_time, arrival - self.epoch, positions)
+            with self._lock:
+                self._newest = measurement
+            self.frames += 1
+            if self.pace:
+                next_due += 1.0 / self.pace
+                pause = next_due - self.clock()
+                if pause > 0:
+                    time.sleep(pause)
+
+    def poll(self) -> Any:
+        with self._lock:
+            newest = self._newest
+        if newest is None or newest.sequence <= self._taken:
+            return None
+        self._taken = newest.sequence
+        return newest
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        release = getattr(self.source, "release", None)
+        if release is not None:
+            release()
+
+
+class CaptureBlock:
+    """A :class:`FrameCapture` as a rate block of ``magman.loop`` (output ``measurement``, held).
+
+    Publishes a new ``measurement`` only when a frame arrived since the previous step.
+    """
+
+    name = "camera"
+    inputs: tuple[str, ...] = ()
+    outputs = ("measurement",)
+
+    def __init__(self, capture: FrameCapture, period: float, ball_count: int = 1):
+        from magman.loop.blocks import exact_period
+
+        self.capture = capture
+        self.period = exact_period(period)
+        self.ball_count = ball_count
+
+    def reset(self) -> None:
+        """Frames are real: nothing to rewind."""
+
+    def initial_outputs(self) -> dict[str, Any]:
+        return {"measurement": _measurement(-1, math.nan, math.nan, np.full((self.ball_count, 2), np.nan))}
+
+    def step(self, t: float, inputs: Any) -> dict[str, Any]:
+        if self.capture.error is not None:
+            raise RuntimeError(f"camera: {self.capture.error}")
+        newest = self.capture.poll()
+        return {} if newest is None else {"measurement": newest}

@@ -1,0 +1,289 @@
+"""The closed loop against hardware (or the simulator) on the wall clock, supervised and logged.
+
+Every control tick (absolute schedule of :class:`~magman.runtime.realtime.RealtimeLoop`)::
+
+    signals?  -> sensing blocks (camera; for --coils sim also the plant, caught up to now)
+              -> supervisor: camera timeout, ball lost, region
+              -> control blocks (estimator -> task controller -> allocator: ``magman.loop`` blocks)
+              -> supervisor: estimate vs measurement
+              -> driver.send(excitation) -> supervisor: link / device status
+              -> run-log rows
+
+The blocks are the very ones the simulated loop (``magman.loop``) runs on its exact fake clock; here
+``t`` is the tick's scheduled time on the wall clock. Any exception trips the supervisor (coils off)
+and ends the run; so do its other causes. Whatever happens, the driver is told ``all_off`` and closed
+in a ``finally`` before :meth:`HardwareLoop.run` returns or raises.
+
+Channels written to the run log (same names and columns as ``magman.loop.runner`` where they overlap):
+``control`` (t, x_est, y_est, vx_est, vy_est, fx_desired, fy_desired, fx_applied, fy_applied, status),
+``coils`` (t, u0..u{K-1}), ``camera`` (arrival, time, sequence, x, y), ``driver`` (t, ok, status,
+round_trip, i0..i{K-1}), ``timing`` (t, lateness, work), and with a simulated plant ``plant``
+(t, x, y, vx, vy, s, z).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from magman.loop.components import status_code
+
+from .realtime import DEFAULT_SPIN, LatenessSummary, RealtimeLoop
+from .supervisor import SafetyLimits, Supervisor
+
+CONTROL_COLUMNS = ("t", "x_est", "y_est", "vx_est", "vy_est", "fx_desired", "fy_desired", "fx_applied", "fy_applied",
+                   "status")
+CAMERA_COLUMNS = ("arrival", "time", "sequence", "x", "y")
+PLANT_COLUMNS = ("t", "x", "y", "vx", "vy", "s", "z")
+TIMING_COLUMNS = ("t", "lateness", "work")
+
+
+class WallClockPlantBlock:
+    """The simulated plant seen through a :class:`~magman.runtime.driver.SimulatedCoilDriver`.
+
+    Each step first advances the plant to the present wall-clock moment with the weights the driver
+    holds (``driver.sync()``), then publishes ``plant_state`` and ``escaped`` for the camera block.
+    """
+
+    name = "plant"
+    inputs: tuple[str, ...] = ()
+    outputs = ("plant_state", "escaped")
+
+    def __init__(self, driver: Any, period: float):
+        from magman.loop.blocks import exact_period
+
+        self.driver = driver
+        self.simulator = driver.plant
+        self.period = exact_period(period)
+
+    def reset(self) -> None:
+        """The plant runs on the wall clock: it is not rewound."""
+
+    def initial_outputs(self) -> dict[str, Any]:
+        return {"plant_state": self.simulator.states, "escaped": self.simulator.escaped}
+
+    def step(self, t: float, inputs: Any) -> dict[str, Any]:
+        self.driver.sync()
+        return {"plant_state": self.simulator.states, "escaped": self.simulator.escaped}
+
+
+@dataclass
+class SessionResult:
+    """What a hardware run ended with."""
+
+    timing: LatenessSummary
+    ticks: int
+    cause: str | None
+    """None when the run ended by its duration, else the supervisor's cause."""
+    message: str
+    trip_time: float
+    off_latency: float
+    """Wall seconds from the supervisor deciding to the all-off being confirmed (NaN if not tripped)."""
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+class HardwareLoop:
+    """Sensing and control blocks, a coil driver and a supervisor on the wall clock.
+
+    Parameters
+    ----------
+    platform : the nominal platform.
+    driver : a :class:`~magman.runtime.driver.CoilDriver` (opened by ``run``).
+    sensing : blocks that produce ``measurement`` (and, for a simulated plant, ``plant_state``).
+    control : blocks from ``measurement`` to ``excitation`` (estimator, controller, allocator).
+    rate : control rate (Hz), default ``platform.rates.control``.
+    limits : :class:`SafetyLimits` (default :meth:`SafetyLimits.for_platform`).
+    log : a :class:`magman.io.RunLog` (optional; channels are created here).
+    spin : busy-wait before each deadline (s).
+    frame_rate : camera rate for the camera timeout (default ``platform.camera.rate``).
+    """
+
+    def __init__(self, platform: Any, driver: Any, sensing: Sequence[Any], control: Sequence[Any], *,
+                 rate: float | None = None, limits: SafetyLimits | None = None, log: Any = None,
+                 spin: float = DEFAULT_SPIN, frame_rate: float | None = None, install_signals: bool = True):
+        self.platform = platform
+        self.driver = driver
+        self.sensing = list(sensing)
+        self.control = list(control)
+        self.rate = float(rate if rate is not None else platform.rates.control)
+        self.period = 1.0 / self.rate
+        self.log = log
+        self.loop = RealtimeLoop(self.period, spin=spin)
+        self.frame_period = 1.0 / float(frame_rate if frame_rate is not None else platform.camera.rate)
+        self.limits = limits if limits is not None else SafetyLimits.for_platform(platform)
+        self.supervisor = Supervisor(driver, frame_period=self.frame_period, limits=self.limits, log=log,
+                                     on_trip=self.loop.stop)
+        self.install_signals = install_signals
+        self.board: dict[str, Any] = {}
+        for block in self.sensing + self.control:
+            self.board.update(block.initial_outputs())
+        self.coil_count = int(driver.coil_count)
+        self.ticks = 0
+        self.tick_started = math.nan
+        """Wall-clock (monotonic) start of the latest tick, for tests of the reaction time."""
+
+    # -- logging ------------------------------------------------------------------------------------------
+    def _open_channels(self) -> None:
+        K = self.coil_count
+        self._rows = {
+            "control": np.zeros(len(CONTROL_COLUMNS)),
+            "coils": np.zeros(1 + K),
+            "camera": np.zeros(len(CAMERA_COLUMNS)),
+            "driver": np.zeros(4 + K),
+            "timing": np.zeros(len(TIMING_COLUMNS)),
+            "plant": np.zeros(len(PLANT_COLUMNS)),
+        }
+        self._channels = {}
+        self._simulator = next((b.simulator for b in self.sensing if isinstance(b, WallClockPlantBlock)), None)
+        if self.log is None:
+            return
+        log = self.log
+        self._channels = {
+            "control": log.channel("control", CONTROL_COLUMNS),
+            "coils": log.channel("coils", ("t", *(f"u{k}" for k in range(K)))),
+            "camera": log.channel("camera", CAMERA_COLUMNS),
+            "driver": log.channel("driver", ("t", "ok", "status", "round_trip", *(f"i{k}" for k in range(K)))),
+            "timing": log.channel("timing", TIMING_COLUMNS),
+        }
+        if self._simulator is not None:
+            self._channels["plant"] = log.channel("plant", PLANT_COLUMNS)
+
+    def _record(self, t: float, fresh: Any, reply: Any, lateness: float, work: float) -> None:
+        channels, rows, board = self._channels, self._rows, self.board
+        if not channels:
+            return
+        estimate = board.get("estimate")
+        row = rows["control"]
+        row[0] = t
+        if estimate is not None:
+            row[1:3] = estimate.position
+            row[3:5] = estimate.velocity
+        row[5:7] = board.get("force_desired", (math.nan, math.nan))
+        row[7:9] = board.get("force_applied", (math.nan, math.nan))
+        status = board.get("allocation_status", "off")
+        row[9] = -1 if status == "off" else status_code(status)
+        channels["control"].append(row)
+        row = rows["coils"]
+        row[0] = t
+        row[1:] = board.get("excitation", 0.0)
+        channels["coils"].append(row)
+        if fresh is not None:
+            row = rows["camera"]
+            row[0] = fresh.arrival
+            row[1] = fresh.time
+            row[2] = fresh.sequence
+            row[3:5] = fresh.positions[0]
+            channels["camera"].append(row)
+        if reply is not None:
+            row = rows["driver"]
+            row[0] = t
+            row[1] = reply.ok
+            row[2] = reply.status
+            row[3] = reply.round_trip
+            row[4:] = reply.currents
+            channels["driver"].append(row)
+        row = rows["timing"]
+        row[0], row[1], row[2] = t, lateness, work
+        channels["timing"].append(row)
+        if self._simulator is not None:
+            row = rows["plant"]
+            row[0] = t
+            row[1:6] = self._simulator.states[0]
+            row[6] = self._simulator.positions3[0, 2]
+            channels["plant"].append(row)
+
+    # -- the tick -----------------------------------------------------------------------------------------
+    def _tick(self, k: int, t: float) -> None:
+        began = time.monotonic()
+        self.tick_started = began
+        lateness = began - (self.loop.start + t)
+        supervisor, board = self.supervisor, self.board
+        self.ticks += 1
+        if supervisor.check_signals(t):
+            return
+        fresh = None
+        where = "sensing"
+        try:
+            for block in self.sensing:
+                where = block.name
+                outputs = block.step(t, board)
+                if outputs:
+                    board.update(outputs)
+            measurement = board.get("measurement")
+            if measurement is not None and measurement.sequence > self._last_sequence:
+                fresh = measurement
+                self._last_sequence = measurement.sequence
+            if supervisor.check_camera(t, fresh):
+                return
+            for block in self.control:
+                where = block.name
+                outputs = block.step(t, board)
+                if outputs:
+                    board.update(outputs)
+            if "estimate" in board and supervisor.check_estimate(t, board["estimate"], fresh):
+                return
+            where = "driver"
+            reply = self.driver.send(board["excitation"])
+        except Exception as error:
+            supervisor.check_exception(t, where, error)
+            return
+        supervisor.check_reply(t, reply)
+        self._record(t, fresh, reply, lateness, time.monotonic() - began)
+
+    # -- running ------------------------------------------------------------------------------------------
+    def run(self, duration: float | None = None) -> SessionResult:
+        """Run until ``duration`` (s), a supervisor trip, or a signal. The coils are off when it returns."""
+        supervisor = self.supervisor
+        self._last_sequence = -1
+        self._open_channels()
+        if self.install_signals:
+            supervisor.install()
+        try:
+            self.driver.open()
+            # The run log's own flusher thread handles idle channels; rows of the tick go to buffers.
+            for block in self.sensing + self.control:
+                starter = getattr(block, "capture", None)
+                if starter is not None and hasattr(starter, "start"):
+                    starter.start(time.monotonic() + self.period)  # the loop's tick 0 is one period ahead
+            supervisor.start(0.0)
+            if self.log is not None:
+                self.log.event(0.0, "start", f"real-time loop at {self.rate:g} Hz", rate=self.rate)
+            timing = self.loop.run(self._tick, duration=duration)
+        finally:
+            off = self.driver.all_off()
+            try:
+                self.driver.close()
+            finally:
+                for block in self.sensing:
+                    capture = getattr(block, "capture", None)
+                    if capture is not None and hasattr(capture, "stop"):
+                        capture.stop()
+                if self.install_signals:
+                    supervisor.uninstall()
+        result = SessionResult(
+            timing=timing,
+            ticks=self.ticks,
+            cause=supervisor.cause,
+            message=supervisor.message,
+            trip_time=supervisor.trip_time,
+            off_latency=supervisor.off_latency,
+            metrics={
+                "ticks": self.ticks,
+                "fail_safe": supervisor.cause,
+                "fail_safe_message": supervisor.message,
+                "fail_safe_time": supervisor.trip_time,
+                "fail_safe_off_latency": supervisor.off_latency,
+                "final_all_off_ok": bool(off.ok),
+                **{f"timing_{key}": value for key, value in timing.as_dict().items()},
+            },
+        )
+        if self.log is not None:
+            self.log.event(self.loop.now(), "stop", supervisor.message or "duration reached",
+                           cause=supervisor.cause, coils_off_confirmed=bool(off.ok))
+            self.log.write_metrics(result.metrics)
+        return result
+

@@ -1,0 +1,251 @@
+"""Fail-safe supervisor: switch every coil off, at once, when the loop can no longer be trusted.
+
+A steel ball under a live coil array is pulled towards the nearest energized coil and can be flung off
+the rim; a stale command is never safe. The supervisor is consulted at every control tick and trips,
+sending ``all_off`` to the driver in the same tick (so within one control period) and logging the
+reason, on any of:
+
+=================  ==========================================================================
+cause              condition
+=================  ==========================================================================
+camera-timeout     no camera frame for ``frame_timeout_periods`` (3) frame periods
+ball-lost          ``lost_frames`` (1) consecutive frames without the controlled ball
+out-of-region      measured ball centre farther than ``region_radius`` from the axis
+divergence         estimate (propagated back to the frame time) farther than ``divergence``
+                   (10 mm) from the measurement for ``divergence_frames`` (3) frames, or NaN
+exception          any block raised
+link               ``link_failures`` (2) consecutive commands without a valid reply, or the
+                   port failed
+device-error       the board reported an error status bit (overcurrent, temperature, ...)
+signal             SIGINT (Ctrl-C) or SIGTERM
+=================  ==========================================================================
+
+Every exit path also ends with the coils off: the session's ``try/finally``, the ``atexit`` hook
+registered by :meth:`install`, and, if the host dies outright, the board's own 50 ms watchdog.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import signal
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from .protocol import STATUS_ERROR_MASK, describe_status
+
+CAUSES = ("camera-timeout", "ball-lost", "out-of-region", "divergence", "exception", "link", "device-error",
+          "signal")
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """Thresholds of the supervisor (see the module docstring)."""
+
+    frame_timeout_periods: float = 3.0
+    lost_frames: int = 1
+    region_radius: float | None = None
+    """Largest allowed distance of the ball centre from the axis (m); None = no region check."""
+    divergence: float = 0.01
+    divergence_frames: int = 3
+    link_failures: int = 2
+
+    @classmethod
+    def for_platform(cls, platform: Any, *, margin: float = 0.98, **changes: Any) -> SafetyLimits:
+        """Limits with the region set to ``margin`` times the reach of the ball centre on the surface."""
+        from magman.geometry.profiles import centre_profile
+
+        reach = centre_profile(platform.surface, platform.ball.radius).rho_max
+        return cls(**{"region_radius": margin * float(reach), **changes})
+
+
+class Supervisor:
+    """Watches the loop's signals and trips the coils off (see the module docstring).
+
+    Parameters
+    ----------
+    driver : the :class:`~magman.runtime.driver.CoilDriver` to switch off.
+    frame_period : camera frame period (s).
+    limits : :class:`SafetyLimits`.
+    log : a :class:`magman.io.RunLog` for the ``fail-safe`` event (optional).
+    on_trip : called after tripping (e.g. the real-time loop's ``stop``).
+    ball : index of the controlled ball in the measurements.
+
+    Attributes: ``tripped``, ``cause``, ``message``, ``trip_time`` (loop time), ``trip_wall``
+    (``time.monotonic()`` when tripping), ``off_reply`` (the driver's answer to the all-off),
+    ``off_latency`` (wall seconds from entering :meth:`trip` to that answer), ``off_written``
+    (``time.monotonic()`` when a serial driver had written the all-off command).
+    """
+
+    def __init__(self, driver: Any, *, frame_period: float, limits: SafetyLimits | None = None, log: Any = None,
+                 on_trip: Callable[[], None] | None = None, ball: int = 0):
+        self.driver = driver
+        self.frame_period = float(frame_period)
+        self.limits = limits or SafetyLimits()
+        self.log = log
+        self.on_trip = on_trip
+        self.ball = int(ball)
+        self.tripped = False
+        self.cause: str | None = None
+        self.message = ""
+        self.trip_time = math.nan
+        self.trip_wall = math.nan
+        self.off_reply: Any = None
+        self.off_latency = math.nan
+        self.off_written = math.nan
+        self._last_frame = 0.0
+        self._lost = 0
+        self._diverged = 0
+        self._link_failures = 0
+        self._estimate_started = False
+        self._pending_signal: str | None = None
+        self._previous_handlers: dict[int, Any] = {}
+        self._installed = False
+
+    # -- life cycle -----------------------------------------------------------------------------------
+    def start(self, t: float) -> None:
+        """The loop starts at loop time ``t``: the camera timeout counts from here."""
+        self._last_frame = t
+
+    def install(self) -> Supervisor:
+        """Take over SIGINT and SIGTERM (they trip the supervisor at the next tick) and register atexit."""
+        if self._installed:
+            return self
+        for number in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._previous_handlers[number] = signal.signal(number, self._on_signal)
+            except ValueError:  # not the main thread: signals stay with the caller
+                pass
+        atexit.register(self._at_exit)
+        self._installed = True
+        return self
+
+    def uninstall(self) -> None:
+        """Give the signals back (the atexit hook stays harmless: all_off is idempotent)."""
+        for number, handler in self._previous_handlers.items():
+            signal.signal(number, handler)
+        self._previous_handlers.clear()
+        if self._installed:
+            atexit.unregister(self._at_exit)
+        self._installed = False
+
+    def _on_signal(self, number: int, frame: Any) -> None:
+        if self._pending_signal is not None and number == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: the loop is stuck, leave through the finally blocks
+        self._pending_signal = signal.Signals(number).name
+
+    def _at_exit(self) -> None:
+        try:
+            self.driver.all_off()
+        except Exception:
+            pass
+
+    # -- the checks, called by the loop every tick ------------------------------------------------------
+    def check_signals(self, t: float) -> bool:
+        """Trip if SIGINT/SIGTERM arrived. Returns ``tripped``."""
+        if self._pending_signal is not None and not self.tripped:
+            self.trip(t, "signal", f"{self._pending_signal} received")
+        return self.tripped
+
+    def check_camera(self, t: float, measurement: Any) -> bool:
+        """``measurement``: the frame that arrived at this tick (``.positions`` (B, 2)), or None."""
+        if self.tripped:
+            return True
+        limits = self.limits
+        if measurement is None:
+            silence = t - self._last_frame
+            if silence > limits.frame_timeout_periods * self.frame_period:
+                self.trip(t, "camera-timeout", f"no camera frame for {silence * 1e3:.1f} ms "
+                          f"({silence / self.frame_period:.1f} frame periods)")
+            return self.tripped
+        self._last_frame = t
+        position = np.asarray(measurement.positions, dtype=float)[self.ball]
+        if not np.all(np.isfinite(position)):
+            self._lost += 1
+            if self._lost >= limits.lost_frames:
+                self.trip(t, "ball-lost", f"ball {self.ball} not found in {self._lost} frame(s)")
+            return self.tripped
+        self._lost = 0
+        radius = math.hypot(position[0], position[1])
+        if limits.region_radius is not None and radius > limits.region_radius:
+            self.trip(t, "out-of-region", f"ball {self.ball} at {radius * 1e3:.1f} mm from the axis "
+                      f"(allowed {limits.region_radius * 1e3:.1f} mm)")
+        return self.tripped
+
+    def check_estimate(self, t: float, estimate: Any, measurement: Any) -> bool:
+        """Compare the estimate (``.position``, ``.velocity`` at ``t``) with a fresh measurement.
+
+        The estimate is taken back to the frame's time, p - v (t - t_frame), before comparing: the
+        camera is ~26 ms late, a moving ball is legitimately that far ahead of its picture.
+        """
+        if self.tripped or measurement is None:
+            return self.tripped
+        measured = np.asarray(measurement.positions, dtype=float)[self.ball]
+        if not np.all(np.isfinite(measured)):
+            return False
+        position = np.asarray(estimate.position, dtype=float)
+        velocity = np.asarray(estimate.velocity, dtype=float)
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
+            if self._estimate_started:
+                self.trip(t, "divergence", "estimate is not finite")
+            return self.tripped
+        self._estimate_started = True
+        age = t - float(measurement.time) if math.isfinite(float(measurement.time)) else 0.0
+        error = math.hypot(*(position - velocity * age - measured))
+        if error > self.limits.divergence:
+            self._diverged += 1
+            if self._diverged >= self.limits.divergence_frames:
+                self.trip(t, "divergence", f"estimate {error * 1e3:.1f} mm from the measurement for "
+                          f"{self._diverged} frames (allowed {self.limits.divergence * 1e3:.1f} mm)")
+        else:
+            self._diverged = 0
+        return self.tripped
+
+    def check_reply(self, t: float, reply: Any) -> bool:
+        """Check the driver's answer to this tick's command."""
+        if self.tripped:
+            return True
+        if reply.status >= 0 and reply.status & STATUS_ERROR_MASK:
+            self.trip(t, "device-error", f"coil driver reports {describe_status(reply.status)}")
+        elif not reply.ok:
+            self._link_failures += 1
+            if self._link_failures >= self.limits.link_failures:
+                self.trip(t, "link", f"coil driver: {reply.error or 'no valid reply'} "
+                          f"({self._link_failures} in a row)")
+        else:
+            self._link_failures = 0
+        return self.tripped
+
+    def check_exception(self, t: float, where: str, error: BaseException) -> bool:
+        """A block raised: trip (the loop then ends)."""
+        cause = "link" if type(error).__name__ == "LinkError" else "exception"
+        self.trip(t, cause, f"{where}: {type(error).__name__}: {error}")
+        return True
+
+    # -- tripping -----------------------------------------------------------------------------------------
+    def trip(self, t: float, cause: str, message: str) -> None:
+        """Switch the coils off now, log why, and call ``on_trip``. Only the first trip counts."""
+        if self.tripped:
+            return
+        entered = time.monotonic()
+        self.tripped = True
+        self.cause = cause
+        self.message = message
+        self.trip_time = t
+        self.trip_wall = entered
+        try:
+            self.off_reply = self.driver.all_off()
+        except Exception as error:  # the board's watchdog is the last line of defence
+            self.off_reply = None
+            message = f"{message}; all-off failed: {error}"
+        self.off_latency = time.monotonic() - entered
+        self.off_written = getattr(self.driver, "last_write", math.nan)
+        if self.log is not None:
+            self.log.event(t, "fail-safe", message, cause=cause,
+                           coils_off_confirmed=bool(getattr(self.off_reply, "ok", False)),
+                           off_latency=self.off_latency)
+        if self.on_trip is not None:
+            self.on_trip()
