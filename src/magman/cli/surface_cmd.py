@@ -86,7 +86,10 @@ def design_command(
     json_output: bool = typer.Option(False, "--json", help="Print SI values as JSON."),
     plot: Path = typer.Option(None, "--plot", help="Write profile and slope angle vs the first design (PNG)."),
 ) -> None:
-    """Design relations of the bowl (thesis Table 2.1, eqs. 2.5-2.10): r_s, alpha_max, v_max, h_max."""
+    """Design relations of the bowl (thesis Table 2.1, eqs. 2.5-2.10): r_s, alpha_max, v_max, h_max.
+
+    Lengths are in metres (SI, like the platform files); angles in degrees.
+    """
     platform = _platform(preset, flat_radius, rim_radius, build_radius, alpha_max_deg)
     design = Design.from_platform(platform)
     surface = platform.surface
@@ -238,8 +241,7 @@ def export_command(
 ) -> None:
     """Write binary STL files (mm): surface_shell.stl (with 4 blind mounting holes) and link.stl.
 
-    Reports each part's bounding box against the build volume and its largest overhang
-    (angle of downward faces from the vertical). Exit status 1 if a part does not fit.
+    Reports each part's bounding box against the build volume and its largest overhang (angle of downward faces from the vertical). Exit status 1 if a part does not fit.
     """
     platform = config.load(preset)
     volume = _build_volume(build_volume)
