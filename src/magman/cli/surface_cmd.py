@@ -22,8 +22,7 @@ from magman.geometry.design import (
     design_table,
     smallest_curvature_radius,
 )
-from magman.geometry.mesh import ULTIMAKER2_BUILD_VOLUME_MM, print_report
-from magman.geometry.parts import LinkSpec, ShellSpec, build_link, build_shell, export_stl, shell_section
+from magman.geometry.mesh import ULTIMAKER2_BUILD_VOLUME_MM
 from magman.geometry.profiles import support_profile
 
 from .groups import surface_app
@@ -156,8 +155,10 @@ def _wall(wall_mm: float) -> float:
     return wall_mm / 1000.0
 
 
-def design_checks(platform, spec: ShellSpec, build_volume_mm) -> list[dict]:
-    """Design checks with status "pass", "warn" or "fail" and a one-line reason each."""
+def design_checks(platform, spec, build_volume_mm) -> list[dict]:
+    """Design checks with status "pass", "warn" or "fail" and a one-line reason each (spec: a ShellSpec)."""
+    from magman.geometry.parts import shell_section
+
     design = Design.from_platform(platform)
     surface = platform.surface
     checks: list[dict] = []
@@ -207,6 +208,8 @@ def check_command(
     json_output: bool = typer.Option(False, "--json", help="Print the checks as JSON."),
 ) -> None:
     """Design checks: slip limit vs alpha_max, ball vs rim curvature, build volume. Exit 1 if one fails."""
+    from magman.geometry.parts import ShellSpec
+
     platform = config.load(source or preset)
     spec = ShellSpec(wall=_wall(wall_mm))
     checks = design_checks(platform, spec, _build_volume(build_volume))
@@ -243,6 +246,9 @@ def export_command(
 
     Reports each part's bounding box against the build volume and its largest overhang (angle of downward faces from the vertical). Exit status 1 if a part does not fit.
     """
+    from magman.geometry.mesh import print_report
+    from magman.geometry.parts import LinkSpec, ShellSpec, build_link, build_shell, export_stl
+
     platform = config.load(preset)
     volume = _build_volume(build_volume)
     if not (math.isfinite(link_length_mm) and link_length_mm > 0):

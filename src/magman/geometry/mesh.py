@@ -7,12 +7,15 @@ Printed parts live in millimetres (the unit of STL files and slicers); the print
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
-import manifold3d
 import numpy as np
-import trimesh
 
 from magman.errors import MagmanError
+
+if TYPE_CHECKING:  # the kernels take seconds to import: the command line loads them only when used
+    import manifold3d
+    import trimesh
 
 ULTIMAKER2_BUILD_VOLUME_MM = (230.0, 225.0, 205.0)
 """Build volume of the thesis's printer (x, y, z), mm."""
@@ -26,6 +29,9 @@ CEILING_ANGLE_DEG = 89.9
 
 def to_trimesh(solid: manifold3d.Manifold) -> trimesh.Trimesh:
     """The triangle mesh of a manifold solid (double precision, outward normals)."""
+    import manifold3d
+    import trimesh
+
     if solid.status() != manifold3d.Error.NoError or solid.is_empty():
         raise MagmanError(f"geometry kernel failed: {solid.status()}")
     mesh = solid.to_mesh64()
