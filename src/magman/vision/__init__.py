@@ -1,6 +1,7 @@
 """Vision: camera model and calibration, ball detection and tracking, ray cast onto the surface, renderer."""
 
 from .camera import CameraModel, polygon_centroid
+from .colors import DEFAULT_COLORS, PRESETS, ColorClass, color_classes
 from .raycast import (
     apply_homography,
     cast_to_plane,
@@ -9,14 +10,29 @@ from .raycast import (
     plane_homography,
     thesis_rim_correction,
 )
+from .render import BALL_COLORS_BGR, RenderedFrame, Renderer, render_frame
+from .tracking import BallTracker, Detection, coarse_blobs, detect_balls, refine_balls
 
 __all__ = [
+    "BALL_COLORS_BGR",
+    "BallTracker",
     "CameraModel",
+    "ColorClass",
+    "DEFAULT_COLORS",
+    "Detection",
+    "PRESETS",
+    "RenderedFrame",
+    "Renderer",
     "apply_homography",
     "cast_to_plane",
     "cast_to_surface",
+    "coarse_blobs",
+    "color_classes",
+    "detect_balls",
     "intersect_profile",
     "plane_homography",
     "polygon_centroid",
+    "refine_balls",
+    "render_frame",
     "thesis_rim_correction",
 ]

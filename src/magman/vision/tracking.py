@@ -1,0 +1,676 @@
+"""Fast sub-pixel ball detection and window-only tracking.
+
+Pipeline (the aa4cc/raspi-ballpos idea, with a sub-pixel edge fit instead of moments):
+
+1. **Coarse** (full frame, only when a ball is not being tracked): the frame is shrunk by an
+   integer factor (``cv2.resize``, area averaging), classified per colour by hue/saturation
+   (:mod:`magman.vision.colors`) and split into connected components. Components are rejected
+   by area and roundness; a component whose area is k times a ball's (k >= 2: touching balls
+   of one colour) is split into k seeds by k-means on its pixel coordinates.
+2. **Refine** (numba, in a window around each seed): the colour membership
+   m = chroma (max - min of B, G, R) where the hue matches, else 0, is linear in the ball's
+   coverage of a pixel, because mixing a colour with the neutral white surface keeps its hue.
+   A few mean-shift steps move the seed to the blob's centre; then rays are cast from it and
+   along each the *outermost* fall of m through the local mid-level (half-way between the
+   ball just inside and the background just outside) is located to sub-pixel precision. Taking
+   the outermost edge ignores holes punched by the specular highlight; a ray that meets a
+   touching ball or leaves the image finds no edge and is dropped. A circle is fitted to the
+   edge points (algebraic fit, then Gauss-Newton on the geometric distance, with outlier
+   rejection by the median absolute deviation), twice, the second time from the fitted centre.
+3. **Track**: while a ball is found, the next frame is only searched in a window around its
+   constant-velocity prediction.
+
+Each detection carries a quality in [0, 1]: the fraction of rays that found the edge times
+exp(-(rms / 0.5 px)^2), rms the residual of the circle fit. The returned centre is the
+centroid of the ball's image (a circle fit of the silhouette ellipse), to be turned into a world
+centre by :func:`magman.vision.cast_to_surface` with ``ball_radius`` (perspective correction).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import cv2
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from magman.geometry.profiles import Profile
+
+from .camera import CameraModel
+from .colors import LUT_BITS, ColorClass, class_lut, color_classes, hue_lut
+from .raycast import cast_to_surface
+
+Array = NDArray[np.float64]
+
+RAYS = 48
+RESULT_FIELDS = 6  # u, v, radius, quality, edge count, rms
+
+
+LUT_SHIFT = 8 - LUT_BITS
+
+
+@numba.njit(cache=True, inline="always")
+def _membership(image, x, y, lut, min_chroma):
+    """Chroma (max - min of B, G, R) where the hue table accepts the pixel, else 0."""
+    b = image[y, x, 0]
+    g = image[y, x, 1]
+    r = image[y, x, 2]
+    high = max(b, max(g, r))
+    low = min(b, min(g, r))
+    chroma = float(high) - float(low)
+    if chroma < min_chroma or lut[b >> LUT_SHIFT, g >> LUT_SHIFT, r >> LUT_SHIFT] == 0:
+        return 0.0
+    return chroma
+
+
+@numba.njit(cache=True, inline="always")
+def _cell(buffer, image, x0, y0, i, j, lut, min_chroma):
+    """Membership of window cell (i, j), computed on first use (-2 = not yet, -1 = outside the image)."""
+    m = buffer[j, i]
+    if m > -1.5:
+        return m
+    x = x0 + i
+    y = y0 + j
+    if x < 0 or y < 0 or x >= image.shape[1] or y >= image.shape[0]:
+        m = -1.0
+    else:
+        m = _membership(image, x, y, lut, min_chroma)
+    buffer[j, i] = m
+    return m
+
+
+@numba.njit(cache=True, inline="always")
+def _sample(buffer, image, x0, y0, x, y, lut, min_chroma):
+    """Bilinear sample of the membership at window coordinates (x, y); -1 outside the window or image."""
+    height, width = buffer.shape
+    if x < 0.0 or y < 0.0 or x > width - 1.0 or y > height - 1.0:
+        return -1.0
+    i = min(int(x), width - 2)
+    j = min(int(y), height - 2)
+    fx = x - i
+    fy = y - j
+    a = _cell(buffer, image, x0, y0, i, j, lut, min_chroma)
+    b = _cell(buffer, image, x0, y0, i + 1, j, lut, min_chroma)
+    c = _cell(buffer, image, x0, y0, i, j + 1, lut, min_chroma)
+    d = _cell(buffer, image, x0, y0, i + 1, j + 1, lut, min_chroma)
+    if a < 0.0 or b < 0.0 or c < 0.0 or d < 0.0:
+        return -1.0
+    return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
+
+
+@numba.njit(cache=True)
+def _circle_fit(xs, ys, keep, cx, cy, radius):
+    """Algebraic (Kasa) fit, then Gauss-Newton on sum (|p - c| - R)^2, over points with keep."""
+    n = 0
+    mx = 0.0
+    my = 0.0
+    for i in range(len(xs)):
+        if keep[i]:
+            n += 1
+            mx += xs[i]
+            my += ys[i]
+    if n < 3:
+        return cx, cy, radius, False
+    mx /= n
+    my /= n
+    suu = suv = svv = suuu = svvv = suvv = svuu = 0.0
+    for i in range(len(xs)):
+        if keep[i]:
+            u = xs[i] - mx
+            v = ys[i] - my
+            suu += u * u
+            suv += u * v
+            svv += v * v
+            suuu += u * u * u
+            svvv += v * v * v
+            suvv += u * v * v
+            svuu += v * u * u
+    det = suu * svv - suv * suv
+    if abs(det) < 1e-12:
+        return cx, cy, radius, False
+    rhs1 = 0.5 * (suuu + suvv)
+    rhs2 = 0.5 * (svvv + svuu)
+    uc = (rhs1 * svv - rhs2 * suv) / det
+    vc = (rhs2 * suu - rhs1 * suv) / det
+    cx = uc + mx
+    cy = vc + my
+    radius = np.sqrt(uc * uc + vc * vc + (suu + svv) / n)
+    for _ in range(3):
+        # Normal equations of the geometric residual d_i = |p_i - c| - R.
+        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+        b0 = b1 = b2 = 0.0
+        for i in range(len(xs)):
+            if keep[i]:
+                dx = cx - xs[i]
+                dy = cy - ys[i]
+                dist = np.sqrt(dx * dx + dy * dy)
+                if dist < 1e-9:
+                    continue
+                jx = dx / dist
+                jy = dy / dist
+                res = dist - radius
+                a00 += jx * jx
+                a01 += jx * jy
+                a02 -= jx
+                a11 += jy * jy
+                a12 -= jy
+                a22 += 1.0
+                b0 -= jx * res
+                b1 -= jy * res
+                b2 += res
+        m = np.array([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]])
+        rhs = np.array([b0, b1, b2])
+        if abs(np.linalg.det(m)) < 1e-12:
+            break
+        step = np.linalg.solve(m, rhs)
+        cx += step[0]
+        cy += step[1]
+        radius += step[2]
+    return cx, cy, radius, True
+
+
+@numba.njit(cache=True)
+def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, out):
+    """Refine one ball near (u0, v0); writes u, v, radius, quality, edge count, rms into ``out``."""
+    out[:] = np.nan
+    out[3] = 0.0
+    out[4] = 0.0
+    half = int(np.ceil(1.45 * expected_radius + search + 3.0))
+    x0 = int(np.floor(u0)) - half
+    y0 = int(np.floor(v0)) - half
+    size = 2 * half + 2
+    buffer = np.full((size, size), -2.0, dtype=np.float32)
+    # Mean shift on the membership, on every second pixel (only a start point is needed).
+    cx = u0 - x0
+    cy = v0 - y0
+    for iteration in range(3):
+        reach = expected_radius + search if iteration == 0 else expected_radius
+        reach2 = reach * reach
+        sw = sx = sy = 0.0
+        for j in range(max(0, int(cy - reach)), min(size, int(cy + reach) + 2), 2):
+            for i in range(max(0, int(cx - reach)), min(size, int(cx + reach) + 2), 2):
+                if (i - cx) ** 2 + (j - cy) ** 2 <= reach2:
+                    m = _cell(buffer, image, x0, y0, i, j, lut, min_chroma)
+                    if m > 0.0:
+                        sw += m
+                        sx += m * i
+                        sy += m * j
+        if sw <= 0.0:
+            return
+        cx = sx / sw
+        cy = sy / sw
+    # Typical membership inside the ball (holes ignored), for the coarse edge threshold.
+    level = 0.0
+    count = 0
+    inner = 0.6 * expected_radius
+    for j in range(max(0, int(cy - inner)), min(size, int(cy + inner) + 2), 2):
+        for i in range(max(0, int(cx - inner)), min(size, int(cx + inner) + 2), 2):
+            if (i - cx) ** 2 + (j - cy) ** 2 <= inner * inner:
+                m = _cell(buffer, image, x0, y0, i, j, lut, min_chroma)
+                if m > 0.0:
+                    level += m
+                    count += 1
+    if count == 0:
+        return
+    level /= count
+    coarse = max(0.2 * level, 2.0 * min_chroma)
+
+    step = 0.5
+    xs = np.empty(rays)
+    ys = np.empty(rays)
+    keep = np.zeros(rays, dtype=np.bool_)
+    residuals = np.empty(rays)
+    values = np.empty(int(1.5 * expected_radius / step) + 8)
+    radius = expected_radius
+    rms = 0.0
+    used = 0
+    for scan in range(2):
+        # Scan each ray inward from outside the ball: the first rise above the coarse threshold
+        # is the outermost edge, so holes inside the ball never matter.
+        outer_r = 1.4 * radius + 2.0 if scan == 1 else 1.4 * expected_radius + 2.0
+        inner_r = 0.35 * (radius if scan == 1 else expected_radius)
+        samples = min(int((outer_r - inner_r) / step) + 1, len(values))
+        for k in range(rays):
+            keep[k] = False
+            angle = 2.0 * np.pi * k / rays
+            c = np.cos(angle)
+            s = np.sin(angle)
+            first_valid = -1
+            edge = -1
+            for q in range(samples):
+                rr = outer_r - q * step
+                value = _sample(buffer, image, x0, y0, cx + rr * c, cy + rr * s, lut, min_chroma)
+                values[q] = value
+                if value < 0.0:
+                    if first_valid >= 0:
+                        break  # left the image again inside the ray: give up on it
+                    continue
+                if first_valid < 0:
+                    first_valid = q
+                    if value >= coarse:
+                        break  # the ray starts on a ball (touching neighbour or image border)
+                if value >= coarse:
+                    edge = q
+                    # Read on inward, past the transition, for the edge's gradient profile.
+                    for extra in range(q + 1, min(q + 11, samples)):
+                        rr2 = outer_r - extra * step
+                        values[extra] = _sample(buffer, image, x0, y0, cx + rr2 * c, cy + rr2 * s, lut, min_chroma)
+                    break
+            if edge < 1 or first_valid < 0 or edge - first_valid < 2:
+                continue
+            last_q = min(edge + 10, samples - 1)
+            if values[last_q] < 0.0:
+                continue
+            # The edge is the centroid of the inward rise of m (its gradient), in a window that is
+            # re-centred on it: unlike a mid-level crossing it does not depend on how bright the
+            # shaded ball is just inside its outline.
+            found = float(edge)
+            first_q = max(edge - 6, first_valid)
+            for _ in range(3):
+                lo = max(int(found - 4.0), first_q)
+                hi = min(int(found + 5.0), last_q)
+                weight = 0.0
+                moment = 0.0
+                for q in range(lo, hi):
+                    rise = values[q + 1] - values[q]
+                    if rise > 0.0:
+                        weight += rise
+                        moment += rise * (q + 0.5)
+                if weight <= 0.0:
+                    found = -1.0
+                    break
+                found = moment / weight
+            if found < 0.0:
+                continue
+            rr = outer_r - found * step
+            xs[k] = cx + rr * c
+            ys[k] = cy + rr * s
+            keep[k] = True
+        fx, fy, fr, ok = _circle_fit(xs, ys, keep, cx, cy, radius)
+        if not ok:
+            return
+        # Reject outliers (touching ball, highlight on the rim) by the median absolute deviation.
+        for _ in range(3):
+            n = 0
+            for k in range(rays):
+                if keep[k]:
+                    residuals[n] = abs(np.sqrt((xs[k] - fx) ** 2 + (ys[k] - fy) ** 2) - fr)
+                    n += 1
+            if n < 3:
+                return
+            mad = np.median(residuals[:n])
+            limit = max(4.0 * 1.4826 * mad, 0.35)
+            changed = False
+            for k in range(rays):
+                if keep[k] and abs(np.sqrt((xs[k] - fx) ** 2 + (ys[k] - fy) ** 2) - fr) > limit:
+                    keep[k] = False
+                    changed = True
+            if not changed:
+                break
+            fx, fy, fr, ok = _circle_fit(xs, ys, keep, fx, fy, fr)
+            if not ok:
+                return
+        cx, cy, radius = fx, fy, fr
+        if radius < 0.5 * expected_radius or radius > 1.6 * expected_radius:
+            return
+        used = 0
+        total = 0.0
+        for k in range(rays):
+            if keep[k]:
+                used += 1
+                total += (np.sqrt((xs[k] - cx) ** 2 + (ys[k] - cy) ** 2) - radius) ** 2
+        rms = np.sqrt(total / max(used, 1))
+    if used < max(8, rays // 4) or radius < 0.6 * expected_radius or radius > 1.5 * expected_radius:
+        return
+    out[0] = cx + x0
+    out[1] = cy + y0
+    out[2] = radius
+    out[3] = (used / rays) * np.exp(-((rms / 0.5) ** 2))
+    out[4] = used
+    out[5] = rms
+
+
+@numba.njit(cache=True)
+def refine_balls(image, seeds, expected_radii, search, luts, lut_index, min_chroma, rays=RAYS):
+    """Sub-pixel refinement of several balls, one per row of ``seeds`` (B, 2); returns (B, 6).
+
+    Columns: u, v, radius (px), quality, edge points used, fit rms (px); NaN position when the
+    ball was not found near its seed. ``luts`` (C, 32, 32, 32) are hue tables
+    (:func:`magman.vision.colors.hue_lut`), ``lut_index`` (B,) picks each ball's table.
+    """
+    result = np.empty((seeds.shape[0], RESULT_FIELDS))
+    for b in range(seeds.shape[0]):
+        _refine_one(image, seeds[b, 0], seeds[b, 1], expected_radii[b], search[b], luts[lut_index[b]], min_chroma, rays, result[b])
+    return result
+
+
+@numba.njit(cache=True)
+def classify_grid(image, factor, luts):
+    """Coarse classification on every ``factor``-th pixel: (C, H // factor, W // factor) masks (0/255)."""
+    height = image.shape[0] // factor
+    width = image.shape[1] // factor
+    classes = luts.shape[0]
+    masks = np.zeros((classes, height, width), dtype=np.uint8)
+    offset = factor // 2
+    for j in range(height):
+        y = j * factor + offset
+        for i in range(width):
+            x = i * factor + offset
+            b = image[y, x, 0] >> LUT_SHIFT
+            g = image[y, x, 1] >> LUT_SHIFT
+            r = image[y, x, 2] >> LUT_SHIFT
+            for c in range(classes):
+                if luts[c, b, g, r]:
+                    masks[c, j, i] = 255
+    return masks
+
+
+@dataclass
+class Detection:
+    """One ball found in a frame: image centroid (px), radius (px), quality, optional world centre (m)."""
+
+    color: str
+    u: float
+    v: float
+    radius: float
+    quality: float
+    world: Array | None = None
+    track: int = -1
+
+    def as_dict(self) -> dict:
+        x, y, z = (float("nan"),) * 3 if self.world is None else (float(c) for c in self.world)
+        return {"color": self.color, "u": self.u, "v": self.v, "x": x, "y": y, "z": z, "radius": self.radius, "quality": self.quality}
+
+
+@dataclass
+class CoarseBlob:
+    color: str
+    u: float
+    v: float
+    radius: float
+
+
+@lru_cache(maxsize=64)
+def _class_luts(classes: tuple[ColorClass, ...]) -> NDArray[np.uint8]:
+    return np.stack([class_lut(c) for c in classes])
+
+
+@lru_cache(maxsize=64)
+def _hue_luts(classes: tuple[ColorClass, ...]) -> NDArray[np.uint8]:
+    return np.stack([hue_lut(c) for c in classes])
+
+
+def _shrink_factor(width: int, expected_radius: float) -> int:
+    """Integer shrink keeping a ball at least ~5 px in radius and the frame around 160 px wide."""
+    by_width = max(1, round(width / 160))
+    by_radius = max(1, int(expected_radius / 5))
+    return int(max(1, min(by_width, by_radius)))
+
+
+def coarse_blobs(
+    image: NDArray[np.uint8],
+    classes: list[ColorClass],
+    expected_radius: float,
+    counts: dict[str, int] | None = None,
+    *,
+    factor: int | None = None,
+    min_area_ratio: float = 0.2,
+    min_roundness: float = 0.45,
+) -> list[CoarseBlob]:
+    """Candidate balls on a shrunk frame: colour classes, connected components, area and roundness checks.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 BGR frame.
+    classes : colour classes to look for.
+    expected_radius : image radius of a ball (px, full resolution).
+    counts : at most this many balls of each colour (default: 1 each). A component of k ball
+        areas (k <= count) is split into k seeds by k-means.
+    factor : shrink factor (default from the frame width and the ball size).
+    min_area_ratio, min_roundness : a component smaller than min_area_ratio ball areas, or
+        filling less than min_roundness of the circle spanning its bounding box (a component
+        cut by the frame border is measured against its visible part), is rejected.
+    """
+    height, width = image.shape[:2]
+    factor = factor or _shrink_factor(width, expected_radius)
+    image = np.ascontiguousarray(image)
+    masks = classify_grid(image, factor, _class_luts(tuple(classes)))
+    small_shape = masks.shape[1:]
+    radius_small = expected_radius / factor
+    ball_area = np.pi * radius_small**2
+    blobs: list[CoarseBlob] = []
+    for index, cls in enumerate(classes):
+        mask = masks[index]
+        wanted = 1 if counts is None else counts.get(cls.name, 0)
+        if wanted <= 0:
+            continue
+        n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        found: list[tuple[float, CoarseBlob]] = []
+        for label in range(1, n):
+            x, y, w, h, area = stats[label]
+            if area < min_area_ratio * ball_area:
+                continue
+            at_border = x == 0 or y == 0 or x + w >= small_shape[1] or y + h >= small_shape[0]
+            balls_in_blob = max(1, int(np.floor(area / ball_area + 0.35)))
+            if balls_in_blob == 1 and not at_border:
+                roundness = area / (np.pi * (max(w, h) / 2) ** 2)
+                if roundness < min_roundness:
+                    continue
+            k = min(balls_in_blob, wanted)
+            if k == 1:
+                centres = centroids[label][None, :]
+            else:
+                # Touching balls of one colour: split the component into k seeds.
+                ys, xs = np.nonzero(labels[y : y + h, x : x + w] == label)
+                points = np.column_stack([xs + x, ys + y]).astype(np.float32)
+                criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 20, 0.05)
+                _, _, centres = cv2.kmeans(points, k, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
+            for cu, cv_ in centres:
+                # Grid cell i samples the full-resolution pixel i * factor + factor // 2.
+                blob = CoarseBlob(cls.name, float(cu) * factor + factor // 2, float(cv_) * factor + factor // 2, expected_radius)
+                found.append((float(area) / k, blob))
+        found.sort(key=lambda item: -item[0])
+        blobs.extend(blob for _, blob in found[:wanted])
+    return blobs
+
+
+@dataclass
+class _Track:
+    color: str
+    u: float
+    v: float
+    radius: float
+    du: float = 0.0
+    dv: float = 0.0
+    found: bool = False
+    ident: int = 0
+
+
+@dataclass
+class BallTracker:
+    """Detects and tracks balls of given colours in frames; optionally maps them to world centres.
+
+    Parameters
+    ----------
+    colors : list of str
+        One entry per ball (repeat a colour for several balls of one colour), e.g.
+        ``["blue"]`` or ``["green", "green"]``.
+    expected_radius : float, optional
+        Image radius of a ball (px). Default: from ``camera`` and ``ball_radius`` at the world origin.
+    camera : CameraModel, optional
+    profile : Profile, optional
+        Centre surface; with ``camera`` each detection also gets its world centre.
+    ball_radius : float
+        Ball radius (m), for the expected image radius and the perspective correction.
+    preset : str
+        Colour threshold preset (:data:`magman.vision.colors.PRESETS`).
+    min_quality : float
+        Detections below this quality are dropped.
+    min_chroma : float
+        Smallest chroma (max - min of B, G, R) whose hue is trusted in the refinement.
+    search : float
+        Extra search radius (px) around a track's prediction.
+    """
+
+    colors: list[str]
+    expected_radius: float | None = None
+    camera: CameraModel | None = None
+    profile: Profile | None = None
+    ball_radius: float = 0.015
+    preset: str = "default"
+    min_quality: float = 0.2
+    min_chroma: float = 12.0
+    search: float = 10.0
+    classes: dict[str, ColorClass] = field(init=False)
+    tracks: list[_Track] = field(init=False)
+
+    def __post_init__(self):
+        self.colors = list(self.colors)
+        self.classes = {c.name: c for c in color_classes(sorted(set(self.colors)), self.preset)}
+        if self.expected_radius is None:
+            if self.camera is None:
+                raise ValueError("expected_radius or camera is needed")
+            self.expected_radius = float(self.camera.sphere_pixel_radius(np.zeros(3), self.ball_radius))
+        self.tracks = [_Track(c, np.nan, np.nan, self.expected_radius, ident=i) for i, c in enumerate(self.colors)]
+        self._class_order = tuple(self.classes.values())
+        self._lut_of = {c.name: i for i, c in enumerate(self._class_order)}
+        self._luts = _hue_luts(self._class_order)
+
+    def reset(self) -> None:
+        for track in self.tracks:
+            track.found = False
+            track.du = track.dv = 0.0
+
+    def _refine(self, image, seeds: Array, radii: Array, search: Array, colors: list[str]) -> Array:
+        image = np.ascontiguousarray(image)
+        index = np.array([self._lut_of[c] for c in colors], dtype=np.int64)
+        return refine_balls(image, seeds, radii, search, self._luts, index, self.min_chroma)
+
+    def _world(self, detections: list[Detection]) -> None:
+        if self.camera is None or self.profile is None or not detections:
+            return
+        pixels = np.array([[d.u, d.v] for d in detections])
+        centres = cast_to_surface(self.camera, pixels, self.profile, ball_radius=self.ball_radius)
+        for d, c in zip(detections, centres):
+            d.world = c
+
+    def detect(self, image: NDArray[np.uint8]) -> list[Detection]:
+        """Full-frame detection, no tracking state used or changed."""
+        counts: dict[str, int] = {}
+        for c in self.colors:
+            counts[c] = counts.get(c, 0) + 1
+        blobs = coarse_blobs(image, list(self.classes.values()), self.expected_radius, counts)
+        detections = self._refine_blobs(image, blobs)
+        self._world(detections)
+        return detections
+
+    def _refine_blobs(self, image, blobs: list[CoarseBlob]) -> list[Detection]:
+        if not blobs:
+            return []
+        seeds = np.array([[b.u, b.v] for b in blobs])
+        radii = np.full(len(blobs), float(self.expected_radius))
+        factor = _shrink_factor(image.shape[1], self.expected_radius)
+        search = np.full(len(blobs), 2.0 * factor + 2.0)
+        result = self._refine(image, seeds, radii, search, [b.color for b in blobs])
+        detections = [
+            Detection(b.color, float(r[0]), float(r[1]), float(r[2]), float(r[3]))
+            for b, r in zip(blobs, result)
+            if np.isfinite(r[0]) and r[3] >= self.min_quality
+        ]
+        return _unique(detections, 0.8 * self.expected_radius)
+
+    def update(self, image: NDArray[np.uint8], t: float | None = None) -> list[Detection]:
+        """Track in a window around each found ball; run the full-frame search for lost balls.
+
+        Returns the detections of this frame (at most one per configured ball), with
+        ``track`` set to the ball's index in ``colors``.
+        """
+        found_tracks = [tr for tr in self.tracks if tr.found]
+        detections: list[Detection] = []
+        if found_tracks:
+            seeds = np.array([[tr.u + tr.du, tr.v + tr.dv] for tr in found_tracks])
+            radii = np.array([tr.radius for tr in found_tracks])
+            search = np.array([self.search + 0.5 * np.hypot(tr.du, tr.dv) for tr in found_tracks])
+            result = self._refine(image, seeds, radii, search, [tr.color for tr in found_tracks])
+            for tr, r in zip(found_tracks, result):
+                if np.isfinite(r[0]) and r[3] >= self.min_quality:
+                    tr.du, tr.dv = r[0] - tr.u, r[1] - tr.v
+                    tr.u, tr.v, tr.radius = float(r[0]), float(r[1]), float(r[2])
+                    detections.append(Detection(tr.color, tr.u, tr.v, tr.radius, float(r[3]), track=tr.ident))
+                else:
+                    tr.found = False
+            _drop_duplicate_tracks(self.tracks, 0.8 * self.expected_radius)
+        lost = [tr for tr in self.tracks if not tr.found]
+        if lost:
+            counts: dict[str, int] = {}
+            for tr in lost:
+                counts[tr.color] = counts.get(tr.color, 0) + 1
+            blobs = coarse_blobs(image, [self.classes[c] for c in counts], self.expected_radius, counts)
+            fresh = self._refine_blobs(image, blobs)
+            taken = [(d.u, d.v) for d in detections]
+            for d in fresh:
+                if any(np.hypot(d.u - u, d.v - v) < 0.8 * self.expected_radius for u, v in taken):
+                    continue
+                candidates = [tr for tr in lost if tr.color == d.color and not tr.found]
+                if not candidates:
+                    continue
+                # Re-acquire the lost track of this colour that was last seen nearest.
+                def distance(tr, d=d):
+                    return np.hypot(tr.u - d.u, tr.v - d.v) if np.isfinite(tr.u) else 0.0
+
+                tr = min(candidates, key=distance)
+                tr.u, tr.v, tr.radius, tr.du, tr.dv, tr.found = d.u, d.v, d.radius, 0.0, 0.0, True
+                d.track = tr.ident
+                detections.append(d)
+                taken.append((d.u, d.v))
+        detections.sort(key=lambda d: d.track)
+        self._world(detections)
+        return detections
+
+
+def _unique(detections: list[Detection], min_distance: float) -> list[Detection]:
+    """Drop detections that converged onto the same ball (keep the better one)."""
+    kept: list[Detection] = []
+    for d in sorted(detections, key=lambda d: -d.quality):
+        if all(np.hypot(d.u - k.u, d.v - k.v) >= min_distance for k in kept):
+            kept.append(d)
+    return kept
+
+
+def _drop_duplicate_tracks(tracks: list[_Track], min_distance: float) -> None:
+    alive = [tr for tr in tracks if tr.found]
+    for i, a in enumerate(alive):
+        for b in alive[i + 1 :]:
+            if a.found and b.found and np.hypot(a.u - b.u, a.v - b.v) < min_distance:
+                b.found = False
+
+
+def detect_balls(
+    image: NDArray[np.uint8],
+    colors: list[str] | None = None,
+    *,
+    max_balls: int | None = None,
+    expected_radius: float | None = None,
+    camera: CameraModel | None = None,
+    profile: Profile | None = None,
+    ball_radius: float = 0.015,
+    preset: str = "default",
+) -> list[Detection]:
+    """Full-frame detection of balls (the ``magman vision detect`` command).
+
+    With ``colors`` None every default colour is searched, up to ``max_balls`` balls in all
+    (default 4) and up to ``max_balls`` of any one colour; the best ``max_balls`` detections by
+    quality are returned.
+    """
+    max_balls = 4 if max_balls is None else int(max_balls)
+    names = colors if colors is not None else [c.name for c in color_classes(None, preset)]
+    if colors is None:
+        per_colour = [name for name in names for _ in range(max_balls)]
+    else:
+        per_colour = list(colors)
+    tracker = BallTracker(per_colour, expected_radius, camera, profile, ball_radius, preset)
+    detections = tracker.detect(image)
+    detections.sort(key=lambda d: -d.quality)
+    return detections[:max_balls] if colors is None else detections
