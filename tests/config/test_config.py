@@ -57,10 +57,13 @@ def test_bad_values_name_the_field(data, field):
 
 
 def test_design_from_alpha_max():
-    p = config.from_dict({"surface": {"alpha_max_deg": 28.5}})
-    assert p.surface.rim_radius_design == 0.1045  # a given rim radius wins over the design angle
-    designed = config.Surface(rim_radius=None, alpha_max_deg=28.5)
-    assert designed.rim_radius_design == pytest.approx(0.1048, abs=2e-4)
+    given = config.from_dict({"surface": {"rim_radius": 0.1045, "alpha_max_deg": 28.5}})
+    assert given.surface.rim_radius_design == 0.1045  # a given rim radius wins over the design angle
+    designed = config.from_dict({"surface": {"alpha_max_deg": 28.5}})
+    assert designed.surface.rim_radius_design == pytest.approx(0.1048, abs=2e-4)
+    # A designed rim survives the round trip through TOML (no radius is written for it).
+    again = config.from_dict(tomllib.loads(config.to_toml(designed)))
+    assert again.surface.rim_radius_design == designed.surface.rim_radius_design
 
 
 def test_replace_revalidates():

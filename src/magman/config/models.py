@@ -85,7 +85,7 @@ class Surface(_Frozen):
 
     kind: Literal["bowl", "parabolic", "flat"] = "bowl"
     flat_radius: PositiveFloat = 0.053
-    rim_radius: PositiveFloat | None = 0.1045
+    rim_radius: PositiveFloat | None = None
     alpha_max_deg: Annotated[float, Field(gt=0, lt=90, strict=True)] | None = None
     build_radius: PositiveFloat = 0.103
     parabola_coefficient: PositiveFloat = 5.0
@@ -203,7 +203,7 @@ class Platform(_Frozen):
     description: Annotated[str, Field(strict=True)] = ""
     coils: CoilArray = CoilArray()
     balls: Annotated[tuple[Ball, ...], Field(min_length=1, max_length=16)] = (Ball(),)
-    surface: Surface = Surface()
+    surface: Surface = Surface(rim_radius=0.1045, alpha_max_deg=28.5)
     camera: Camera = Camera()
     rates: Rates = Rates()
     plant: Plant = Plant()

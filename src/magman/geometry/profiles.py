@@ -46,7 +46,7 @@ class Profile(ABC):
 
     @abstractmethod
     def second(self, rho: ArrayLike) -> Array:
-        """d2z/drho2 (one-sided, from the outside, at a C1 join)."""
+        """d2z/drho2; exactly at a C1 join it is the inner (flat-side) value."""
 
     def slope_angle(self, rho: ArrayLike) -> Array:
         """Angle of the surface against the horizontal (rad)."""
