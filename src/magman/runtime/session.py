@@ -235,6 +235,41 @@ class HardwareLoop:
         self._record(t, fresh, reply, lateness, time.monotonic() - began)
 
     # -- running ------------------------------------------------------------------------------------------
+    def warm_up(self, ticks: int = 5) -> float:
+        """Step the control blocks (and a copy of a simulated plant) before the clock starts; returns seconds.
+
+        Just-in-time compilation (numba), cache loading and first-call costs otherwise land in the first
+        ticks (seconds, not microseconds) and the supervisor rightly stops a loop that stalls. The blocks
+        are reset afterwards (the :class:`magman.loop.blocks.Block` contract), so the run starts clean.
+        """
+        import copy
+
+        from magman.loop.blocks import Measurement
+
+        started = time.monotonic()
+        board: dict[str, Any] = {}
+        for block in self.sensing + self.control:
+            board.update(block.initial_outputs())
+        position = np.array([[0.01, 0.005]])
+        for i in range(ticks):
+            t = i * self.period
+            board["measurement"] = Measurement(i, t - 0.02, t, position + 1e-4 * i)
+            for block in self.control:
+                outputs = block.step(t, board)
+                if outputs:
+                    board.update(outputs)
+        for block in self.control:
+            block.reset()
+        for block in self.sensing:
+            if isinstance(block, WallClockPlantBlock):
+                try:
+                    copy.deepcopy(block.simulator).advance(self.period, np.zeros(self.coil_count))
+                except Exception:  # a plant that cannot be copied simply compiles in its first tick
+                    pass
+        for block in self.sensing + self.control:
+            self.board.update(block.initial_outputs())
+        return time.monotonic() - started
+
     def run(self, duration: float | None = None) -> SessionResult:
         """Run until ``duration`` (s), a supervisor trip, or a signal. The coils are off when it returns."""
         supervisor = self.supervisor
@@ -243,6 +278,7 @@ class HardwareLoop:
         if self.install_signals:
             supervisor.install()
         try:
+            self.warm_up_seconds = self.warm_up() if self.control else 0.0
             self.driver.open()
             # The run log's own flusher thread handles idle channels; rows of the tick go to buffers.
             for block in self.sensing + self.control:

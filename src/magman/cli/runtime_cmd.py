@@ -1,0 +1,244 @@
+"""`magman run` (a task on the wall clock), `magman replay RUN`, `magman runs list|show|export`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from magman import config
+from magman.errors import MagmanError
+
+from .groups import app, runs_app
+from .output import console, print_json, print_table
+
+ROOT_HELP = "Folder of run folders (default $MAGMAN_RUNS or ./runs)."
+
+
+def _timing_rows(metrics: dict[str, Any]) -> list[tuple[str, Any, str]]:
+    us = 1e6
+    rows = [("ticks", metrics.get("timing_ticks"), "")]
+    for key in ("lateness_median", "lateness_p99", "lateness_max", "work_median", "work_p99"):
+        value = metrics.get(f"timing_{key}")
+        rows.append((key.replace("_", " "), None if value is None else value * us, "us"))
+    rows += [
+        ("missed slots", metrics.get("timing_missed"), ""),
+        ("overruns", metrics.get("timing_overruns"), ""),
+        ("CPU share", metrics.get("timing_cpu_share"), ""),
+        ("fail-safe", metrics.get("fail_safe") or "none", metrics.get("fail_safe_message") or ""),
+    ]
+    return rows
+
+
+@app.command("run")
+def run_command(
+    task: str = typer.Option("oscillate-natural", "--task", help="Scenario task: regulate, oscillate-reference, "
+                             "oscillate-natural, track-circle, track-eight, apex."),
+    coils: str = typer.Option("sim", "--coils", help="sim, or serial:PORT (e.g. serial:/dev/ttyACM0)."),
+    camera: str = typer.Option("sim", "--camera", help="sim, a device (0, /dev/video0) or a video file."),
+    duration: float | None = typer.Option(None, "--duration", help="Wall-clock seconds (default: the task's)."),
+    out: Path | None = typer.Option(None, "--out", help=ROOT_HELP),
+    preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the task's start and the simulated camera."),
+    estimator: str = typer.Option("delay", "--estimator", help="delay (compensated), observer, reset."),
+    plant: list[str] = typer.Option([], "--plant", help="Simulated-plant change key=value (as magman simulate)."),
+    region: float | None = typer.Option(None, "--region", help="Allowed radius of the ball centre (m)."),
+    spin: float | None = typer.Option(None, "--spin", help="Busy-wait before each deadline (s, default 0.0005)."),
+    reply_timeout: float = typer.Option(0.0025, "--reply-timeout", help="Serial reply timeout (s)."),
+    json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
+) -> None:
+    """Run a task on the wall clock: supervised (coils off on any fault), logged to a run folder."""
+    from magman.io import RunLog
+    from magman.loop.plant_options import parse_plant_options
+    from magman.loop.scenarios import ESTIMATORS, get_scenario
+    from magman.runtime import app as runtime_app
+    from magman.runtime.driver import parse_coils_spec
+    from magman.runtime.supervisor import SafetyLimits
+
+    scenario = get_scenario(task)
+    parse_coils_spec(coils)
+    if estimator not in ESTIMATORS:
+        raise MagmanError(f"--estimator = {estimator!r}: allowed {', '.join(ESTIMATORS)}")
+    duration = scenario.duration if duration is None else duration
+    if not duration > 0:
+        raise MagmanError(f"--duration = {duration}: must be > 0 s")
+    if region is not None and not region > 0:
+        raise MagmanError(f"--region = {region}: must be > 0 m")
+    if not reply_timeout > 0:
+        raise MagmanError(f"--reply-timeout = {reply_timeout}: must be > 0 s")
+    platform = config.load(preset)
+    mismatch = parse_plant_options(plant)
+    limits = SafetyLimits.for_platform(platform) if region is None else SafetyLimits(region_radius=region)
+    meta = {"scenario": task, "seed": seed, "estimator": estimator, "mode": "wall-clock", "coils": coils,
+            "camera": camera, "plant_mismatch": mismatch.as_dict(), "duration_requested": duration}
+    with RunLog.create(out, name=f"run-{task}", platform=platform, meta=meta) as log:
+        built = runtime_app.build(task, coils=coils, camera=camera, platform=platform, seed=seed,
+                                  estimator=estimator, mismatch=mismatch, log=log, limits=limits, spin=spin,
+                                  reply_timeout=reply_timeout)
+        result = built.loop.run(duration)
+        log.flush()
+        metrics = dict(result.metrics)
+        metrics.update(runtime_app.task_metrics(built, log.folder, result))
+        log.write_metrics(metrics)
+        if built.simulator is not None and "escaped" in metrics:
+            _save_summary(log, built, task)
+        folder = log.folder
+    metrics["run_folder"] = str(folder)
+    if json_output:
+        print_json(metrics)
+    else:
+        print_table(f"magman run {task} (coils {coils}, camera {camera})", _timing_rows(metrics))
+        from .loop_cmd import metrics_rows
+
+        task_rows = metrics_rows(metrics)
+        if task_rows:
+            print_table("task metrics (simulated plant)", task_rows)
+        console.print(f"run folder: {folder}")
+    if result.cause not in (None, "signal"):
+        raise typer.Exit(1)
+
+
+def _save_summary(log: Any, built: Any, task: str) -> None:
+    from magman.io import open_run
+    from magman.loop.runner import LoopRecord
+    from magman.loop.scenarios import reference_positions
+    from magman.viz.loop_figures import plot_run_summary
+
+    run = open_run(log.folder)
+    record = LoopRecord(channels=run.channels, escaped=bool(run.metrics.get("escaped", False)))
+    t = run.channels["plant"]["t"]
+    figure = plot_run_summary(record, built.platform, title=f"magman run {task} (wall clock)",
+                              reference=reference_positions(built.task, t), metrics=run.metrics)
+    log.save_figure(figure, "summary")
+
+
+@app.command("replay")
+def replay_command(
+    run: str = typer.Argument(..., help="Run folder, its name under --root, a unique part of it, or 'latest'."),
+    root: Path | None = typer.Option(None, "--root", help=ROOT_HELP),
+    estimator: str | None = typer.Option(None, "--estimator", help="Estimator to replay (default: the run's)."),
+    scenario: str | None = typer.Option(None, "--scenario", help="Task whose controller to replay (default: the run's)."),
+    out: Path | None = typer.Option(None, "--out", help="Where to write the replay's run folder (default --root)."),
+    json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
+) -> None:
+    """Re-run estimator and controller on a run's logged measurements; writes a replay run folder."""
+    from magman.io import RunLog, open_run, resolve_run
+    from magman.runtime.replay import REPLAY_COLUMNS, replay
+
+    source = open_run(resolve_run(run, root))
+    result = replay(source, estimator=estimator, scenario=scenario)
+    import numpy as np
+
+    meta = {"replay_of": str(source.folder), "scenario": result.metrics["scenario"], "seed": source.meta.get("seed"),
+            "estimator": result.metrics["estimator"]}
+    target = out if out is not None else (root if root is not None else source.folder.parent)
+    with RunLog.create(target, name=f"replay-{source.name}"[:80], platform=source.platform, meta=meta) as log:
+        for name in ("camera", "plant"):
+            if name in source.channels:
+                columns = source.channels[name]
+                log.channel(name, list(columns)).extend(np.column_stack([columns[c] for c in columns]))
+        log.channel("control", REPLAY_COLUMNS).extend(np.column_stack([result.channels[c] for c in REPLAY_COLUMNS]))
+        log.write_metrics(result.metrics)
+        folder = log.folder
+    metrics = {**result.metrics, "run_folder": str(folder)}
+    if json_output:
+        print_json(metrics)
+    else:
+        print_table(f"replay of {source.folder.name}", [(k, v, "m" if k.endswith("error_rms") else "")
+                                                        for k, v in metrics.items() if k != "replay_of"])
+
+
+@runs_app.command("list")
+def runs_list(
+    root: Path | None = typer.Option(None, "--root", help=ROOT_HELP),
+    json_output: bool = typer.Option(False, "--json", help="Print the list as JSON."),
+) -> None:
+    """Run folders, oldest first: name, start, status (running = still going, or crashed)."""
+    from rich.table import Table
+
+    from magman.io import default_root, list_runs
+
+    runs = list_runs(root)
+    if json_output:
+        print_json([{"folder": str(r.folder), "name": r.name, "start_time": r.start_time, "status": r.status,
+                     "wall_duration": r.wall_duration, "task": r.task} for r in runs])
+        return
+    table = Table(title=f"runs in {root or default_root()}")
+    for column in ("folder", "start (UTC)", "status", "wall s"):
+        table.add_column(column)
+    for r in runs:
+        duration = "" if r.wall_duration is None else f"{r.wall_duration:.1f}"
+        table.add_row(r.folder.name, r.start_time[:19], r.status, duration)
+    console.print(table)
+
+
+@runs_app.command("show")
+def runs_show(
+    run: str = typer.Argument(..., help="Run folder, its name under --root, a unique part of it, or 'latest'."),
+    root: Path | None = typer.Option(None, "--root", help=ROOT_HELP),
+    plot: Path | None = typer.Option(None, "--plot", help="Also write a PNG with every channel against time."),
+    json_output: bool = typer.Option(False, "--json", help="Print meta, channels and metrics as JSON."),
+) -> None:
+    """A run's metrics, channels (rows, rate), events and figures; --plot draws every channel."""
+    from magman.io import open_run, resolve_run
+
+    loaded = open_run(resolve_run(run, root))
+    channels = {}
+    for name, columns in loaded.channels.items():
+        time_column = next((c for c in ("t", "arrival") if c in columns), None)
+        rows = len(next(iter(columns.values()))) if columns else 0
+        rate = None
+        if time_column and rows > 1:
+            span = float(columns[time_column][-1] - columns[time_column][0])
+            rate = (rows - 1) / span if span > 0 else None
+        channels[name] = {"rows": rows, "rate_hz": rate, "columns": list(columns)}
+    figures = [str(p) for p in loaded.figures]
+    if plot is not None:
+        from magman.io.plots import plot_channels
+
+        plot.parent.mkdir(parents=True, exist_ok=True)
+        plot_channels(loaded).savefig(plot, dpi=110)
+        figures.append(str(plot))
+    if json_output:
+        print_json({"folder": str(loaded.folder), "meta": loaded.meta, "channels": channels,
+                    "metrics": loaded.metrics, "events": loaded.events, "figures": figures})
+        return
+    meta = loaded.meta
+    print_table(f"run {loaded.folder.name}", [
+        ("status", loaded.status, ""), ("start", meta.get("start_time", ""), "UTC"),
+        ("command", meta.get("command", ""), ""), ("magman", meta.get("magman_version", ""), ""),
+        ("git commit", (meta.get("git_commit") or "")[:12], ""), ("platform", meta.get("platform", ""), ""),
+    ])
+    if loaded.metrics:
+        print_table("metrics", [(k, v, "") for k, v in loaded.metrics.items() if not isinstance(v, (dict, list))])
+    print_table("channels", [(name, f"{c['rows']} rows", "" if c["rate_hz"] is None else f"{c['rate_hz']:.1f} Hz")
+                             for name, c in channels.items()])
+    notable = [e for e in loaded.events if e.get("kind") not in ("start", "stop")][:20]
+    if notable:
+        print_table("events", [(f"{e.get('t', float('nan')):.3f} s", e.get("kind"), e.get("message", ""))
+                               for e in notable])
+    for figure in figures:
+        console.print(f"figure: {figure}")
+
+
+@runs_app.command("export")
+def runs_export(
+    run: str = typer.Argument(..., help="Run folder, its name under --root, a unique part of it, or 'latest'."),
+    format: str = typer.Option("csv", "--format", help="csv (a folder of CSV files) or mat (one MATLAB file)."),
+    out: Path | None = typer.Option(None, "--out", help="Target folder (csv) or .mat file (default: in the run folder)."),
+    root: Path | None = typer.Option(None, "--root", help=ROOT_HELP),
+) -> None:
+    """Export a run to CSV files or a MATLAB .mat file."""
+    from magman.io import export_csv, export_mat, open_run, resolve_run
+
+    loaded = open_run(resolve_run(run, root))
+    if format == "csv":
+        target = out or loaded.folder / "csv"
+        paths = export_csv(loaded, target)
+        console.print(f"wrote {len(paths)} files to {target}")
+    elif format == "mat":
+        target = out or loaded.folder / f"{loaded.folder.name}.mat"
+        console.print(f"wrote {export_mat(loaded, target)}")
+    else:
+        raise MagmanError(f"--format = {format!r}: allowed csv, mat")

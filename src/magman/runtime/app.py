@@ -1,0 +1,151 @@
+"""``magman run``: a scenario's task on the wall clock, against the simulator or the real platform.
+
+``--coils sim --camera sim``  the whole loop in real time against the simulated plant (a
+                              :class:`~magman.runtime.driver.SimulatedCoilDriver`) seen by the simulated
+                              camera block of ``magman.loop`` (exposure, latency, noise).
+``--coils serial:PORT --camera DEVICE|FILE``  the real platform: the board on a serial port, frames
+                              from the camera, the vision layer's tracker and ray cast.
+``--coils serial:PORT --camera sim``  a test bench: the real driver and board (or its emulator); the
+                              simulated plant is driven by the currents the board *measures*.
+
+The controller side is built exactly as ``magman simulate`` builds it (``magman.loop.scenarios``):
+the same task, estimator, controller and allocator blocks, on the nominal platform.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from magman.errors import MagmanError
+
+from .driver import CoilDriver, DriverReply, SerialCoilDriver, SimulatedCoilDriver, parse_coils_spec
+from .session import HardwareLoop, SessionResult, WallClockPlantBlock
+from .supervisor import SafetyLimits
+
+
+class MeasuredCurrentPlantDriver(SimulatedCoilDriver):
+    """A real coil driver whose *measured* currents drive a simulated plant (hardware-in-the-loop bench).
+
+    ``send`` forwards to the inner driver, then holds the weights f(i_measured)^2 on the plant until the
+    next call; a missing reply (NaN currents) counts as coils off for the plant.
+    """
+
+    def __init__(self, inner: CoilDriver, platform: Any, plant: Any, **options: Any):
+        super().__init__(platform, plant, **options)
+        if inner.coil_count != self.coil_count:
+            raise MagmanError(f"coils: the board drives {inner.coil_count} coils, the platform has {self.coil_count}")
+        self.inner = inner
+
+    def open(self) -> MeasuredCurrentPlantDriver:
+        self.inner.open()
+        super().open()
+        return self
+
+    def _follow(self, reply: DriverReply) -> DriverReply:
+        currents = np.nan_to_num(reply.currents, nan=0.0)
+        self.weights[:] = self.coils.weights_from_excitation(currents / self.i_max)
+        return reply
+
+    def send(self, excitations: np.ndarray) -> DriverReply:
+        self._catch_up()
+        return self._follow(self.inner.send(excitations))
+
+    def all_off(self) -> DriverReply:
+        self._catch_up()
+        reply = self.inner.all_off()
+        self.weights[:] = 0.0
+        return reply
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+@dataclass
+class Built:
+    """A ready-to-run hardware loop and what it was made of."""
+
+    loop: HardwareLoop
+    task: Any
+    platform: Any
+    camera_block: Any = None
+    simulator: Any = None
+
+
+def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int = 0, estimator: str = "delay",
+          mismatch: Any = None, log: Any = None, limits: SafetyLimits | None = None, spin: float | None = None,
+          reply_timeout: float = 0.0025, install_signals: bool = True) -> Built:
+    """Assemble the wall-clock loop of ``magman run`` (see the module docstring)."""
+    from magman.actuation import Allocator
+    from magman.loop import AllocatorBlock, CameraBlock, ControllerBlock, EstimatorBlock, PlantMismatch
+    from magman.loop.blocks import period_from_rate
+    from magman.loop.scenarios import build_task, make_estimator
+
+    kind, port = parse_coils_spec(coils)
+    task = build_task(task_name, platform, seed)
+    mismatch = mismatch or PlantMismatch()
+    period = period_from_rate(platform.rates.control)
+    control = [
+        EstimatorBlock(make_estimator(estimator, platform), period),
+        ControllerBlock(task.controller, period),
+        AllocatorBlock(Allocator(platform, 1), period),
+    ]
+    simulator = None
+    camera_block = None
+    if camera == "sim":
+        from magman.dynamics import PlantSimulator
+
+        plant_platform = mismatch.plant_platform(platform)
+        simulator = PlantSimulator(plant_platform, np.asarray(task.initial_state, dtype=float).reshape(1, 5),
+                                   plant=mismatch.plant, seed=seed)
+        if kind == "sim":
+            driver: CoilDriver = SimulatedCoilDriver(platform, simulator)
+        else:
+            driver = MeasuredCurrentPlantDriver(SerialCoilDriver(port, len(platform.coil_positions),
+                                                                 reply_timeout=reply_timeout), platform, simulator)
+        camera_block = CameraBlock(platform, period, latency=mismatch.latency, assumed_latency=platform.camera.latency,
+                                   noise=mismatch.noise, drop_probability=mismatch.drop, seed=seed)
+        sensing = [WallClockPlantBlock(driver, period), camera_block]
+    else:
+        if kind == "sim":
+            raise MagmanError("--coils sim needs --camera sim (a real camera cannot see the simulated ball)")
+        from .capture import CaptureBlock, FrameCapture, VisionLocator, open_frame_source
+
+        source = open_frame_source(camera, platform)
+        pace = platform.camera.rate if Path(camera).is_file() else None
+        capture = FrameCapture(source, VisionLocator(platform), latency=platform.camera.latency,
+                               exposure=platform.camera.exposure, pace=pace)
+        sensing = [CaptureBlock(capture, period, ball_count=1)]
+        driver = SerialCoilDriver(port, len(platform.coil_positions), reply_timeout=reply_timeout)
+    if limits is None:
+        limits = SafetyLimits.for_platform(platform)
+    options = {} if spin is None else {"spin": spin}
+    loop = HardwareLoop(platform, driver, sensing, control, limits=limits, log=log, install_signals=install_signals,
+                        **options)
+    return Built(loop, task, platform, camera_block, simulator)
+
+
+def task_metrics(built: Built, folder: Path, result: SessionResult) -> dict[str, Any]:
+    """The scenario's own metrics (``magman.loop.scenarios.score``) for a run against the simulated plant."""
+    from magman.io import open_run
+    from magman.loop.runner import LoopRecord
+    from magman.loop.scenarios import score
+
+    if built.simulator is None:
+        return {}
+    run = open_run(folder)
+    channels = run.channels
+    if "plant" not in channels or len(channels["plant"]["t"]) < 2:
+        return {}
+    camera = built.camera_block
+    record = LoopRecord(
+        channels=channels,
+        escaped=bool(np.any(built.simulator.escaped)),
+        duration=float(channels["plant"]["t"][-1]),
+        camera_stats={"frames_taken": camera.frames_taken, "frames_dropped": camera.frames_dropped,
+                      "frames_delivered": camera.frames_delivered},
+    )
+    return score(built.task, record, built.platform)
