@@ -101,14 +101,14 @@ class PlantEffects:
             bumps=unevenness_bumps(p.unevenness, p.unevenness_wavelength, p.seed),
         )
 
-    def env(self, *, model: str = "exact", coil_height: float, excitation_sum: float = 0.0) -> np.ndarray:
-        """The packed environment vector of :mod:`magman.dynamics.exact`."""
+    def env(self, *, model: str = "exact", coil_height: float, excitation_sum: float = 0.0, coils_on: bool = True) -> np.ndarray:
+        """The packed environment vector of :mod:`magman.dynamics.exact` (``coils_on=False`` skips the coil sum)."""
         env = np.zeros(ex.ENV_SIZE)
         env[ex.ENV_GX : ex.ENV_GZ + 1] = self.gravity
         env[ex.ENV_DRAG] = self.viscous_drag + self.eddy_damping * excitation_sum
         env[ex.ENV_ROLLING] = self.rolling_resistance
         env[ex.ENV_PULL] = self.pull_friction
-        env[ex.ENV_COIL_MODE] = self.coil_mode
+        env[ex.ENV_COIL_MODE] = self.coil_mode if coils_on else 0
         env[ex.ENV_COIL_HEIGHT] = coil_height
         env[ex.ENV_RESTITUTION_WALL] = self.restitution_wall
         env[ex.ENV_RESTITUTION_BALL] = self.restitution_ball

@@ -72,34 +72,33 @@ jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 
 
 @jit
-def _meridian(kind, par, table, rho, branch):
-    """z, z', z'' of the meridian at ``rho`` on the given branch (smooth extensions across the join)."""
-    join = par[PROF_R]
-    z0 = par[PROF_Z0]
-    if kind == KIND_FLAT or branch == 0:
+def _meridian(kind, par, table, p, rho, branch):
+    """z, z', z'' of meridian ``p`` at ``rho`` on the given branch (smooth extensions across the join)."""
+    z0 = par[p, PROF_Z0]
+    if branch == 0 or kind[p] == KIND_FLAT:
         return z0, 0.0, 0.0
-    u = rho - join
-    if kind == KIND_ARC:
-        r = par[PROF_ARC]
-        root = math.sqrt(max(r * r - u * u, 1e-300))
-        return z0 + r - root, u / root, r * r / (root * root * root)
+    u = rho - par[p, PROF_R]
+    if kind[p] == KIND_ARC:
+        r = par[p, PROF_ARC]
+        inverse = 1.0 / math.sqrt(max(r * r - u * u, 1e-300))
+        return z0 + r - 1.0 / inverse, u * inverse, r * r * inverse * inverse * inverse
     # Tabulated rim: cubic Hermite of z' (nodes z', z'') so z'' is its exact derivative; z by the cubic
     # Hermite of (z, z'). Below the join and beyond the table the rim continues by its Taylor quadratic.
-    step = par[PROF_STEP]
-    last = table.shape[0] - 1
+    step = par[p, PROF_STEP]
+    last = table.shape[1] - 1
     if u <= 0.0:
-        zpp = table[0, 2]
-        return table[0, 0] + 0.5 * zpp * u * u, zpp * u, zpp
+        zpp = table[p, 0, 2]
+        return table[p, 0, 0] + 0.5 * zpp * u * u, zpp * u, zpp
     position = u / step
     i = int(position)
     if i >= last:
         du = u - last * step
-        zpp = table[last, 2]
-        return table[last, 0] + table[last, 1] * du + 0.5 * zpp * du * du, table[last, 1] + zpp * du, zpp
+        zpp = table[p, last, 2]
+        return table[p, last, 0] + table[p, last, 1] * du + 0.5 * zpp * du * du, table[p, last, 1] + zpp * du, zpp
     t = position - i
     h = step
-    z_a, d_a, c_a = table[i, 0], table[i, 1], table[i, 2]
-    z_b, d_b, c_b = table[i + 1, 0], table[i + 1, 1], table[i + 1, 2]
+    z_a, d_a, c_a = table[p, i, 0], table[p, i, 1], table[p, i, 2]
+    z_b, d_b, c_b = table[p, i + 1, 0], table[p, i + 1, 1], table[p, i + 1, 2]
     t2 = t * t
     t3 = t2 * t
     h00 = 2 * t3 - 3 * t2 + 1
@@ -117,18 +116,25 @@ def _meridian(kind, par, table, rho, branch):
 
 
 @jit
-def surface_kernel(kind, par, table, bumps, x, y, branch):
+def surface_kernel(kind, par, table, p, bumps, x, y, branch):
     """Height, gradient and Hessian of the centre surface z = f(x, y) (profile plus unevenness).
 
     Returns (z, fx, fy, fxx, fxy, fyy). The Hessian of a surface of revolution is
     z'' e e^T + (z'/rho)(I - e e^T) with e = (x, y)/rho; on the axis it is z''(0) I.
     """
     rho = math.sqrt(x * x + y * y)
-    z, zp, zpp = _meridian(kind, par, table, rho, branch)
-    if rho > 1e-12:
-        ex = x / rho
-        ey = y / rho
-        ratio = zp / rho
+    z, zp, zpp = _meridian(kind, par, table, p, rho, branch)
+    if zp == 0.0 and zpp == 0.0:
+        fx = 0.0
+        fy = 0.0
+        fxx = 0.0
+        fxy = 0.0
+        fyy = 0.0
+    elif rho > 1e-12:
+        inverse = 1.0 / rho
+        ex = x * inverse
+        ey = y * inverse
+        ratio = zp * inverse
         fx = zp * ex
         fy = zp * ey
         fxx = zpp * ex * ex + ratio * (1.0 - ex * ex)
@@ -157,55 +163,69 @@ def surface_kernel(kind, par, table, bumps, x, y, branch):
 
 
 @jit
-def ball_derivative(state, ball, kind, par, table, bumps, env, coils, weights, external, branch, out, diag):
-    """Time derivative of one ball's state (x, y, vx, vy, s) into ``out``; contact diagnostics into ``diag``.
+def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coils, weights, w_row, ext_x, ext_y, ext_z, branch):
+    """Time derivative of ball ``b``'s state (x, y, vx, vy, s) and its contact diagnostics.
 
-    ``external`` (3,) is an extra force through the centre (mutual attraction of balls).
+    Returns (xdot, ydot, vxdot, vydot, sdot, normal load N.n, |N_t|, downward coil pull).
+    ``ext_*`` is an extra force through the centre (mutual attraction of balls); ``weights[w_row]``
+    are the coil weights. Scalars in and out, so the hot loop creates no array views.
     """
-    x, y, vx, vy, s = state[0], state[1], state[2], state[3], state[4]
-    m = ball[BALL_MASS]
-    rb = ball[BALL_RADIUS]
-    k = ball[BALL_K]
-    z, fx, fy, fxx, fxy, fyy = surface_kernel(kind, par, table, bumps, x, y, branch)
-    w = math.sqrt(1.0 + fx * fx + fy * fy)
-    nx, ny, nz = -fx / w, -fy / w, 1.0 / w
+    m = ball[b, BALL_MASS]
+    rb = ball[b, BALL_RADIUS]
+    k = ball[b, BALL_K]
+    p = int(ball[b, BALL_PROFILE])
+    z, fx, fy, fxx, fxy, fyy = surface_kernel(kind, par, table, p, bumps, x, y, branch)
+    curved = fxx != 0.0 or fxy != 0.0 or fyy != 0.0
+    if fx != 0.0 or fy != 0.0:
+        inv_w = 1.0 / math.sqrt(1.0 + fx * fx + fy * fy)
+        nx, ny, nz = -fx * inv_w, -fy * inv_w, inv_w
+    else:
+        inv_w = 1.0
+        nx, ny, nz = 0.0, 0.0, 1.0
     vz = fx * vx + fy * vy
-    # ndot = (gdot - n (n . gdot)) / w with g = (-fx, -fy, 1)
-    gx = -(fxx * vx + fxy * vy)
-    gy = -(fxy * vx + fyy * vy)
-    ng = nx * gx + ny * gy
-    ndx = (gx - nx * ng) / w
-    ndy = (gy - ny * ng) / w
-    ndz = (-nz * ng) / w
-    v_ndot = vx * ndx + vy * ndy + vz * ndz
+    if curved:
+        # ndot = (gdot - n (n . gdot)) / w with g = (-fx, -fy, 1)
+        gx = -(fxx * vx + fxy * vy)
+        gy = -(fxy * vx + fyy * vy)
+        ng = nx * gx + ny * gy
+        ndx = (gx - nx * ng) * inv_w
+        ndy = (gy - ny * ng) * inv_w
+        ndz = (-nz * ng) * inv_w
+        v_ndot = vx * ndx + vy * ndy + vz * ndz
+    else:
+        ndx = 0.0
+        ndy = 0.0
+        ndz = 0.0
+        v_ndot = 0.0
 
     # applied force through the centre (without the rolling resistance, which needs the normal load)
-    Fx = m * env[ENV_GX] + external[0]
-    Fy = m * env[ENV_GY] + external[1]
-    Fz = m * env[ENV_GZ] + external[2]
+    Fx = m * env[ENV_GX] + ext_x
+    Fy = m * env[ENV_GY] + ext_y
+    Fz = m * env[ENV_GZ] + ext_z
     pull = 0.0
     mode = env[ENV_COIL_MODE]
     if mode > 0.0:
         d = env[ENV_COIL_HEIGHT]
         height = d + z if mode > 1.5 else d
+        h2 = height * height
         cx = 0.0
         cy = 0.0
         cz = 0.0
         for j in range(coils.shape[0]):
-            wj = weights[j]
+            wj = weights[w_row, j]
             if wj != 0.0:
                 rx = x - coils[j, 0]
                 ry = y - coils[j, 1]
-                q = rx * rx + ry * ry + height * height
+                q = rx * rx + ry * ry + h2
                 gain = wj / (q * q * q)
                 cx += gain * rx
                 cy += gain * ry
-                cz += gain * height
-        scale = ball[BALL_COIL_SCALE]
+                cz += gain
+        scale = ball[b, BALL_COIL_SCALE]
         cx *= scale
         cy *= scale
         if mode > 1.5:
-            cz *= scale
+            cz *= scale * height
             pull = -(cx * nx + cy * ny + cz * nz)
             if pull < 0.0:
                 pull = 0.0
@@ -214,11 +234,11 @@ def ball_derivative(state, ball, kind, par, table, bumps, env, coils, weights, e
         Fx += cx
         Fy += cy
         Fz += cz
-    b = env[ENV_DRAG]
-    if b != 0.0:
-        Fx -= b * vx
-        Fy -= b * vy
-        Fz -= b * vz
+    drag = env[ENV_DRAG]
+    if drag != 0.0:
+        Fx -= drag * vx
+        Fy -= drag * vy
+        Fz -= drag * vz
     F_n = Fx * nx + Fy * ny + Fz * nz
     normal_load = -m * v_ndot - F_n
     resist = env[ENV_ROLLING] * max(normal_load, 0.0) + env[ENV_PULL] * pull
@@ -234,43 +254,45 @@ def ball_derivative(state, ball, kind, par, table, bumps, env, coils, weights, e
     Ftx = Fx - F_n * nx
     Fty = Fy - F_n * ny
     Ftz = Fz - F_n * nz
-    inertance = (1.0 + k) * m
+    inv_inertance = 1.0 / ((1.0 + k) * m)
     simplified = env[ENV_MODEL] > 0.5
     spin = 0.0 if simplified else s
-    # n x ndot
-    cnx = ny * ndz - nz * ndy
-    cny = nz * ndx - nx * ndz
-    cnz = nx * ndy - ny * ndx
-    spin_gain = (k / (1.0 + k)) * rb * spin
-    ax = -v_ndot * nx + spin_gain * cnx + Ftx / inertance
-    ay = -v_ndot * ny + spin_gain * cny + Fty / inertance
-    out[0] = vx
-    out[1] = vy
-    out[2] = ax
-    out[3] = ay
-    if simplified:
-        out[4] = 0.0
-    else:
-        # (n x v) . ndot
-        out[4] = ((ny * vz - nz * vy) * ndx + (nz * vx - nx * vz) * ndy + (nx * vy - ny * vx) * ndz) / rb
-    # contact force N = m vdot - F: its tangential part (k/(1+k)) (m r_b s n x ndot - F_t)
     share = k / (1.0 + k)
-    ntx = share * (m * rb * spin * cnx - Ftx)
-    nty = share * (m * rb * spin * cny - Fty)
-    ntz = share * (m * rb * spin * cnz - Ftz)
-    diag[DIAG_NORMAL_LOAD] = normal_load
-    diag[DIAG_TANGENTIAL] = math.sqrt(ntx * ntx + nty * nty + ntz * ntz)
-    diag[DIAG_PULL] = pull
+    if curved:
+        # n x ndot
+        cnx = ny * ndz - nz * ndy
+        cny = nz * ndx - nx * ndz
+        cnz = nx * ndy - ny * ndx
+        spin_gain = share * rb * spin
+        ax = -v_ndot * nx + spin_gain * cnx + Ftx * inv_inertance
+        ay = -v_ndot * ny + spin_gain * cny + Fty * inv_inertance
+        if simplified:
+            sdot = 0.0
+        else:
+            # (n x v) . ndot
+            sdot = ((ny * vz - nz * vy) * ndx + (nz * vx - nx * vz) * ndy + (nx * vy - ny * vx) * ndz) / rb
+        # contact force N = m vdot - F: its tangential part (k/(1+k)) (m r_b s n x ndot - F_t)
+        ntx = share * (m * rb * spin * cnx - Ftx)
+        nty = share * (m * rb * spin * cny - Fty)
+        ntz = share * (m * rb * spin * cnz - Ftz)
+    else:
+        ax = Ftx * inv_inertance
+        ay = Fty * inv_inertance
+        sdot = 0.0
+        ntx = -share * Ftx
+        nty = -share * Fty
+        ntz = -share * Ftz
+    tangential = math.sqrt(ntx * ntx + nty * nty + ntz * ntz)
+    return vx, vy, ax, ay, sdot, normal_load, tangential, pull
 
 
 @jit
-def ball_energy(state, ball, kind, par, table, bumps, env, branch):
+def ball_energy(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, branch):
     """E = (1+k)/2 m |v|^2 + k/2 m r_b^2 s^2 - m g . r (the spin term is absent in the simplified model)."""
-    x, y, vx, vy, s = state[0], state[1], state[2], state[3], state[4]
-    m = ball[BALL_MASS]
-    rb = ball[BALL_RADIUS]
-    k = ball[BALL_K]
-    z, fx, fy, _, _, _ = surface_kernel(kind, par, table, bumps, x, y, branch)
+    m = ball[b, BALL_MASS]
+    rb = ball[b, BALL_RADIUS]
+    k = ball[b, BALL_K]
+    z, fx, fy, _, _, _ = surface_kernel(kind, par, table, int(ball[b, BALL_PROFILE]), bumps, x, y, branch)
     vz = fx * vx + fy * vy
     kinetic = 0.5 * (1.0 + k) * m * (vx * vx + vy * vy + vz * vz)
     if env[ENV_MODEL] < 0.5:
@@ -279,13 +301,15 @@ def ball_energy(state, ball, kind, par, table, bumps, env, branch):
 
 
 @jit
-def branch_of(state, join):
+def branch_of(x, y, vx, vy, kind, par, p):
     """Which formula the ball is on: 1 outside the join, 0 inside; at the join itself, where it is heading."""
-    x, y = state[0], state[1]
+    if kind[p] == KIND_FLAT:
+        return 0
+    join = par[p, PROF_R]
     rho = math.sqrt(x * x + y * y)
     if abs(rho - join) > 1e-9 * max(join, 1e-3):
         return 1 if rho > join else 0
-    return 1 if x * state[2] + y * state[3] > 0.0 else 0
+    return 1 if x * vx + y * vy > 0.0 else 0
 
 
 def reference_derivative(states, platform_arrays, profiles, coil_model, weights, env, bumps):

@@ -38,13 +38,15 @@ LIFT_OFF_RATIO = 1e6  # slip ratio reported when the normal load is not positive
 
 
 @jit
-def _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, branches, active, out, diag, ext, pos3):
+def _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, out, diag, ext, pos3):
+    """Derivatives of all balls of one episode (B, 5) into ``out``; contact diagnostics into ``diag``."""
     count = st.shape[0]
     attraction = env[ex.ENV_ATTRACTION]
-    if attraction > 0.0 and count > 1:
+    coupled = attraction > 0.0 and count > 1
+    if coupled:
         for b in range(count):
             p = int(ball[b, ex.BALL_PROFILE])
-            z = surface_kernel(kind[p], par[p], table[p], bumps, st[b, 0], st[b, 1], branches[b])[0]
+            z = surface_kernel(kind, par, table, p, bumps, st[b, 0], st[b, 1], branches[b])[0]
             pos3[b, 0] = st[b, 0]
             pos3[b, 1] = st[b, 1]
             pos3[b, 2] = z
@@ -71,55 +73,63 @@ def _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, 
                     ext[j, 0] -= f * dx
                     ext[j, 1] -= f * dy
                     ext[j, 2] -= f * dz
-    else:
-        for b in range(count):
-            ext[b, 0] = 0.0
-            ext[b, 1] = 0.0
-            ext[b, 2] = 0.0
     for b in range(count):
         if not active[b]:
             for c in range(5):
                 out[b, c] = 0.0
             continue
-        p = int(ball[b, ex.BALL_PROFILE])
-        ball_derivative(st[b], ball[b], kind[p], par[p], table[p], bumps, env, coils, weights, ext[b], branches[b], out[b], diag[b])
+        if coupled:
+            fx, fy, fz = ext[b, 0], ext[b, 1], ext[b, 2]
+        else:
+            fx, fy, fz = 0.0, 0.0, 0.0
+        d0, d1, d2, d3, d4, load, tangential, pull = ball_derivative(
+            st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], ball, b, kind, par, table, bumps, env, coils, weights, w_row,
+            fx, fy, fz, branches[b])
+        out[b, 0] = d0
+        out[b, 1] = d1
+        out[b, 2] = d2
+        out[b, 3] = d3
+        out[b, 4] = d4
+        diag[b, ex.DIAG_NORMAL_LOAD] = load
+        diag[b, ex.DIAG_TANGENTIAL] = tangential
+        diag[b, ex.DIAG_PULL] = pull
 
 
 @jit
-def _rk4(st, h, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3):
+def _rk4(st, h, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3):
     """One RK4 step of size h from ``st`` into ``res`` (branches fixed)."""
     count = st.shape[0]
-    _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, branches, active, k1, diag, ext, pos3)
+    _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, k1, diag, ext, pos3)
     for b in range(count):
         for c in range(5):
             tmp[b, c] = st[b, c] + 0.5 * h * k1[b, c]
-    _episode_derivative(tmp, ball, kind, par, table, bumps, env, coils, weights, branches, active, k2, diag, ext, pos3)
+    _episode_derivative(tmp, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, k2, diag, ext, pos3)
     for b in range(count):
         for c in range(5):
             tmp[b, c] = st[b, c] + 0.5 * h * k2[b, c]
-    _episode_derivative(tmp, ball, kind, par, table, bumps, env, coils, weights, branches, active, k3, diag, ext, pos3)
+    _episode_derivative(tmp, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, k3, diag, ext, pos3)
     for b in range(count):
         for c in range(5):
             tmp[b, c] = st[b, c] + h * k3[b, c]
-    _episode_derivative(tmp, ball, kind, par, table, bumps, env, coils, weights, branches, active, k4, diag, ext, pos3)
+    _episode_derivative(tmp, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, k4, diag, ext, pos3)
     for b in range(count):
         for c in range(5):
             res[b, c] = st[b, c] + h / 6.0 * (k1[b, c] + 2.0 * k2[b, c] + 2.0 * k3[b, c] + k4[b, c])
 
 
 @jit
-def _rho(row):
-    return math.sqrt(row[0] * row[0] + row[1] * row[1])
+def _rho(st, b):
+    return math.sqrt(st[b, 0] * st[b, 0] + st[b, 1] * st[b, 1])
 
 
 @jit
-def _crossing(st, b, target, h, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3):
+def _crossing(st, b, target, h, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3):
     """Time tau in (0, h] at which ball b reaches rho = target, by Illinois regula falsi on RK4 sub-steps."""
     a = 0.0
-    ga = _rho(st[b]) - target
+    ga = _rho(st, b) - target
     c = h
-    _rk4(st, h, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
-    gc = _rho(res[b]) - target
+    _rk4(st, h, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
+    gc = _rho(res, b) - target
     if ga == 0.0 or ga * gc > 0.0:
         # the start sits on the target within rounding: nudge the bracket's sign
         ga = -gc * 1e-9
@@ -129,8 +139,8 @@ def _crossing(st, b, target, h, ball, kind, par, table, bumps, env, coils, weigh
         tau = (a * gc - c * ga) / (gc - ga)
         if not (tau > a and tau < c):
             tau = 0.5 * (a + c)
-        _rk4(st, tau, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
-        g = _rho(res[b]) - target
+        _rk4(st, tau, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
+        g = _rho(res, b) - target
         if abs(g) < 1e-13 or c - a < 1e-13:
             break
         if g * gc > 0.0:
@@ -157,13 +167,11 @@ def _collide(st, ball, kind, par, table, bumps, branches, active, touching, env,
     for i in range(count):
         if not active[i]:
             continue
-        pi = int(ball[i, ex.BALL_PROFILE])
-        zi = surface_kernel(kind[pi], par[pi], table[pi], bumps, st[i, 0], st[i, 1], branches[i])[0]
+        zi = surface_kernel(kind, par, table, int(ball[i, ex.BALL_PROFILE]), bumps, st[i, 0], st[i, 1], branches[i])[0]
         for j in range(i + 1, count):
             if not active[j]:
                 continue
-            pj = int(ball[j, ex.BALL_PROFILE])
-            zj = surface_kernel(kind[pj], par[pj], table[pj], bumps, st[j, 0], st[j, 1], branches[j])[0]
+            zj = surface_kernel(kind, par, table, int(ball[j, ex.BALL_PROFILE]), bumps, st[j, 0], st[j, 1], branches[j])[0]
             dx = st[j, 0] - st[i, 0]
             dy = st[j, 1] - st[i, 1]
             dz = zj - zi
@@ -215,16 +223,15 @@ def _record(events, event_count, e, t, kind_code, b, other, detail):
 
 
 @jit
-def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3, events, event_count, e):
+def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3, events, event_count, e):
     """Advance one episode by dt, splitting the step at join crossings, the rim edge and the wall."""
     count = st.shape[0]
     remaining = dt
     now = t
     for _ in range(4 * count + 8):
         for b in range(count):
-            p = int(ball[b, ex.BALL_PROFILE])
-            branches[b] = branch_of(st[b], par[p, ex.PROF_R]) if kind[p] != ex.KIND_FLAT else 0
-        _rk4(st, remaining, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
+            branches[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], kind, par, int(ball[b, ex.BALL_PROFILE]))
+        _rk4(st, remaining, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
         first = -1
         first_fraction = 2.0
         first_target = 0.0
@@ -233,8 +240,8 @@ def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights,
             if not active[b]:
                 continue
             p = int(ball[b, ex.BALL_PROFILE])
-            rho0 = _rho(st[b])
-            rho1 = _rho(res[b])
+            rho0 = _rho(st, b)
+            rho1 = _rho(res, b)
             rim = par[p, ex.PROF_RHO_MAX]
             if rho1 > rim and rho0 <= rim * (1.0 + 1e-12):
                 fraction = (rim - rho0) / (rho1 - rho0) if rho1 > rho0 else 0.0
@@ -252,7 +259,7 @@ def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights,
                 for c in range(5):
                     st[b, c] = res[b, c]
             return
-        tau = _crossing(st, first, first_target, remaining, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
+        tau = _crossing(st, first, first_target, remaining, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
         for b in range(count):
             for c in range(5):
                 st[b, c] = res[b, c]
@@ -263,7 +270,7 @@ def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights,
             speed = math.sqrt(st[first, 2] ** 2 + st[first, 3] ** 2)
             _record(events, event_count, e, now, EVENT_ESCAPED, first, -1, speed)
         elif first_kind == 2:
-            rho = _rho(st[first])
+            rho = _rho(st, first)
             ux = st[first, 0] / rho
             uy = st[first, 1] / rho
             radial = st[first, 2] * ux + st[first, 3] * uy
@@ -275,7 +282,7 @@ def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights,
         if remaining <= 1e-12 * dt:
             return
     # the step could not be completed event by event (pathological grazing): finish it plainly
-    _rk4(st, remaining, ball, kind, par, table, bumps, env, coils, weights, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
+    _rk4(st, remaining, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, res, k1, k2, k3, k4, tmp, diag, ext, pos3)
     for b in range(count):
         for c in range(5):
             st[b, c] = res[b, c]
@@ -298,11 +305,10 @@ def _run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball,
         diag = np.zeros((count, ex.DIAG_SIZE))
         ext = np.zeros((count, 3))
         pos3 = np.zeros((count, 3))
-        w = weights[e]
         slot = 0
         for step in range(n_steps + 1):
             if step > 0:
-                _step_episode(st, t0 + (step - 1) * dt, dt, ball[e], kind, par, table, bumps, env, coils, w, branches, act,
+                _step_episode(st, t0 + (step - 1) * dt, dt, ball[e], kind, par, table, bumps, env, coils, weights, e, branches, act,
                               res, k1, k2, k3, k4, tmp, diag, ext, pos3, events, event_count, e)
                 if count > 1:
                     d = _collide(st, ball[e], kind, par, table, bumps, branches, act, touching[e], env, t0 + step * dt,
@@ -310,14 +316,15 @@ def _run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball,
                     if d < min_distance[e]:
                         min_distance[e] = d
             if step % save_every == 0:
+                balls = ball[e]
                 for b in range(count):
-                    p = int(ball[e, b, ex.BALL_PROFILE])
-                    branches[b] = branch_of(st[b], par[p, ex.PROF_R]) if kind[p] != ex.KIND_FLAT else 0
+                    branches[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], kind, par, int(balls[b, ex.BALL_PROFILE]))
                     for c in range(5):
                         states_out[slot, e, b, c] = st[b, c]
-                    energy_out[slot, e, b] = ball_energy(st[b], ball[e, b], kind[p], par[p], table[p], bumps, env, branches[b])
+                    energy_out[slot, e, b] = ball_energy(st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], balls, b, kind, par,
+                                                         table, bumps, env, branches[b])
                 if record_contact:
-                    _episode_derivative(st, ball[e], kind, par, table, bumps, env, coils, w, branches, act, k1, diag, ext, pos3)
+                    _episode_derivative(st, balls, kind, par, table, bumps, env, coils, weights, e, branches, act, k1, diag, ext, pos3)
                     for b in range(count):
                         load = diag[b, ex.DIAG_NORMAL_LOAD]
                         load_out[slot, e, b] = load
@@ -376,7 +383,8 @@ def episode_derivative_flat(y, ball, kind, par, table, bumps, env, coils, weight
     diag = np.zeros((count, ex.DIAG_SIZE))
     ext = np.zeros((count, 3))
     pos3 = np.zeros((count, 3))
-    _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, branches, active, out, diag, ext, pos3)
+    _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights.reshape((1, -1)), 0, branches, active, out, diag,
+                        ext, pos3)
     return out.reshape(count * 5)
 
 
@@ -386,19 +394,18 @@ def episode_diagnostics(st, ball, kind, par, table, bumps, env, coils, weights, 
     count = st.shape[0]
     branches = np.zeros(count, dtype=np.int64)
     for b in range(count):
-        p = int(ball[b, ex.BALL_PROFILE])
-        branches[b] = branch_of(st[b], par[p, ex.PROF_R]) if kind[p] != ex.KIND_FLAT else 0
+        branches[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], kind, par, int(ball[b, ex.BALL_PROFILE]))
     out = np.empty((count, 5))
     diag = np.zeros((count, ex.DIAG_SIZE))
     ext = np.zeros((count, 3))
     pos3 = np.zeros((count, 3))
-    _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, branches, active, out, diag, ext, pos3)
+    _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights.reshape((1, -1)), 0, branches, active, out, diag,
+                        ext, pos3)
     energy = np.empty(count)
     load = np.empty(count)
     slip = np.empty(count)
     for b in range(count):
-        p = int(ball[b, ex.BALL_PROFILE])
-        energy[b] = ball_energy(st[b], ball[b], kind[p], par[p], table[p], bumps, env, branches[b])
+        energy[b] = ball_energy(st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], ball, b, kind, par, table, bumps, env, branches[b])
         load[b] = diag[b, ex.DIAG_NORMAL_LOAD]
         if not active[b]:
             slip[b] = 0.0
@@ -412,9 +419,7 @@ def episode_diagnostics(st, ball, kind, par, table, bumps, env, coils, weights, 
 def _branches(st, ball, profiles):
     out = np.zeros(st.shape[0], dtype=np.int64)
     for b in range(st.shape[0]):
-        p = int(ball[b, ex.BALL_PROFILE])
-        if profiles.kind[p] != ex.KIND_FLAT:
-            out[b] = branch_of(st[b], profiles.par[p, ex.PROF_R])
+        out[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], profiles.kind, profiles.par, int(ball[b, ex.BALL_PROFILE]))
     return out
 
 
@@ -536,10 +541,9 @@ def integrate_accurate(ball, profiles, bumps, env_for: Callable[[np.ndarray], np
 
 
 def _distance(y, i, j, ball, profiles, bumps, branches):
-    pi = int(ball[i, ex.BALL_PROFILE])
-    pj = int(ball[j, ex.BALL_PROFILE])
-    zi = surface_kernel(profiles.kind[pi], profiles.par[pi], profiles.table[pi], bumps, y[5 * i], y[5 * i + 1], branches[i])[0]
-    zj = surface_kernel(profiles.kind[pj], profiles.par[pj], profiles.table[pj], bumps, y[5 * j], y[5 * j + 1], branches[j])[0]
+    k, par, table = profiles.kind, profiles.par, profiles.table
+    zi = surface_kernel(k, par, table, int(ball[i, ex.BALL_PROFILE]), bumps, y[5 * i], y[5 * i + 1], branches[i])[0]
+    zj = surface_kernel(k, par, table, int(ball[j, ex.BALL_PROFILE]), bumps, y[5 * j], y[5 * j + 1], branches[j])[0]
     return math.sqrt((y[5 * j] - y[5 * i]) ** 2 + (y[5 * j + 1] - y[5 * i + 1]) ** 2 + (zj - zi) ** 2)
 
 

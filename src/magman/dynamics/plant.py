@@ -98,7 +98,7 @@ class PlantSimulator:
             raise MagmanError(f"weights has shape {np.shape(weights)}: must be ({self._coil_count},)")
         w = np.clip(w, 0.0, None)
         steps = max(1, int(round(float(duration) / self.dt)))
-        env = self.system.env(_excitation_sum(self.system, w))
+        env = self.system.env(_excitation_sum(self.system, w), w)
         out = run_fixed_step(self._states, self._active, self._touching, self.t, self.dt, steps, 1, self._ball,
                              self.system.profiles, self.system.effects.bumps, env, self.system.coils, w[None, :],
                              parallel=False)

@@ -252,7 +252,7 @@ def _simulate_fast(system, states0, n_steps, dt, weights_at, varying, independen
     bumps = system.effects.bumps
     if not varying:
         w = weights_at(0.0, states0)
-        env = system.env(_excitation_sum(system, w))
+        env = system.env(_excitation_sum(system, w), w)
         out = run_fixed_step(states, active, touching, 0.0, dt, n_steps, save_every, ball, system.profiles, bumps, env,
                              system.coils, np.tile(w, (episodes, 1)))
         saved_states = out["states"]
@@ -273,7 +273,7 @@ def _simulate_fast(system, states0, n_steps, dt, weights_at, varying, independen
         for step in range(n_steps):
             t = step * dt
             w = weights_at(t, states.reshape(-1, 5))
-            env = system.env(_excitation_sum(system, w))
+            env = system.env(_excitation_sum(system, w), w)
             out = run_fixed_step(states, active, touching, t, dt, 1, 1, ball, system.profiles, bumps, env, system.coils,
                                  np.tile(w, (episodes, 1)))
             if step == 0:
@@ -318,7 +318,7 @@ def _simulate_accurate(system, states0, n_steps, dt, weights_at, varying, indepe
 
     def env_for(w):
         # the eddy damping depends on the excitation, so the environment follows the weights
-        return system.env(_excitation_sum(system, w))
+        return system.env(_excitation_sum(system, w), w)
 
     for group in groups:
         ball = np.ascontiguousarray(system.ball[group])

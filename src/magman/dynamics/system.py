@@ -109,8 +109,11 @@ class PackedSystem:
     def ball_count(self) -> int:
         return self.ball.shape[0]
 
-    def env(self, excitation_sum: float = 0.0) -> np.ndarray:
-        return self.effects.env(model=self.model, coil_height=self.coil_model.height, excitation_sum=excitation_sum)
+    def env(self, excitation_sum: float = 0.0, weights: np.ndarray | None = None) -> np.ndarray:
+        """Environment vector; with all ``weights`` zero the kernels skip the coil sum."""
+        coils_on = weights is None or bool(np.any(np.asarray(weights) != 0))
+        return self.effects.env(model=self.model, coil_height=self.coil_model.height, excitation_sum=excitation_sum,
+                                coils_on=coils_on)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
