@@ -65,6 +65,18 @@ from numpy.typing import ArrayLike, NDArray
 from magman.geometry.profiles import centre_profile
 
 from .coils import CoilModel
+from .daqp_direct import (
+    ACTIVE_AT_LOWER,
+    INFINITY,
+    RESULT_EXITFLAG,
+    RESULT_INTS,
+    RESULT_ITERATIONS,
+    UPDATE_ALL,
+    DirectQP,
+    c_interface_available,
+    numba_solve,
+    numba_update_ldp,
+)
 
 Array = NDArray[np.float64]
 
@@ -82,11 +94,7 @@ DEFAULT_SATURATION_FRACTION = 0.02
 DEFAULT_REACH_PITCHES = 3.0
 DEFAULT_FORCE_LIMIT_FACTOR = 100.0
 
-_DAQP_INFINITY = 1e30
-# DAQP's sense flags: bit 0 = active, bit 1 = the active side is the lower bound.
-_ACTIVE_AT_LOWER = 3
-
-_CODE_OK, _CODE_INVALID, _CODE_OFF_SURFACE = 0, 1, 2
+_CODE_OK, _CODE_INVALID, _CODE_OFF_SURFACE, _CODE_SOLVER_FAILED = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -106,7 +114,7 @@ class LinearForceConstraints:
     slack_weight: float = DEFAULT_SLACK_WEIGHT
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class AllocationResult:
     """Excitations for one control step and what they do.
 
@@ -114,7 +122,8 @@ class AllocationResult:
     N produced by ``w`` (the model G(p) w; zeros when the input was invalid), ``status`` (see
     :data:`STATUSES`), ``residual`` (B, 2) = force - desired (the clipped desired force),
     ``objective`` (N^2, the physical QP objective), ``iterations`` of DAQP, ``excluded`` (K,) bool
-    coils held off by the exclusion radius, ``constraint_slack`` (M,) N.
+    coils held off by the exclusion radius, ``constraint_slack`` (M,) N. (A slotted, not a frozen,
+    dataclass: building a frozen one costs 3 us, a third of the hot path.)
     """
 
     u: Array
@@ -171,6 +180,16 @@ class ReferenceProblem:
 
 
 # --------------------------------------------------------------------------- numba kernels
+#
+# The hot path is two kernels around one DAQP solve. Their inputs are packed to keep numba's
+# per-argument dispatch cost (~0.1 us each) down: ``consts`` holds the platform numbers (layout in
+# _CONSTS_*), ``work`` holds G, A, b and the clipped desired forces (layout in _work_slices).
+
+_C_WMAX, _C_IMAX, _C_A, _C_B3, _C_FREF, _C_MU, _C_G, _C_EXCL2, _C_REACH2, _C_FLIM, _C_SATTOL, _C_SATFRAC = range(12)
+_C_COILS, _C_BALLS = 12, 13
+_C_HEADER = 14
+"""consts = [w_max, i_max, a, b, F_ref, mu, g, exclusion^2, reach^2, force_limit, sat_tol, sat_frac, K, B,
+coil_xy (2K), scale (B), row_gain (B), rhs_gain (B), rho_max (B)]."""
 
 
 @numba.njit(cache=True)
@@ -190,19 +209,34 @@ def _force_matrix_kernel(positions, heights, coil_xy, scale, out):
 
 
 @numba.njit(cache=True)
-def _assemble(
-    positions, forces, heights, coil_xy, scale, row_gain, rhs_gain, exclusion2, rho_max, reach2, force_limit,
-    mu, g, G, desired, A, b, H, f, upper,
-):
-    """Check the input and fill the scaled QP (its unconstrained part) in place; returns a status code.
+def _unpack(consts, work):
+    coils = int(consts[_C_COILS])
+    balls = int(consts[_C_BALLS])
+    rows = 2 * balls
+    start = _C_HEADER
+    coil_xy = consts[start : start + 2 * coils].reshape((coils, 2))
+    start += 2 * coils
+    scale = consts[start : start + balls]
+    row_gain = consts[start + balls : start + 2 * balls]
+    rhs_gain = consts[start + 2 * balls : start + 3 * balls]
+    rho_max = consts[start + 3 * balls : start + 4 * balls]
+    G = work[: rows * coils].reshape((rows, coils))
+    A = work[rows * coils : 2 * rows * coils].reshape((rows, coils))
+    b = work[2 * rows * coils : 2 * rows * coils + rows]
+    desired = work[2 * rows * coils + rows : 2 * rows * coils + 2 * rows].reshape((balls, 2))
+    return coils, balls, coil_xy, scale, row_gain, rhs_gain, rho_max, G, A, b, desired
 
-    ``G`` (2B, K) gets the physical G(p) (N per unit weight), ``desired`` (B, 2) the desired forces
-    shortened to ``force_limit``, ``A`` = sqrt(Q) G w_max / F_ref (``row_gain`` per ball), ``b`` =
-    sqrt(Q) desired / F_ref (``rhs_gain``), H = 2 (A'A + g I), f = -2 A'b + mu 1, ``upper`` 0 for
-    excluded coils, else 1.
+
+@numba.njit(cache=True)
+def _prepare(positions, forces, heights, consts, work, H, f, upper, sense):
+    """Check the input and fill the scaled QP in place; returns a status code (_CODE_*).
+
+    ``G`` gets the physical G(p) (N per unit weight), ``desired`` the desired forces shortened to
+    ``force_limit``, A = sqrt(Q) G w_max / F_ref, b = sqrt(Q) desired / F_ref, H = 2 (A'A + g I),
+    f = -2 A'b + mu 1, ``upper`` 0 for excluded coils else 1, ``sense``: start with every coil at
+    its lower bound (most coils end there, so DAQP needs few iterations).
     """
-    balls = positions.shape[0]
-    coils = coil_xy.shape[0]
+    coils, balls, coil_xy, scale, row_gain, rhs_gain, rho_max, G, A, b, desired = _unpack(consts, work)
     for j in range(balls):
         for i in range(2):
             if not (math.isfinite(positions[j, i]) and math.isfinite(forces[j, i])):
@@ -217,22 +251,24 @@ def _assemble(
             dx = positions[j, 0] - coil_xy[k, 0]
             dy = positions[j, 1] - coil_xy[k, 1]
             nearest = min(nearest, dx * dx + dy * dy)
-        if nearest > reach2:
+        if nearest > consts[_C_REACH2]:
             return _CODE_OFF_SURFACE
     for k in range(coils):
         upper[k] = 1.0
+        sense[k] = ACTIVE_AT_LOWER
         for j in range(balls):
             dx = positions[j, 0] - coil_xy[k, 0]
             dy = positions[j, 1] - coil_xy[k, 1]
-            if dx * dx + dy * dy < exclusion2:
+            if dx * dx + dy * dy < consts[_C_EXCL2]:
                 upper[k] = 0.0
     _force_matrix_kernel(positions, heights, coil_xy, scale, G)
+    limit = consts[_C_FLIM]
     for j in range(balls):
         fx = forces[j, 0]
         fy = forces[j, 1]
         # hypot does not overflow; a request longer than force_limit keeps its direction.
         length = math.hypot(fx, fy)
-        shrink = 1.0 if length <= force_limit else force_limit / length
+        shrink = 1.0 if length <= limit else limit / length
         desired[j, 0] = fx * shrink
         desired[j, 1] = fy * shrink
         b[2 * j] = desired[j, 0] * rhs_gain[j]
@@ -241,6 +277,8 @@ def _assemble(
             A[2 * j, k] = G[2 * j, k] * row_gain[j]
             A[2 * j + 1, k] = G[2 * j + 1, k] * row_gain[j]
     rows = 2 * balls
+    mu = consts[_C_MU]
+    g = consts[_C_G]
     for k in range(coils):
         acc = 0.0
         for r in range(rows):
@@ -257,15 +295,28 @@ def _assemble(
 
 
 @numba.njit(cache=True)
-def _currents(x, upper, w_max, i_max, a, c3, w, current, u):
-    """Weights, currents and excitations from the scaled solution x (clipped to its bounds).
+def _finish(consts, work, x, upper, out):
+    """From the scaled solution x: out = [u (K), w (K), current (K), force (2B), residual (2B),
+    objective (N^2), saturated (0/1), iterations, exit flag] (the last two are the caller's).
 
-    i = f^-1(sqrt(w)) by Newton's method from sqrt(w / a), below the root on the increasing branch
-    of a i^2 - c3 i^3, so the iterates rise monotonically (the scalar version of
-    :func:`magman.actuation.coils.current_for_weight`, inlined for the hot path).
+    x is clipped to its bounds (DAQP meets them to its primal tolerance). i = f^-1(sqrt(w)) by
+    Newton's method from sqrt(w / a), below the root on the increasing branch of a i^2 - b i^3, so
+    the iterates rise monotonically: the scalar form of :func:`magman.actuation.coils.current_for_weight`.
     """
-    for k in range(x.shape[0]):
+    coils, balls, coil_xy, scale, row_gain, rhs_gain, rho_max, G, A, b, desired = _unpack(consts, work)
+    w_max = consts[_C_WMAX]
+    i_max = consts[_C_IMAX]
+    a = consts[_C_A]
+    c3 = consts[_C_B3]
+    u = out[:coils]
+    w = out[coils : 2 * coils]
+    current = out[2 * coils : 3 * coils]
+    force = out[3 * coils : 3 * coils + 2 * balls]
+    residual = out[3 * coils + 2 * balls : 3 * coils + 4 * balls]
+    penalty = 0.0
+    for k in range(coils):
         xk = min(max(x[k], 0.0), upper[k])
+        penalty += consts[_C_MU] * xk + consts[_C_G] * xk * xk
         wk = xk * w_max
         w[k] = wk
         if wk <= 0.0:
@@ -281,24 +332,55 @@ def _currents(x, upper, w_max, i_max, a, c3, w, current, u):
         i = min(max(i, 0.0), i_max)
         current[k] = i
         u[k] = i / i_max
-
-
-@numba.njit(cache=True)
-def _produced(G, w, desired, force, residual, tolerance, fraction):
-    """Force G w per ball into ``force``, ``residual`` = force - desired; True if any ball is saturated."""
-    balls = force.shape[0]
-    saturated = False
+    saturated = 0.0
+    misfit = 0.0
     for j in range(balls):
         for i in range(2):
             acc = 0.0
-            for k in range(w.shape[0]):
+            scaled = 0.0
+            for k in range(coils):
                 acc += G[2 * j + i, k] * w[k]
-            force[j, i] = acc
-            residual[j, i] = acc - desired[j, i]
+                scaled += A[2 * j + i, k] * w[k]
+            force[2 * j + i] = acc
+            residual[2 * j + i] = acc - desired[j, i]
+            r = scaled / w_max - b[2 * j + i]
+            misfit += r * r
         wanted = math.hypot(desired[j, 0], desired[j, 1])
-        if math.hypot(residual[j, 0], residual[j, 1]) > tolerance + fraction * wanted:
-            saturated = True
-    return saturated
+        error = math.hypot(residual[2 * j], residual[2 * j + 1])
+        if error > consts[_C_SATTOL] + consts[_C_SATFRAC] * wanted:
+            saturated = 1.0
+    fref = consts[_C_FREF]
+    out[3 * coils + 4 * balls] = fref * fref * (misfit + penalty)
+    out[3 * coils + 4 * balls + 1] = saturated
+
+
+@numba.njit(cache=True)
+def _solve_direct(positions, forces, heights, consts, work, floats, ints, handles, out):
+    """The whole hot path in one call: _prepare, DAQP's C functions on the live workspace, _finish.
+
+    ``floats``, ``ints``, ``handles`` are those of a :class:`DirectQP` with n = K, no general rows
+    (layout :func:`magman.actuation.daqp_direct.float_layout`). Returns a _CODE_*.
+    """
+    coils = int(consts[_C_COILS])
+    H = floats[: coils * coils].reshape((coils, coils))
+    f = floats[coils * coils : coils * coils + coils]
+    upper = floats[coils * coils + coils : coils * coils + 2 * coils]
+    x = floats[coils * coils + 3 * coils : coils * coils + 4 * coils]
+    sense = ints[RESULT_INTS : RESULT_INTS + coils]
+    code = _prepare(positions, forces, heights, consts, work, H, f, upper, sense)
+    if code != _CODE_OK:
+        return code
+    flag = numba_update_ldp(UPDATE_ALL, handles[0], handles[1])
+    if flag < 0:
+        out[-1] = flag
+        return _CODE_SOLVER_FAILED
+    numba_solve(handles[2], handles[0])
+    out[-1] = ints[RESULT_EXITFLAG]
+    out[-2] = ints[RESULT_ITERATIONS]
+    if ints[RESULT_EXITFLAG] < 1:
+        return _CODE_SOLVER_FAILED
+    _finish(consts, work, x, upper, out)
+    return _CODE_OK
 
 
 # --------------------------------------------------------------------------- the allocator
@@ -328,7 +410,7 @@ class Allocator:
     activation_penalty : float, optional
         lambda (N^2 per fully excited coil); default :data:`DEFAULT_ACTIVATION_PENALTY`.
     regularization : float, optional
-        gamma (N^2 per fully excited coil squared); must be > 0. Default 1e-5.
+        gamma (N^2 per fully excited coil squared); must be > 0. Default 1e-6.
     force_weights : (B,) array, optional
         Q = diag(q_b, q_b): relative weight of each ball's force error (default 1).
     reach : float, optional
@@ -356,56 +438,69 @@ class Allocator:
         if int(ball_count) < 1:
             raise ValueError(f"ball_count = {ball_count}: must be >= 1")
         self.platform = platform.with_ball_count(int(ball_count))
-        self.ball_count = int(ball_count)
+        self.ball_count = B = int(ball_count)
         self.model = CoilModel.from_platform(self.platform)
         coil_radius = platform.coils.radius
         if exclusion_radius is None:
-            exclusion_radius = coil_radius if self.ball_count == 1 else coil_radius / 5.0
+            exclusion_radius = coil_radius if B == 1 else coil_radius / 5.0
         self.exclusion_radius = float(exclusion_radius)
         self.activation_penalty = DEFAULT_ACTIVATION_PENALTY if activation_penalty is None else float(activation_penalty)
         self.regularization = DEFAULT_REGULARIZATION if regularization is None else float(regularization)
         if not self.regularization > 0:
             raise ValueError(f"regularization = {regularization}: must be > 0 (it makes the optimum unique)")
-        if self.activation_penalty < 0:
+        if not self.activation_penalty >= 0:
             raise ValueError(f"activation_penalty = {activation_penalty}: must be >= 0")
-        weights = np.ones(self.ball_count) if force_weights is None else np.asarray(force_weights, dtype=float)
-        if weights.shape != (self.ball_count,) or not np.all(weights > 0):
-            raise ValueError(f"force_weights = {force_weights}: must be {self.ball_count} positive numbers")
+        weights = np.ones(B) if force_weights is None else np.asarray(force_weights, dtype=float)
+        if weights.shape != (B,) or not np.all(weights > 0):
+            raise ValueError(f"force_weights = {force_weights}: must be {B} positive numbers")
         self.force_weights = weights
 
         self.coil_positions = np.ascontiguousarray(self.model.positions, dtype=float)
-        self.coil_count = self.coil_positions.shape[0]
+        self.coil_count = K = self.coil_positions.shape[0]
         self.w_max = self.model.w_max
         self.i_max = self.model.i_max
         self.coefficients = self.model.coefficients
-        self.force_scale = peak_coil_force(self.model)  # F_ref, N
+        self.force_scale = peak_coil_force(self.model)  # F_ref (N)
         self.scale = np.ascontiguousarray(self.model.scale, dtype=float)  # c * force_scale per ball
-        root_q = np.sqrt(weights)
-        # A = sqrt(Q) G w_max / F_ref: the per-ball factor applied to the physical G(p).
-        self._row_gain = root_q * self.w_max / self.force_scale
-        self._rhs_gain = root_q / self.force_scale
-        self._mu = self.activation_penalty / self.force_scale**2
-        self._g = self.regularization / self.force_scale**2
         self.reach = DEFAULT_REACH_PITCHES * platform.coils.pitch if reach is None else float(reach)
         self.rho_max = np.array([centre_profile(platform.surface, ball.radius).rho_max for ball in self.platform.balls])
         self.force_limit = DEFAULT_FORCE_LIMIT_FACTOR * self.force_scale if force_limit is None else float(force_limit)
         self.saturation_tolerance = float(saturation_tolerance)
         self.saturation_fraction = float(saturation_fraction)
-        self._default_heights = np.full(self.ball_count, self.model.height)
+        self._default_heights = np.full(B, self.model.height)
 
-        rows, k = 2 * self.ball_count, self.coil_count
-        self._G = np.zeros((rows, k))
-        self._desired = np.zeros((self.ball_count, 2))
-        self._A = np.zeros((rows, k))
-        self._b = np.zeros(rows)
-        self._H = np.zeros((k, k))
-        self._f = np.zeros(k)
-        self._upper = np.ones(k)
-        self._lower = np.zeros(k)
-        self._sense = np.full(k, _ACTIVE_AT_LOWER, dtype=np.int32)
-        self._no_rows = np.zeros((0, k))
-        self._model = daqp.Model()
-        self._model.setup(np.eye(k), np.zeros(k), self._no_rows, self._upper.copy(), self._lower.copy(), self._sense.copy())
+        root_q = np.sqrt(weights)
+        self._mu = self.activation_penalty / self.force_scale**2
+        self._g = self.regularization / self.force_scale**2
+        header = np.zeros(_C_HEADER)
+        header[[_C_WMAX, _C_IMAX, _C_A, _C_B3, _C_FREF, _C_MU, _C_G]] = (
+            self.w_max, self.i_max, *self.coefficients, self.force_scale, self._mu, self._g,
+        )
+        header[[_C_EXCL2, _C_REACH2, _C_FLIM, _C_SATTOL, _C_SATFRAC, _C_COILS, _C_BALLS]] = (
+            self.exclusion_radius**2, self.reach**2, self.force_limit, self.saturation_tolerance,
+            self.saturation_fraction, K, B,
+        )
+        self._consts = np.concatenate([
+            header, self.coil_positions.ravel(), self.scale,
+            root_q * self.w_max / self.force_scale,  # A = sqrt(Q) G w_max / F_ref
+            root_q / self.force_scale,  # b = sqrt(Q) F / F_ref
+            self.rho_max,
+        ])
+        rows = 2 * B
+        self._work = np.zeros(2 * rows * K + 2 * rows)
+        self._G = self._work[: rows * K].reshape(rows, K)
+        self._A = self._work[rows * K : 2 * rows * K].reshape(rows, K)
+        self._b = self._work[2 * rows * K : 2 * rows * K + rows]
+        self._out_size = 3 * K + 4 * B + 4
+        self._qp = DirectQP(K)
+        self._fused = self._qp.direct and c_interface_available()
+        self._upper = self._qp.bupper  # the bounds of the coils' weights, x = w / w_max
+        self._qp.blower[:] = 0.0
+
+    @property
+    def direct(self) -> bool:
+        """True when DAQP is called through its C functions (else through ``daqp.solve``)."""
+        return self._qp.direct
 
     # ------------------------------------------------------------------ the hot path
 
@@ -421,37 +516,53 @@ class Allocator:
         ``heights`` (B,) are the ball-centre heights above the coil plane (default d, the flat).
         Never raises for bad numbers: see the module docstring for the statuses.
         """
+        K, B = self.coil_count, self.ball_count
+        out = np.empty(self._out_size)
+        if self._fused and constraints is None:
+            p, F, z = self._inputs(positions, forces, heights)
+            qp = self._qp
+            code = _solve_direct(p, F, z, self._consts, self._work, qp.floats, qp.ints, qp.handles, out)
+            if code != _CODE_OK:
+                return self._all_off(_CODE_STATUS[code])
+            slack = _NO_SLACK
+        else:
+            code = self._prepare(positions, forces, heights)
+            if code != _CODE_OK:
+                return self._all_off(_CODE_STATUS[code])
+            if constraints is None:
+                exitflag, iterations = self._qp.solve()
+                x, slack = self._qp.x, _NO_SLACK
+            else:
+                x, slack, exitflag, iterations = self._solve_constrained(constraints)
+                if exitflag == -1 and not constraints.soft:
+                    return self._all_off("infeasible")
+            if exitflag < 1:
+                return self._all_off("solver-failed")
+            _finish(self._consts, self._work, x, self._upper, out)
+            out[-2] = iterations
+        status = "saturated" if out[-3] > 0 else "optimal"
+        if slack.size and slack.max() > RELAXED_SLACK:
+            status = "relaxed"
+        return AllocationResult(
+            out[:K], out[K : 2 * K], out[2 * K : 3 * K], out[3 * K : 3 * K + 2 * B].reshape(B, 2), status,
+            out[3 * K + 2 * B : 3 * K + 4 * B].reshape(B, 2), float(out[-4]), int(out[-2]), self._upper[:K] == 0.0,
+            slack,
+        )
+
+    def _inputs(self, positions, forces, heights) -> tuple[Array, Array, Array]:
         p = self._as_pairs(positions, "positions")
         F = self._as_pairs(forces, "forces")
         if heights is None:
-            z = self._default_heights
-        else:
-            z = np.ascontiguousarray(heights, dtype=float).reshape(-1)
-            if z.shape != (self.ball_count,):
-                raise ValueError(f"heights: expected shape ({self.ball_count},), got {np.shape(heights)}")
-        code = self._assemble(p, F, z)
-        if code == _CODE_INVALID:
-            return self._all_off("invalid-input")
-        if code == _CODE_OFF_SURFACE:
-            return self._all_off("off-surface")
-        if constraints is None:
-            self._model.update(H=self._H, f=self._f, bupper=self._upper, blower=self._lower, sense=self._sense)
-            x, _, exitflag, info = self._model.solve()
-            slack = np.zeros(0)
-        else:
-            x, slack, exitflag, info = self._solve_constrained(constraints)
-        if exitflag == -1 and constraints is not None and not constraints.soft:
-            return self._all_off("infeasible")
-        if exitflag < 1:
-            return self._all_off("solver-failed")
-        return self._finish(x, slack, int(info.get("iterations", 0)), constraints)
+            return p, F, self._default_heights
+        z = np.asarray(heights, dtype=np.float64).reshape(-1)
+        if z.shape != (self.ball_count,):
+            raise ValueError(f"heights: expected shape ({self.ball_count},), got {np.shape(heights)}")
+        return p, F, np.ascontiguousarray(z)
 
-    def _assemble(self, p: Array, F: Array, z: Array) -> int:
-        return _assemble(
-            p, F, z, self.coil_positions, self.scale, self._row_gain, self._rhs_gain, self.exclusion_radius**2,
-            self.rho_max, self.reach**2, self.force_limit, self._mu, self._g, self._G, self._desired, self._A,
-            self._b, self._H, self._f, self._upper,
-        )
+    def _prepare(self, positions, forces, heights) -> int:
+        p, F, z = self._inputs(positions, forces, heights)
+        qp = self._qp
+        return _prepare(p, F, z, self._consts, self._work, qp.H, qp.f, qp.bupper, qp.sense)
 
     def _solve_constrained(self, constraints: LinearForceConstraints):
         matrix = np.asarray(constraints.matrix, dtype=float)
@@ -463,79 +574,57 @@ class Allocator:
             )
         k = self.coil_count
         count = matrix.shape[0]
-        # Rows with NaN/inf entries or a zero row carry no usable constraint: drop them (lower = -inf).
-        norms = np.linalg.norm(matrix, axis=1)
-        usable = np.isfinite(norms) & (norms > 0) & ~np.isnan(lower)
-        safe_norms = np.where(usable, norms, 1.0)
-        unit = np.where(usable[:, None], matrix / safe_norms[:, None], 0.0)
-        # matrix @ F >= lower  <=>  unit @ (F_ref * Ghat x) >= lower / norm, Ghat = G w_max / F_ref.
-        rows_x = unit @ (self._G * (self.w_max / self.force_scale))
-        bound = np.where(usable, lower / safe_norms / self.force_scale, -_DAQP_INFINITY)
+        # Rows with NaN/inf entries or zero rows carry no usable constraint: they are dropped (lower -inf).
+        with np.errstate(all="ignore"):
+            norms = np.linalg.norm(matrix, axis=1)
+            usable = np.isfinite(norms) & (norms > 0) & ~np.isnan(lower)
+            safe_norms = np.where(usable, norms, 1.0)
+            unit = np.where(usable[:, None], matrix / safe_norms[:, None], 0.0)
+            # matrix @ F >= lower  <=>  unit @ (F_ref Ghat x) >= lower / norm, Ghat = G w_max / F_ref.
+            rows_x = unit @ (self._G * (self.w_max / self.force_scale))
+            bound = np.where(usable, lower / safe_norms / self.force_scale, -INFINITY)
         # An unreachable lower bound (even +inf) stays finite: hard -> infeasible, soft -> a finite slack.
-        bound = np.clip(bound, -_DAQP_INFINITY, 10.0 * self.force_limit / self.force_scale)
+        bound = np.clip(bound, -INFINITY, 10.0 * self.force_limit / self.force_scale)
+        H0, f0, upper0 = self._qp.H, self._qp.f, self._upper[:k]
         if constraints.soft:
             n = k + count
             H = np.zeros((n, n))
-            H[:k, :k] = self._H
+            H[:k, :k] = H0
             H[k:, k:] = 2.0 * np.eye(count)
-            f = np.concatenate([self._f, np.full(count, float(constraints.slack_weight) / self.force_scale)])
+            f = np.concatenate([f0, np.full(count, float(constraints.slack_weight) / self.force_scale)])
             general = np.hstack([rows_x, np.eye(count)])
-            upper = np.concatenate([self._upper, np.full(count, _DAQP_INFINITY), np.full(count, _DAQP_INFINITY)])
-            lower_b = np.concatenate([self._lower, np.zeros(count), bound])
+            upper = np.concatenate([upper0, np.full(count, INFINITY), np.full(count, INFINITY)])
+            lower_b = np.concatenate([np.zeros(k), np.zeros(count), bound])
             sense = np.zeros(n + count, dtype=np.int32)
-            sense[:n] = _ACTIVE_AT_LOWER
+            sense[:n] = ACTIVE_AT_LOWER
         else:
-            H, f, general = self._H, self._f, rows_x
-            upper = np.concatenate([self._upper, np.full(count, _DAQP_INFINITY)])
-            lower_b = np.concatenate([self._lower, bound])
+            H, f, general = H0, f0, rows_x
+            upper = np.concatenate([upper0, np.full(count, INFINITY)])
+            lower_b = np.concatenate([np.zeros(k), bound])
             sense = np.zeros(k + count, dtype=np.int32)
-            sense[:k] = _ACTIVE_AT_LOWER
+            sense[:k] = ACTIVE_AT_LOWER
         x, _, exitflag, info = daqp.solve(H, f, general, upper, lower_b, sense)
         x = np.asarray(x, dtype=float)
         slack = np.maximum(x[k:], 0.0) * self.force_scale if constraints.soft else np.zeros(count)
-        return x[:k], slack, exitflag, info
-
-    def _finish(self, x, slack, iterations, constraints) -> AllocationResult:
-        k = self.coil_count
-        w = np.empty(k)
-        current = np.empty(k)
-        u = np.empty(k)
-        a, c3 = self.coefficients
-        _currents(np.asarray(x, dtype=float), self._upper, self.w_max, self.i_max, a, c3, w, current, u)
-        force = np.empty((self.ball_count, 2))
-        residual = np.empty((self.ball_count, 2))
-        saturated = _produced(
-            self._G, w, self._desired, force, residual, self.saturation_tolerance, self.saturation_fraction
-        )
-        xs = w / self.w_max
-        r = self._A @ xs - self._b
-        objective = self.force_scale**2 * float(r @ r + self._mu * xs.sum() + self._g * (xs @ xs))
-        status = "saturated" if saturated else "optimal"
-        if constraints is not None and constraints.soft and slack.size and slack.max() > 1e-6:
-            status = "relaxed"
-        return AllocationResult(
-            u=u, w=w, current=current, force=force, status=status, residual=residual, objective=objective,
-            iterations=iterations, excluded=self._upper == 0.0, constraint_slack=slack,
-        )
+        return np.ascontiguousarray(x[:k]), slack, int(exitflag), int(info.get("iterations", 0))
 
     def _all_off(self, status: str) -> AllocationResult:
-        k = self.coil_count
-        zeros = np.zeros((self.ball_count, 2))
+        K, B = self.coil_count, self.ball_count
         return AllocationResult(
-            u=np.zeros(k), w=np.zeros(k), current=np.zeros(k), force=zeros, status=status,
-            residual=np.full((self.ball_count, 2), np.nan), excluded=np.zeros(k, dtype=bool),
+            np.zeros(K), np.zeros(K), np.zeros(K), np.zeros((B, 2)), status, np.full((B, 2), np.nan),
+            math.nan, 0, np.zeros(K, dtype=bool), _NO_SLACK,
         )
 
     def _as_pairs(self, value: ArrayLike, name: str) -> Array:
         try:
-            array = np.ascontiguousarray(value, dtype=float)
+            array = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
             raise ValueError(f"{name}: expected numbers of shape ({self.ball_count}, 2)") from None
-        if array.shape == (2,) and self.ball_count == 1:
-            array = array.reshape(1, 2)
         if array.shape != (self.ball_count, 2):
+            if array.shape == (2,) and self.ball_count == 1:
+                return np.ascontiguousarray(array.reshape(1, 2))
             raise ValueError(f"{name}: expected shape ({self.ball_count}, 2), got {array.shape}")
-        return array
+        return array if array.flags.c_contiguous else np.ascontiguousarray(array)
 
     # ------------------------------------------------------------------ helpers for checks
 
@@ -551,16 +640,19 @@ class Allocator:
         self, positions: ArrayLike, forces: ArrayLike, heights: ArrayLike | None = None
     ) -> ReferenceProblem | None:
         """The scaled QP that :meth:`solve` hands DAQP (no constraints); None for invalid input."""
-        p = self._as_pairs(positions, "positions")
-        F = self._as_pairs(forces, "forces")
-        z = self._default_heights if heights is None else np.ascontiguousarray(heights, dtype=float).reshape(-1)
-        code = self._assemble(p, F, z)
-        if code != _CODE_OK:
+        if self._prepare(positions, forces, heights) != _CODE_OK:
             return None
         return ReferenceProblem(
-            A=self._A.copy(), b=self._b.copy(), mu=self._mu, g=self._g, upper=self._upper.copy(),
+            A=self._A.copy(), b=self._b.copy(), mu=self._mu, g=self._g, upper=self._upper[: self.coil_count].copy(),
             force_scale=self.force_scale,
         )
+
+
+_CODE_STATUS = {_CODE_INVALID: "invalid-input", _CODE_OFF_SURFACE: "off-surface", _CODE_SOLVER_FAILED: "solver-failed"}
+_NO_SLACK = np.zeros(0)
+_NO_SLACK.setflags(write=False)
+RELAXED_SLACK = 1e-6
+"""Slack (N) above which a soft constraint counts as violated (status "relaxed")."""
 
 
 _ALLOCATORS: dict = {}
