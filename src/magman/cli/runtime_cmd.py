@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import typer
 
 from magman import config
@@ -44,6 +45,8 @@ def run_command(
     estimator: str = typer.Option("delay", "--estimator", help="delay (compensated), observer, reset."),
     plant: list[str] = typer.Option([], "--plant", help="Simulated-plant change key=value (as magman simulate)."),
     region: float | None = typer.Option(None, "--region", help="Allowed radius of the ball centre (m)."),
+    frame_timeout: float = typer.Option(3.0, "--frame-timeout", help="Camera frame periods without a frame "
+                                        "before the coils go off."),
     spin: float | None = typer.Option(None, "--spin", help="Busy-wait before each deadline (s, default 0.0005)."),
     reply_timeout: float = typer.Option(0.0025, "--reply-timeout", help="Serial reply timeout (s)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
@@ -65,11 +68,15 @@ def run_command(
         raise MagmanError(f"--duration = {duration}: must be > 0 s")
     if region is not None and not region > 0:
         raise MagmanError(f"--region = {region}: must be > 0 m")
+    if not frame_timeout > 0:
+        raise MagmanError(f"--frame-timeout = {frame_timeout}: must be > 0 frame periods")
     if not reply_timeout > 0:
         raise MagmanError(f"--reply-timeout = {reply_timeout}: must be > 0 s")
     platform = config.load(preset)
     mismatch = parse_plant_options(plant)
-    limits = SafetyLimits.for_platform(platform) if region is None else SafetyLimits(region_radius=region)
+    limits = SafetyLimits.for_platform(platform, frame_timeout_periods=frame_timeout)
+    if region is not None:
+        limits = SafetyLimits(region_radius=region, frame_timeout_periods=frame_timeout)
     meta = {"scenario": task, "seed": seed, "estimator": estimator, "mode": "wall-clock", "coils": coils,
             "camera": camera, "plant_mismatch": mismatch.as_dict(), "duration_requested": duration}
     with RunLog.create(out, name=f"run-{task}", platform=platform, meta=meta) as log:
@@ -128,7 +135,6 @@ def replay_command(
 
     source = open_run(resolve_run(run, root))
     result = replay(source, estimator=estimator, scenario=scenario)
-    import numpy as np
 
     meta = {"replay_of": str(source.folder), "scenario": result.metrics["scenario"], "seed": source.meta.get("seed"),
             "estimator": result.metrics["estimator"]}
@@ -145,7 +151,10 @@ def replay_command(
     if json_output:
         print_json(metrics)
     else:
-        print_table(f"replay of {source.folder.name}", [(k, v, "m" if k.endswith("error_rms") else "")
+        units = {"estimate_difference_rms": "m", "force_difference_rms": "N", "logged_position_error_rms": "m",
+                 "replay_position_error_rms": "m", "logged_velocity_error_rms": "m/s",
+                 "replay_velocity_error_rms": "m/s"}
+        print_table(f"replay of {source.folder.name}", [(k, v, units.get(k, ""))
                                                         for k, v in metrics.items() if k != "replay_of"])
 
 

@@ -101,13 +101,15 @@ class RealtimeLoop:
     capacity : most ticks recorded; a longer run keeps the statistics of the last ``capacity`` ticks.
     realtime_priority : try SCHED_FIFO (needs privileges; silently stays normal otherwise).
 
+    clock, sleep : time source and sleep function (a test may pass simulated ones).
+
     ``stop()`` (from the tick or a signal handler) ends the run after the current tick.
     ``time_of_tick(k)`` is the wall-clock deadline of tick k once running; ``now()`` the loop time.
     """
 
     def __init__(self, period: float, *, spin: float = DEFAULT_SPIN, freeze_gc: bool = True,
                  capacity: int = 2_000_000, realtime_priority: bool = False,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
         if not (period > 0 and math.isfinite(period)):
             raise ValueError(f"period = {period}: must be a positive number of seconds")
         self.period = float(period)
@@ -116,6 +118,7 @@ class RealtimeLoop:
         self.capacity = int(capacity)
         self.realtime_priority = realtime_priority
         self.clock = clock
+        self.sleep = sleep
         self.start = math.nan
         self.running = False
         self.summary: LatenessSummary | None = None
@@ -147,7 +150,7 @@ class RealtimeLoop:
         slots = min(total, self.capacity) if ticks is not None else self.capacity
         lateness = np.zeros(slots)
         work = np.zeros(slots)
-        period, spin, clock, sleep = self.period, self.spin, self.clock, time.sleep
+        period, spin, clock, sleep = self.period, self.spin, self.clock, self.sleep
         missed = overruns = 0
         recorded = 0
         gc_was_enabled = gc.isenabled()

@@ -65,7 +65,7 @@ def replay(run: Any, *, estimator: str | None = None, scenario: str | None = Non
         ControllerBlock(task.controller, period),
         AllocatorBlock(Allocator(platform, 1), period),
     ]
-    board: dict[str, Any] = {}
+    board: dict[str, Any] = {"measurement": Measurement(-1, math.nan, math.nan, np.full((1, 2), np.nan))}
     for block in blocks:
         board.update(block.initial_outputs())
     control = run.channels["control"]

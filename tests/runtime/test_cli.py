@@ -1,0 +1,90 @@
+"""The runtime commands, run in-process through the real entry point."""
+
+import json
+
+import numpy as np
+import pytest
+import scipy.io
+
+from magman import config
+from magman.cli.main import main
+from magman.io import RunLog, list_runs, open_run
+
+
+@pytest.fixture
+def logged_run(tmp_path):
+    with RunLog.create(tmp_path, name="logged", platform=config.load("filip2015"), meta={"task": "regulate"}) as log:
+        log.channel("plant", ["t", "x", "y"]).extend(np.column_stack([np.arange(100) / 270, np.zeros(100),
+                                                                      np.linspace(0, 0.01, 100)]))
+        log.event(0.1, "fail-safe", "camera", cause="camera-timeout")
+        log.write_metrics({"escaped": False})
+    return log.folder
+
+
+def test_runs_list_show_export(tmp_path, logged_run, capsys):
+    assert main(["runs", "list", "--root", str(tmp_path), "--json"]) == 0
+    listing = json.loads(capsys.readouterr().out)
+    assert [r["name"] for r in listing] == ["logged"] and listing[0]["status"] == "finished"
+    plot = tmp_path / "plot.png"
+    assert main(["runs", "show", "logged", "--root", str(tmp_path), "--json", "--plot", str(plot)]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["channels"]["plant"]["rows"] == 100
+    assert shown["channels"]["plant"]["rate_hz"] == pytest.approx(270.0)
+    assert shown["events"][0]["cause"] == "camera-timeout" and plot.stat().st_size > 1000
+    assert main(["runs", "show", str(logged_run)]) == 0  # the readable form, by path
+    assert "camera" in capsys.readouterr().out
+    assert main(["runs", "export", "logged", "--root", str(tmp_path), "--format", "mat",
+                 "--out", str(tmp_path / "x.mat")]) == 0
+    assert scipy.io.loadmat(tmp_path / "x.mat", squeeze_me=True, struct_as_record=False)["plant"].y[-1] == 0.01
+    assert main(["runs", "export", "logged", "--root", str(tmp_path), "--format", "csv",
+                 "--out", str(tmp_path / "csv")]) == 0
+    assert (tmp_path / "csv" / "plant.csv").read_text().startswith("t,x,y\n")
+
+
+def test_bad_input_is_one_line_and_status_2(tmp_path, logged_run, capsys):
+    assert main(["runs", "show", "nothing-like-it", "--root", str(tmp_path)]) == 2
+    assert main(["runs", "export", "logged", "--root", str(tmp_path), "--format", "xls"]) == 2
+    assert main(["run", "--coils", "usb:3", "--out", str(tmp_path)]) == 2
+    assert main(["run", "--task", "juggle", "--out", str(tmp_path)]) == 2
+    errors = capsys.readouterr().err.strip().splitlines()
+    assert len(errors) == 4 and all(line.startswith("error: ") for line in errors)
+
+
+def test_replay_reproduces_a_simulated_run_and_compares_another_estimator(tmp_path, capsys):
+    from magman.loop.scenarios import run_scenario
+
+    platform = config.load("filip2015")
+    with RunLog.create(tmp_path, name="regulate", platform=platform,
+                       meta={"scenario": "regulate", "seed": 2, "estimator": "delay"}) as log:
+        run_scenario("regulate", platform, duration=1.5, seed=2, log=log)
+    assert main(["replay", str(log.folder), "--json"]) == 0
+    same = json.loads(capsys.readouterr().out)
+    # Same estimator, controller and measurements: the logged loop is reproduced exactly.
+    assert same["ticks"] == round(1.5 * 270) and same["frames"] > 50
+    assert same["estimate_difference_rms"] < 1e-12 and same["force_difference_rms"] < 1e-12
+    assert same["replay_position_error_rms"] == pytest.approx(same["logged_position_error_rms"])
+    assert main(["replay", str(log.folder), "--estimator", "observer", "--json"]) == 0
+    other = json.loads(capsys.readouterr().out)
+    assert other["estimate_difference_rms"] > 1e-5
+    assert np.isfinite(other["replay_position_error_rms"])
+    replays = [r for r in list_runs(tmp_path) if r.name.startswith("replay-")]
+    assert len(replays) == 2
+    replayed = open_run(replays[0].folder)
+    assert replayed.meta["replay_of"] == str(log.folder) and "control" in replayed.channels
+
+
+def test_magman_run_against_the_simulator_on_the_wall_clock(tmp_path, capsys):
+    # A generous camera timeout: on a loaded test machine the wall-clock loop may stall; that fault is
+    # tested in test_supervisor.py, here the point is the whole chain and its run folder.
+    code = main(["run", "--task", "regulate", "--coils", "sim", "--camera", "sim", "--duration", "0.6",
+                 "--frame-timeout", "1000", "--out", str(tmp_path), "--json", "--seed", "1"])
+    metrics = json.loads(capsys.readouterr().out)
+    assert code == 0 and metrics["fail_safe"] is None and metrics["final_all_off_ok"]
+    run = open_run(metrics["run_folder"])
+    assert run.meta["scenario"] == "regulate" and run.meta["mode"] == "wall-clock"
+    ticks = metrics["timing_ticks"]
+    assert ticks + metrics["timing_missed"] == round(0.6 * 270)
+    for name in ("control", "coils", "driver", "timing", "plant"):
+        assert len(run.channels[name]["t"]) == ticks
+    assert len(run.channels["camera"]["arrival"]) >= 1
+    assert "escaped" in metrics and (run.folder / "summary.png").exists()
