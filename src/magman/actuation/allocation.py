@@ -18,8 +18,8 @@ Terms and units
   a coil that is fully on costs as much as a 3 mN force error. It picks, among the many weight
   vectors that give the same force (G has rank 2B < K), the one with the least total activation
   (sparse: the coils that pull best in the wanted direction). It biases the produced force by
-  about lambda / (2 |g_k . e| w_max) for the best coil's pull g_k along the wanted direction e:
-  0.01 mN where that pull is 0.5 N, 0.06 mN for 0.05 N at 10 mm from a coil.
+  about lambda / (2 |g_k . e| w_max) for the pull g_k of the coils used along the wanted direction
+  e: about 0.1 mN (median over random small requests over the array; tests/actuation).
 * ``regularization`` gamma, in N^2 per fully excited coil squared. Default 1e-6 N^2. It makes the
   Hessian positive definite, so the optimum is unique (the same input always gives the same
   currents, whatever the solver's path) and DAQP can factor it; its bias is smaller than lambda's.
@@ -188,6 +188,7 @@ class ReferenceProblem:
 _C_WMAX, _C_IMAX, _C_A, _C_B3, _C_FREF, _C_MU, _C_G, _C_EXCL2, _C_REACH2, _C_FLIM, _C_SATTOL, _C_SATFRAC = range(12)
 _C_COILS, _C_BALLS = 12, 13
 _C_HEADER = 14
+_SNAP = 1e-12
 """consts = [w_max, i_max, a, b, F_ref, mu, g, exclusion^2, reach^2, force_limit, sat_tol, sat_frac, K, B,
 coil_xy (2K), scale (B), row_gain (B), rhs_gain (B), rho_max (B)]."""
 
@@ -299,7 +300,8 @@ def _finish(consts, work, x, upper, out):
     """From the scaled solution x: out = [u (K), w (K), current (K), force (2B), residual (2B),
     objective (N^2), saturated (0/1), iterations, exit flag] (the last two are the caller's).
 
-    x is clipped to its bounds (DAQP meets them to its primal tolerance). i = f^-1(sqrt(w)) by
+    x is clipped to its bounds (DAQP meets them to its primal tolerance) and snapped to a bound within
+    1e-12. i = f^-1(sqrt(w)) by
     Newton's method from sqrt(w / a), below the root on the increasing branch of a i^2 - b i^3, so
     the iterates rise monotonically: the scalar form of :func:`magman.actuation.coils.current_for_weight`.
     """
@@ -316,6 +318,12 @@ def _finish(consts, work, x, upper, out):
     penalty = 0.0
     for k in range(coils):
         xk = min(max(x[k], 0.0), upper[k])
+        # Round-off of the LDP back-substitution leaves ~1e-16 on coils at a bound: snap it, so that
+        # "off" is exactly 0 A (1e-12 w_max is 0.3 uA).
+        if xk < _SNAP:
+            xk = 0.0
+        elif xk > upper[k] - _SNAP:
+            xk = upper[k]
         penalty += consts[_C_MU] * xk + consts[_C_G] * xk * xk
         wk = xk * w_max
         w[k] = wk
@@ -419,6 +427,8 @@ class Allocator:
         The "saturated" test |F - F_des| > tolerance + fraction |F_des| (N, -).
     force_limit : float, optional
         Desired forces are shortened to at most this (N). Default 100 x the peak coil force.
+    use_c_interface : bool
+        Call DAQP's C functions directly when their layout is known (default); False: ``daqp.solve``.
     """
 
     def __init__(
@@ -434,6 +444,7 @@ class Allocator:
         saturation_tolerance: float = DEFAULT_SATURATION_TOLERANCE,
         saturation_fraction: float = DEFAULT_SATURATION_FRACTION,
         force_limit: float | None = None,
+        use_c_interface: bool = True,
     ):
         if int(ball_count) < 1:
             raise ValueError(f"ball_count = {ball_count}: must be >= 1")
@@ -492,7 +503,7 @@ class Allocator:
         self._A = self._work[rows * K : 2 * rows * K].reshape(rows, K)
         self._b = self._work[2 * rows * K : 2 * rows * K + rows]
         self._out_size = 3 * K + 4 * B + 4
-        self._qp = DirectQP(K)
+        self._qp = DirectQP(K, use_c=use_c_interface)
         self._fused = self._qp.direct and c_interface_available()
         self._upper = self._qp.bupper  # the bounds of the coils' weights, x = w / w_max
         self._qp.blower[:] = 0.0

@@ -185,15 +185,16 @@ class DirectQP:
     """A QP of fixed size with preallocated arrays, solved by DAQP in place.
 
     ``n`` variables, all with simple bounds (the first ``n`` entries of ``bupper``/``blower``), and
-    ``general`` rows ``A`` (general, n). Fill ``H`` (n, n), ``f``, ``A``, ``bupper``, ``blower``,
-    ``sense`` (int32) in place, call :meth:`solve`, read ``x`` (and ``lam``). The arrays must not be
-    rebound (their addresses are in the C struct). All float arrays are views of one buffer
+    ``general`` rows ``A`` (general, n); ``use_c=False`` forces the ``daqp.solve`` path. Fill
+    ``H`` (n, n), ``f``, ``A``, ``bupper``, ``blower``, ``sense`` (int32) in place, call
+    :meth:`solve`, read ``x`` (and ``lam``). The arrays must not be rebound (their addresses are in
+    the C struct). All float arrays are views of one buffer
     ``floats`` (layout :func:`float_layout`), ``sense`` is a view of ``ints``, which starts with the
     DAQPResult struct, and ``handles`` holds the addresses (workspace, problem, result): numba
     kernels can then drive the solver with a few arguments (see :mod:`magman.actuation.allocation`).
     """
 
-    def __init__(self, n: int, general: int = 0, *, library: _Library | None = None):
+    def __init__(self, n: int, general: int = 0, *, use_c: bool = True, library: _Library | None = None):
         self.n = int(n)
         self.general = int(general)
         m = self.n + self.general
@@ -211,7 +212,7 @@ class DirectQP:
         self.ints = np.zeros(RESULT_INTS + m, dtype=np.int32)
         self.sense = self.ints[RESULT_INTS:]
         self.handles = np.zeros(3, dtype=np.int64)
-        self._library = _library() if library is None else library
+        self._library = (_library() if library is None else library) if use_c else None
         self._live = False
         if self._library is None:
             return
