@@ -88,3 +88,25 @@ def test_magman_run_against_the_simulator_on_the_wall_clock(tmp_path, capsys):
         assert len(run.channels[name]["t"]) == ticks
     assert len(run.channels["camera"]["arrival"]) >= 1
     assert "escaped" in metrics and (run.folder / "summary.png").exists()
+
+
+def test_magman_run_with_the_serial_driver_on_the_emulated_board(tmp_path, capsys):
+    from magman.runtime.emulator import EmulatedDevice
+
+    with EmulatedDevice(16, trace=tmp_path / "trace.jsonl", time_constant=0.001) as device:
+        code = main(["run", "--task", "regulate", "--coils", f"serial:{device.port}", "--camera", "sim",
+                     "--duration", "0.6", "--frame-timeout", "1000", "--reply-timeout", "0.1",
+                     "--out", str(tmp_path / "runs"), "--json", "--seed", "1"])
+        trace = device.trace()
+    metrics = json.loads(capsys.readouterr().out)
+    assert code == 0 and metrics["fail_safe"] is None and metrics["final_all_off_ok"]
+    run = open_run(metrics["run_folder"])
+    driver, coils = run.channels["driver"], run.channels["coils"]
+    assert np.all(driver["ok"] == 1.0) and len(driver["t"]) == metrics["timing_ticks"]
+    # The board measured what the allocator asked for (through the coils' 1 ms lag).
+    commanded = np.column_stack([coils[f"u{k}"] for k in range(16)]) * 0.42
+    measured = np.column_stack([driver[f"i{k}"] for k in range(16)])
+    assert np.max(commanded) > 0.05
+    assert np.all((measured >= -1e-4) & (measured <= 0.42 + 1e-4))
+    assert np.corrcoef(commanded.ravel(), measured.ravel())[0, 1] > 0.9
+    assert trace[-1]["kind"] == "coils-off"

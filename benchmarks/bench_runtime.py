@@ -1,0 +1,150 @@
+"""Runtime benchmark: real-time loop lateness, serial round trip, run-log append cost.
+
+1. The whole wall-clock loop of ``magman run`` (simulated coils and camera, task ``regulate``: estimator,
+   controller, allocator, plant catch-up, camera block, run log) at 270 Hz and at 1 kHz: lateness
+   (median, p99, max), work per tick, missed slots, CPU share. Peer in the same run: the same loop
+   with sleep-only waiting (no spin), ratio of p99 lateness.
+2. Serial round trip of the real ``SerialCoilDriver`` against the emulator process on a pty (16 coils,
+   40-byte command, 41-byte reply): median, p99. Peer: encoding + decoding the same frames in-process.
+3. Run-log append: binary channel (``Channel.append``) vs a line-buffered CSV writer (peer), us per row.
+
+Usage: python benchmarks/bench_runtime.py [--seconds S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "src"))
+
+from magman import config  # noqa: E402
+from magman.io import RunLog  # noqa: E402
+
+
+def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path) -> dict:
+    from magman.runtime import app
+
+    platform = config.load("filip2015")
+    if rate != platform.rates.control:
+        platform = config.replace(platform, camera={"rate": 50.0}, rates={"control": rate, "plant": 2 * rate})
+    from magman.runtime.supervisor import SafetyLimits
+
+    # The benchmark measures timing: a stall must not end the run early.
+    limits = SafetyLimits.for_platform(platform, frame_timeout_periods=1e9)
+    with RunLog.create(root, name=f"bench-{rate:.0f}", platform=platform) as log:
+        built = app.build("regulate", coils="sim", camera="sim", platform=platform, seed=0, log=log, limits=limits,
+                          spin=spin, install_signals=False)
+        result = built.loop.run(seconds)
+    summary = result.timing
+    return {
+        "ticks": summary.ticks,
+        "median_us": summary.lateness_median * 1e6,
+        "p99_us": summary.lateness_p99 * 1e6,
+        "max_us": summary.lateness_max * 1e6,
+        "work_median_us": summary.work_median * 1e6,
+        "work_p99_us": summary.work_p99 * 1e6,
+        "missed": summary.missed,
+        "overruns": summary.overruns,
+        "cpu": summary.cpu_share,
+    }
+
+
+def serial_round_trip(count: int) -> dict:
+    from magman.runtime import MagmanProtocol, SerialCoilDriver
+    from magman.runtime.emulator import EmulatedDevice
+
+    trips = np.zeros(count)
+    failures = 0
+    with tempfile.TemporaryDirectory() as folder, EmulatedDevice(16, trace=Path(folder) / "t.jsonl") as device:
+        driver = SerialCoilDriver(device.port, 16, reply_timeout=0.1).open()
+        rng = np.random.default_rng(0)
+        for i in range(50):
+            driver.send(rng.random(16))
+        for i in range(count):
+            reply = driver.send(rng.random(16))
+            trips[i] = reply.round_trip
+            failures += not reply.ok
+        driver.close()
+    protocol = MagmanProtocol()
+    codec = np.zeros(count)
+    u = np.random.default_rng(1).random(16)
+    for i in range(count):
+        start = time.perf_counter()
+        command = protocol.encode_command(i, u)
+        body = protocol.command_receiver().feed(command)[0]
+        decoded = protocol.decode_command(body)
+        reply = protocol.encode_reply(i, 0, decoded.setpoints * 0.42)
+        protocol.decode_reply(protocol.reply_receiver().feed(reply)[0])
+        codec[i] = time.perf_counter() - start
+    trips = trips[np.isfinite(trips)]
+    return {"median_us": np.median(trips) * 1e6, "p99_us": np.percentile(trips, 99) * 1e6,
+            "max_us": trips.max() * 1e6, "failures": failures, "codec_median_us": np.median(codec) * 1e6}
+
+
+def log_append(rows: int, root: Path) -> dict:
+    row = np.random.default_rng(2).random(17)
+    with RunLog.create(root, name="bench-append") as log:
+        channel = log.channel("coils", [f"c{k}" for k in range(17)])
+        start = time.perf_counter()
+        for _ in range(rows):
+            channel.append(row)
+        binary = (time.perf_counter() - start) / rows
+    path = root / "peer.csv"
+    with open(path, "w", buffering=1) as handle:
+        start = time.perf_counter()
+        for _ in range(rows):
+            handle.write(",".join(repr(float(v)) for v in row) + "\n")
+        csv = (time.perf_counter() - start) / rows
+    return {"binary_us": binary * 1e6, "csv_us": csv * 1e6}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--seconds", type=float, default=5.0)
+    args = parser.parse_args()
+    load = os.getloadavg()
+    print(f"cpus: {os.cpu_count()}, load average at start: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    with tempfile.TemporaryDirectory() as folder:
+        root = Path(folder)
+        print(f"\nwall-clock loop, simulated coils + camera, task regulate, {args.seconds:.0f} s per row")
+        header = (f"{'rate':>6} {'waiting':>12} {'ticks':>6} {'median us':>10} {'p99 us':>9} {'max us':>9} "
+                  f"{'work med':>9} {'work p99':>9} {'missed':>7} {'overrun':>7} {'CPU':>5}")
+        print(header)
+        figures = {}
+        for rate in (270.0, 1000.0):
+            for label, spin in (("sleep+spin", None), ("sleep only", 0.0)):
+                r = loop_lateness(rate, args.seconds, spin, root)
+                figures[(rate, label)] = r
+                print(f"{rate:6.0f} {label:>12} {r['ticks']:6d} {r['median_us']:10.0f} {r['p99_us']:9.0f} "
+                      f"{r['max_us']:9.0f} {r['work_median_us']:9.0f} {r['work_p99_us']:9.0f} {r['missed']:7d} "
+                      f"{r['overruns']:7d} {100 * r['cpu']:4.0f}%", flush=True)
+        for rate in (270.0, 1000.0):
+            ours, peer = figures[(rate, "sleep+spin")], figures[(rate, "sleep only")]
+            ratio = peer["p99_us"] / ours["p99_us"] if ours["p99_us"] > 0 else float("nan")
+            print(f"{rate:.0f} Hz: p99 lateness sleep-only / sleep+spin = {ratio:.2f}")
+
+        s = serial_round_trip(2000)
+        print(f"\nserial round trip (SerialCoilDriver <-> emulator process on a pty, 16 coils, 2000 commands): "
+              f"median {s['median_us']:.0f} us, p99 {s['p99_us']:.0f} us, max {s['max_us']:.0f} us, "
+              f"failures {s['failures']}")
+        print(f"peer: encode+decode of both frames in-process {s['codec_median_us']:.0f} us; "
+              f"round trip / codec = {s['median_us'] / s['codec_median_us']:.1f}")
+
+        a = log_append(100_000, root)
+        print(f"\nrun-log append of a 17-value row: binary channel {a['binary_us']:.2f} us/row, "
+              f"peer line-buffered CSV {a['csv_us']:.2f} us/row, CSV / binary = {a['csv_us'] / a['binary_us']:.1f}")
+    load = os.getloadavg()
+    print(f"\nload average at end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
