@@ -253,10 +253,14 @@ class CameraModel:
         kinv = np.linalg.inv(self.K)
         target = flat @ kinv[:2, :2].T + kinv[:2, 2]
         xy = guess
-        for _ in range(4):
+        for _ in range(3):
             residual = self.distort(xy) - target
-            jac = self._distortion_jacobian(xy[:, 0], xy[:, 1])
-            xy = xy - np.linalg.solve(jac, residual[..., None])[..., 0]
+            j = self._distortion_jacobian(xy[:, 0], xy[:, 1])
+            det = j[:, 0, 0] * j[:, 1, 1] - j[:, 0, 1] * j[:, 1, 0]
+            # Explicit 2x2 inverse: far faster than a batched solve for many points.
+            dx = (j[:, 1, 1] * residual[:, 0] - j[:, 0, 1] * residual[:, 1]) / det
+            dy = (j[:, 0, 0] * residual[:, 1] - j[:, 1, 0] * residual[:, 0]) / det
+            xy = xy - np.column_stack([dx, dy])
         return xy.reshape(shape)
 
     def rays(self, pixels: ArrayLike) -> tuple[Array, Array]:

@@ -157,10 +157,7 @@ class Renderer:
         self.optics_sigma = float(optics_sigma)
         self.ambient = float(ambient)
         self.rng = np.random.default_rng(seed)
-        width, height = camera.resolution
-        u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
-        _, directions = camera.rays(np.stack([u, v], axis=-1))
-        self.directions = directions  # (H, W, 3) unit rays
+        self.directions = pixel_rays(camera)  # (H, W, 3) unit rays
         self.background = self._background()
 
     def _background(self) -> Array:
@@ -323,3 +320,67 @@ def render_frame(
         renderer = Renderer(camera, surface, ball_radius, seed=seed)
         _RENDERERS[key] = renderer
     return renderer.render(centres, colors, velocities=velocities, noise=noise, specular=specular, t=t)
+
+
+_GRID_RAYS: dict[int, tuple[CameraModel, Array]] = {}
+
+
+def pixel_rays(camera: CameraModel) -> Array:
+    """Unit ray directions (H, W, 3) of every pixel centre, computed once per camera object."""
+    cached = _GRID_RAYS.get(id(camera))
+    if cached is not None and cached[0] is camera:
+        return cached[1]
+    width, height = camera.resolution
+    u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
+    _, directions = camera.rays(np.stack([u, v], axis=-1))
+    if len(_GRID_RAYS) > 8:
+        _GRID_RAYS.clear()
+    _GRID_RAYS[id(camera)] = (camera, directions)
+    return directions
+
+
+def _square_wave(x: Array, footprint: Array) -> Array:
+    """Anti-aliased (-1)^floor(x): a linear ramp of one pixel's footprint across each integer."""
+    distance = np.abs(x - np.round(x))  # to the nearest edge, in squares
+    sign = np.where(np.floor(x) % 2 == 0, 1.0, -1.0)
+    return sign * np.clip(distance / np.maximum(footprint, 1e-12), 0.0, 0.5) * 2.0
+
+
+def render_chessboard(
+    camera: CameraModel,
+    board_rotation: ArrayLike,
+    board_translation: ArrayLike,
+    pattern: tuple[int, int] = (9, 6),
+    square: float = 0.02,
+    *,
+    noise: float = 1.0,
+    seed: int = 0,
+) -> NDArray[np.uint8]:
+    """Grey image of a chessboard seen by ``camera`` (for calibration tests), via this camera's own rays.
+
+    The board lies in its own x-y plane with ``pattern`` = (columns, rows) inner corners at
+    (i square, j square, 0); board points map to the world as X = R_b x + t_b. The
+    (columns + 1) x (rows + 1) squares have a one-square white margin. Edges are anti-aliased
+    analytically: each checker edge ramps over the pixel's footprint on the board.
+    """
+    rotation = np.asarray(board_rotation, dtype=float)
+    translation = np.asarray(board_translation, dtype=float)
+    directions = pixel_rays(camera)
+    # Into board coordinates: x = R_b^T (X - t_b); intersect with the board plane z = 0.
+    o = (camera.centre - translation) @ rotation
+    d = directions @ rotation
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = -o[2] / d[..., 2]
+    x = (o[0] + s * d[..., 0]) / square + 1.0  # in squares; inner corner (0, 0) sits at 1
+    y = (o[1] + s * d[..., 1]) / square + 1.0
+    columns, rows = pattern
+    footprint_x = np.hypot(*np.gradient(x))
+    footprint_y = np.hypot(*np.gradient(y))
+    checker = -_square_wave(x, footprint_x) * _square_wave(y, footprint_y)
+    inner = (x >= 0) & (x < columns + 1) & (y >= 0) & (y < rows + 1)
+    on_board = (s > 0) & (x >= -1) & (x < columns + 2) & (y >= -1) & (y < rows + 2)
+    value = np.where(inner, 127.5 + 97.5 * checker, 225.0)
+    value = np.where(on_board, value, 110.0)
+    if noise > 0:
+        value = value + np.random.default_rng(seed).normal(0.0, noise, value.shape)
+    return np.clip(np.rint(value), 0, 255).astype(np.uint8)
