@@ -1,0 +1,101 @@
+"""Force allocation: time per call, including building G(p), for 1 and 2 balls.
+
+For each ball count: 3000 random cases (ball positions uniform over a disc of 60 mm radius on the
+filip2015 bowl, i.e. the flat and the foot of the rim; desired forces uniform up to 0.2 N per ball,
+the thesis controller's output limit, in random directions; many of them beyond what the coils
+can give there, so both the "optimal" and the "saturated" regimes are timed). ``Allocator.solve`` (numba G(p) and QP assembly, DAQP through
+its C API) is timed per call; the peer, in the same run and on the same problems, is
+``scipy.optimize.lsq_linear(method="bvls")`` on the exactly equivalent bounded least-squares form
+(``Allocator.reference_problem(...).least_squares()``, whose G(p) comes from the same kernel), also
+timed including the building of G(p). Both optima are compared by their objective values.
+
+Targets: 1 ball median <= 25 us, 2 balls <= 50 us, >= 8x faster than lsq_linear, the same optimum
+(relative objective difference <= 1e-6). Exit status 1 only if the optima differ.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from magman import config
+from magman.actuation import Allocator
+
+CASES = 3000
+TARGET_MEDIAN_US = {1: 25.0, 2: 50.0}
+TARGET_RATIO = 8.0
+TARGET_GAP = 1e-6
+
+
+def cases(rng, count, balls):
+    rho = 0.06 * np.sqrt(rng.uniform(0, 1, (count, balls)))
+    phi = rng.uniform(0, 2 * np.pi, (count, balls))
+    positions = np.stack([rho * np.cos(phi), rho * np.sin(phi)], axis=-1)
+    magnitude = rng.uniform(0, 0.2, (count, balls))
+    theta = rng.uniform(0, 2 * np.pi, (count, balls))
+    forces = np.stack([magnitude * np.cos(theta), magnitude * np.sin(theta)], axis=-1)
+    return positions, forces
+
+
+def solve_bvls(allocator, p, F):
+    problem = allocator.reference_problem(p, F)
+    matrix, target, free = problem.least_squares()
+    x = np.zeros(allocator.coil_count)
+    x[free] = lsq_linear(matrix, target, bounds=(0.0, 1.0), method="bvls").x
+    return problem, x
+
+
+def run(platform, balls: int) -> bool:
+    allocator = Allocator(platform, balls)
+    rng = np.random.default_rng(2015 + balls)
+    positions, forces = cases(rng, CASES, balls)
+    clock = time.perf_counter
+    for p, F in zip(positions[:200], forces[:200]):  # warm up (numba, caches)
+        allocator.solve(p, F)
+        solve_bvls(allocator, p, F)
+
+    ours = np.empty(CASES)
+    results = []
+    for n, (p, F) in enumerate(zip(positions, forces)):
+        start = clock()
+        result = allocator.solve(p, F)
+        ours[n] = clock() - start
+        results.append(result)
+    peer = np.empty(CASES)
+    gaps = np.empty(CASES)
+    for n, (p, F) in enumerate(zip(positions, forces)):
+        start = clock()
+        problem, x = solve_bvls(allocator, p, F)
+        peer[n] = clock() - start
+        reference = problem.objective(x)
+        mine = problem.objective(results[n].w / allocator.w_max)
+        gaps[n] = abs(mine - reference) / max(abs(reference), 1e-12)
+
+    statuses = {}
+    for r in results:
+        statuses[r.status] = statuses.get(r.status, 0) + 1
+    median, p99 = np.median(ours) * 1e6, np.percentile(ours, 99) * 1e6
+    peer_median, peer_p99 = np.median(peer) * 1e6, np.percentile(peer, 99) * 1e6
+    ratio = peer_median / median
+    print(f"{balls} ball(s), {CASES} cases, DAQP {'C API' if allocator.direct else 'daqp.solve'}; statuses {statuses}")
+    print(f"  Allocator.solve        median {median:7.1f} us   p99 {p99:8.1f} us   (target median <= {TARGET_MEDIAN_US[balls]:.0f} us)")
+    print(f"  lsq_linear(bvls) peer  median {peer_median:7.1f} us   p99 {peer_p99:8.1f} us")
+    print(f"  speed-up (median)      {ratio:7.1f} x       (target >= {TARGET_RATIO:.0f} x)")
+    print(f"  max relative objective difference {gaps.max():.2e}  (target <= {TARGET_GAP:.0e}); "
+          f"mean iterations {np.mean([r.iterations for r in results]):.1f}")
+    met = median <= TARGET_MEDIAN_US[balls] and ratio >= TARGET_RATIO
+    print(f"  speed targets {'met' if met else 'NOT met'} on this run (timings depend on the machine's load)")
+    return bool(gaps.max() <= TARGET_GAP)
+
+
+def main() -> int:
+    platform = config.load("filip2015")
+    same = [run(platform, balls) for balls in (1, 2)]
+    return 0 if all(same) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
