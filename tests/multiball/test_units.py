@@ -139,15 +139,15 @@ def test_orbit_phase_is_uniform_in_time_on_frictionless_orbit(small):
         zp = profile.slope(r) * np.sign(x)
         return -(zp * profile.second(r) * v * v + (5 / 7) * 9.81 * zp) / (1 + zp * zp)
 
-    x, v, dt = 0.0, 0.21, 2e-4
+    x, v, dt = 0.0, 0.21, 5e-4
     ts, phases = [], []
-    for k in range(12000):
+    for k in range(3600):  # a little more than one period (1.7 s)
         a1 = acc(x, v)
         a2 = acc(x + dt / 2 * v, v + dt / 2 * a1)
         a3 = acc(x + dt / 2 * (v + dt / 2 * a1), v + dt / 2 * a2)
         a4 = acc(x + dt * (v + dt / 2 * a2), v + dt * a3)
         x, v = x + dt / 6 * (v + 2 * (v + dt / 2 * a1) + 2 * (v + dt / 2 * a2) + (v + dt * a3)), v + dt / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
-        if k % 50 == 49:
+        if k % 20 == 19:
             ts.append((k + 1) * dt)
             phases.append(float(orbit.estimate(x, v)[0]))
     ts, phases = np.array(ts), np.unwrap(phases)

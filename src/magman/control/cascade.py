@@ -14,8 +14,10 @@ is its position along the axis, c_b = p.e_b_perp across it. Two loops:
   two balls on the same orbit a quarter period apart stay exactly 90 deg apart all along the cycle.
   The common phase is the circular mean of phi_b + psi_b (psi_b the commanded lag of ball b), the
   phase error e_b = wrap(phi_b + psi_b - mean); a ball ahead (e_b > 0) gets a lower flat speed, a
-  ball behind a higher one: V_ref,b = V_nom (1 - k_phi e_b), clipped. A slower ball has a longer
-  period (the flat crossing takes 2R / V), so the error closes.
+  ball behind a higher one: V_ref,b = V_nom (1 - k_phi e_b - k_phi,i int e_b dt), clipped. A slower
+  ball has a longer period (the flat crossing takes 2R / V), so the error closes; the integral
+  removes the steady error left by balls whose natural periods differ (tilt, off-axis motion).
+  The cross-axis loop has an integral too (a tilted surface is a constant force).
 
 Collision avoidance is not this controller's job: the pair barrier (``magman.control.barrier``)
 acts inside the allocation QP on whatever this controller asks for.
@@ -219,7 +221,7 @@ def _axial_kernel(p, v, axes, cross, out):
 
 @numba.njit(cache=True)
 def _cascade_force_kernel(axial, speed_ref, axes, cross, inertance, drag, flat_radius, velocity_gain,
-                          cross_stiffness, cross_damping, force_limit, force):
+                          cross_stiffness, cross_damping, cross_integral, force_limit, force):
     """Inner loops of :meth:`CascadeController.update`: axial velocity loop, cross-axis PD, limit."""
     for b in range(axial.shape[0]):
         s, vs, c, vc = axial[b, 0], axial[b, 1], axial[b, 2], axial[b, 3]
@@ -231,7 +233,7 @@ def _cascade_force_kernel(axial, speed_ref, axes, cross, inertance, drag, flat_r
             along = inertance[b] * velocity_gain * (direction * speed_ref[b] - vs) + drag * vs
         else:
             along = 0.0
-        across = -inertance[b] * (cross_stiffness * c + cross_damping * vc) + drag * vc
+        across = -inertance[b] * (cross_stiffness * c + cross_damping * vc + cross_integral[b]) + drag * vc
         fx = along * axes[b, 0] + across * cross[b, 0]
         fy = along * axes[b, 1] + across * cross[b, 1]
         norm = np.sqrt(fx * fx + fy * fy)
@@ -267,6 +269,15 @@ class CascadeGains:
     """d_c (1/s) of the cross-axis PD."""
     phase_gain: float = 0.25
     """k_phi (1/rad): relative change of the flat speed per radian of phase error."""
+    phase_integral_gain: float = 0.1
+    """k_phi,i (1/(rad s)): integral action, removes the steady phase error that different
+    natural periods of the balls (tilt, uneven surface, off-axis motion) would leave."""
+    integral_window: float = 0.5
+    """Phase error (rad) below which the phase integrator runs (conditional integration)."""
+    cross_integral_gain: float = 60.0
+    """k_c,i (1/s^3): integral action of the cross-axis loop (a tilt is a constant force)."""
+    cross_integral_limit: float = 0.5
+    """Largest acceleration (m/s^2) the cross-axis integrator may ask for (anti-windup)."""
     speed_authority: float = 0.25
     """Largest relative change of the flat speed the phase loop may ask for."""
     force_limit: float = 0.2
@@ -320,6 +331,9 @@ class CascadeController:
         self.last_error = np.zeros(self.ball_count)
         self.last_speed_ref = np.full(self.ball_count, self.gains.speed)
         self.synchronizing = False
+        self.phase_integral = np.zeros(self.ball_count)  # k_phi,i * int e dt, relative speed
+        self.cross_integral = np.zeros(self.ball_count)  # k_c,i * int c dt, m/s^2
+        self._last_t: float | None = None
 
     def phases(self, positions: ArrayLike, velocities: ArrayLike) -> tuple[Array, Array, Array]:
         """(phase, energy speed, amplitude) of every ball, each (B,)."""
@@ -344,6 +358,10 @@ class CascadeController:
         axial = self._axial
         _axial_kernel(p, v, self.axes, self.cross, axial)
         phase, energy, _ = self.orbit.estimate(axial[:, 0], axial[:, 1])
+        dt = 0.0 if self._last_t is None else max(float(t) - self._last_t, 0.0)
+        self._last_t = float(t)
+        limit = g.cross_integral_limit
+        self.cross_integral = np.clip(self.cross_integral + g.cross_integral_gain * axial[:, 2] * dt, -limit, limit)
         oscillating = bool(np.all(energy > g.active_speed))
         if oscillating and not self.sign_chosen:
             plus = np.sum(self.phase_errors(phase, self.commanded_lags) ** 2)
@@ -352,14 +370,22 @@ class CascadeController:
             self.sign_chosen = True
         if oscillating:
             error = self.phase_errors(phase)
-            factor = np.clip(1.0 - g.phase_gain * error, 1.0 - g.speed_authority, 1.0 + g.speed_authority)
+            authority = g.speed_authority
+            # clamping anti-windup: the integral alone may use at most the whole authority
+            # and it integrates only near synchronism (|e| < integral_window), so the large errors of
+            # the approach (handled by the proportional part) do not wind it up into an overshoot
+            near = np.abs(error) < g.integral_window
+            self.phase_integral = np.clip(self.phase_integral + g.phase_integral_gain * error * dt * near,
+                                          -authority, authority)
+            factor = np.clip(1.0 - g.phase_gain * error - self.phase_integral, 1.0 - authority, 1.0 + authority)
         else:
             error = np.zeros(self.ball_count)
             factor = np.ones(self.ball_count)
         speed_ref = g.speed * factor
         force = np.empty((self.ball_count, 2))
         _cascade_force_kernel(axial, speed_ref, self.axes, self.cross, self.inertance, self.drag, self.flat_radius,
-                              g.velocity_gain, g.cross_stiffness, g.cross_damping, self.force_limit, force)
+                              g.velocity_gain, g.cross_stiffness, g.cross_damping, self.cross_integral, self.force_limit,
+                              force)
         self.last_phase, self.last_error, self.last_speed_ref = phase, error, speed_ref
         self.synchronizing = oscillating
         return force

@@ -18,7 +18,7 @@ step): ``multiball_platform`` sets them. Scenarios:
 * ``sync2``: two balls on perpendicular axes, a quarter period apart (thesis's demonstration);
 * ``sync3``: three balls on axes 60 deg apart, a third of a period apart;
 * ``swap``: two balls exchange their positions without touching: both follow a half turn about
-  their midpoint (the distance stays that of the start), the barrier guards the rest.
+  their midpoint, moving apart to 50 mm at mid-turn; the barrier guards the rest.
 
 Starts are random (seeded): balls at rest on the flat, at least 30 mm apart.
 """
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from magman import config
-from magman.actuation import Allocator
+from magman.actuation import Allocator, LinearForceConstraints
 from magman.control.barrier import PairBarrier
 from magman.control.cascade import CascadeController, CascadeGains
 from magman.errors import MagmanError
@@ -148,7 +148,7 @@ class MultiBallEstimatorBlock(Block):
     inputs = ("detections", "force_applied")
     outputs = ("estimates",)
 
-    def __init__(self, platform, initial_positions: np.ndarray, *, gate: float = 0.02):
+    def __init__(self, platform, initial_positions: np.ndarray, *, gate: float = 0.02, rim_model: bool = True):
         from magman.estimation import DelayCompensatedEstimator
 
         self.platform = platform
@@ -156,7 +156,7 @@ class MultiBallEstimatorBlock(Block):
         self.ball_count = len(platform.balls)
         self.initial = np.asarray(initial_positions, dtype=float)
         self.estimators = [
-            DelayCompensatedEstimator(platform, float(self.period), ball_index=b)
+            DelayCompensatedEstimator(platform, float(self.period), ball_index=b, rim_model=rim_model)
             for b in range(self.ball_count)
         ]
         self.associator = DetectionAssociator(self.ball_count, gate=gate)
@@ -201,42 +201,42 @@ class MultiBallEstimatorBlock(Block):
 
 
 class SwapController:
-    """Both balls follow a half turn about their midpoint, so their distance stays the start's.
+    """Both balls turn half a circle about their midpoint, moving apart on the way.
 
-    The angle follows a minimum-jerk profile over ``duration``. Tracking: F = M (a_ref + k_p e + k_d edot) + b v.
+    The turn angle follows a minimum-jerk profile over ``duration``; the radius of the turn grows
+    from half the start distance to ``radius`` at mid-turn and shrinks back (a sin^2 bulge), so
+    the balls pass each other with room to spare for tracking errors instead of grazing the
+    barrier. Tracking: F = M (a_ref + k_p e + k_d edot) + b v, the reference's velocity and
+    acceleration by central differences of the (smooth) path.
     """
 
     def __init__(self, platform, start: np.ndarray, *, t_start: float = 0.5, duration: float = 5.0,
-                 stiffness: float = 30.0, damping: float = 11.0, force_limit: float = 0.2):
+                 radius: float = 0.025, stiffness: float = 30.0, damping: float = 11.0, force_limit: float = 0.2):
         self.start = np.asarray(start, dtype=float)
         self.mid = self.start.mean(axis=0)
         self.offset = self.start - self.mid  # (2, 2): +r and -r
+        self.r0 = float(np.linalg.norm(self.offset[0]))
+        self.radius = max(float(radius), self.r0)
         self.t_start, self.duration = t_start, duration
         self.stiffness, self.damping = stiffness, damping
         balls = platform.balls
         self.inertance = np.array([(1 + b.inertia_factor) * b.mass for b in balls])
         self.force_limit = force_limit * np.array([b.mass for b in balls]) / 0.110
         self.drag = platform.plant.viscous_drag
-        # Either turn direction sweeps the same circle (one ball each half), so the direction is free.
-        self.direction = 1.0
 
-    def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        tau = np.clip((t - self.t_start) / self.duration, 0.0, 1.0)
-        inside = 0.0 < (t - self.t_start) < self.duration
-        shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-        dshape = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / self.duration if inside else 0.0
-        ddshape = (60 * tau - 180 * tau**2 + 120 * tau**3) / self.duration**2 if inside else 0.0
-        angle = self.direction * np.pi * shape
-        rate = self.direction * np.pi * dshape
-        accel = self.direction * np.pi * ddshape
+    def position(self, t: float) -> np.ndarray:
+        """Reference positions (2, 2) at time t."""
+        tau = min(max((t - self.t_start) / self.duration, 0.0), 1.0)
+        angle = np.pi * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+        grow = 1.0 + (self.radius / max(self.r0, 1e-9) - 1.0) * np.sin(np.pi * tau) ** 2
         c, s = np.cos(angle), np.sin(angle)
         rot = np.array([[c, -s], [s, c]])
-        p = self.mid + self.offset @ rot.T
-        radial = self.offset @ rot.T
-        tangential = radial @ np.array([[0.0, 1.0], [-1.0, 0.0]])  # rotate by +90 deg: (-y, x)
-        v = rate * tangential
-        a = accel * tangential - rate**2 * radial
-        return p, v, a
+        return self.mid + grow * (self.offset @ rot.T)
+
+    def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        h = 1e-3
+        p, before, after = self.position(t), self.position(t - h), self.position(t + h)
+        return p, (after - before) / (2 * h), (after - 2 * p + before) / h**2
 
     def update(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
         p_ref, v_ref, a_ref = self.reference(t)
@@ -267,11 +267,12 @@ class MultiBallControlBlock(Block):
         self.allocator = allocator
         self.ball_count = len(platform.balls)
         self.coil_count = len(platform.coil_positions)
-        self.statuses: dict[str, int] = {}
+        self.reset()
 
     def reset(self) -> None:
         self.task.reset()
         self.statuses = {}
+        self.barrier_active = 0
 
     def initial_outputs(self):
         return {"weights": np.zeros(self.coil_count), "excitation": np.zeros(self.coil_count)}
@@ -280,10 +281,20 @@ class MultiBallControlBlock(Block):
         est = inputs["estimates"]
         p, v = est["position"], est["velocity"]
         desired = self.task.update(t, p, v)
-        constraints = self.barrier.constraints(p, v) if self.barrier is not None else None
-        result = self.allocator.solve(p, desired, constraints=constraints)
+        result = self.allocator.solve(p, desired)
+        slack = np.zeros(0)
+        if self.barrier is not None:
+            matrix, lower, _ = self.barrier.rows(p, v)
+            # Exact shortcut: when the unconstrained optimum already meets every barrier row it is
+            # also the optimum of the constrained QP (zero slack costs nothing), so the larger QP
+            # is solved only when a barrier row is violated.
+            if not result.ok or np.any(matrix @ result.force.reshape(-1) < lower):
+                constraints = LinearForceConstraints(matrix=matrix, lower=lower, soft=True,
+                                                     slack_weight=self.barrier.slack_weight)
+                result = self.allocator.solve(p, desired, constraints=constraints)
+                slack = result.constraint_slack
+                self.barrier_active += 1
         self.statuses[result.status] = self.statuses.get(result.status, 0) + 1
-        slack = result.constraint_slack if constraints is not None else np.zeros(0)
         return {"weights": result.w, "excitation": result.u, "force_applied": result.force,
                 "force_desired": desired, "barrier_slack": slack}
 
@@ -342,7 +353,7 @@ class MultiBallRun:
 
 def build_loop(scenario: str, platform, *, seed: int = 0, plant_overrides: Mapping[str, float] | None = None,
                noise: float = 3e-4, drop_probability: float = 0.02, barrier: bool = True,
-               gains: CascadeGains | None = None):
+               gains: CascadeGains | None = None, rim_model: bool = True):
     """The scheduler and blocks of a scenario: (scheduler, blocks dict, start positions, task)."""
     if scenario not in SPECS:
         raise MagmanError(f"scenario = {scenario!r}: must be one of {', '.join(SCENARIOS)}")
@@ -364,7 +375,7 @@ def build_loop(scenario: str, platform, *, seed: int = 0, plant_overrides: Mappi
     camera = CameraBlock(platform, noise=noise, drop_probability=drop_probability, seed=seed,
                          ball_count=spec.ball_count)
     detector = DetectorBlock(period, seed=seed)
-    estimator = MultiBallEstimatorBlock(platform, start)
+    estimator = MultiBallEstimatorBlock(platform, start, rim_model=rim_model)
     allocator = Allocator(platform, ball_count=spec.ball_count)
     pair_barrier = PairBarrier(platform, spec.ball_count) if barrier else None
     controller = MultiBallControlBlock(platform, task, barrier=pair_barrier, allocator=allocator)
@@ -376,7 +387,7 @@ def build_loop(scenario: str, platform, *, seed: int = 0, plant_overrides: Mappi
 
 def run_scenario(scenario: str, platform, *, seed: int = 0, duration: float | None = None,
                  plant_overrides: Mapping[str, float] | None = None, barrier: bool = True,
-                 gains: CascadeGains | None = None, progress=None) -> MultiBallRun:
+                 gains: CascadeGains | None = None, rim_model: bool = True, progress=None) -> MultiBallRun:
     """Run one scenario and compute its metrics (``magman.loop.multiball_metrics``)."""
     from .multiball_metrics import scenario_metrics
 
@@ -387,7 +398,7 @@ def run_scenario(scenario: str, platform, *, seed: int = 0, duration: float | No
     if not duration > 0:
         raise MagmanError(f"duration = {duration}: must be > 0 s")
     scheduler, blocks, start, task, platform = build_loop(scenario, platform, seed=seed, plant_overrides=plant_overrides,
-                                                          barrier=barrier, gains=gains)
+                                                          barrier=barrier, gains=gains, rim_model=rim_model)
     steps = int(round(duration * platform.rates.control))
     B, K = spec.ball_count, len(platform.coil_positions)
     pairs = B * (B - 1) // 2
@@ -424,5 +435,6 @@ def run_scenario(scenario: str, platform, *, seed: int = 0, duration: float | No
     )
     run.metrics = scenario_metrics(run)
     run.metrics["allocation_statuses"] = dict(blocks["controller"].statuses)
+    run.metrics["barrier_active_fraction"] = blocks["controller"].barrier_active / max(len(t), 1)
     run.metrics["association_misses"] = int(blocks["estimator"].misses)
     return run

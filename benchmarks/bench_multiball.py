@@ -1,0 +1,108 @@
+"""One multi-ball control step: association + estimators + cascade + barrier + coupled allocation.
+
+Measured for two and three balls (sync2 / sync3 controllers, small balls, 210 Hz control), on
+the blocks the loop runs (``magman.loop.multiball``), with a camera frame arriving at every
+step (the worst case: association and estimator correction every step, not every 6th). Two
+barrier situations: balls apart (the barrier rows are checked, the box QP suffices) and balls
+close (the constrained QP with slack is solved). Peer, in the same run: the same step with the
+allocation done by ``scipy.optimize.lsq_linear`` (bounded least squares, exclusion by bounds)
+and no barrier. Targets: median <= 200 us (two balls), <= 400 us (three balls).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from magman import config
+from magman.actuation import CoilModel
+from magman.loop.blocks import Measurement
+from magman.loop.multiball import SPECS, build_loop
+
+REPEATS = 2000
+
+
+def _states(spec, close: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and velocities of balls oscillating in phase pattern (or two of them close)."""
+    angles = np.asarray(spec.axis_angles)
+    axes = np.column_stack([np.cos(angles), np.sin(angles)])
+    phase = 0.7 + np.asarray(spec.phase_lags)
+    s = 0.05 * np.sin(phase)
+    v = 0.24 * np.cos(phase)
+    p = s[:, None] * axes
+    vel = v[:, None] * axes
+    if close:
+        p[1] = p[0] + np.array([0.024, 0.004])
+        vel[1] = -vel[0]
+    return p, vel
+
+
+class LsqLinearPeer:
+    """Allocation by scipy.optimize.lsq_linear (bvls): min |G w - F|^2, 0 <= w <= w_max, exclusion."""
+
+    def __init__(self, platform, ball_count):
+        self.model = CoilModel.from_platform(platform, ball_count)
+        self.exclusion = platform.coils.radius / 5
+
+    def solve(self, positions, forces):
+        G = self.model.force_matrix(positions).reshape(-1, self.model.coil_count)
+        scale = np.max(np.abs(G)) or 1.0
+        d = np.linalg.norm(positions[:, None, :] - self.model.positions[None], axis=-1)
+        upper = np.where(np.any(d < self.exclusion, axis=0), 1e-12, self.model.w_max)
+        result = lsq_linear(G / scale, np.asarray(forces).reshape(-1) / scale, bounds=(0.0, upper), method="bvls")
+        return result.x
+
+
+def measure(scenario: str, close: bool, peer: bool) -> np.ndarray:
+    platform = config.load("filip2015-small-ball")
+    scheduler, blocks, start, task, platform = build_loop(scenario, platform, seed=0)
+    spec = SPECS[scenario]
+    estimator, controller = blocks["estimator"], blocks["controller"]
+    p, v = _states(spec, close)
+    for est, pos, vel in zip(estimator.estimators, p, v):
+        est.reset(pos, vel, 0.0)
+    estimator.associator.reset(0.0)
+    lsq = LsqLinearPeer(platform, spec.ball_count) if peer else None
+    rng = np.random.default_rng(0)
+    force = np.zeros((spec.ball_count, 2))
+    dt = 1.0 / platform.rates.control
+    times = np.empty(REPEATS)
+    for k in range(REPEATS):
+        t = k * dt
+        detections = p + rng.normal(0, 3e-4, p.shape)
+        frame = Measurement(sequence=k, time=t - 0.02, arrival=t, positions=detections[rng.permutation(len(p))])
+        t0 = time.perf_counter()
+        estimates = estimator.step(t, {"detections": frame, "force_applied": force})["estimates"]
+        if lsq is None:
+            out = controller.step(t, {"estimates": estimates})
+            force = out["force_applied"]
+        else:
+            desired = task.update(t, estimates["position"], estimates["velocity"])
+            w = lsq.solve(estimates["position"], desired)
+            force = lsq.model.force(estimates["position"], w)
+        times[k] = time.perf_counter() - t0
+        # keep the estimators where the states are (the benchmark measures a step, not a drift)
+        for est, pos, vel in zip(estimator.estimators, p, v):
+            est.reset(pos, vel, t + dt)
+    return times[REPEATS // 10:] * 1e6
+
+
+def main() -> None:
+    print(f"one multi-ball control step, {REPEATS} repetitions, a frame at every step (us)")
+    print(f"{'case':44s} {'median':>8s} {'p99':>8s} {'peer med':>9s} {'peer p99':>9s} {'ratio':>6s} target")
+    for scenario, target in (("sync2", 200.0), ("sync3", 400.0)):
+        peer = measure(scenario, close=False, peer=True)
+        for close in (False, True):
+            ours = measure(scenario, close=close, peer=False)
+            label = f"{scenario} ({SPECS[scenario].ball_count} balls), barrier {'active' if close else 'idle'}"
+            med, p99 = np.median(ours), np.percentile(ours, 99)
+            pmed, pp99 = np.median(peer), np.percentile(peer, 99)
+            verdict = "ok" if med <= target else "MISSED"
+            print(f"{label:44s} {med:8.1f} {p99:8.1f} {pmed:9.1f} {pp99:9.1f} {pmed / med:6.2f} <= {target:.0f}: {verdict}")
+    print("peer: the same step with scipy.optimize.lsq_linear (bvls) allocation and no barrier; ratio = peer / ours")
+
+
+if __name__ == "__main__":
+    main()
