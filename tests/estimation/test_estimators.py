@@ -271,3 +271,28 @@ def test_estimators_reject_bad_shapes_and_ignore_nan_force():
     estimator.reset((0.01, 0.0), (0.0, 0.0))
     estimator.predict([np.nan, np.inf])
     assert np.all(np.isfinite(estimator.state))
+
+
+@pytest.mark.parametrize("preset", ["filip2015", "flat", "filip2015-small-ball"])
+def test_surface_model_point_fast_path_equals_the_vectorized_profile(preset):
+    platform = config.load(preset)
+    surface = SurfaceModel.from_platform(platform)
+    rng = np.random.default_rng(2)
+    points = rng.uniform(-0.065, 0.065, (40, 2))
+    points[0] = 0.0
+    velocities = rng.normal(0, 0.3, (40, 2))
+    forces = rng.normal(0, 0.1, (40, 2))
+    batch = {
+        "acceleration": surface.acceleration(points, velocities, forces),
+        "force_for": surface.force_for(points, velocities, forces / 0.154),
+        "gravity": surface.gravity_force(points),
+        "height": surface.height(points),
+    }
+    for i in range(len(points)):
+        assert surface.acceleration(points[i], velocities[i], forces[i]) == pytest.approx(batch["acceleration"][i], abs=1e-12)
+        assert surface.force_for(points[i], velocities[i], forces[i] / 0.154) == pytest.approx(batch["force_for"][i], abs=1e-12)
+        assert surface.gravity_force(points[i]) == pytest.approx(batch["gravity"][i], abs=1e-12)
+        assert float(surface.height(points[i])) == pytest.approx(batch["height"][i], abs=1e-15)
+    # force_for inverts acceleration.
+    again = surface.acceleration(points, velocities, surface.force_for(points, velocities, forces))
+    assert again == pytest.approx(forces, abs=1e-12)

@@ -13,7 +13,7 @@ itself (the thesis's "ideal behaviour"), with the drag b V fed forward.
 
 :class:`NaturalOscillation` (thesis §5.5.3): no position reference. ``mode="thesis"`` is
 F_s = sign(v_s) F_m while |v| < v_max (a limit cycle near |v| = F_m / b). ``mode="energy"``
-(default) pumps the energy E = M |v|^2 / 2 + m g z towards E_ref = M V^2 / 2 on the flat:
+(default) pumps the energy E = M |rdot|^2 / 2 + m g z towards E_ref = M V^2 / 2 on the flat:
 
     F_s = sign(v_s) sat(F_0 + k_E (E_ref - E) / E_ref, F_max),
     dF_0/dt = k_I (E_ref - E) / E_ref        (only on the flat; F_0 clamped to [0, F_max])
@@ -270,9 +270,11 @@ class NaturalOscillation(_AxisTask):
         self.feedforward = min(self.drag * self.speed, self.max_force)
 
     def energy(self, position: ArrayLike, velocity: ArrayLike) -> float:
-        """E = M |v|^2 / 2 + m g z(p) (J)."""
+        """E = M |rdot|^2 / 2 + m g z(p) (J), rdot the 3-D velocity (zdot = grad f . v)."""
         v = np.asarray(velocity, dtype=float)
-        return float(0.5 * self.surface.inertance * (v @ v) + self.surface.mass * self.surface.gravity * self.surface.height(position))
+        vertical = float(self.surface.gravity_force(position) @ v) / (self.surface.mass * self.surface.gravity)
+        kinetic = 0.5 * self.surface.inertance * (float(v @ v) + vertical * vertical)
+        return kinetic + self.surface.mass * self.surface.gravity * float(self.surface.height(position))
 
     def _direction(self, s: float, v_s: float, on_flat: bool) -> float:
         if abs(v_s) >= self.start_speed:

@@ -92,11 +92,33 @@ class PID:
 
     def reset(self) -> None:
         """Zero the integrator and the derivative filter; the next update starts fresh."""
-        self.integral: Array | float = 0.0
-        self.derivative: Array | float = 0.0
-        self._last_error: Array | None = None
-        self._last_rate: Array | None = None
-        self.saturated: Array | bool = False
+        self._shape: tuple[int, ...] | None = None
+        self._integral: list[float] = []
+        self._derivative: list[float] = []
+        self._last_error: list[float] = []
+        self._last_rate: list[float] | None = None
+        self._saturated: list[bool] = []
+
+    def _view(self, values: list, dtype=float):
+        if self._shape is None:
+            return 0.0 if dtype is float else False
+        array = np.array(values, dtype=dtype).reshape(self._shape)
+        return array if self._shape else array.item()
+
+    @property
+    def integral(self):
+        """Integrator state (output units), shaped like the error."""
+        return self._view(self._integral)
+
+    @property
+    def derivative(self):
+        """Filtered derivative term (output units), shaped like the error."""
+        return self._view(self._derivative)
+
+    @property
+    def saturated(self):
+        """Whether the last output was clipped, shaped like the error."""
+        return self._view(self._saturated, bool)
 
     def transfer_function(self) -> control.TransferFunction:
         """The continuous PID K_P + K_I/s + K_D N s/(s + N) as a python-control transfer function."""
@@ -104,43 +126,64 @@ class PID:
         return self.kp + self.ki / s + self.kd * self.derivative_filter * s / (s + self.derivative_filter)
 
     def update(self, error: ArrayLike, error_rate: ArrayLike | None = None) -> Array | float:
-        """One step: the (saturated) output for ``error`` (and optionally its known rate)."""
-        e = np.asarray(error, dtype=float)
-        if self._last_error is None:
-            self._last_error = e
-        # Integrator candidate (before the anti-windup decision).
-        if self.method == "backward":
-            increment = self.ki * self.period * e
-        else:
-            increment = self.ki * self.period * 0.5 * (e + self._last_error)
-        integral = self.integral + increment
-        # Filtered derivative.
+        """One step: the (saturated) output for ``error`` (and optionally its known rate).
+
+        Scalars give a float, arrays an array of the same shape (one PID per element). Plain
+        float arithmetic per element: for one or two axes it is several times faster than numpy.
+        """
+        e_array = np.asarray(error, dtype=float)
+        shape = e_array.shape
+        errors = e_array.ravel().tolist()
         if error_rate is None:
-            self.derivative = self._d_pole * self.derivative + self._d_gain * (e - self._last_error)
+            rates = None
         else:
-            # D = K_D N/(s + N) r: the same filter applied to the rate, discretized alike.
-            r = np.asarray(error_rate, dtype=float)
-            if self._last_rate is None:
-                self._last_rate = r
-                self.derivative = self.kd * r
-            elif self.method == "backward":
-                nt = self.derivative_filter * self.period
-                self.derivative = (self.derivative + nt * self.kd * r) / (1.0 + nt)
-            else:
-                nt = self.derivative_filter * self.period
-                self.derivative = self._d_pole * self.derivative + nt * self.kd * (r + self._last_rate) / (2.0 + nt)
-            self._last_rate = r
-        self._last_error = e
-        raw = self.kp * e + integral + self.derivative
-        if self.output_limit is None:
-            self.integral = integral
-            self.saturated = np.zeros(np.shape(raw), dtype=bool)
-            return raw
+            rate_array = np.asarray(error_rate, dtype=float)
+            if rate_array.shape != shape:
+                rate_array = np.broadcast_to(rate_array, shape)
+            rates = rate_array.ravel().tolist()
+        if self._shape != shape:
+            self._shape = shape
+            self._integral = [0.0] * len(errors)
+            self._derivative = [kd_r * self.kd for kd_r in rates] if rates is not None else [0.0] * len(errors)
+            self._last_error = list(errors)
+            self._last_rate = None if rates is None else list(rates)
+            self._saturated = [False] * len(errors)
+        kp, ki, period = self.kp, self.ki, self.period
         limit = self.output_limit
-        saturated = np.abs(raw) > limit
-        winding = saturated & (np.sign(raw) == np.sign(increment)) & (increment != 0)
-        # Clamping: keep the old integrator where it would wind up further.
-        self.integral = np.where(winding, self.integral, integral)
-        self.saturated = saturated
-        output = np.clip(self.kp * e + self.integral + self.derivative, -limit, limit)
-        return output if np.ndim(output) else float(output)
+        nt = self.derivative_filter * period
+        backward = self.method == "backward"
+        outputs = []
+        for i, e in enumerate(errors):
+            last = self._last_error[i]
+            increment = ki * period * e if backward else ki * period * 0.5 * (e + last)
+            integral = self._integral[i] + increment
+            derivative = self._derivative[i]
+            if rates is None:
+                derivative = self._d_pole * derivative + self._d_gain * (e - last)
+            else:
+                r = rates[i]
+                last_rate = r if self._last_rate is None else self._last_rate[i]
+                if backward:
+                    derivative = (derivative + nt * self.kd * r) / (1.0 + nt)
+                else:
+                    derivative = self._d_pole * derivative + nt * self.kd * (r + last_rate) / (2.0 + nt)
+            self._derivative[i] = derivative
+            self._last_error[i] = e
+            raw = kp * e + integral + derivative
+            if limit is None:
+                self._integral[i] = integral
+                self._saturated[i] = False
+                outputs.append(raw)
+                continue
+            saturated = raw > limit or raw < -limit
+            # Clamping: keep the old integrator where it would wind the output further out.
+            if saturated and increment != 0.0 and (raw > 0) == (increment > 0):
+                integral = self._integral[i]
+            self._integral[i] = integral
+            self._saturated[i] = saturated
+            outputs.append(min(max(kp * e + integral + derivative, -limit), limit))
+        if rates is not None:
+            self._last_rate = rates
+        if not shape:
+            return outputs[0]
+        return np.array(outputs).reshape(shape)

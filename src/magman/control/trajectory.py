@@ -26,6 +26,7 @@ position.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -54,6 +55,21 @@ def _smoothstep(x: Array) -> tuple[Array, Array, Array, Array]:
     integral = np.where(x < 1, xc**4 * (2.5 - 3 * xc + xc * xc), 0.5 + (x - 1))
     integral = np.where(x <= 0, 0.0, integral)
     return integral, s, ds, dds
+
+
+def _smoothstep_scalar(x: float) -> tuple[float, float, float, float]:
+    """:func:`_smoothstep` for one float (the controllers' hot path)."""
+    if x <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    if x >= 1.0:
+        return 0.5 + (x - 1.0), 1.0, 0.0, 0.0
+    x2 = x * x
+    return (
+        x2 * x2 * (2.5 - 3 * x + x2),
+        x2 * x * (10 - 15 * x + 6 * x2),
+        30 * x2 * (1 - x) ** 2,
+        60 * x - 180 * x2 + 120 * x2 * x,
+    )
 
 
 def _ramped_angle(t: Array, rate: float, ramp: float) -> tuple[Array, Array, Array]:
@@ -100,7 +116,31 @@ class PolarPath(Path):
     def horizon(self) -> float:
         return max(self.ramp, self.radius_delay + self.radius_ramp) + self.period
 
+    def _sample_scalar(self, t: float) -> tuple[Array, Array, Array]:
+        rate = 2 * math.pi / self.period
+        if self.ramp > 0:
+            integral, s, ds, _ = _smoothstep_scalar(t / self.ramp)
+            theta, w, dw = rate * self.ramp * integral, rate * s, rate * ds / self.ramp
+        else:
+            theta, w, dw = rate * max(t, 0.0), rate, 0.0
+        theta += self.phase
+        r0 = self.radius if self.start_radius is None else self.start_radius
+        r, dr, ddr = self.radius, 0.0, 0.0
+        if self.radius_ramp > 0 and r0 != self.radius:
+            _, s, ds, dds = _smoothstep_scalar((t - self.radius_delay) / self.radius_ramp)
+            span = self.radius - r0
+            r, dr, ddr = r0 + span * s, span * ds / self.radius_ramp, span * dds / self.radius_ramp**2
+        c, si = math.cos(theta), math.sin(theta)
+        radial_acc, tangential_acc = ddr - r * w * w, r * dw + 2 * dr * w
+        return (
+            np.array([self.centre[0] + r * c, self.centre[1] + r * si]),
+            np.array([dr * c - r * w * si, dr * si + r * w * c]),
+            np.array([radial_acc * c - tangential_acc * si, radial_acc * si + tangential_acc * c]),
+        )
+
     def sample(self, t):
+        if np.ndim(t) == 0:
+            return self._sample_scalar(float(t))
         t = np.asarray(t, dtype=float)
         theta, w, dw = _ramped_angle(t, 2 * np.pi / self.period, self.ramp)
         theta = theta + self.phase
@@ -134,6 +174,20 @@ class FigureEight(Path):
         return self.ramp + self.period
 
     def sample(self, t):
+        if np.ndim(t) == 0:
+            rate = 2 * math.pi / self.period
+            if self.ramp > 0:
+                integral, s, ds, _ = _smoothstep_scalar(float(t) / self.ramp)
+                theta, w, dw = rate * self.ramp * integral, rate * s, rate * ds / self.ramp
+            else:
+                theta, w, dw = rate * max(float(t), 0.0), rate, 0.0
+            a_ = self.size
+            s1, c1, s2, c2 = math.sin(theta), math.cos(theta), math.sin(2 * theta), math.cos(2 * theta)
+            return (
+                np.array([self.centre[0] + a_ * s1, self.centre[1] + 0.5 * a_ * s2]),
+                np.array([a_ * c1 * w, a_ * c2 * w]),
+                np.array([-a_ * s1 * w * w + a_ * c1 * dw, -2 * a_ * s2 * w * w + a_ * c2 * dw]),
+            )
         t = np.asarray(t, dtype=float)
         theta, w, dw = _ramped_angle(t, 2 * np.pi / self.period, self.ramp)
         a_ = self.size

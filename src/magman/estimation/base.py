@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -112,15 +114,17 @@ class Estimator(ABC):
     def _input(self, state: Array, force: Array) -> Array:
         """Acceleration input (2,) held over a step: F / M plus the rim correction if modelled."""
         u = force / self.model.inertance
-        if self.surface is not None:
-            u = u + self.surface.rim_acceleration(state[0], state[1], force)
+        surface = self.surface
+        # The rim correction is exactly zero on the flat: skip it there (the hot path).
+        if surface is not None and math.hypot(state[0, 0], state[0, 1]) > surface.flat_radius:
+            u = u + surface.rim_acceleration(state[0], state[1], force)
         return u
 
     def _step(self, state: Array, force: Array, phi: Array | None = None, gamma: Array | None = None) -> Array:
         """Open-loop model over one period (or the given Phi, Gamma): Phi x + Gamma u."""
         phi = self.phi if phi is None else phi
         gamma = self.gamma if gamma is None else gamma
-        return phi @ state + np.outer(gamma, self._input(state, force))
+        return phi @ state + gamma[:, None] * self._input(state, force)
 
     @abstractmethod
     def predict(self, force_applied: ArrayLike) -> None:
@@ -133,7 +137,12 @@ class Estimator(ABC):
 
 def as_force(force_applied: ArrayLike) -> Array:
     """The applied force as (2,) float; NaN/inf (a failed allocation) counts as no force."""
-    force = np.asarray(force_applied, dtype=float).reshape(-1)
+    force = np.array(force_applied, dtype=float)  # a copy: the history must not alias the caller's array
     if force.shape != (2,):
-        raise MagmanError(f"force of shape {np.shape(force_applied)}: expected (2,)")
-    return np.where(np.isfinite(force), force, 0.0)
+        force = force.reshape(-1)
+        if force.shape != (2,):
+            raise MagmanError(f"force of shape {np.shape(force_applied)}: expected (2,)")
+    x, y = float(force[0]), float(force[1])
+    if math.isfinite(x) and math.isfinite(y):
+        return force
+    return np.array([x if math.isfinite(x) else 0.0, y if math.isfinite(y) else 0.0])

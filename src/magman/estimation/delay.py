@@ -160,7 +160,7 @@ class DelayCompensatedEstimator(Estimator):
             return
         t_m = self.t - self.latency if measurement_time is None else float(measurement_time)
         if not self.compensate or t_m >= self.t or not self._history:
-            self._state += np.outer(self.gain, y - self._state[0])
+            self._state += self.gain[:, None] * (y - self._state[0])
             return
         entries = self._history
         j = len(entries) - 1
@@ -170,7 +170,7 @@ class DelayCompensatedEstimator(Estimator):
         offset = min(max(t_m - t_j, 0.0), self.period)  # older than the history: fuse at its start
         phi, gamma = self.model.matrices(offset)
         x = self._step(x_j, force_j, phi, gamma)
-        x += np.outer(self.gain, y - x[0])
+        x += self.gain[:, None] * (y - x[0])
         phi, gamma = self.model.matrices(self.period - offset)
         x = self._step(x, force_j, phi, gamma)
         for i in range(j + 1, len(entries)):

@@ -24,12 +24,13 @@ each step; the controllers use it for gravity feed-forward.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from magman.geometry.profiles import centre_profile
+from magman.geometry.profiles import ArcRimProfile, FlatProfile, ParabolicRimProfile, centre_profile
 
 Array = NDArray[np.float64]
 
@@ -154,8 +155,54 @@ class SurfaceModel:
             flat_radius=float(flat),
         )
 
+    # -- one point, plain floats: the controllers' hot path --------------------------------------------
+
+    def radial(self, rho: float) -> tuple[float, float, float]:
+        """(z, z', z'') of the meridian at one radius, closed form for the standard profiles."""
+        profile = self.profile
+        if isinstance(profile, ArcRimProfile):
+            u = rho - profile.flat_radius
+            if u <= 0.0:
+                return profile.z0, 0.0, 0.0
+            r2 = profile.arc_radius * profile.arc_radius
+            w2 = max(r2 - u * u, 1e-300)
+            w = math.sqrt(w2)
+            return profile.z0 + profile.arc_radius - w, u / w, r2 / (w2 * w)
+        if isinstance(profile, FlatProfile):
+            return profile.z0, 0.0, 0.0
+        if isinstance(profile, ParabolicRimProfile):
+            u = rho - profile.flat_radius
+            if u <= 0.0:
+                return profile.z0, 0.0, 0.0
+            return profile.z0 + profile.coefficient * u * u, 2.0 * profile.coefficient * u, 2.0 * profile.coefficient
+        z, zp, zpp = (float(f(np.array(rho))) for f in (profile.height, profile.slope, profile.second))
+        return z, zp, zpp
+
+    def _point(self, x: float, y: float, vx: float, vy: float):
+        """Gradient (gx, gy) and curvature term Q = v^T H v at one point."""
+        rho = math.hypot(x, y)
+        _, zp, zpp = self.radial(rho)
+        if rho < 1e-12:
+            return 0.0, 0.0, zpp * (vx * vx + vy * vy)
+        ex, ey = x / rho, y / rho
+        radial_speed = vx * ex + vy * ey
+        curvature = zpp * radial_speed * radial_speed + zp / rho * (vx * vx + vy * vy - radial_speed * radial_speed)
+        return zp * ex, zp * ey, curvature
+
+    @staticmethod
+    def _is_point(*arrays) -> bool:
+        for a in arrays:
+            shape = a.shape if isinstance(a, np.ndarray) else np.shape(a)
+            if shape != (2,):
+                return False
+        return True
+
+    # -- any shape --------------------------------------------------------------------------------------
+
     def height(self, position: ArrayLike) -> Array:
         """Centre height z = f(q) (m, world frame: 0 on the flat)."""
+        if self._is_point(position):
+            return np.float64(self.radial(math.hypot(float(position[0]), float(position[1])))[0])
         return self.profile.height_xy(position)
 
     def gravity_force(self, position: ArrayLike) -> Array:
@@ -164,10 +211,22 @@ class SurfaceModel:
         Along the meridian it is m g_0 tan(alpha): its tangential part F cos(alpha) balances the
         slope force m g_0 sin(alpha). Zero on the flat.
         """
+        if self._is_point(position):
+            gx, gy, _ = self._point(float(position[0]), float(position[1]), 0.0, 0.0)
+            weight = self.mass * self.gravity
+            return np.array([weight * gx, weight * gy])
         return self.mass * self.gravity * self.profile.gradient_xy(position)
 
     def acceleration(self, position: ArrayLike, velocity: ArrayLike, force: ArrayLike) -> Array:
         """Horizontal acceleration qddot (..., 2) under the horizontal force ``force`` (N)."""
+        if self._is_point(position, velocity, force):
+            vx, vy = float(velocity[0]), float(velocity[1])
+            gx, gy, curvature = self._point(float(position[0]), float(position[1]), vx, vy)
+            weight = self.mass * self.gravity
+            rx = (float(force[0]) - weight * gx) / self.inertance - gx * curvature
+            ry = (float(force[1]) - weight * gy) / self.inertance - gy * curvature
+            k = (gx * rx + gy * ry) / (1.0 + gx * gx + gy * gy)
+            return np.array([rx - gx * k, ry - gy * k])
         q = np.asarray(position, dtype=float)
         v = np.asarray(velocity, dtype=float)
         g = self.profile.gradient_xy(q)
@@ -184,6 +243,12 @@ class SurfaceModel:
 
         F = M ((I + g g^T) qddot + g Q) + m g_0 g.
         """
+        if self._is_point(position, velocity, acceleration):
+            ax, ay = float(acceleration[0]), float(acceleration[1])
+            gx, gy, curvature = self._point(float(position[0]), float(position[1]), float(velocity[0]), float(velocity[1]))
+            k = gx * ax + gy * ay + curvature
+            weight = self.mass * self.gravity
+            return np.array([self.inertance * (ax + gx * k) + weight * gx, self.inertance * (ay + gy * k) + weight * gy])
         q = np.asarray(position, dtype=float)
         v = np.asarray(velocity, dtype=float)
         a = np.asarray(acceleration, dtype=float)
@@ -199,5 +264,7 @@ class SurfaceModel:
 
     def on_flat(self, position: ArrayLike) -> NDArray[np.bool_]:
         """True where the ball is on the flat region (rho <= flat radius)."""
+        if self._is_point(position):
+            return math.hypot(float(position[0]), float(position[1])) <= self.flat_radius
         q = np.asarray(position, dtype=float)
         return np.hypot(q[..., 0], q[..., 1]) <= self.flat_radius

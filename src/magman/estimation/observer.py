@@ -154,6 +154,6 @@ class PredictionObserver(Estimator):
         innovation = None if self._held is None else self._held - self._state[0]
         state = self._step(self._state, force)
         if innovation is not None:
-            state += np.outer(self.gain, innovation)
+            state += self.gain[:, None] * innovation
         self._state = state
         self.t += self.period

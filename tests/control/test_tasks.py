@@ -1,0 +1,257 @@
+"""Task controllers in closed loop with a minimal simplified-model plant (point of inertance 7/5 m).
+
+The plant here is deliberately tiny and local to the tests: the horizontal acceleration of the
+spin-free ball on the centre surface (gravity, curvature), viscous drag b, the controller's force
+applied exactly (no allocation), the true state fed back (no camera). It checks the control laws;
+the full loop with the exact plant, camera and allocator is ``magman.loop``'s business.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.optimize
+
+from magman import config
+from magman.actuation.coils import CoilModel
+from magman.control import (
+    ApexController,
+    NaturalOscillation,
+    PositionRegulator,
+    ReferenceOscillation,
+    TrajectoryTracker,
+    check_reachable,
+    circle,
+    climb_height,
+    exit_speed_for_apex,
+    figure_eight,
+    force_usage,
+    radial_period,
+    rim_path,
+    speed_for_height,
+)
+from magman.errors import MagmanError
+from magman.estimation import SurfaceModel
+
+PLATFORM = config.load("filip2015")
+SURFACE = SurfaceModel.from_platform(PLATFORM)
+T = 1 / 270
+
+
+def simulate(controller, p0, v0, duration, *, drag=0.1, force_scale=1.0, substeps=4):
+    """RK4 of the simplified surface model under the controller's force (held per control step)."""
+    p, v = np.array(p0, dtype=float), np.array(v0, dtype=float)
+    h = T / substeps
+    times, ps, vs, fs = [], [], [], []
+    controller.reset()
+
+    def acc(q, w, force):
+        return SURFACE.acceleration(q, w, force - drag * w)
+
+    for k in range(int(round(duration / T))):
+        t = k * T
+        force = force_scale * np.asarray(controller.update(t, p, v), dtype=float)
+        times.append(t), ps.append(p.copy()), vs.append(v.copy()), fs.append(force)
+        for _ in range(substeps):
+            k1p, k1v = v, acc(p, v, force)
+            k2p, k2v = v + 0.5 * h * k1v, acc(p + 0.5 * h * k1p, v + 0.5 * h * k1v, force)
+            k3p, k3v = v + 0.5 * h * k2v, acc(p + 0.5 * h * k2p, v + 0.5 * h * k2v, force)
+            k4p, k4v = v + h * k3v, acc(p + h * k3p, v + h * k3v, force)
+            p = p + h / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
+            v = v + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        if np.hypot(*p) > SURFACE.profile.rho_max:
+            raise AssertionError(f"ball escaped at t = {t:.2f} s")
+    return np.array(times), np.array(ps), np.array(vs), np.array(fs)
+
+
+def flat_speed(times, ps, vs, start):
+    """Mean and std of the speed while on the flat after ``start`` (s)."""
+    rho = np.hypot(ps[:, 0], ps[:, 1])
+    mask = (times >= start) & (rho < 0.8 * SURFACE.flat_radius)
+    speed = np.hypot(vs[mask, 0], vs[mask, 1])
+    return speed.mean(), speed.std()
+
+
+# -- energy relations ---------------------------------------------------------------------------------
+
+
+def test_energy_law_and_radial_period_match_a_simulation():
+    assert climb_height(0.75) == pytest.approx(7 * 0.75**2 / (10 * 9.81))  # 40 mm (physics.md §5)
+    assert speed_for_height(climb_height(0.3)) == pytest.approx(0.3)
+    # Free radial oscillation (no drag, no force): period from the simulation's zero crossings.
+    zero = PositionRegulator(PLATFORM, gains=None)
+    zero.update = lambda t, p, v: np.zeros(2)
+    times, ps, vs, _ = simulate(zero, (0.0, 0.0), (0.24, 0.0), 3.5, drag=0.0)
+    crossings = times[1:][(ps[:-1, 0] < 0) & (ps[1:, 0] >= 0)]
+    assert np.diff(crossings).mean() == pytest.approx(radial_period(SURFACE, 0.24), rel=2e-3)
+    # Energy conservation of the test plant (second check of the model it integrates).
+    vertical = np.sum(SURFACE.profile.gradient_xy(ps) * vs, axis=1)  # zdot = grad f . qdot
+    energy = 0.5 * SURFACE.inertance * (np.sum(vs**2, axis=1) + vertical**2) + SURFACE.mass * 9.81 * SURFACE.height(ps)
+    assert np.ptp(energy) < 2e-5 * energy[0]  # RK4 across the C1 joins (curvature jumps)
+
+
+def test_exit_speed_reaches_the_commanded_apex_in_a_climb_with_drag():
+    drag = 0.1
+    for apex in (0.004, 0.008):
+        exit_ = exit_speed_for_apex(SURFACE, apex, drag=drag)
+        assert exit_.lossless == pytest.approx(np.sqrt(10 * 9.81 * apex / 7))
+        assert exit_.with_losses > exit_.lossless
+        coast = PositionRegulator(PLATFORM)
+        coast.update = lambda t, p, v: np.zeros(2)
+        start = np.array([SURFACE.flat_radius, 0.0])
+        _, ps, _, _ = simulate(coast, start, (exit_.with_losses, 0.0), 0.6, drag=drag, substeps=8)
+        assert SURFACE.height(ps).max() == pytest.approx(apex, abs=5e-5)
+    with pytest.raises(MagmanError):
+        exit_speed_for_apex(SURFACE, 0.05)
+
+
+# -- regulation -----------------------------------------------------------------------------------------
+
+
+def test_regulation_settles_on_the_flat_and_holds_on_the_rim_with_gravity_feedforward():
+    regulator = PositionRegulator(PLATFORM, target=(0.01, -0.02))
+    times, ps, _, _ = simulate(regulator, (-0.02, 0.02), (0.0, 0.0), 6.0)
+    assert np.linalg.norm(ps[-1] - [0.01, -0.02]) < 1e-3
+    rim_target = (0.042, 0.042)  # rho = 59 mm, on the rim (slope 4 deg)
+    with_ff = PositionRegulator(PLATFORM, target=rim_target)
+    without = PositionRegulator(PLATFORM, target=rim_target, gravity_feedforward=False)
+    _, ps_ff, _, _ = simulate(with_ff, (0.03, 0.03), (0, 0), 2.0)
+    _, ps_no, _, _ = simulate(without, (0.03, 0.03), (0, 0), 2.0)
+    error_ff = np.linalg.norm(ps_ff[-1] - rim_target)
+    error_no = np.linalg.norm(ps_no[-1] - rim_target)
+    assert error_ff < 0.3 * error_no
+
+
+# -- oscillations -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("drag", [0.07, 0.1, 0.15])
+def test_natural_oscillation_reaches_the_target_speed_despite_drag(drag):
+    angle = np.radians(30.0)
+    controller = NaturalOscillation(PLATFORM, 0.24, angle)  # assumes the nominal b = 0.1
+    along = np.array([np.cos(angle), np.sin(angle)])
+    across = np.array([-along[1], along[0]])
+    times, ps, vs, _ = simulate(controller, 0.01 * along + 0.005 * across, (0.0, 0.0), 10.0, drag=drag)
+    mean, std = flat_speed(times, ps, vs, 6.0)
+    assert mean == pytest.approx(0.24, rel=0.05)
+    cross = ps[times >= 6.0] @ across
+    assert np.sqrt(np.mean(cross**2)) < 1e-3
+    assert np.max(np.hypot(ps[:, 0], ps[:, 1])) < SURFACE.profile.rho_max
+
+
+def test_natural_oscillation_survives_a_weaker_force_constant():
+    controller = NaturalOscillation(PLATFORM, 0.24, 0.0)
+    times, ps, vs, _ = simulate(controller, (0.0, 0.004), (0.0, 0.0), 10.0, force_scale=0.8)
+    mean, _ = flat_speed(times, ps, vs, 6.0)
+    assert mean == pytest.approx(0.24, rel=0.05)
+
+
+def test_thesis_natural_oscillation_settles_near_f_over_b():
+    controller = NaturalOscillation(PLATFORM, 0.24, 0.0, mode="thesis")
+    times, ps, vs, _ = simulate(controller, (0.01, 0.0), (0.05, 0.0), 14.0, drag=0.1)
+    mean, _ = flat_speed(times, ps, vs, 9.0)
+    assert mean == pytest.approx(0.025 / 0.1, rel=0.2)
+
+
+@pytest.mark.parametrize("shape", ["natural", "triangle"])
+def test_reference_oscillation_tracks_its_reference(shape):
+    controller = ReferenceOscillation(PLATFORM, 0.24, np.pi / 2, shape=shape)
+    times, ps, vs, _ = simulate(controller, (0.0, 0.0), (0.0, 0.0), 8.0)
+    s_ref, v_ref, _ = controller.reference(times)
+    late = times > 4.0
+    on_flat = late & (np.abs(ps[:, 1]) < SURFACE.flat_radius)
+    error = ps[on_flat, 1] - s_ref[on_flat]
+    assert np.sqrt(np.mean(error**2)) < (3e-3 if shape == "natural" else 1.5e-2)
+    assert np.sqrt(np.mean(ps[late, 0] ** 2)) < 1e-3  # cross axis (x) held at zero
+    mean, _ = flat_speed(times, ps, vs, 4.0)
+    assert mean == pytest.approx(0.24, rel=0.1 if shape == "natural" else 0.3)
+
+
+def test_oscillation_speed_that_would_escape_is_refused():
+    with pytest.raises(MagmanError):
+        NaturalOscillation(PLATFORM, 0.5)
+
+
+# -- reachability and tracking -------------------------------------------------------------------------------
+
+
+def test_zonotope_usage_and_deficit_agree_with_linear_programs():
+    coils = CoilModel.from_platform(PLATFORM)
+    rng = np.random.default_rng(7)
+    positions = rng.uniform(-0.07, 0.07, (16, 2))
+    forces = rng.normal(0, 0.25, (16, 2))
+    usage, deficit = force_usage(coils, positions, forces)
+    g_all = coils.force_matrix(positions[:, None, :])[:, 0] * coils.w_max
+    for g, f, u, d in zip(g_all, forces, usage, deficit):
+        k = g.shape[1]
+        # min s: G x = F, 0 <= x <= s (x = w / w_max)
+        lp = scipy.optimize.linprog(
+            np.r_[np.zeros(k), 1.0],
+            A_ub=np.c_[np.eye(k), -np.ones(k)],
+            b_ub=np.zeros(k),
+            A_eq=np.c_[g, np.zeros(2)],
+            b_eq=f,
+            bounds=[(0, None)] * (k + 1),
+        )
+        if lp.status == 2:  # infeasible: no scale of the coils' set holds F
+            assert u == np.inf and d > 0
+        else:
+            assert lp.status == 0 and u == pytest.approx(lp.x[-1], rel=1e-6, abs=1e-9)
+        nearest = scipy.optimize.lsq_linear(g, f, bounds=(0.0, 1.0), tol=1e-12)
+        assert d == pytest.approx(np.linalg.norm(g @ nearest.x - f), abs=1e-6)
+
+
+def test_reachability_accepts_the_30mm_circle_and_rejects_impossible_paths():
+    ok = check_reachable(PLATFORM, circle(0.03, 3.0))
+    assert ok.ok and ok.usage < 0.8
+    assert check_reachable(PLATFORM, figure_eight()).ok
+    assert check_reachable(PLATFORM, rim_path(PLATFORM)).ok
+    with pytest.raises(MagmanError, match=r"not reachable: at t = .* s, p = \("):
+        check_reachable(PLATFORM, circle(0.03, 0.4))
+    with pytest.raises(MagmanError, match="leaves the surface"):
+        check_reachable(PLATFORM, circle(0.12, 5.0))
+    with pytest.raises(MagmanError, match="not reachable"):
+        TrajectoryTracker(PLATFORM, rim_path(PLATFORM, 0.062, speed_factor=1.0))
+
+
+@pytest.mark.parametrize("make_path, limit", [(lambda: circle(0.03, 3.0), 1e-3), (lambda: figure_eight(), 1.5e-3), (lambda: rim_path(PLATFORM), 2e-3)])
+def test_tracker_follows_paths_on_the_simplified_plant(make_path, limit):
+    path = make_path()
+    tracker = TrajectoryTracker(PLATFORM, path)
+    p0, v0, _ = path.sample(0.0)
+    times, ps, _, _ = simulate(tracker, p0, v0, path.horizon + 1.0, drag=0.13)  # drag 30 % above nominal
+    p_ref, _, _ = path.sample(times)
+    error = np.linalg.norm(ps - p_ref, axis=1)
+    assert np.sqrt(np.mean(error**2)) < limit
+
+
+def test_apex_controller_reaches_the_commanded_height():
+    controller = ApexController(PLATFORM, 0.007, np.radians(-60.0))
+    times, ps, vs, _ = simulate(controller, (0.0, 0.0), (0.0, 0.0), 5.0)
+    assert controller.phase == "catch"
+    assert SURFACE.height(ps).max() == pytest.approx(0.007, abs=5e-4)
+    assert controller.observed_apex == pytest.approx(SURFACE.height(ps).max(), abs=1e-5)
+    with pytest.raises(MagmanError):
+        ApexController(PLATFORM, 0.02)
+
+
+def test_apex_controller_learns_over_shots_with_unmodelled_drag():
+    controller = ApexController(PLATFORM, 0.006, 0.0, shots=3)
+    times, ps, _, _ = simulate(controller, (0.0, 0.0), (0.0, 0.0), 12.0, drag=0.25)
+    assert len(controller.apexes) == 3
+    assert abs(controller.apexes[-1] - 0.006) < abs(controller.apexes[0] - 0.006)
+    assert controller.apexes[-1] == pytest.approx(0.006, abs=5e-4)
+
+
+@pytest.mark.parametrize("path", [circle(0.03, 3.0), figure_eight(), rim_path(PLATFORM)], ids=["circle", "eight", "rim"])
+def test_path_scalar_samples_equal_the_vectorized_ones_and_derivatives_are_consistent(path):
+    times = np.linspace(0.0, path.horizon, 301)
+    p, v, a = path.sample(times)
+    for i in range(0, 301, 17):
+        ps, vs, as_ = path.sample(float(times[i]))
+        assert ps == pytest.approx(p[i], abs=1e-14) and vs == pytest.approx(v[i], abs=1e-12) and as_ == pytest.approx(a[i], abs=1e-10)
+    # v and a are the time derivatives of p (central differences).
+    dt = times[1] - times[0]
+    assert ((p[2:] - p[:-2]) / (2 * dt)) == pytest.approx(v[1:-1], abs=2e-4)
+    assert ((v[2:] - v[:-2]) / (2 * dt)) == pytest.approx(a[1:-1], abs=5e-3)
+    assert np.linalg.norm(v[0]) == 0.0  # starts at rest
