@@ -123,13 +123,14 @@ def main() -> int:
             for label, spin in (("sleep+spin", None), ("sleep only", 0.0)):
                 r = loop_lateness(rate, args.seconds, spin, root)
                 figures[(rate, label)] = r
-                print(f"{rate:6.0f} {label:>12} {r['ticks']:6d} {r['median_us']:10.0f} {r['p99_us']:9.0f} "
+                print(f"{rate:6.0f} {label:>12} {r['ticks']:6d} {r['median_us']:10.1f} {r['p99_us']:9.0f} "
                       f"{r['max_us']:9.0f} {r['work_median_us']:9.0f} {r['work_p99_us']:9.0f} {r['missed']:7d} "
                       f"{r['overruns']:7d} {100 * r['cpu']:4.0f}%", flush=True)
         for rate in (270.0, 1000.0):
             ours, peer = figures[(rate, "sleep+spin")], figures[(rate, "sleep only")]
-            ratio = peer["p99_us"] / ours["p99_us"] if ours["p99_us"] > 0 else float("nan")
-            print(f"{rate:.0f} Hz: p99 lateness sleep-only / sleep+spin = {ratio:.2f}")
+            median_ratio = peer["median_us"] / max(ours["median_us"], 1e-3)
+            p99_ratio = peer["p99_us"] / ours["p99_us"] if ours["p99_us"] > 0 else float("nan")
+            print(f"{rate:.0f} Hz: lateness sleep-only / sleep+spin: median {median_ratio:.1f}x, p99 {p99_ratio:.2f}x")
 
         s = serial_round_trip(2000)
         print(f"\nserial round trip (SerialCoilDriver <-> emulator process on a pty, 16 coils, 2000 commands): "
