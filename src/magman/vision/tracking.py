@@ -45,7 +45,7 @@ from .raycast import cast_to_surface
 Array = NDArray[np.float64]
 
 RAYS = 48
-RESULT_FIELDS = 6  # u, v, radius, quality, edge count, rms
+RESULT_FIELDS = 7  # u, v, radius, quality, edge count, rms, rays cut by the image border
 
 
 LUT_SHIFT = 8 - LUT_BITS
@@ -172,11 +172,13 @@ def _circle_fit(xs, ys, keep, cx, cy, radius):
 
 
 @numba.njit(cache=True)
-def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, out):
-    """Refine one ball near (u0, v0); writes u, v, radius, quality, edge count, rms into ``out``."""
+def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, out, edges):
+    """Refine one ball near (u0, v0); writes the RESULT_FIELDS into ``out``, edge points into ``edges``."""
     out[:] = np.nan
     out[3] = 0.0
     out[4] = 0.0
+    out[6] = 0.0
+    edges[:] = np.nan
     half = int(np.ceil(1.45 * expected_radius + search + 3.0))
     x0 = int(np.floor(u0)) - half
     y0 = int(np.floor(v0)) - half
@@ -226,7 +228,9 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     radius = expected_radius
     rms = 0.0
     used = 0
+    cut = 0
     for scan in range(2):
+        cut = 0
         # Scan each ray inward from outside the ball: the first rise above the coarse threshold
         # is the outermost edge, so holes inside the ball never matter.
         outer_r = 1.4 * radius + 2.0 if scan == 1 else 1.4 * expected_radius + 2.0
@@ -250,6 +254,8 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
                 if first_valid < 0:
                     first_valid = q
                     if value >= coarse:
+                        if q > 0:
+                            cut += 1  # the ball continues beyond the image border
                         break  # the ray starts on a ball (touching neighbour or image border)
                 if value >= coarse:
                     edge = q
@@ -330,20 +336,29 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     out[3] = (used / rays) * np.exp(-((rms / 0.5) ** 2))
     out[4] = used
     out[5] = rms
+    out[6] = cut
+    for k in range(rays):
+        if keep[k]:
+            edges[k, 0] = xs[k] + x0
+            edges[k, 1] = ys[k] + y0
 
 
 @numba.njit(cache=True)
 def refine_balls(image, seeds, expected_radii, search, luts, lut_index, min_chroma, rays=RAYS):
-    """Sub-pixel refinement of several balls, one per row of ``seeds`` (B, 2); returns (B, 6).
+    """Sub-pixel refinement of several balls, one per row of ``seeds`` (B, 2).
 
-    Columns: u, v, radius (px), quality, edge points used, fit rms (px); NaN position when the
-    ball was not found near its seed. ``luts`` (C, 32, 32, 32) are hue tables
+    Returns (B, 7) results and (B, rays, 2) edge points (NaN where rejected). Result columns:
+    u, v, radius (px), quality, edge points used, fit rms (px), rays cut by the image border; NaN
+    position when the ball was not found near its seed. ``luts`` (C, 32, 32, 32) are hue tables
     (:func:`magman.vision.colors.hue_lut`), ``lut_index`` (B,) picks each ball's table.
     """
     result = np.empty((seeds.shape[0], RESULT_FIELDS))
+    edges = np.empty((seeds.shape[0], rays, 2))
     for b in range(seeds.shape[0]):
-        _refine_one(image, seeds[b, 0], seeds[b, 1], expected_radii[b], search[b], luts[lut_index[b]], min_chroma, rays, result[b])
-    return result
+        _refine_one(
+            image, seeds[b, 0], seeds[b, 1], expected_radii[b], search[b], luts[lut_index[b]], min_chroma, rays, result[b], edges[b]
+        )
+    return result, edges
 
 
 @numba.njit(cache=True)
@@ -546,7 +561,16 @@ class BallTracker:
     def _refine(self, image, seeds: Array, radii: Array, search: Array, colors: list[str]) -> Array:
         image = np.ascontiguousarray(image)
         index = np.array([self._lut_of[c] for c in colors], dtype=np.int64)
-        return refine_balls(image, seeds, radii, search, self._luts, index, self.min_chroma)
+        result, edges = refine_balls(image, seeds, radii, search, self._luts, index, self.min_chroma)
+        if self.camera is not None:
+            # A ball cut by the image border shows only part of its (elliptical) outline, where a
+            # circle fit is biased by up to a pixel: fit the silhouette cone to the edge rays instead.
+            for row, points in zip(result, edges):
+                if np.isfinite(row[0]) and row[6] > 0:
+                    centroid = silhouette_centroid(self.camera, points[np.isfinite(points[:, 0])])
+                    if centroid is not None:
+                        row[0], row[1] = centroid
+        return result
 
     def _world(self, detections: list[Detection]) -> None:
         if self.camera is None or self.profile is None or not detections:
@@ -628,6 +652,40 @@ class BallTracker:
         detections.sort(key=lambda d: d.track)
         self._world(detections)
         return detections
+
+
+def fit_cone(directions: Array) -> tuple[Array, float] | None:
+    """Axis (3,) and half-angle of the circular cone through unit ``directions`` (n, 3).
+
+    The silhouette of a sphere is such a cone about the ray to its centre: d . a = cos(alpha)
+    for every edge ray d. With w = a / cos(alpha) this is the linear least-squares problem
+    D w = 1, exact for any part of the outline (unlike a circle fit in the image, where the
+    outline is an ellipse). Two passes; the second drops rays more than 4 MADs off.
+    """
+    d = np.asarray(directions, dtype=float)
+    keep = np.ones(len(d), dtype=bool)
+    for _ in range(2):
+        if keep.sum() < 5:
+            return None
+        w, *_ = np.linalg.lstsq(d[keep], np.ones(keep.sum()), rcond=None)
+        norm = np.linalg.norm(w)
+        axis, cos_alpha = w / norm, 1.0 / norm
+        residual = np.abs(d @ axis - cos_alpha)
+        mad = np.median(residual[keep])
+        keep = residual <= max(4 * 1.4826 * mad, 1e-7)
+    return axis, float(np.arccos(np.clip(cos_alpha, -1.0, 1.0)))
+
+
+def silhouette_centroid(camera: CameraModel, edge_pixels: Array) -> Array | None:
+    """Image centroid (2,) of the sphere whose outline passes through ``edge_pixels`` (n, 2), from its cone."""
+    _, directions = camera.rays(edge_pixels)
+    cone = fit_cone(directions)
+    if cone is None:
+        return None
+    axis, alpha = cone
+    # Any sphere inscribed in the cone has the same outline: take unit distance.
+    centre = camera.centre + axis
+    return camera.sphere_image_centre(centre, float(np.sin(alpha)))
 
 
 def _unique(detections: list[Detection], min_distance: float) -> list[Detection]:
