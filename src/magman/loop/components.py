@@ -93,10 +93,15 @@ class EstimatorBlock(Block):
     inputs = ("measurement", "force_applied")
     outputs = ("estimate",)
 
-    def __init__(self, estimator, period, ball: int = 0):
+    def __init__(self, estimator, period, ball: int = 0, *, name: str = "estimator", output: str = "estimate"):
         self.estimator = estimator
         self.period = exact_period(period)
         self.ball = int(ball)
+        # Several estimators can run side by side (one drives the controller, the others are
+        # only watched, e.g. for the thesis's Fig. 5.3): each gets its own name and output.
+        self.name = name
+        self.output = output
+        self.outputs = (output,)
         self.reset()
 
     def reset(self) -> None:
@@ -105,9 +110,10 @@ class EstimatorBlock(Block):
         self._nan = np.full(2, np.nan)
 
     def initial_outputs(self):
-        return {"estimate": Estimate(0.0, np.full(2, np.nan), np.full(2, np.nan))}
+        return {self.output: Estimate(0.0, np.full(2, np.nan), np.full(2, np.nan))}
 
     def step(self, t, inputs):
+        key = self.output
         measurement: Measurement = inputs["measurement"]
         fresh = measurement.sequence > self._last_sequence
         position = measurement.positions[self.ball] if fresh else None
@@ -118,12 +124,12 @@ class EstimatorBlock(Block):
             if fresh and np.all(np.isfinite(position)):
                 estimator.reset(position, np.zeros(2), t)
                 self._started = True
-                return {"estimate": Estimate(t, estimator.position.copy(), estimator.velocity.copy())}
-            return {"estimate": Estimate(t, self._nan, self._nan)}
-        estimator.predict(np.asarray(inputs["force_applied"]))
+                return {key: Estimate(t, estimator.position, estimator.velocity)}
+            return {key: Estimate(t, self._nan, self._nan)}
+        estimator.predict(inputs["force_applied"])
         if fresh and np.all(np.isfinite(position)):
             estimator.correct(position, measurement.time)
-        return {"estimate": Estimate(t, estimator.position.copy(), estimator.velocity.copy())}
+        return {key: Estimate(t, estimator.position, estimator.velocity)}
 
 
 class ControllerBlock(Block):

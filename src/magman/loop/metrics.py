@@ -170,10 +170,19 @@ def apex_heights(t, z, vz=None) -> tuple[np.ndarray, np.ndarray]:
     return t[peaks], z[peaks]
 
 
-def apex_metrics(t, z, commanded_height: float, settle_time: float = 0.0, min_height: float = 1e-3) -> dict[str, float]:
-    """Error of the apex heights of the climbs (those above ``min_height``) after ``settle_time``."""
+def apex_metrics(t, z, commanded_height: float, settle_time: float = 0.0, min_height: float = 1e-3,
+                 where=None) -> dict[str, float]:
+    """Error of the apex heights of the climbs (those above ``min_height``) after ``settle_time``.
+
+    ``where`` (N,) bool, optional: only apexes at samples where it is true count (e.g. the
+    launch side of the bowl).
+    """
+    t = np.asarray(t, dtype=float)
+    z = np.asarray(z, dtype=float)
     times, heights = apex_heights(t, z)
     keep = (times >= settle_time) & (heights > min_height)
+    if where is not None:
+        keep &= np.asarray(where, dtype=bool)[np.searchsorted(t, times)]
     errors = heights[keep] - commanded_height
     return {
         "apex_count": int(keep.sum()),

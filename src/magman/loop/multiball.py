@@ -16,7 +16,8 @@ Rates: camera 35 Hz, control 210 Hz (6 steps per frame), plant 1050 Hz (5 steps 
 step): ``multiball_platform`` sets them. Scenarios:
 
 * ``sync2``: two balls on perpendicular axes, a quarter period apart (thesis's demonstration);
-* ``sync3``: three balls on axes 60 deg apart, a third of a period apart;
+* ``sync3``: three balls on axes 60 deg apart, a third of a period apart (directions 0, 120,
+  240 deg with lags 0, 120, 240 deg: every pair stays >= 56 mm apart on the nominal orbit);
 * ``swap``: two balls exchange their positions without touching: both follow a half turn about
   their midpoint, moving apart to 50 mm at mid-turn; the barrier guards the rest.
 
@@ -63,7 +64,10 @@ class ScenarioSpec:
 
 SPECS = {
     "sync2": ScenarioSpec("sync2", 2, (0.0, np.pi / 2), (0.0, np.pi / 2)),
-    "sync3": ScenarioSpec("sync3", 3, (0.0, np.pi / 3, 2 * np.pi / 3), (0.0, 2 * np.pi / 3, 4 * np.pi / 3)),
+    # Directions 0, 120, 240 deg are the lines 0, 60, 120 deg (60 deg apart). With the lag of each
+    # ball equal to its direction angle, the pairs never come closer than 56 mm on the nominal
+    # orbit; the same lags on directions 0, 60, 120 deg would pass two pairs at 32 mm.
+    "sync3": ScenarioSpec("sync3", 3, (0.0, 2 * np.pi / 3, 4 * np.pi / 3), (0.0, 2 * np.pi / 3, 4 * np.pi / 3)),
     "swap": ScenarioSpec("swap", 2, default_duration=8.0),
 }
 

@@ -148,10 +148,16 @@ class ClosedLoop:
     allocator : optional ``Allocator``; default ``Allocator(platform, 1)``.
     vision : bool
         Render frames and run the detector in the loop (slow).
+    allocation_lead : float
+        Evaluate the force model this many control periods ahead (see :class:`AllocatorBlock`).
+    watched_estimators : dict name -> estimator, optional
+        Extra estimators fed the same measurements and forces but not driving the controller;
+        each is recorded in channel ``estimate_<name>``.
     """
 
     def __init__(self, platform, controller, estimator, initial_state, *, mismatch: PlantMismatch | None = None,
-                 seed: int = 0, allocator=None, vision: bool = False, allocation_lead: float = 0.5):
+                 seed: int = 0, allocator=None, vision: bool = False, allocation_lead: float = 0.5,
+                 watched_estimators: dict | None = None):
         from magman.actuation import Allocator
         from magman.dynamics import PlantSimulator
 
@@ -186,36 +192,46 @@ class ClosedLoop:
         self.controller_block = ControllerBlock(controller, control_period)
         self.allocator_block = AllocatorBlock(self.allocator, control_period, lead=allocation_lead)
         self.plant_block = PlantBlock(make_simulator, control_period)
+        self.watched = [
+            EstimatorBlock(other, control_period, name=f"estimator_{name}", output=f"estimate_{name}")
+            for name, other in (watched_estimators or {}).items()
+        ]
         self.scheduler = Scheduler(
-            [self.camera, self.estimator_block, self.controller_block, self.allocator_block, self.plant_block]
+            [self.camera, self.estimator_block, *self.watched, self.controller_block, self.allocator_block,
+             self.plant_block]
         )
         self._install_recorders()
 
     # --- recording ----------------------------------------------------------------------------------
-    def _install_recorders(self) -> None:
-        coil_count = self.allocator.coil_count
+    def _new_tables(self) -> dict[str, _Table]:
+        """Empty tables, the plant's holding its initial state as the row at t = 0."""
         capacity = 30 * int(self.platform.rates.control)
-        self.tables = {
+        tables = {
             "plant": _Table(("t", "x", "y", "vx", "vy", "s", "z"), capacity),
             "control": _Table(
                 ("t", "x_est", "y_est", "vx_est", "vy_est", "fx_desired", "fy_desired", "fx_applied", "fy_applied",
                  "status"),
                 capacity,
             ),
-            "coils": _Table(("t", *(f"u{k}" for k in range(coil_count))), capacity),
+            "coils": _Table(("t", *(f"u{k}" for k in range(self.allocator.coil_count))), capacity),
             "camera": _Table(("arrival", "time", "sequence", "x", "y"), capacity // 6 + 16),
         }
-        plant_block = self.plant_block
-        simulator = plant_block.simulator
-        plant_period = float(self.control_period)
-        initial = self.tables["plant"].row()
-        initial[0] = 0.0
+        for block in self.watched:
+            tables[block.output] = _Table(("t", "x_est", "y_est", "vx_est", "vy_est"), capacity)
+        simulator = self.plant_block.simulator
+        initial = tables["plant"].row()
+        initial[0] = self.scheduler.t
         initial[1:6] = simulator.states[0]
         initial[6] = simulator.positions3[0, 2]
-        tables = self.tables
+        return tables
+
+    def _install_recorders(self) -> None:
+        self.tables = self._new_tables()
+        plant_block = self.plant_block
+        plant_period = float(self.control_period)
 
         def on_plant(t, block, outputs):
-            row = tables["plant"].row()
+            row = self.tables["plant"].row()
             row[0] = t + plant_period
             row[1:6] = outputs["plant_state"][0]
             row[6] = plant_block.simulator.positions3[0, 2]
@@ -223,26 +239,40 @@ class ClosedLoop:
         def on_allocator(t, block, outputs):
             board = self.scheduler.signals
             estimate = board["estimate"]
-            row = tables["control"].row()
+            row = self.tables["control"].row()
             row[0] = t
             row[1:3] = estimate.position
             row[3:5] = estimate.velocity
             row[5:7] = board["force_desired"]
             row[7:9] = outputs["force_applied"]
             row[9] = status_code(outputs["allocation_status"]) if outputs["allocation_status"] != "off" else -1
-            coils = tables["coils"].row()
+            coils = self.tables["coils"].row()
             coils[0] = t
             coils[1:] = outputs["excitation"]
 
         def on_camera(t, block, outputs):
             if outputs:
                 m = outputs["measurement"]
-                row = tables["camera"].row()
+                row = self.tables["camera"].row()
                 row[:] = (m.arrival, m.time, m.sequence, m.positions[0, 0], m.positions[0, 1])
 
+        def on_watched(t, block, outputs):
+            estimate = outputs[block.output]
+            row = self.tables[block.output].row()
+            row[0] = t
+            row[1:3] = estimate.position
+            row[3:5] = estimate.velocity
+
+        for block in self.watched:
+            self.scheduler.add_recorder(block.name, on_watched)
         self.scheduler.add_recorder("plant", on_plant)
         self.scheduler.add_recorder("allocator", on_allocator)
         self.scheduler.add_recorder("camera", on_camera)
+
+    def reset(self) -> None:
+        """Back to the start: clock zero, every block (plant, camera noise, estimator...) reset, records cleared."""
+        self.scheduler.reset()
+        self.tables = self._new_tables()
 
     # --- running ------------------------------------------------------------------------------------
     def run(self, duration: float, *, log=None, chunk: float = 1.0, stop_on_escape: bool = True) -> LoopRecord:

@@ -6,7 +6,7 @@
 ``oscillate-natural``  oscillate along x by pumping energy (thesis §5.5.3; limit cycle), y held at 0
 ``track-circle``       follow a circle of 30 mm radius (period 3 s), checked for reachability first
 ``track-eight``        follow a figure eight (35 mm half-width, period 5 s)
-``apex``               oscillate along x so that every climb of the rim reaches a commanded height
+``apex``               launch the ball along x up the rim to a commanded apex height (3 shots)
 =====================  ===========================================================================
 
 Every scenario uses the delay-compensated estimator (contract E) unless told otherwise, the
@@ -32,11 +32,15 @@ from .runner import ClosedLoop, LoopRecord, PlantMismatch
 TARGET_SPEED = 0.24
 #: Commanded apex height of the ``apex`` scenario above the flat (m).
 APEX_HEIGHT = 0.006
+#: Launches of the ``apex`` scenario (each scored; later ones correct the exit speed).
+APEX_SHOTS = 3
 #: Circle radius and period of ``track-circle``.
 CIRCLE_RADIUS, CIRCLE_PERIOD = 0.03, 3.0
 #: Half-width and period of ``track-eight``.
 EIGHT_SIZE, EIGHT_PERIOD = 0.035, 5.0
 ESTIMATORS = ("delay", "observer", "reset")
+#: Bandwidth (rad/s) of the cross-axis loop of the oscillation tasks (thesis gains: about 4 rad/s).
+CROSS_BANDWIDTH = 10.0
 
 
 @dataclass
@@ -99,17 +103,30 @@ def _regulate(platform, rng) -> Task:
     )
 
 
+def cross_axis_gains(platform, bandwidth: float = CROSS_BANDWIDTH):
+    """Cross-axis PID gains of the oscillation tasks: M s^2 + (b + K_D) s + K_P at ``bandwidth`` rad/s.
+
+    The thesis's Tab. 5.1 gains (about 4 rad/s) leave 1.1 mm of cross-axis RMS on the realistic
+    plant; with the delay-compensated estimate a 10 rad/s loop is stable and halves it.
+    """
+    from magman.control import PIDGains
+
+    ball = platform.ball
+    inertance = (1.0 + ball.inertia_factor) * ball.mass
+    return PIDGains.from_bandwidth(inertance, bandwidth, damping=0.8, drag=platform.plant.viscous_drag)
+
+
 def _oscillate_reference(platform, rng) -> Task:
     from magman.control.oscillation import ReferenceOscillation
 
-    controller = ReferenceOscillation(platform, TARGET_SPEED, 0.0)
+    controller = ReferenceOscillation(platform, TARGET_SPEED, 0.0, cross_gains=cross_axis_gains(platform))
     return Task(controller, _at_rest(random_flat_point(platform, rng)), "oscillation", 0.0, TARGET_SPEED, settle_time=6.0)
 
 
 def _oscillate_natural(platform, rng) -> Task:
     from magman.control.oscillation import NaturalOscillation
 
-    controller = NaturalOscillation(platform, TARGET_SPEED, 0.0)
+    controller = NaturalOscillation(platform, TARGET_SPEED, 0.0, cross_gains=cross_axis_gains(platform))
     return Task(controller, _at_rest(random_flat_point(platform, rng)), "oscillation", 0.0, TARGET_SPEED, settle_time=6.0)
 
 
@@ -142,9 +159,9 @@ def _eight(platform):
 def _apex(platform, rng) -> Task:
     from magman.control import ApexController
 
-    controller = ApexController(platform, APEX_HEIGHT, 0.0)
+    controller = ApexController(platform, APEX_HEIGHT, 0.0, shots=APEX_SHOTS)
     return Task(controller, _at_rest(random_flat_point(platform, rng)), "apex", 0.0, apex_height=APEX_HEIGHT,
-                settle_time=8.0)
+                settle_time=0.0)
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -157,7 +174,8 @@ SCENARIOS: dict[str, Scenario] = {
                  _oscillate_natural),
         Scenario("track-circle", "follow a 30 mm circle (period 3 s)", 15.0, _track(_circle)),
         Scenario("track-eight", "follow a figure eight (35 mm, period 5 s)", 20.0, _track(_eight)),
-        Scenario("apex", f"oscillate so that each rim climb reaches {1e3 * APEX_HEIGHT:.0f} mm", 30.0, _apex),
+        Scenario("apex", f"launch the ball up the rim to a {1e3 * APEX_HEIGHT:.0f} mm apex, {APEX_SHOTS} shots", 30.0,
+                 _apex),
     )
 }
 
@@ -213,7 +231,7 @@ def score(task: Task, record: LoopRecord, platform) -> dict[str, Any]:
     excitation = np.column_stack([coils[k] for k in coils if k != "t"])
     result: dict[str, Any] = {"escaped": bool(record.escaped), "duration": float(record.duration)}
     axis = (np.cos(task.axis_angle), np.sin(task.axis_angle))
-    if task.kind in ("oscillation", "apex"):
+    if task.kind == "oscillation":
         result.update(
             m.oscillation_metrics(t, p, v, flat_radius=platform.surface.flat_radius, axis=axis,
                                   target_speed=task.target_speed)
@@ -227,7 +245,9 @@ def score(task: Task, record: LoopRecord, platform) -> dict[str, Any]:
         if task.kind == "regulation":
             result["settle_time"] = m.settling_time(t, error, 2e-3)
     if task.kind == "apex":
-        result.update(m.apex_metrics(t, plant["z"], task.apex_height, task.settle_time))
+        # Only the climbs on the launch side are shots (the ball may graze the far rim while caught).
+        launch_side = p @ np.asarray(axis) > platform.surface.flat_radius
+        result.update(m.apex_metrics(t, plant["z"], task.apex_height, task.settle_time, where=launch_side))
     result.update(m.coil_metrics(excitation))
     result.update(record.camera_stats)
     return result

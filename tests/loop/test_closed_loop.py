@@ -1,0 +1,115 @@
+"""The closed loop against the simulated plant: the issue's targets (fast subset; full matrix is slow).
+
+Realistic plant (b = 0.1 kg/s, rolling resistance, tilt 0.2 deg, bumps), camera noise 0.3 mm,
+latency 26.1 ms (one frame, as the thesis models it). Targets (issue 5): steady oscillation
+within 6 s, flat-region speed within +-5 % of 24 cm/s, cross-axis RMS <= 1 mm, no escape;
+circle of 30 mm tracked with RMS <= 2 mm; apex within +-3 mm; the same with mass +-20 %, force
+constant +-20 %, tilt 0.5 deg or one extra frame of latency on the plant side.
+"""
+
+import numpy as np
+import pytest
+
+from magman import config
+from magman.loop.runner import PlantMismatch
+from magman.loop.scenarios import TARGET_SPEED, build_task, make_estimator, run_scenario
+from magman.loop.runner import ClosedLoop
+
+PLATFORM = config.load("filip2015")
+FRAME = 1.0 / PLATFORM.camera.rate
+
+MISMATCHES = {
+    "nominal": PlantMismatch(),
+    "mass-20%": PlantMismatch(mass_scale=0.8),
+    "mass+20%": PlantMismatch(mass_scale=1.2),
+    "force-20%": PlantMismatch(force_scale=0.8),
+    "force+20%": PlantMismatch(force_scale=1.2),
+    "tilt0.5": PlantMismatch(tilt_deg=0.5),
+    "latency+1frame": PlantMismatch(latency=PLATFORM.camera.latency + FRAME),
+}
+
+
+def check_oscillation(metrics):
+    assert not metrics["escaped"]
+    assert metrics["steady_time"] <= 6.0
+    assert abs(metrics["speed_mean"] / TARGET_SPEED - 1) <= 0.05
+    assert metrics["cross_rms"] <= 1e-3
+
+
+def test_natural_oscillation_meets_the_targets_on_the_realistic_plant():
+    result = run_scenario("oscillate-natural", PLATFORM, duration=12.0, seed=1)
+    check_oscillation(result.metrics)
+    assert 0.0 < result.metrics["coil_mean"] < 0.3
+
+
+def test_natural_oscillation_survives_one_extra_frame_of_latency():
+    result = run_scenario("oscillate-natural", PLATFORM, duration=12.0, seed=2, mismatch=MISMATCHES["latency+1frame"])
+    check_oscillation(result.metrics)
+
+
+def test_circle_is_tracked_within_2_mm():
+    result = run_scenario("track-circle", PLATFORM, duration=8.0, seed=0)
+    assert not result.metrics["escaped"]
+    assert result.metrics["track_rms"] <= 2e-3
+
+
+def test_apex_height_within_3_mm():
+    result = run_scenario("apex", PLATFORM, duration=12.0, seed=0)
+    assert result.metrics["apex_count"] >= 1
+    assert result.metrics["apex_error"] <= 3e-3
+    assert not result.metrics["escaped"]
+
+
+def test_delay_compensation_beats_the_thesis_estimators():
+    from magman.viz.loop_figures import estimation_errors, estimation_run
+
+    record, _ = estimation_run(PLATFORM, duration=6.0, seed=0)
+    t = record.channels["control"]["t"]
+    late = t >= 3.0
+    rms = {name: np.sqrt(np.nanmean(e[late] ** 2)) for name, e in estimation_errors(record).items()}
+    assert rms["delay"] < 0.5 * rms["observer"]
+    assert rms["delay"] < 0.5 * rms["reset"]
+    assert rms["delay"] < 0.3 * rms["measurement"]
+
+
+def test_a_reset_loop_repeats_exactly():
+    task = build_task("oscillate-natural", PLATFORM, seed=3)
+    loop = ClosedLoop(PLATFORM, task.controller, make_estimator("delay", PLATFORM), task.initial_state, seed=3)
+    first = loop.run(1.0)
+    loop.reset()
+    second = loop.run(1.0)
+    np.testing.assert_array_equal(first.channels["plant"]["x"], second.channels["plant"]["x"])
+    np.testing.assert_array_equal(first.channels["coils"]["u5"], second.channels["coils"]["u5"])
+
+
+def test_mismatch_changes_only_the_plant():
+    heavy = PlantMismatch(mass_scale=1.2, force_scale=0.8, b=0.15, tilt_deg=0.5)
+    plant = heavy.plant_platform(PLATFORM)
+    assert plant.ball.mass == pytest.approx(1.2 * PLATFORM.ball.mass)
+    assert plant.ball.force_scale == pytest.approx(0.8)
+    assert plant.plant.viscous_drag == 0.15 and plant.plant.tilt_deg == 0.5
+    assert PLATFORM.ball.mass == 0.110  # the nominal platform is untouched
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(MISMATCHES))
+def test_robustness_matrix_oscillation(case):
+    result = run_scenario("oscillate-natural", PLATFORM, duration=20.0, seed=4, mismatch=MISMATCHES[case])
+    check_oscillation(result.metrics)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(MISMATCHES))
+def test_robustness_matrix_circle(case):
+    result = run_scenario("track-circle", PLATFORM, duration=10.0, seed=4, mismatch=MISMATCHES[case])
+    assert not result.metrics["escaped"]
+    assert result.metrics["track_rms"] <= 2e-3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(MISMATCHES))
+def test_robustness_matrix_apex(case):
+    result = run_scenario("apex", PLATFORM, duration=30.0, seed=4, mismatch=MISMATCHES[case])
+    assert not result.metrics["escaped"]
+    assert result.metrics["apex_count"] >= 2
+    assert result.metrics["apex_error"] <= 3e-3
