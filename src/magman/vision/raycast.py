@@ -226,8 +226,8 @@ def thesis_rim_correction(plane_points: ArrayLike, profile: ArcRimProfile, camer
         quad_c = a * a + big_r * big_r - r_e * r_e
         disc = quad_b * quad_b - 4 * quad_a * quad_c
         rho_w = (-quad_b + np.sqrt(disc)) / (2 * quad_a)
-    on_rim = rho_m > big_r
-    rho_w = np.where(on_rim, rho_w, rho_m)
-    scale = np.where(rho_m > 0, rho_w / np.where(rho_m > 0, rho_m, 1.0), 1.0)
-    z = np.where(on_rim, z0 - k * rho_w, 0.0)
+        on_rim = rho_m > big_r
+        rho_w = np.where(on_rim, rho_w, rho_m)
+        scale = np.where(rho_m > 0, rho_w / np.where(rho_m > 0, rho_m, 1.0), 1.0)
+        z = np.where(on_rim, z0 - k * rho_w, 0.0)
     return np.stack([xy[..., 0] * scale, xy[..., 1] * scale, z], axis=-1)
