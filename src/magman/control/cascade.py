@@ -12,8 +12,8 @@ is its position along the axis, c_b = p.e_b_perp across it. Two loops:
   direction, pi/2 at the + apex, ...) is estimated by :class:`OrbitPhase`, an action-angle map of
   the frictionless orbit on the real meridian profile, so the phase advances uniformly in time and
   two balls on the same orbit a quarter period apart stay exactly 90 deg apart all along the cycle.
-  The common phase is the circular mean of phi_b + psi_b (psi_b the commanded lag of ball b), the
-  phase error e_b = wrap(phi_b + psi_b - mean); a ball ahead (e_b > 0) gets a lower flat speed, a
+  With psi_b the commanded lag of ball b, r_b = wrap(phi_b + psi_b - phi_0 - psi_0) is ball b's
+  error against ball 0, and e_b = r_b - mean(r) shares the correction out; a ball ahead (e_b > 0) gets a lower flat speed, a
   ball behind a higher one: V_ref,b = V_nom (1 - k_phi e_b - k_phi,i int e_b dt), clipped. A slower
   ball has a longer period (the flat crossing takes 2R / V), so the error closes; the integral
   removes the steady error left by balls whose natural periods differ (tilt, off-axis motion).
@@ -244,15 +244,22 @@ def _cascade_force_kernel(axial, speed_ref, axes, cross, inertance, drag, flat_r
 
 @numba.njit(cache=True)
 def _phase_error_kernel(phases, lags, out):
-    """out_b = wrap(phi_b + psi_b - atan2(mean sin, mean cos)) over the aligned phases."""
-    sx = 0.0
-    sy = 0.0
-    for b in range(phases.shape[0]):
-        sx += np.cos(phases[b] + lags[b])
-        sy += np.sin(phases[b] + lags[b])
-    mean = np.arctan2(sy, sx)
-    for b in range(phases.shape[0]):
-        out[b] = (phases[b] + lags[b] - mean + np.pi) % TWO_PI - np.pi
+    """out_b = r_b - mean(r), r_b = wrap(phi_b + psi_b - phi_0 - psi_0) (ball 0 as the reference).
+
+    Errors relative to one ball, not to the circular mean: for three or more balls the circular
+    mean has splay equilibria (aligned phases spread evenly, zero resultant) where a consensus
+    loop can stall; relative to ball 0 the only equilibrium is synchronism. Subtracting the
+    arithmetic mean splits the correction among all balls.
+    """
+    n = phases.shape[0]
+    ref = phases[0] + lags[0]
+    total = 0.0
+    for b in range(n):
+        out[b] = (phases[b] + lags[b] - ref + np.pi) % TWO_PI - np.pi
+        total += out[b]
+    mean = total / n
+    for b in range(n):
+        out[b] -= mean
 
 
 @dataclass(frozen=True)
@@ -344,7 +351,7 @@ class CascadeController:
         return self.orbit.estimate(s, vs)
 
     def phase_errors(self, phases: ArrayLike, lags: ArrayLike | None = None) -> Array:
-        """e_b = wrap(phi_b + psi_b - circular mean of (phi + psi)) (rad)."""
+        """e_b = r_b - mean(r), r_b = wrap(phi_b + psi_b - phi_0 - psi_0) (rad)."""
         lags = self.lags if lags is None else np.asarray(lags, dtype=float)
         out = np.empty(self.ball_count)
         _phase_error_kernel(np.asarray(phases, dtype=float), lags, out)
