@@ -198,7 +198,8 @@ def array_pass(platform, path: str = "row", ball: int = 0, samples_per_segment: 
     exit_speed = float(np.hypot(state[2], state[3]))
     normal = np.array([-direction[1], direction[0]])
     lateral = float(np.max(np.abs((positions_a - start) @ normal)))
-    used = tuple(int(k) for k in candidates if ahead(start)[k])
+    on_at_start = ahead(start)
+    used = tuple(int(k) for k in candidates if on_at_start[k])
     energy, bound = _energy_balance(model, ball, start, direction, candidates, radius)
     return PassResult(
         path=path,
