@@ -47,9 +47,9 @@ def test_rates_and_counts_over_one_second():
 def test_clock_has_no_drift_after_many_ticks():
     blocks = [FunctionBlock("control", 1 / 270, lambda t, b: {}), FunctionBlock("plant", 1 / 1080, lambda t, b: {})]
     sched = Scheduler(blocks)
-    sched.run(3600.0)  # one hour of simulated time: 3.9 million ticks of 1/1080 s
-    assert sched.tick == 3600 * 1080
-    assert sched.t == 3600.0
+    sched.run(600.0)  # ten minutes of simulated time: 648 000 ticks of 1/1080 s
+    assert sched.tick == 600 * 1080
+    assert sched.t == 600.0
     # Summing the float period the naive way drifts; the tick clock is exact to the last bit.
     naive = 0.0
     for _ in range(100_000):

@@ -17,7 +17,8 @@ turns it into what the overhead camera delivers (thesis §4.4, physics.md §2):
 
 The measurement's ``time`` is what the controller side believes: arrival time minus the
 *assumed* latency plus half the exposure. With ``latency != assumed_latency`` the plant's camera
-is later (or earlier) than the controller thinks, which is how latency mismatch is studied.
+is later (or earlier) than the controller thinks, which is how latency mismatch is studied. A
+camera that stamps its frames (``timestamped=True``) reports the true exposure middle instead.
 
 Optionally, ``vision=`` runs the real image pipeline (render a frame, detect the ball, cast the
 ray to the centre surface) instead of the Hermite average: see :class:`VisionPipeline`.
@@ -84,6 +85,10 @@ class CameraBlock(Block):
     assumed_latency : float, optional
         The latency the controller side assumes (used to stamp measurements); default ``latency``
         of ``platform.camera`` (the nominal one, whatever the true ``latency``).
+    timestamped : bool
+        The camera reports its exposure time (a driver that stamps frames): measurements carry
+        the true exposure middle and ``assumed_latency`` plays no role. Default False: the
+        stamp is arrival - assumed_latency + exposure / 2.
     noise : float
         Standard deviation of the position noise per axis (m).
     drop_probability : float
@@ -114,6 +119,7 @@ class CameraBlock(Block):
         seed: int = 0,
         vision=None,
         ball_count: int | None = None,
+        timestamped: bool = False,
     ):
         cam = platform.camera
         self.period = exact_period(period) if period is not None else period_from_rate(platform.rates.control)
@@ -140,6 +146,7 @@ class CameraBlock(Block):
         self.drop_probability = float(drop_probability)
         self.seed = int(seed)
         self.vision = vision
+        self.timestamped = bool(timestamped)
         self.ball_count = ball_count if ball_count is not None else len(platform.balls)
         self.reset()
 
@@ -186,7 +193,10 @@ class CameraBlock(Block):
             self.frames_dropped += 1
             return
         arrival = exposure["start"] + self.latency
-        stamp = arrival - self.assumed_latency + self.exposure / 2
+        if self.timestamped:
+            stamp = exposure["start"] + self.exposure / 2
+        else:
+            stamp = arrival - self.assumed_latency + self.exposure / 2
         self._pending.append(Measurement(sequence=exposure["sequence"], time=stamp, arrival=arrival, positions=mean))
 
     def step(self, t, inputs):

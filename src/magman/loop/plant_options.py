@@ -23,6 +23,7 @@ PLANT_KEYS: dict[str, tuple[str, float, float, bool, str]] = {
     "unevenness": ("unevenness", 0.0, 0.005, True, "amplitude of the surface bumps (m)"),
 }
 PLANT_KINDS = ("realistic", "ideal")
+FLAG_KEYS = ("timestamped", "plant")
 
 
 def parse_plant_options(items: Iterable[str], base: PlantMismatch | None = None) -> PlantMismatch:
@@ -36,14 +37,19 @@ def parse_plant_options(items: Iterable[str], base: PlantMismatch | None = None)
         key, sep, text = str(item).partition("=")
         key, text = key.strip(), text.strip()
         if not sep or not key:
-            raise MagmanError(f"--plant {item!r}: expected key=value (keys: {', '.join([*PLANT_KEYS, 'plant'])})")
+            raise MagmanError(f"--plant {item!r}: expected key=value (keys: {', '.join([*PLANT_KEYS, *FLAG_KEYS])})")
+        if key == "timestamped":
+            if text not in ("0", "1", "true", "false"):
+                raise MagmanError(f"--plant timestamped = {text!r}: allowed 0, 1, true, false")
+            changes["timestamped"] = text in ("1", "true")
+            continue
         if key == "plant":
             if text not in PLANT_KINDS:
                 raise MagmanError(f"--plant plant = {text!r}: allowed {', '.join(PLANT_KINDS)}")
             changes["plant"] = text
             continue
         if key not in PLANT_KEYS:
-            raise MagmanError(f"--plant {key} = {text!r}: unknown key (allowed: {', '.join([*PLANT_KEYS, 'plant'])})")
+            raise MagmanError(f"--plant {key} = {text!r}: unknown key (allowed: {', '.join([*PLANT_KEYS, *FLAG_KEYS])})")
         name, low, high, inclusive, meaning = PLANT_KEYS[key]
         try:
             value = float(text)

@@ -38,6 +38,10 @@ class PlantMismatch:
         Surface tilt; None keeps the platform's.
     latency : float or None
         True camera latency (s) on the plant side; the controller keeps assuming the nominal one.
+    timestamped : bool
+        The camera stamps its frames with the exposure time, so a latency change is known to
+        the estimator (a driver with frame timestamps); default False (stamps from the nominal
+        latency).
     noise : float
         Camera noise (m per axis).
     drop : float
@@ -54,6 +58,7 @@ class PlantMismatch:
     tilt_deg: float | None = None
     tilt_azimuth_deg: float | None = None
     latency: float | None = None
+    timestamped: bool = False
     noise: float = DEFAULT_NOISE
     drop: float = 0.0
     unevenness: float | None = None
@@ -186,6 +191,7 @@ class ClosedLoop:
             drop_probability=self.mismatch.drop,
             seed=seed,
             vision=vision_pipeline,
+            timestamped=self.mismatch.timestamped,
         )
         self.allocator = allocator if allocator is not None else Allocator(platform, 1)
         self.estimator_block = EstimatorBlock(estimator, control_period)
