@@ -74,7 +74,7 @@ class _AxisTask:
         self.speed = float(speed)
         turning_radius(self.surface, self.speed)  # raises if the ball would leave the surface
         self.frame = AxisFrame(angle)
-        self.cross_gains = cross_gains or PIDGains.thesis(platform, ball_index)
+        self.cross_gains = cross_gains or PIDGains.cross_axis(platform, ball_index)
         self.cross_pid = self.cross_gains.make(self.period)
         self.force_limit = force_limit
 
@@ -102,7 +102,8 @@ class ReferenceOscillation(_AxisTask):
     shape : {"triangle", "natural"}
         Thesis's piecewise-linear reference, or the frictionless trajectory itself.
     gains, cross_gains : PIDGains, optional
-        Along- and cross-axis gains; default the thesis's Tab. 5.1.
+        Along-axis gains (default the thesis's Tab. 5.1) and cross-axis gains (default
+        :meth:`PIDGains.cross_axis`).
     start_time : float
         Time at which the reference crosses the centre going +e (s).
     drag : float, optional
@@ -221,7 +222,7 @@ class NaturalOscillation(_AxisTask):
     drag : float, optional
         Drag b (kg/s) the pump starts from (F_0 = b V); default the platform's nominal.
     cross_gains : PIDGains, optional
-        Cross-axis gains; default the thesis's Tab. 5.1.
+        Cross-axis gains; default :meth:`PIDGains.cross_axis` (8 rad/s).
     period : float, optional
         Control period (s).
     force_limit : float, optional

@@ -442,7 +442,7 @@ class TrajectoryTracker:
     path : Path
         Reference; time 0 of the path is ``start_time``.
     gains : PIDGains, optional
-        Per-axis feedback; default ``PIDGains.from_bandwidth(M, 6 rad/s, damping 0.8)``.
+        Per-axis feedback; default :meth:`PIDGains.tracking` (10 rad/s, damping 0.8).
     check : bool
         Run :func:`check_reachable` now (raises MagmanError if the path cannot be followed).
     headroom : float
@@ -476,7 +476,7 @@ class TrajectoryTracker:
         self.path = path
         self.period = control_period(platform, period)
         self.surface = SurfaceModel.from_platform(platform, ball_index)
-        self.gains = gains or PIDGains.from_bandwidth(self.surface.inertance, 6.0)
+        self.gains = gains or PIDGains.tracking(platform, ball_index)
         self.pid = self.gains.make(self.period)
         self.drag = platform.plant.viscous_drag if drag is None else float(drag)
         self.start_time = float(start_time)
