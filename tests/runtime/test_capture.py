@@ -121,3 +121,60 @@ def test_video_file_source(scene, tmp_path):
     np.testing.assert_allclose(found[-1].positions[0], positions[found[-1].sequence], atol=5e-4)
     with pytest.raises(MagmanError):
         open_frame_source(str(tmp_path / "missing.avi"), platform)
+
+
+def test_image_folder_source_plays_at_the_given_pace(scene, tmp_path):
+    platform, positions, frames = scene
+    for index, frame in enumerate(frames):
+        cv2.imwrite(str(tmp_path / f"frame{index:03d}.png"), frame)
+    source = open_frame_source(str(tmp_path), platform)
+    capture = FrameCapture(source, VisionLocator(platform), latency=0.0261, exposure=0.0075, pace=50.0)
+    assert not capture.stamped  # folder times are not wall-clock exposure starts
+    started = time.monotonic()
+    capture.start(started)
+    found = []
+    while not capture.ended and time.monotonic() - started < 20:
+        m = capture.poll()
+        if m is not None:
+            found.append(m)
+        time.sleep(0.001)
+    m = capture.poll()
+    found += [m] if m is not None else []
+    assert capture.frames == 3 and capture.ended and capture.error is None
+    assert time.monotonic() - started >= 2 / 50  # paced, not as fast as the disk
+    for m in found:
+        np.testing.assert_allclose(m.positions[0], positions[m.sequence], atol=3e-4)
+        assert m.time == pytest.approx(m.arrival - 0.0261 + 0.0075 / 2)
+    capture.stop()
+
+
+def test_magman_run_on_recorded_frames_and_the_emulated_board(scene, tmp_path, capsys):
+    """The hardware path end to end: frames -> tracker -> ray cast -> estimator -> controller ->
+    allocator -> serial driver -> board. When the recording ends the camera times out: coils off."""
+    import json
+
+    from magman.cli.main import main
+    from magman.io import open_run
+    from magman.runtime.emulator import EmulatedDevice
+
+    platform, positions, frames = scene
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for index in range(12):
+        cv2.imwrite(str(folder / f"frame{index:03d}.png"), frames[0])
+    with EmulatedDevice(16, trace=tmp_path / "trace.jsonl") as device:
+        code = main(["run", "--task", "regulate", "--coils", f"serial:{device.port}", "--camera", str(folder),
+                     "--duration", "20", "--reply-timeout", "0.1", "--out", str(tmp_path / "runs"), "--json"])
+        trace = device.trace()
+    metrics = json.loads(capsys.readouterr().out)
+    assert code == 1 and metrics["fail_safe"] == "camera-timeout", metrics
+    run = open_run(metrics["run_folder"])
+    camera = run.channels["camera"]
+    assert 1 <= len(camera["x"]) <= 12
+    np.testing.assert_allclose(camera["x"], positions[0][0], atol=3e-4)
+    np.testing.assert_allclose(camera["y"], positions[0][1], atol=3e-4)
+    # The regulator pulled towards the centre while it saw the ball, then everything went off.
+    coils = run.channels["coils"]
+    assert max(np.max(coils[f"u{k}"]) for k in range(16)) > 0.01
+    assert any(e["kind"] == "coils-on" for e in trace) and trace[-1]["kind"] == "coils-off"
+    assert [e["cause"] for e in run.events if e["kind"] == "fail-safe"] == ["camera-timeout"]

@@ -56,11 +56,11 @@ def test_replay_reproduces_a_simulated_run_and_compares_another_estimator(tmp_pa
     platform = config.load("filip2015")
     with RunLog.create(tmp_path, name="regulate", platform=platform,
                        meta={"scenario": "regulate", "seed": 2, "estimator": "delay"}) as log:
-        run_scenario("regulate", platform, duration=1.5, seed=2, log=log)
+        run_scenario("regulate", platform, duration=1.0, seed=2, log=log)
     assert main(["replay", str(log.folder), "--json"]) == 0
     same = json.loads(capsys.readouterr().out)
     # Same estimator, controller and measurements: the logged loop is reproduced exactly.
-    assert same["ticks"] == round(1.5 * 270) and same["frames"] > 50
+    assert same["ticks"] == 270 and same["frames"] > 30
     assert same["estimate_difference_rms"] < 1e-12 and same["force_difference_rms"] < 1e-12
     assert same["replay_position_error_rms"] == pytest.approx(same["logged_position_error_rms"])
     assert main(["replay", str(log.folder), "--estimator", "observer", "--json"]) == 0

@@ -86,3 +86,14 @@ def test_any_coil_count_up_to_64(count):
     protocol = MagmanProtocol()
     frame = protocol.encode_command(3, np.full(count, 0.25))
     assert len(protocol.command_receiver().feed(frame)) == 1
+
+
+def test_crc_agrees_with_the_standard_library_crc_hqx():
+    # binascii.crc_hqx is the same polynomial without reflection; with initial value 0xFFFF it is
+    # CRC-16/CCITT-FALSE: a second, independent implementation.
+    import binascii
+
+    rng = np.random.default_rng(5)
+    for size in (1, 2, 7, 38, 137):
+        data = rng.integers(0, 256, size).astype(np.uint8).tobytes()
+        assert crc16_ccitt_false(data) == binascii.crc_hqx(data, 0xFFFF)

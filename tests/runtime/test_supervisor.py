@@ -85,7 +85,7 @@ def make_loop(script, device, log, link_failures):
     return HardwareLoop(platform, driver, sensing, control, rate=RATE, frame_rate=45.0, limits=limits, log=log)
 
 
-def run_fault(tmp_path, script, duration=0.5, link_failures=10**6, **emulator_options):
+def run_fault(tmp_path, script, duration=0.35, link_failures=10**6, **emulator_options):
     with EmulatedDevice(COILS, trace=tmp_path / "trace.jsonl", **emulator_options) as device:
         log = RunLog.create(tmp_path / "runs", name="fault")
         loop = make_loop(script, device, log, link_failures)
@@ -141,11 +141,12 @@ def test_ball_lost(tmp_path):
 def test_ball_outside_the_allowed_region(tmp_path):
     class LeavesAt24(Script):
         def frame(self, k):
-            return np.array([0.01 + 0.001 * k, 0.0]) if k >= 24 else np.array([0.01, 0.0])
+            return np.array([0.01 + 0.004 * (k - 24), 0.0]) if k >= 24 else np.array([0.01, 0.0])
 
     loop, result, trace, run = run_fault(tmp_path, LeavesAt24())
     limit = loop.limits.region_radius
-    first_outside = next(k for k in range(24, 400, FRAME_TICKS) if 0.01 + 0.001 * k > limit)
+    first_outside = next(k for k in range(24, 400, FRAME_TICKS) if 0.01 + 0.004 * (k - 24) > limit)
+    assert first_outside < 0.3 * RATE
     check_tripped(loop, result, trace, run, "out-of-region", first_outside)
 
 

@@ -103,7 +103,7 @@ def run_command(
             print_table("task metrics (simulated plant)", task_rows)
         console.print(f"run folder: {folder}")
     if result.cause not in (None, "signal"):
-        raise typer.Exit(1)
+        raise SystemExit(1)  # (typer.Exit's status is lost by main() in non-standalone mode)
 
 
 def _save_summary(log: Any, built: Any, task: str) -> None:

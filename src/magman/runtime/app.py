@@ -15,7 +15,6 @@ the same task, estimator, controller and allocator blocks, on the nominal platfo
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -112,10 +111,10 @@ def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int =
     else:
         if kind == "sim":
             raise MagmanError("--coils sim needs --camera sim (a real camera cannot see the simulated ball)")
-        from .capture import CaptureBlock, FrameCapture, VisionLocator, open_frame_source
+        from .capture import CaptureBlock, FrameCapture, VisionLocator, open_frame_source, stamps_on_the_wall_clock
 
         source = open_frame_source(camera, platform)
-        pace = platform.camera.rate if Path(camera).is_file() else None
+        pace = None if stamps_on_the_wall_clock(source) else platform.camera.rate  # files play at the camera rate
         capture = FrameCapture(source, VisionLocator(platform), latency=platform.camera.latency,
                                exposure=platform.camera.exposure, pace=pace)
         sensing = [CaptureBlock(capture, period, ball_count=1)]

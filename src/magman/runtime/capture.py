@@ -13,8 +13,8 @@ kernels are numba), so the control tick only picks up the newest finished measur
 never blocks and never allocates more than the Measurement it returns.
 
 Frame sources themselves (device with manual exposure and a one-frame buffer, video file, image
-folder) belong to the vision layer (``magman.vision.sources``); :func:`open_frame_source` uses it when
-it is installed, and otherwise opens ``cv2.VideoCapture`` directly.
+folder) belong to the vision layer (``magman.vision.sources``); :func:`open_frame_source` opens them
+and :class:`FrameCapture` reads them (or anything cv2.VideoCapture-like).
 """
 
 from __future__ import annotations
@@ -22,12 +22,9 @@ from __future__ import annotations
 import math
 import threading
 import time
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-
-from magman.errors import MagmanError
 
 
 def _measurement(sequence: int, frame_time: float, arrival: float, positions: np.ndarray) -> Any:
@@ -66,30 +63,23 @@ class VisionLocator:
 
 
 def open_frame_source(spec: str, platform: Any) -> Any:
-    """A frame source from ``--camera``: a device index or path (``0``, ``/dev/video0``) or a video file.
+    """A frame source of the vision layer (``magman.vision.sources``) from ``--camera``.
 
-    Returns an object with ``read() -> (ok, frame)`` and ``release()``; frames may also come as
-    ``(frame, exposure_start)`` pairs from sources that know the exposure time.
+    ``0`` / ``device:N`` / ``/dev/videoN`` is a live camera (newest frame only, manual exposure, stamped
+    on ``time.monotonic()``), a folder of images or a video file is replayed. Raises ``MagmanError``.
     """
-    try:
-        from magman.vision import sources  # the vision layer's sources, when present
-    except ImportError:
-        sources = None
-    if sources is not None and hasattr(sources, "open_source"):
-        return sources.open_source(spec, platform=platform)
-    import cv2
+    from magman.vision import CameraModel, sources
 
-    target: Any = int(spec) if spec.isdigit() else spec
-    if isinstance(target, str) and not target.startswith("/dev/") and not Path(target).exists():
-        raise MagmanError(f"camera = {spec!r}: no such device or file (use sim, a device index, /dev/videoN or a video)")
-    capture = cv2.VideoCapture(target)
-    if not capture.isOpened():
-        raise MagmanError(f"camera = {spec!r}: OpenCV cannot open it")
-    if isinstance(target, int) or str(target).startswith("/dev/"):
-        # Newest frame only, fixed exposure: a stale buffered frame is worse than none.
-        capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)
-        capture.set(cv2.CAP_PROP_FPS, float(platform.camera.rate))
-    return capture
+    if spec.startswith("/dev/"):
+        spec = f"device:{spec}"
+    return sources.open_source(spec, camera=CameraModel.from_config(platform.camera), rate=platform.camera.rate)
+
+
+def stamps_on_the_wall_clock(source: Any) -> bool:
+    """Whether a source's frame times are exposure starts on ``time.monotonic()`` (a live device)."""
+    from magman.vision import sources
+
+    return isinstance(source, sources.DeviceSource)
 
 
 class FrameCapture:
@@ -97,29 +87,36 @@ class FrameCapture:
 
     Parameters
     ----------
-    source : ``read() -> (ok, frame)`` (cv2.VideoCapture-like); ``frame`` may be ``(image, exposure_start)``
-        with the exposure start on the ``time.monotonic()`` clock.
+    source : a ``magman.vision.sources`` source (``read() -> Frame | None``), or a cv2.VideoCapture-like
+        object (``read() -> (ok, image)``, where ``image`` may also be ``(image, exposure_start)``).
     locate : ``locate(image) -> (B, 2)`` centres in metres, NaN rows for balls not found.
-    latency : seconds from exposure start to the frame being available (used when the source does not
-        stamp its frames).
+    latency : seconds from exposure start to the frame being available (used when the source's stamps
+        are not exposure starts on ``time.monotonic()``).
     exposure : exposure time (s).
-    pace : for a video file, deliver frames at this rate (Hz) instead of as fast as they decode.
+    pace : deliver at most this many frames per second (a video file or image folder would otherwise
+        be read as fast as it decodes).
+    stamped : the source's ``Frame.t`` is the exposure start on ``time.monotonic()``; default: true for a
+        live device (:func:`stamps_on_the_wall_clock`).
 
     ``start(epoch)`` starts the thread; measurement times are ``time.monotonic() - epoch`` (loop time).
-    ``poll()`` returns the newest measurement not returned before, or None.
+    ``poll()`` returns the newest measurement not returned before, or None. When the source ends or
+    fails the thread stops (``error`` holds a failure): the supervisor then sees the frames stop.
     """
 
     def __init__(self, source: Any, locate: Callable[[np.ndarray], np.ndarray], *, latency: float,
-                 exposure: float, pace: float | None = None, clock: Callable[[], float] = time.monotonic):
+                 exposure: float, pace: float | None = None, stamped: bool | None = None,
+                 clock: Callable[[], float] = time.monotonic):
         self.source = source
         self.locate = locate
         self.latency = float(latency)
         self.exposure = float(exposure)
         self.pace = pace
+        self.stamped = stamps_on_the_wall_clock(source) if stamped is None else bool(stamped)
         self.clock = clock
         self.epoch = 0.0
         self.frames = 0
         self.failures = 0
+        self.ended = False
         self.error: BaseException | None = None
         self._newest: Any = None
         self._taken = -1
@@ -127,31 +124,52 @@ class FrameCapture:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
+    def prime(self) -> bool:
+        """Read and locate one frame now (then forget it): the tracker's first call compiles and
+        allocates, which must not delay the first measurement of the run. False if no frame came."""
+        frame = self._read()
+        if frame is None:
+            return False
+        self.locate(frame[0])
+        return True
+
     def start(self, epoch: float) -> FrameCapture:
         self.epoch = float(epoch)
         self._thread = threading.Thread(target=self._grab, name="frame-capture", daemon=True)
         self._thread.start()
         return self
 
+    def _read(self) -> tuple[Any, float | None] | None:
+        """(image, exposure start or None) of the next frame, or None when there is none."""
+        result = self.source.read()
+        if result is None:
+            return None
+        if isinstance(result, tuple):  # cv2 style
+            ok, frame = result
+            if not ok:
+                return None
+            return frame if isinstance(frame, tuple) else (frame, None)
+        return result.image, (float(result.t) if self.stamped else None)
+
     def _grab(self) -> None:
         next_due = self.clock()
         while not self._stop.is_set():
             try:
-                ok, frame = self.source.read()
+                frame = self._read()
             except Exception as error:  # a vanished device: the supervisor sees the frames stop
                 self.error = error
                 return
             arrival = self.clock()
-            if not ok:
+            if frame is None:
                 self.failures += 1
-                if self.failures > 100:
+                if self.failures > 100 or not self.stamped:  # a file has ended; a device may hiccup
+                    self.ended = True
                     return
                 time.sleep(0.001)
                 continue
-            if isinstance(frame, tuple):
-                image, exposure_start = frame
-            else:
-                image, exposure_start = frame, arrival - self.latency
+            image, exposure_start = frame
+            if exposure_start is None:
+                exposure_start = arrival - self.latency
             try:
                 positions = np.asarray(self.locate(image), dtype=float)
             except Exception as error:
@@ -180,7 +198,7 @@ class FrameCapture:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
-        release = getattr(self.source, "release", None)
+        release = getattr(self.source, "close", None) or getattr(self.source, "release", None)
         if release is not None:
             release()
 

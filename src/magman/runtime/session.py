@@ -236,7 +236,8 @@ class HardwareLoop:
 
     # -- running ------------------------------------------------------------------------------------------
     def warm_up(self, ticks: int = 5) -> float:
-        """Step the control blocks (and a copy of a simulated plant) before the clock starts; returns seconds.
+        """Step the control blocks (and a copy of a simulated plant, a first camera frame) before the clock
+        starts; returns the seconds it took.
 
         Just-in-time compilation (numba), cache loading and first-call costs otherwise land in the first
         ticks (seconds, not microseconds) and the supervisor rightly stops a loop that stalls. The blocks
@@ -261,6 +262,9 @@ class HardwareLoop:
         for block in self.control:
             block.reset()
         for block in self.sensing:
+            capture = getattr(block, "capture", None)
+            if capture is not None and hasattr(capture, "prime"):
+                capture.prime()
             if isinstance(block, WallClockPlantBlock):
                 try:
                     copy.deepcopy(block.simulator).advance(self.period, np.zeros(self.coil_count))
