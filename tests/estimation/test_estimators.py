@@ -296,3 +296,38 @@ def test_surface_model_point_fast_path_equals_the_vectorized_profile(preset):
     # force_for inverts acceleration.
     again = surface.acceleration(points, velocities, surface.force_for(points, velocities, forces))
     assert again == pytest.approx(forces, abs=1e-12)
+
+
+def test_latency_bank_finds_an_extra_frame_of_delay():
+    from magman.estimation import LatencyAdaptiveEstimator
+
+    def run_late(estimator, extra_steps):
+        # Frames stamped as if the delay were 6 steps, delivered 6 + extra_steps steps late.
+        steps = int(round(4.0 / T))
+        p0, v0, _ = sinusoid(np.array(0.0))
+        estimator.reset(p0, v0, 0.0)
+        queue, errors = [], []
+        rng = np.random.default_rng(5)
+        for k in range(steps):
+            t = k * T
+            if k % FRAME == 0:
+                queue.append((k + 6 + extra_steps, sinusoid(np.array(t - extra_steps * T))[0] + 1e-4 * rng.standard_normal(2), t))
+            while queue and queue[0][0] <= k:
+                _, y, stamp = queue.pop(0)
+                estimator.correct(y, stamp)
+            _, _, f = sinusoid(t + (np.arange(16) + 0.5) * T / 16)
+            estimator.predict(f.mean(axis=0))
+            errors.append(estimator.position - sinusoid(np.array(t + T))[0])
+        return np.sqrt(np.mean(np.square(errors[len(errors) // 2 :])))
+
+    options = dict(drag=0.0, rim_model=False, latency=6 * T)
+    bank = LatencyAdaptiveEstimator(PLATFORM, extra_latencies=(0.0, 3 * T, 6 * T, 9 * T), memory=1.0, **options)
+    plain = DelayCompensatedEstimator(PLATFORM, **options)
+    error_bank = run_late(bank, 6)
+    error_plain = run_late(plain, 6)
+    assert bank.best == 2 and bank.latency == pytest.approx(12 * T)
+    assert error_bank < 0.3 * error_plain
+    # Without extra delay the bank keeps the nominal member.
+    bank.reset()
+    run_late(bank, 0)
+    assert bank.best == 0

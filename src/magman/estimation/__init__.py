@@ -7,7 +7,7 @@ velocity``. ``AxisModel`` and ``SurfaceModel`` are the controller-side models of
 """
 
 from .base import Estimator
-from .delay import DelayCompensatedEstimator, kalman_gain
+from .delay import DelayCompensatedEstimator, LatencyAdaptiveEstimator, kalman_gain
 from .model import GRAVITY, AxisModel, SurfaceModel
 from .observer import THESIS_GAIN_PITCH, THESIS_POLES, PredictionObserver, observer_gain
 from .reset_model import ResetModelEstimator
@@ -19,6 +19,7 @@ __all__ = [
     "AxisModel",
     "DelayCompensatedEstimator",
     "Estimator",
+    "LatencyAdaptiveEstimator",
     "PredictionObserver",
     "ResetModelEstimator",
     "SurfaceModel",

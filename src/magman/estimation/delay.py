@@ -154,14 +154,16 @@ class DelayCompensatedEstimator(Estimator):
         self._state = self._step(self._state, force)
         self.t += self.period
 
-    def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> None:
+    def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> float:
+        """Fuse the frame at ``measurement_time``; returns |innovation|^2 (m^2), NaN if ignored."""
         y = valid_measurement(measured_position)
         if y is None:
-            return
+            return float("nan")
         t_m = self.t - self.latency if measurement_time is None else float(measurement_time)
         if not self.compensate or t_m >= self.t or not self._history:
-            self._state += self.gain[:, None] * (y - self._state[0])
-            return
+            innovation = y - self._state[0]
+            self._state += self.gain[:, None] * innovation
+            return float(innovation @ innovation)
         entries = self._history
         j = len(entries) - 1
         while j > 0 and entries[j][0] > t_m:
@@ -170,7 +172,8 @@ class DelayCompensatedEstimator(Estimator):
         offset = min(max(t_m - t_j, 0.0), self.period)  # older than the history: fuse at its start
         phi, gamma = self.model.matrices(offset)
         x = self._step(x_j, force_j, phi, gamma)
-        x += self.gain[:, None] * (y - x[0])
+        innovation = y - x[0]
+        x += self.gain[:, None] * innovation
         phi, gamma = self.model.matrices(self.period - offset)
         x = self._step(x, force_j, phi, gamma)
         for i in range(j + 1, len(entries)):
@@ -178,3 +181,93 @@ class DelayCompensatedEstimator(Estimator):
             entries[i] = (t_i, x, force_i)
             x = self._step(x, force_i)
         self._state = x
+        return float(innovation @ innovation)
+
+
+class LatencyAdaptiveEstimator:
+    """A bank of :class:`DelayCompensatedEstimator` s over candidate camera latencies; the best one speaks.
+
+    The camera latency is known only nominally (an extra frame of delay happens when a frame is
+    processed late). Each member fuses every frame at t_m - delta_i, delta_i one of
+    ``extra_latencies`` added to the stamped measurement time. Their innovations
+    nu_i = y - C x_i(t_m - delta_i) are scored by an exponentially weighted mean of |nu_i|^2
+    (time constant ``memory``); the estimate is the member with the smallest score. A wrong
+    latency shows as innovations whenever the applied force changes (the response comes earlier or
+    later than the model says), so the right member wins within a few force changes.
+
+    Parameters
+    ----------
+    platform : magman.config.Platform
+        As for :class:`DelayCompensatedEstimator`.
+    period : float, optional
+        Control period (s).
+    extra_latencies : sequence of float
+        Candidate extra delays (s) on top of the measurement's stamped time; default 0 to 1.5
+        frames in half frames.
+    memory : float
+        Time constant of the score (s).
+    **options
+        Passed to every member (latency, noise levels, bias, drag, rim_model, ...).
+    """
+
+    def __init__(self, platform, period: float | None = None, *, extra_latencies: Sequence[float] | None = None,
+                 memory: float = 4.0, **options):
+        frame = platform.camera.period
+        extra = (0.0, 0.5 * frame, frame, 1.5 * frame) if extra_latencies is None else tuple(map(float, extra_latencies))
+        if not extra or min(extra) < 0:
+            raise MagmanError(f"extra_latencies = {extra_latencies}: need one or more delays >= 0")
+        self.extra_latencies = extra
+        self.members = [DelayCompensatedEstimator(platform, period, **options) for _ in extra]
+        self.period = self.members[0].period
+        self.memory = float(memory)
+        self.reset()
+
+    def reset(self, position=(0.0, 0.0), velocity=(0.0, 0.0), t: float = 0.0) -> None:
+        for member in self.members:
+            member.reset(position, velocity, t)
+        self.scores = np.zeros(len(self.members))
+        self.best = 0
+        self._last_time: float | None = None
+
+    @property
+    def t(self) -> float:
+        return self.members[0].t
+
+    @property
+    def latency(self) -> float:
+        """Total latency of the winning member (stamp offset included) (s)."""
+        return self.members[self.best].latency + self.extra_latencies[self.best]
+
+    @property
+    def state(self) -> Array:
+        return self.members[self.best].state
+
+    @property
+    def position(self) -> Array:
+        return self.members[self.best].position
+
+    @property
+    def velocity(self) -> Array:
+        return self.members[self.best].velocity
+
+    @property
+    def bias_force(self) -> Array:
+        return self.members[self.best].bias_force
+
+    def predict(self, force_applied: ArrayLike) -> None:
+        for member in self.members:
+            member.predict(force_applied)
+
+    def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> None:
+        y = valid_measurement(measured_position)
+        if y is None:
+            return
+        t_m = self.t - self.members[0].latency if measurement_time is None else float(measurement_time)
+        dt = self.members[0].frame_period if self._last_time is None else max(t_m - self._last_time, 0.0)
+        self._last_time = t_m
+        forget = np.exp(-dt / self.memory)
+        innovations = np.empty(len(self.members))
+        for i, (member, extra) in enumerate(zip(self.members, self.extra_latencies)):
+            innovations[i] = member.correct(y, t_m - extra)
+        self.scores = forget * self.scores + (1.0 - forget) * innovations
+        self.best = int(np.argmin(self.scores))
