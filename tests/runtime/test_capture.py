@@ -148,6 +148,7 @@ def test_image_folder_source_plays_at_the_given_pace(scene, tmp_path):
     capture.stop()
 
 
+@pytest.mark.slow
 def test_magman_run_on_recorded_frames_and_the_emulated_board(scene, tmp_path, capsys):
     """The hardware path end to end: frames -> tracker -> ray cast -> estimator -> controller ->
     allocator -> serial driver -> board. When the recording ends the camera times out: coils off."""

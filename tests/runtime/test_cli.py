@@ -73,6 +73,7 @@ def test_replay_reproduces_a_simulated_run_and_compares_another_estimator(tmp_pa
     assert replayed.meta["replay_of"] == str(log.folder) and "control" in replayed.channels
 
 
+@pytest.mark.slow  # the serial variant below covers the same chain in the default suite
 def test_magman_run_against_the_simulator_on_the_wall_clock(tmp_path, capsys):
     # A generous camera timeout: on a loaded test machine the wall-clock loop may stall; that fault is
     # tested in test_supervisor.py, here the point is the whole chain and its run folder.
