@@ -132,8 +132,10 @@ def test_csv_and_mat_export_round_trip(tmp_path, platform):
 WRITER = textwrap.dedent(
     """
     import sys, time
+    import numpy as np
     from magman.io import RunLog
     log = RunLog.create(sys.argv[1], name="crash")
+    progress = np.memmap(sys.argv[2], dtype="<f8", mode="r+", shape=(2,))
     fast = log.channel("fast", ["t", "i"])
     idle = log.channel("idle", ["t"])
     for k in range(5):
@@ -141,7 +143,9 @@ WRITER = textwrap.dedent(
     print(log.folder, flush=True)
     i = 0
     while True:
-        fast.append([time.monotonic(), i])
+        now = time.monotonic()
+        fast.append([now, i])
+        progress[0], progress[1] = now, i      # what the writer had appended when it was killed
         i += 1
         time.sleep(0.0005)
     """
@@ -149,19 +153,25 @@ WRITER = textwrap.dedent(
 
 
 def test_kill_9_keeps_everything_but_the_last_tenth_of_a_second(tmp_path):
-    process = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    progress_path = tmp_path / "progress.f64"
+    np.zeros(2).tofile(progress_path)
+    process = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path), str(progress_path)],
+                               stdout=subprocess.PIPE, text=True)
     try:
         folder = process.stdout.readline().strip()
         time.sleep(0.6)
-        killed_at = time.monotonic()
         os.kill(process.pid, signal.SIGKILL)
     finally:
         process.wait(timeout=10)
     assert process.returncode == -signal.SIGKILL
+    last_appended_t, last_appended_i = np.fromfile(progress_path, dtype="<f8")
     run = open_run(folder)
     assert run.status == "running"  # it never closed
     fast = run.channels["fast"]
     assert len(fast["t"]) > 100
-    assert killed_at - fast["t"][-1] < 0.1, f"last row {killed_at - fast['t'][-1]:.3f} s before the kill"
+    # Measured against the last row the writer appended (a busy machine may not have scheduled the
+    # writer in the moments before the kill): everything older than 0.1 s is on disk.
+    assert last_appended_t - fast["t"][-1] < 0.1, f"lost {last_appended_t - fast['t'][-1]:.3f} s"
+    assert fast["i"][-1] <= last_appended_i
     np.testing.assert_array_equal(fast["i"], np.arange(len(fast["i"])))  # nothing lost in between
     assert len(run.channels["idle"]["t"]) == 5
