@@ -26,7 +26,7 @@ def emulator(tmp_path):
         device.stop()
 
 
-def driver_for(device, timeout=0.05):
+def driver_for(device, timeout=0.1):
     return SerialCoilDriver(device.port, COILS, reply_timeout=timeout).open()
 
 

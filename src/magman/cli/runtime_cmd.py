@@ -102,6 +102,9 @@ def run_command(
         if task_rows:
             print_table("task metrics (simulated plant)", task_rows)
         console.print(f"run folder: {folder}")
+        if result.cause == "camera-timeout" and result.timing.missed:
+            console.print(f"note: the loop itself missed {result.timing.missed} slots (a busy machine?); "
+                          "--frame-timeout PERIODS tolerates longer gaps in a simulation")
     if result.cause not in (None, "signal"):
         raise SystemExit(1)  # (typer.Exit's status is lost by main() in non-standalone mode)
 
