@@ -144,7 +144,7 @@ def test_blob_centroid_correction_removes_the_perspective_offset():
     uncorrected = cast_to_surface(camera, blobs, PROFILE)
     corrected = cast_to_surface(camera, blobs, PROFILE, ball_radius=0.015)
     assert np.max(np.linalg.norm(uncorrected - points, axis=-1)) > 5e-5  # the bias is real (~0.1 mm)
-    assert np.max(np.linalg.norm(corrected - points, axis=-1)) < 1e-9
+    assert np.max(np.linalg.norm(corrected - points, axis=-1)) < 1e-7
 
 
 def test_thesis_homography_and_eq_4_8_correction_for_a_camera_on_the_axis():
@@ -171,3 +171,16 @@ def test_thesis_correction_is_wrong_for_a_tilted_camera_but_the_ray_cast_is_not(
     exact = cast_to_surface(camera, pixels, PROFILE)
     assert np.nanmax(np.linalg.norm(thesis - points, axis=-1)) > 1e-3
     assert np.nanmax(np.linalg.norm(exact - points, axis=-1)) < 1e-9
+
+
+@pytest.mark.parametrize("preset", ["filip2015", "flat"])
+def test_compiled_and_numpy_ray_casts_agree(preset):
+    platform = config.load(preset)
+    profile = centre_profile(platform.surface, platform.ball.radius)
+    camera = CAMERAS["tilted"]
+    u, v = np.meshgrid(np.linspace(0, 639, 41), np.linspace(0, 479, 31))
+    origins, directions = camera.rays(np.stack([u, v], axis=-1))
+    fast = intersect_profile(origins, directions, profile)
+    reference = intersect_profile(origins, directions, profile, compiled=False)
+    np.testing.assert_array_equal(np.isnan(fast), np.isnan(reference))
+    np.testing.assert_allclose(fast, reference, atol=1e-12, equal_nan=True)

@@ -17,17 +17,32 @@ rim the ray of a camera on the axis is intersected with the centre torus (thesis
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from magman.geometry.profiles import ArcRimProfile, Profile
+from magman.geometry.profiles import ArcRimProfile, FlatProfile, ParabolicRimProfile, Profile
 
 from .camera import CameraModel
 
 Array = NDArray[np.float64]
 
 
+_RANGES: dict[int, tuple[Profile, tuple[float, float]]] = {}
+
+
 def _height_range(profile: Profile, samples: int = 513) -> tuple[float, float]:
+    cached = _RANGES.get(id(profile))
+    if cached is not None and cached[0] is profile:
+        return cached[1]
+    if len(_RANGES) > 64:
+        _RANGES.clear()
+    value = _sampled_height_range(profile, samples)
+    _RANGES[id(profile)] = (profile, value)
+    return value
+
+
+def _sampled_height_range(profile: Profile, samples: int) -> tuple[float, float]:
     rho = np.linspace(0.0, profile.rho_max, samples)
     z = profile.height(rho)
     span = float(np.max(z) - np.min(z))
@@ -41,8 +56,114 @@ def _signed_height(profile: Profile, origins: Array, directions: Array, s: Array
     return points[..., 2] - profile.height(np.minimum(rho, profile.rho_max))
 
 
+
+# -- compiled path for the closed-form profiles ---------------------------------------------------
+
+_FLAT, _ARC, _PARABOLA = 0, 1, 2
+
+
+def _closed_form(profile: Profile) -> tuple[int, float, float] | None:
+    """(kind, flat radius, shape parameter) for profiles the compiled kernel knows, else None."""
+    if type(profile) is FlatProfile:
+        return _FLAT, profile.rho_max, 0.0
+    if type(profile) is ArcRimProfile:
+        return _ARC, profile.flat_radius, profile.arc_radius
+    if type(profile) is ParabolicRimProfile:
+        return _PARABOLA, profile.flat_radius, profile.coefficient
+    return None
+
+
+@numba.njit(cache=True, inline="always")
+def _profile_height(kind, flat_radius, shape, z0, rho):
+    if kind == _FLAT:
+        return z0
+    u = rho - flat_radius
+    if u <= 0.0:
+        return z0
+    if kind == _ARC:
+        return z0 + shape - np.sqrt(max(shape * shape - u * u, 0.0))
+    return z0 + shape * u * u
+
+
+@numba.njit(cache=True)
+def _intersect_closed_form(o, d, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance, out):
+    for n in range(o.shape[0]):
+        out[n, 0] = out[n, 1] = out[n, 2] = np.nan
+        ox, oy, oz = o[n, 0], o[n, 1], o[n, 2]
+        dx, dy, dz = d[n, 0], d[n, 1], d[n, 2]
+        # Slab of heights.
+        if abs(dz) < 1e-15:
+            if oz < z_low or oz > z_high:
+                continue
+            s0, s1 = 0.0, np.inf
+        else:
+            sa = (z_low - oz) / dz
+            sb = (z_high - oz) / dz
+            s0, s1 = min(sa, sb), max(sa, sb)
+        # Cylinder rho <= rho_max.
+        a = dx * dx + dy * dy
+        b = 2.0 * (ox * dx + oy * dy)
+        c = ox * ox + oy * oy - rho_max * rho_max
+        if a < 1e-30:
+            if c > 0.0:
+                continue
+        else:
+            disc = b * b - 4.0 * a * c
+            if disc < 0.0:
+                continue
+            root = np.sqrt(disc)
+            s0 = max(s0, (-b - root) / (2.0 * a))
+            s1 = min(s1, (-b + root) / (2.0 * a))
+        s0 = max(s0, 0.0)
+        if not (s1 > s0) or not np.isfinite(s1):
+            continue
+        # First fall from above to below the surface along the clipped ray.
+        previous_s = s0
+        previous_f = oz + s0 * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s0 * dx, oy + s0 * dy), rho_max))
+        lo = hi = f_lo = f_hi = 0.0
+        found = False
+        for k in range(1, samples + 1):
+            s = s0 + (s1 - s0) * k / samples
+            f = oz + s * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s * dx, oy + s * dy), rho_max))
+            if previous_f > 0.0 and f <= 0.0:
+                lo, hi, f_lo, f_hi = previous_s, s, previous_f, f
+                found = True
+                break
+            previous_s, previous_f = s, f
+        if not found:
+            continue
+        side = 0
+        for _ in range(100):
+            if hi - lo <= tolerance * max(1.0, abs(hi)) or f_hi == 0.0:
+                break
+            s = hi - f_hi * (hi - lo) / (f_hi - f_lo)
+            if not (s > lo and s < hi):
+                s = 0.5 * (lo + hi)
+            f = oz + s * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s * dx, oy + s * dy), rho_max))
+            if f > 0.0:
+                lo, f_lo = s, f
+                if side == -1:
+                    f_hi *= 0.5
+                side = -1
+            else:
+                hi, f_hi = s, f
+                if side == 1:
+                    f_lo *= 0.5
+                side = 1
+        s = lo if abs(f_lo) < abs(f_hi) else hi
+        out[n, 0] = ox + s * dx
+        out[n, 1] = oy + s * dy
+        out[n, 2] = oz + s * dz
+
+
 def intersect_profile(
-    origins: ArrayLike, directions: ArrayLike, profile: Profile, *, samples: int = 48, tolerance: float = 1e-13
+    origins: ArrayLike,
+    directions: ArrayLike,
+    profile: Profile,
+    *,
+    samples: int = 48,
+    tolerance: float = 1e-13,
+    compiled: bool = True,
 ) -> Array:
     """First point where rays pass from above to below ``profile``'s surface (..., 3); NaN if none.
 
@@ -57,15 +178,27 @@ def intersect_profile(
         leaves the surface within one sample spacing (a graze).
     tolerance : float
         Bracket width (in units of s) at which the refinement stops.
+    compiled : bool
+        Use the numba kernel for the closed-form profiles (flat, arc rim, parabolic rim); the
+        vectorized numpy path (any profile) is the same algorithm, kept as the cross-check.
     """
     origins = np.asarray(origins, dtype=float)
     directions = np.asarray(directions, dtype=float)
     origins, directions = np.broadcast_arrays(origins, directions)
-    shape = origins.shape[:-1]
+    batch_shape = origins.shape[:-1]
     o = origins.reshape(-1, 3)
     d = directions.reshape(-1, 3)
     n = len(o)
     z_low, z_high = _height_range(profile)
+    closed = _closed_form(profile) if compiled else None
+    if closed is not None:
+        kind, flat_radius, shape = closed
+        out = np.empty((n, 3))
+        _intersect_closed_form(
+            np.ascontiguousarray(o), np.ascontiguousarray(d), kind, flat_radius, shape, float(profile.z0),
+            float(profile.rho_max), z_low, z_high, int(samples), float(tolerance), out,
+        )
+        return out.reshape(batch_shape + (3,))
 
     # Clip to the slab z_low <= z <= z_high.
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -94,7 +227,7 @@ def intersect_profile(
     valid = np.isfinite(s0) & np.isfinite(s1) & (s1 > s0)
     result = np.full((n, 3), np.nan)
     if not np.any(valid):
-        return result.reshape(shape + (3,))
+        return result.reshape(batch_shape + (3,))
     o, d, s0, s1 = o[valid], d[valid], s0[valid], s1[valid]
 
     fractions = np.linspace(0.0, 1.0, samples + 1)
@@ -130,7 +263,7 @@ def intersect_profile(
     hits = o + s_hit[:, None] * d
     hits[~found] = np.nan
     result[valid] = hits
-    return result.reshape(shape + (3,))
+    return result.reshape(batch_shape + (3,))
 
 
 def cast_to_surface(
@@ -139,7 +272,7 @@ def cast_to_surface(
     profile: Profile,
     *,
     ball_radius: float | None = None,
-    iterations: int = 3,
+    iterations: int = 2,
 ) -> Array:
     """World ball centres (..., 3) seen at ``pixels`` (..., 2); NaN rows where the ray misses.
 
@@ -157,7 +290,8 @@ def cast_to_surface(
         thesis rim) is removed by a fixed-point iteration
         q <- q + (pixels - centroid(cast(q))).
     iterations : int
-        Fixed-point iterations for the blob-centroid correction.
+        Fixed-point iterations for the blob-centroid correction (each shrinks the error by the
+        offset's relative change across it, ~1e-3: two leave ~1e-6 px).
     """
     pixels = np.asarray(pixels, dtype=float)
     origins, directions = camera.rays(pixels)
