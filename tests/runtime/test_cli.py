@@ -111,3 +111,15 @@ def test_magman_run_with_the_serial_driver_on_the_emulated_board(tmp_path, capsy
     assert np.all((measured >= -1e-4) & (measured <= 0.42 + 1e-4))
     assert np.corrcoef(commanded.ravel(), measured.ravel())[0, 1] > 0.9
     assert trace[-1]["kind"] == "coils-off"
+
+
+def test_rate_option_is_checked(tmp_path, capsys):
+    from magman.cli.runtime_cmd import with_control_rate
+
+    platform = config.load("filip2015")
+    faster = with_control_rate(platform, 315.0, serial=False)
+    assert faster.rates.control == 315.0 and faster.rates.plant % 315.0 == 0
+    assert main(["run", "--rate", "400", "--coils", "serial:/dev/null", "--out", str(tmp_path)]) == 2
+    assert main(["run", "--rate", "100", "--out", str(tmp_path)]) == 2  # not a multiple of the 45 Hz camera
+    errors = capsys.readouterr().err
+    assert "max_rate" in errors and "camera.rate" in errors

@@ -47,6 +47,8 @@ def run_command(
     region: float | None = typer.Option(None, "--region", help="Allowed radius of the ball centre (m)."),
     frame_timeout: float = typer.Option(3.0, "--frame-timeout", help="Camera frame periods without a frame "
                                         "before the coils go off."),
+    rate: float | None = typer.Option(None, "--rate", help="Control rate (Hz; default the platform's, at most "
+                                      "coils.max_rate for a serial board; a multiple of the camera rate)."),
     spin: float | None = typer.Option(None, "--spin", help="Busy-wait before each deadline (s, default 0.0005)."),
     reply_timeout: float = typer.Option(0.0025, "--reply-timeout", help="Serial reply timeout (s)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
@@ -73,6 +75,8 @@ def run_command(
     if not reply_timeout > 0:
         raise MagmanError(f"--reply-timeout = {reply_timeout}: must be > 0 s")
     platform = config.load(preset)
+    if rate is not None:
+        platform = with_control_rate(platform, rate, serial=parse_coils_spec(coils)[0] == "serial")
     mismatch = parse_plant_options(plant)
     limits = SafetyLimits.for_platform(platform, frame_timeout_periods=frame_timeout)
     if region is not None:
@@ -107,6 +111,17 @@ def run_command(
                           "--frame-timeout PERIODS tolerates longer gaps in a simulation")
     if result.cause not in (None, "signal"):
         raise SystemExit(1)  # (typer.Exit's status is lost by main() in non-standalone mode)
+
+
+def with_control_rate(platform: Any, rate: float, *, serial: bool) -> Any:
+    """The platform with another control rate (the plant rate moved to the nearest multiple of it)."""
+    if not rate > 0:
+        raise MagmanError(f"--rate = {rate}: must be > 0 Hz")
+    if serial and rate > platform.coils.max_rate:
+        raise MagmanError(f"--rate = {rate}: the coil modules accept at most coils.max_rate = "
+                          f"{platform.coils.max_rate:g} Hz")
+    plant = rate * max(1, round(platform.rates.plant / rate))
+    return config.replace(platform, rates={"control": float(rate), "plant": float(plant)})
 
 
 def _save_summary(log: Any, built: Any, task: str) -> None:
