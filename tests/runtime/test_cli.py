@@ -46,8 +46,10 @@ def test_bad_input_is_one_line_and_status_2(tmp_path, logged_run, capsys):
     assert main(["runs", "export", "logged", "--root", str(tmp_path), "--format", "xls"]) == 2
     assert main(["run", "--coils", "usb:3", "--out", str(tmp_path)]) == 2
     assert main(["run", "--task", "juggle", "--out", str(tmp_path)]) == 2
+    assert main(["run", "--coils", "serial:/dev/no-such-port", "--duration", "1", "--out", str(tmp_path)]) == 2
     errors = capsys.readouterr().err.strip().splitlines()
-    assert len(errors) == 4 and all(line.startswith("error: ") for line in errors)
+    assert len(errors) == 5 and all(line.startswith("error: ") for line in errors)
+    assert "no-such-port" in errors[-1]
 
 
 def test_replay_reproduces_a_simulated_run_and_compares_another_estimator(tmp_path, capsys):

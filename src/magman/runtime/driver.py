@@ -19,11 +19,16 @@ from typing import Any, Callable
 
 import numpy as np
 
+from magman.errors import MagmanError
+
 from .protocol import STATUS_ERROR_MASK, CoilProtocol, MagmanProtocol, describe_status
 
 
-class LinkError(RuntimeError):
-    """The link to the coil driver is broken (port vanished, write failed)."""
+class LinkError(MagmanError, RuntimeError):
+    """The link to the coil driver is broken (no such port, port vanished, write failed).
+
+    A :class:`~magman.errors.MagmanError`: a wrong ``--coils serial:PORT`` is one line for the user.
+    """
 
 
 @dataclass
@@ -296,8 +301,6 @@ class SerialCoilDriver(CoilDriver):
 
 def parse_coils_spec(spec: str) -> tuple[str, str | None]:
     """``"sim"`` -> ("sim", None); ``"serial:/dev/ttyACM0"`` -> ("serial", "/dev/ttyACM0")."""
-    from magman.errors import MagmanError
-
     if spec == "sim":
         return "sim", None
     if spec.startswith("serial:") and len(spec) > len("serial:"):
