@@ -3,7 +3,8 @@
 1. The whole wall-clock loop of ``magman run`` (simulated coils and camera, task ``regulate``: estimator,
    controller, allocator, plant catch-up, camera block, run log) at 270 Hz and at 1 kHz: lateness
    (median, p99, max), work per tick, missed slots, CPU share. Peer in the same run: the same loop
-   with sleep-only waiting (no spin), ratio of p99 lateness.
+   with sleep-only waiting (no spin), ratio of p99 lateness; and with SCHED_FIFO + mlockall
+   (``--realtime``) where the OS allows it.
 2. Serial round trip of the real ``SerialCoilDriver`` against the emulator process on a pty (16 coils,
    40-byte command, 41-byte reply): median, p99. Peer: encoding + decoding the same frames in-process.
 3. Run-log append: binary channel (``Channel.append``) vs a line-buffered CSV writer (peer), us per row.
@@ -29,7 +30,7 @@ from magman import config  # noqa: E402
 from magman.io import RunLog  # noqa: E402
 
 
-def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path) -> dict:
+def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path, realtime: bool = False) -> dict:
     from magman.runtime import app
 
     platform = config.load("filip2015")
@@ -41,8 +42,9 @@ def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path) -
     limits = SafetyLimits.for_platform(platform, frame_timeout_periods=1e9)
     with RunLog.create(root, name=f"bench-{rate:.0f}", platform=platform) as log:
         built = app.build("regulate", coils="sim", camera="sim", platform=platform, seed=0, log=log, limits=limits,
-                          spin=spin, install_signals=False)
+                          spin=spin, install_signals=False, realtime_priority=realtime)
         result = built.loop.run(seconds)
+        raised = built.loop.loop.priority_raised
     summary = result.timing
     return {
         "ticks": summary.ticks,
@@ -54,6 +56,7 @@ def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path) -
         "missed": summary.missed,
         "overruns": summary.overruns,
         "cpu": summary.cpu_share,
+        "fifo": raised,
     }
 
 
@@ -120,8 +123,11 @@ def main() -> int:
         print(header)
         figures = {}
         for rate in (270.0, 1000.0):
-            for label, spin in (("sleep+spin", None), ("sleep only", 0.0)):
-                r = loop_lateness(rate, args.seconds, spin, root)
+            for label, spin, realtime in (("sleep+spin", None, False), ("sleep only", 0.0, False),
+                                          ("spin+FIFO", None, True)):
+                r = loop_lateness(rate, args.seconds, spin, root, realtime)
+                if realtime and not r["fifo"]:
+                    label = "FIFO denied"
                 figures[(rate, label)] = r
                 print(f"{rate:6.0f} {label:>12} {r['ticks']:6d} {r['median_us']:10.1f} {r['p99_us']:9.0f} "
                       f"{r['max_us']:9.0f} {r['work_median_us']:9.0f} {r['work_p99_us']:9.0f} {r['missed']:7d} "

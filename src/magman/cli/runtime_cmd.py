@@ -51,6 +51,8 @@ def run_command(
                                       "coils.max_rate for a serial board; a multiple of the camera rate)."),
     spin: float | None = typer.Option(None, "--spin", help="Busy-wait before each deadline (s, default 0.0005)."),
     reply_timeout: float = typer.Option(0.0025, "--reply-timeout", help="Serial reply timeout (s)."),
+    realtime: bool = typer.Option(False, "--realtime", help="Ask for SCHED_FIFO priority and locked memory "
+                                  "(needs privileges; reported in the metrics)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
 ) -> None:
     """Run a task on the wall clock: supervised (coils off on any fault), logged to a run folder."""
@@ -86,7 +88,7 @@ def run_command(
     with RunLog.create(out, name=f"run-{task}", platform=platform, meta=meta) as log:
         built = runtime_app.build(task, coils=coils, camera=camera, platform=platform, seed=seed,
                                   estimator=estimator, mismatch=mismatch, log=log, limits=limits, spin=spin,
-                                  reply_timeout=reply_timeout)
+                                  reply_timeout=reply_timeout, realtime_priority=realtime)
         result = built.loop.run(duration)
         log.flush()
         metrics = dict(result.metrics)

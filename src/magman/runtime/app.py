@@ -76,7 +76,7 @@ class Built:
 
 def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int = 0, estimator: str = "delay",
           mismatch: Any = None, log: Any = None, limits: SafetyLimits | None = None, spin: float | None = None,
-          reply_timeout: float = 0.0025, install_signals: bool = True) -> Built:
+          reply_timeout: float = 0.0025, install_signals: bool = True, realtime_priority: bool = False) -> Built:
     """Assemble the wall-clock loop of ``magman run`` (see the module docstring)."""
     from magman.actuation import Allocator
     from magman.loop import AllocatorBlock, CameraBlock, ControllerBlock, EstimatorBlock, PlantMismatch
@@ -123,7 +123,7 @@ def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int =
         limits = SafetyLimits.for_platform(platform)
     options = {} if spin is None else {"spin": spin}
     loop = HardwareLoop(platform, driver, sensing, control, limits=limits, log=log, install_signals=install_signals,
-                        **options)
+                        realtime_priority=realtime_priority, **options)
     return Built(loop, task, platform, camera_block, simulator)
 
 

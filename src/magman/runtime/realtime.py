@@ -99,7 +99,8 @@ class RealtimeLoop:
     spin : seconds of busy-waiting before each deadline (0 = sleep only).
     freeze_gc : freeze and disable the garbage collector while running.
     capacity : most ticks recorded; a longer run keeps the statistics of the last ``capacity`` ticks.
-    realtime_priority : try SCHED_FIFO (needs privileges; silently stays normal otherwise).
+    realtime_priority : try SCHED_FIFO and mlockall (need privileges; otherwise silently normal; see
+        ``priority_raised`` and ``memory_locked`` after the run).
 
     clock, sleep : time source and sleep function (a test may pass simulated ones).
 
@@ -125,6 +126,7 @@ class RealtimeLoop:
         self.lateness = np.zeros(0)
         self.work = np.zeros(0)
         self.priority_raised = False
+        self.memory_locked = False
 
     def stop(self) -> None:
         """End the run after the tick in progress (safe to call from a signal handler)."""
@@ -135,11 +137,36 @@ class RealtimeLoop:
         return self.clock() - self.start
 
     def _raise_priority(self) -> None:
+        """SCHED_FIFO and locked memory (no page faults in a tick), each if the OS allows it."""
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
             self.priority_raised = True
         except (AttributeError, OSError, PermissionError):
             self.priority_raised = False
+        try:
+            import ctypes
+            import ctypes.util
+
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            current_and_future = 1 | 2  # MCL_CURRENT | MCL_FUTURE
+            self.memory_locked = libc.mlockall(current_and_future) == 0
+        except (OSError, AttributeError):
+            self.memory_locked = False
+
+    def _restore_priority(self) -> None:
+        if self.priority_raised:
+            try:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            except OSError:
+                pass
+        if self.memory_locked:
+            try:
+                import ctypes
+                import ctypes.util
+
+                ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").munlockall()
+            except OSError:
+                pass
 
     def run(self, tick: Callable[[int, float], object], *, duration: float | None = None,
             ticks: int | None = None) -> LatenessSummary:
@@ -195,6 +222,8 @@ class RealtimeLoop:
             wall = clock() - start
             cpu = time.process_time() - cpu_start
             self.running = False
+            if self.realtime_priority:
+                self._restore_priority()
             if self.freeze_gc:
                 gc.unfreeze()
                 if gc_was_enabled:

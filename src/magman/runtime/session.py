@@ -100,11 +100,14 @@ class HardwareLoop:
     log : a :class:`magman.io.RunLog` (optional; channels are created here).
     spin : busy-wait before each deadline (s).
     frame_rate : camera rate for the camera timeout (default ``platform.camera.rate``).
+    install_signals : take over SIGINT/SIGTERM while running (main thread only).
+    realtime_priority : ask for SCHED_FIFO and locked memory (best effort, reported in the metrics).
     """
 
     def __init__(self, platform: Any, driver: Any, sensing: Sequence[Any], control: Sequence[Any], *,
                  rate: float | None = None, limits: SafetyLimits | None = None, log: Any = None,
-                 spin: float = DEFAULT_SPIN, frame_rate: float | None = None, install_signals: bool = True):
+                 spin: float = DEFAULT_SPIN, frame_rate: float | None = None, install_signals: bool = True,
+                 realtime_priority: bool = False):
         self.platform = platform
         self.driver = driver
         self.sensing = list(sensing)
@@ -112,7 +115,7 @@ class HardwareLoop:
         self.rate = float(rate if rate is not None else platform.rates.control)
         self.period = 1.0 / self.rate
         self.log = log
-        self.loop = RealtimeLoop(self.period, spin=spin)
+        self.loop = RealtimeLoop(self.period, spin=spin, realtime_priority=realtime_priority)
         self.frame_period = 1.0 / float(frame_rate if frame_rate is not None else platform.camera.rate)
         self.limits = limits if limits is not None else SafetyLimits.for_platform(platform)
         self.supervisor = Supervisor(driver, frame_period=self.frame_period, limits=self.limits, log=log,
@@ -318,6 +321,8 @@ class HardwareLoop:
                 "fail_safe_time": supervisor.trip_time,
                 "fail_safe_off_latency": supervisor.off_latency,
                 "final_all_off_ok": bool(off.ok),
+                "realtime_priority": self.loop.priority_raised,
+                "memory_locked": self.loop.memory_locked,
                 **{f"timing_{key}": value for key, value in timing.as_dict().items()},
             },
         )
