@@ -479,6 +479,7 @@ class Allocator:
         self.saturation_tolerance = float(saturation_tolerance)
         self.saturation_fraction = float(saturation_fraction)
         self._default_heights = np.full(B, self.model.height)
+        self._pair_shape = (B, 2)
 
         root_q = np.sqrt(weights)
         self._mu = self.activation_penalty / self.force_scale**2
@@ -627,6 +628,8 @@ class Allocator:
         )
 
     def _as_pairs(self, value: ArrayLike, name: str) -> Array:
+        if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == self._pair_shape:
+            return value if value.flags.c_contiguous else np.ascontiguousarray(value)
         try:
             array = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
