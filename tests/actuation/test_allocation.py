@@ -348,6 +348,24 @@ def test_hard_constraints_hold_when_feasible_and_soft_ones_need_no_slack(two):
     assert active > 20  # many of the cases really constrained the answer
 
 
+def test_constrained_fast_path_equals_the_fallback_path(two):
+    fallback = Allocator(PLATFORM, 2, use_c_interface=False)
+    rng = np.random.default_rng(12)
+    for trial in range(120):
+        p = rng.uniform(-0.04, 0.04, (2, 2))
+        F = rng.uniform(-0.1, 0.1, (2, 2))
+        count = int(rng.integers(1, 4))
+        matrix = rng.normal(size=(count, 4))
+        lower = rng.uniform(-0.05, 0.3, count)  # some of them impossible
+        for soft in (True, False):
+            c = LinearForceConstraints(matrix, lower, soft=soft)
+            a, b = two.solve(p, F, constraints=c), fallback.solve(p, F, constraints=c)
+            assert a.status == b.status
+            np.testing.assert_allclose(a.w, b.w, atol=1e-6 * two.w_max)
+            if a.ok:
+                np.testing.assert_allclose(a.constraint_slack, b.constraint_slack, atol=1e-6)
+
+
 def test_soft_constraints_relax_only_when_they_must(two):
     p = np.array([[0.02, 0.0], [-0.02, 0.01]])
     F = np.array([[0.05, 0.0], [0.0, 0.05]])

@@ -94,7 +94,7 @@ DEFAULT_SATURATION_FRACTION = 0.02
 DEFAULT_REACH_PITCHES = 3.0
 DEFAULT_FORCE_LIMIT_FACTOR = 100.0
 
-_CODE_OK, _CODE_INVALID, _CODE_OFF_SURFACE, _CODE_SOLVER_FAILED = 0, 1, 2, 3
+_CODE_OK, _CODE_INVALID, _CODE_OFF_SURFACE, _CODE_SOLVER_FAILED, _CODE_INFEASIBLE = 0, 1, 2, 3, 4
 
 
 @dataclass(frozen=True)
@@ -391,6 +391,83 @@ def _solve_direct(positions, forces, heights, consts, work, floats, ints, handle
     return _CODE_OK
 
 
+@numba.njit(cache=True)
+def _solve_constrained_direct(
+    positions, forces, heights, consts, work, matrix, lower, settings, floats, ints, general, handles, out, slack,
+):
+    """The hot path with M linear force constraints (``matrix`` (M, 2B) @ F >= ``lower``), in one call.
+
+    ``settings`` = [soft (0/1), slack_weight (N^2 per N)]. The QP's variables are x (K) and, when soft,
+    the slacks s (M, in units of F_ref): H = blockdiag(2 (A'A + g I), 2 I), f = [-2 A'b + mu, w_s / F_ref],
+    rows [unit(C) Ghat, I] >= lower / (|C_i| F_ref) with Ghat = G w_max / F_ref. Rows with NaN/inf
+    entries or zero norm are dropped (lower -inf). ``floats``, ``ints``, ``general``, ``handles`` are
+    those of a :class:`DirectQP` with n = K (+ M) variables and M general rows. ``slack`` gets s in N.
+    """
+    coils = int(consts[_C_COILS])
+    count = matrix.shape[0]
+    soft = settings[0] > 0.0
+    n = coils + count if soft else coils
+    m = n + count
+    H = floats[: n * n].reshape((n, n))
+    f = floats[n * n : n * n + n]
+    upper = floats[n * n + n : n * n + n + m]
+    low = floats[n * n + n + m : n * n + n + 2 * m]
+    x = floats[n * n + n + 2 * m : n * n + 2 * n + 2 * m]
+    sense = ints[RESULT_INTS : RESULT_INTS + m]
+    for i in range(n):
+        for j in range(n):
+            H[i, j] = 0.0
+    code = _prepare(positions, forces, heights, consts, work, H[:coils, :coils], f[:coils], upper[:coils], sense[:coils])
+    if code != _CODE_OK:
+        return code
+    fref = consts[_C_FREF]
+    for k in range(coils):
+        low[k] = 0.0
+    for i in range(coils, n):  # slack variables
+        H[i, i] = 2.0
+        f[i] = settings[1] / fref
+        upper[i] = INFINITY
+        low[i] = 0.0
+        sense[i] = ACTIVE_AT_LOWER
+    G = work[: 2 * int(consts[_C_BALLS]) * coils].reshape((2 * int(consts[_C_BALLS]), coils))
+    gain = consts[_C_WMAX] / fref
+    ceiling = 10.0 * consts[_C_FLIM] / fref
+    for i in range(count):
+        norm = 0.0
+        for r in range(matrix.shape[1]):
+            norm += matrix[i, r] * matrix[i, r]
+        norm = math.sqrt(norm)
+        usable = math.isfinite(norm) and norm > 0.0 and not math.isnan(lower[i])
+        for k in range(coils):
+            acc = 0.0
+            if usable:
+                for r in range(matrix.shape[1]):
+                    acc += matrix[i, r] * G[r, k]
+                acc *= gain / norm
+            general[i, k] = acc
+        for j in range(coils, n):
+            general[i, j] = 1.0 if j - coils == i else 0.0
+        # An unreachable lower bound (even +inf) stays finite: hard -> infeasible, soft -> finite slack.
+        bound = lower[i] / norm / fref if usable else -INFINITY
+        low[n + i] = min(max(bound, -INFINITY), ceiling)
+        upper[n + i] = INFINITY
+        sense[n + i] = 0
+    flag = numba_update_ldp(UPDATE_ALL, handles[0], handles[1])
+    if flag < 0:
+        out[-1] = flag
+        return _CODE_INFEASIBLE if (flag == -1 and not soft) else _CODE_SOLVER_FAILED
+    numba_solve(handles[2], handles[0])
+    exitflag = ints[RESULT_EXITFLAG]
+    out[-1] = exitflag
+    out[-2] = ints[RESULT_ITERATIONS]
+    if exitflag < 1:
+        return _CODE_INFEASIBLE if (exitflag == -1 and not soft) else _CODE_SOLVER_FAILED
+    _finish(consts, work, x[:coils], upper[:coils], out)
+    for i in range(count):
+        slack[i] = max(x[coils + i], 0.0) * fref if soft else 0.0
+    return _CODE_OK
+
+
 # --------------------------------------------------------------------------- the allocator
 
 
@@ -506,6 +583,7 @@ class Allocator:
         self._out_size = 3 * K + 4 * B + 4
         self._qp = DirectQP(K, use_c=use_c_interface)
         self._fused = self._qp.direct and c_interface_available()
+        self._constrained: dict[tuple[int, bool], DirectQP] = {}
         self._upper = self._qp.bupper  # the bounds of the coils' weights, x = w / w_max
         self._qp.blower[:] = 0.0
 
@@ -537,6 +615,18 @@ class Allocator:
             if code != _CODE_OK:
                 return self._all_off(_CODE_STATUS[code])
             slack = _NO_SLACK
+        elif self._fused:
+            p, F, z = self._inputs(positions, forces, heights)
+            matrix, lower = self._constraint_arrays(constraints)
+            qp = self._constrained_qp(matrix.shape[0], bool(constraints.soft))
+            slack = np.zeros(matrix.shape[0])
+            settings = np.array([1.0 if constraints.soft else 0.0, float(constraints.slack_weight)])
+            code = _solve_constrained_direct(
+                p, F, z, self._consts, self._work, matrix, lower, settings, qp.floats, qp.ints, qp.A, qp.handles,
+                out, slack,
+            )
+            if code != _CODE_OK:
+                return self._all_off(_CODE_STATUS[code])
         else:
             code = self._prepare(positions, forces, heights)
             if code != _CODE_OK:
@@ -576,14 +666,28 @@ class Allocator:
         qp = self._qp
         return _prepare(p, F, z, self._consts, self._work, qp.H, qp.f, qp.bupper, qp.sense)
 
-    def _solve_constrained(self, constraints: LinearForceConstraints):
-        matrix = np.asarray(constraints.matrix, dtype=float)
-        lower = np.asarray(constraints.lower, dtype=float).reshape(-1)
+    def _constraint_arrays(self, constraints: LinearForceConstraints) -> tuple[Array, Array]:
+        matrix = np.ascontiguousarray(constraints.matrix, dtype=np.float64)
+        lower = np.ascontiguousarray(constraints.lower, dtype=np.float64).reshape(-1)
         rows = 2 * self.ball_count
         if matrix.ndim != 2 or matrix.shape[1] != rows or lower.shape != (matrix.shape[0],):
             raise ValueError(
                 f"constraints: matrix must be (M, {rows}) and lower (M,), got {matrix.shape} and {lower.shape}"
             )
+        return matrix, lower
+
+    def _constrained_qp(self, count: int, soft: bool) -> DirectQP:
+        """A live DAQP workspace per (constraint count, soft), made on first use."""
+        key = (count, soft)
+        qp = self._constrained.get(key)
+        if qp is None:
+            qp = DirectQP(self.coil_count + (count if soft else 0), count)
+            self._constrained[key] = qp
+        return qp
+
+    def _solve_constrained(self, constraints: LinearForceConstraints):
+        """The constrained QP assembled with numpy and solved by ``daqp.solve`` (the fallback path)."""
+        matrix, lower = self._constraint_arrays(constraints)
         k = self.coil_count
         count = matrix.shape[0]
         # Rows with NaN/inf entries or zero rows carry no usable constraint: they are dropped (lower -inf).
@@ -662,7 +766,10 @@ class Allocator:
         )
 
 
-_CODE_STATUS = {_CODE_INVALID: "invalid-input", _CODE_OFF_SURFACE: "off-surface", _CODE_SOLVER_FAILED: "solver-failed"}
+_CODE_STATUS = {
+    _CODE_INVALID: "invalid-input", _CODE_OFF_SURFACE: "off-surface", _CODE_SOLVER_FAILED: "solver-failed",
+    _CODE_INFEASIBLE: "infeasible",
+}
 _NO_SLACK = np.zeros(0)
 _NO_SLACK.setflags(write=False)
 RELAXED_SLACK = 1e-6
