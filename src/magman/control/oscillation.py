@@ -26,6 +26,7 @@ pushed towards the centre.
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -36,7 +37,7 @@ from magman.estimation.base import control_period
 from magman.estimation.model import SurfaceModel
 
 from .energy import radial_period, turning_radius
-from .gains import PIDGains
+from .gains import THESIS_BALL_MASS, PIDGains
 from .regulation import limit_norm
 
 Array = NDArray[np.float64]
@@ -51,15 +52,18 @@ class AxisFrame:
 
     def __init__(self, angle: float):
         self.angle = float(angle)
-        self.along = np.array([np.cos(angle), np.sin(angle)])
-        self.across = np.array([-np.sin(angle), np.cos(angle)])
+        self._c, self._s = math.cos(self.angle), math.sin(self.angle)
+        self.along = np.array([self._c, self._s])
+        self.across = np.array([-self._s, self._c])
 
     def split(self, vector: ArrayLike) -> tuple[float, float]:
-        vector = np.asarray(vector, dtype=float)
-        return float(vector @ self.along), float(vector @ self.across)
+        """(along, across) components of one 2-vector."""
+        x, y = float(vector[0]), float(vector[1])
+        return x * self._c + y * self._s, -x * self._s + y * self._c
 
     def join(self, along: float, across: float) -> Array:
-        return along * self.along + across * self.across
+        """along e + across n."""
+        return np.array([along * self._c - across * self._s, along * self._s + across * self._c])
 
 
 class _AxisTask:
@@ -164,6 +168,14 @@ class ReferenceOscillation(_AxisTask):
 
     def reference(self, t: ArrayLike) -> tuple[Array, Array, Array]:
         """(s_ref, v_ref, a_ref) along the axis at time(s) t."""
+        if np.ndim(t) == 0 and self.shape == "triangle":
+            tau = (float(t) - self.start_time) % self.oscillation_period
+            quarter = self.oscillation_period / 4.0
+            if tau < quarter:
+                return self.speed * tau, self.speed, 0.0
+            if tau >= 3 * quarter:
+                return self.speed * (tau - 4 * quarter), self.speed, 0.0
+            return self.amplitude - self.speed * (tau - quarter), -self.speed, 0.0
         tau = np.mod(np.asarray(t, dtype=float) - self.start_time, self.oscillation_period)
         if self.shape == "natural":
             times, s, v, a = self._table
@@ -207,14 +219,14 @@ class NaturalOscillation(_AxisTask):
         Direction of the oscillation axis (rad from +x).
     mode : {"energy", "thesis"}
         Energy pump with integral action (default) or the thesis's constant push sign(v_s) F_m.
-    energy_gain : float
-        k_E (N per unit relative energy error).
-    integral_gain : float
-        k_I (N/s per unit relative energy error).
-    max_force : float
-        Limit of the axial pump force (N).
-    thesis_force : float
-        F_m of the thesis mode (N); thesis 0.025.
+    energy_gain : float, optional
+        k_E (N per unit relative energy error); default 0.15 N x m / 110 g.
+    integral_gain : float, optional
+        k_I (N/s per unit relative energy error); default 0.1 N/s x m / 110 g.
+    max_force : float, optional
+        Limit of the axial pump force (N); default 0.15 N x m / 110 g.
+    thesis_force : float, optional
+        F_m of the thesis mode (N); default the thesis's 0.025 N x m / 110 g.
     max_speed : float, optional
         Safety: no pumping above this speed (m/s); default 0.95 of the speed that reaches the rim top.
     start_speed : float
@@ -238,10 +250,10 @@ class NaturalOscillation(_AxisTask):
         angle: float = 0.0,
         *,
         mode: Literal["energy", "thesis"] = "energy",
-        energy_gain: float = 0.15,
-        integral_gain: float = 0.1,
-        max_force: float = 0.15,
-        thesis_force: float = THESIS_PUMP_FORCE,
+        energy_gain: float | None = None,
+        integral_gain: float | None = None,
+        max_force: float | None = None,
+        thesis_force: float | None = None,
         max_speed: float | None = None,
         start_speed: float = 0.03,
         drag: float | None = None,
@@ -254,10 +266,12 @@ class NaturalOscillation(_AxisTask):
         if mode not in ("energy", "thesis"):
             raise MagmanError(f"mode = {mode!r}: use 'energy' or 'thesis'")
         self.mode = mode
-        self.energy_gain = float(energy_gain)
-        self.integral_gain = float(integral_gain)
-        self.max_force = float(max_force)
-        self.thesis_force = float(thesis_force)
+        # Defaults for the 110 g ball, scaled by the mass like the thesis's eq. 5.10.
+        scale = platform.balls[ball_index].mass / THESIS_BALL_MASS
+        self.energy_gain = 0.15 * scale if energy_gain is None else float(energy_gain)
+        self.integral_gain = 0.1 * scale if integral_gain is None else float(integral_gain)
+        self.max_force = 0.15 * scale if max_force is None else float(max_force)
+        self.thesis_force = THESIS_PUMP_FORCE * scale if thesis_force is None else float(thesis_force)
         top = float(self.surface.profile.height(self.surface.profile.rho_max))
         escape_speed = np.sqrt(2.0 * self.surface.gravity * top * self.surface.mass / self.surface.inertance)
         self.max_speed = 0.95 * escape_speed if max_speed is None else float(max_speed)
@@ -271,15 +285,18 @@ class NaturalOscillation(_AxisTask):
         self.feedforward = min(self.drag * self.speed, self.max_force)
 
     def energy(self, position: ArrayLike, velocity: ArrayLike) -> float:
-        """E = M |rdot|^2 / 2 + m g z(p) (J), rdot the 3-D velocity (zdot = grad f . v)."""
-        v = np.asarray(velocity, dtype=float)
-        vertical = float(self.surface.gravity_force(position) @ v) / (self.surface.mass * self.surface.gravity)
-        kinetic = 0.5 * self.surface.inertance * (float(v @ v) + vertical * vertical)
-        return kinetic + self.surface.mass * self.surface.gravity * float(self.surface.height(position))
+        """E = M |rdot|^2 / 2 + m g z(p) (J), rdot the 3-D velocity (zdot = z'(rho) v . e_rho)."""
+        x, y = float(position[0]), float(position[1])
+        vx, vy = float(velocity[0]), float(velocity[1])
+        rho = math.hypot(x, y)
+        z, slope, _ = self.surface.radial(rho)
+        vertical = slope * (vx * x + vy * y) / rho if rho > 1e-12 else 0.0
+        kinetic = 0.5 * self.surface.inertance * (vx * vx + vy * vy + vertical * vertical)
+        return kinetic + self.surface.mass * self.surface.gravity * z
 
     def _direction(self, s: float, v_s: float, on_flat: bool) -> float:
         if abs(v_s) >= self.start_speed:
-            return float(np.sign(v_s))
+            return 1.0 if v_s > 0 else -1.0
         if not on_flat:
             return 0.0
         return -1.0 if s > 0 else 1.0
@@ -290,16 +307,17 @@ class NaturalOscillation(_AxisTask):
         s, _ = self.frame.split(p)
         v_s, _ = self.frame.split(v)
         on_flat = bool(self.surface.on_flat(p))
-        speed = float(np.hypot(*v))
+        speed = math.hypot(float(v[0]), float(v[1]))
         if self.mode == "thesis":
-            along = float(np.sign(v_s)) * self.thesis_force if speed < self.max_speed else 0.0
+            direction = (v_s > 0) - (v_s < 0)
+            along = direction * self.thesis_force if speed < self.max_speed else 0.0
         elif not on_flat:
             along = 0.0
         else:
             error = (self.target_energy - self.energy(p, v)) / self.target_energy
             if abs(v_s) >= self.start_speed:
-                self.feedforward = float(np.clip(self.feedforward + self.integral_gain * error * self.period, 0.0, self.max_force))
-            magnitude = float(np.clip(self.feedforward + self.energy_gain * error, -self.max_force, self.max_force))
+                self.feedforward = min(max(self.feedforward + self.integral_gain * error * self.period, 0.0), self.max_force)
+            magnitude = min(max(self.feedforward + self.energy_gain * error, -self.max_force), self.max_force)
             if speed >= self.max_speed:
                 magnitude = min(magnitude, 0.0)
             along = self._direction(s, v_s, on_flat) * magnitude

@@ -38,16 +38,6 @@ Array = NDArray[np.float64]
 GRAVITY = 9.81
 
 
-def _phi_functions(x: Array) -> tuple[Array, Array]:
-    """phi1(x) = (1 - e^-x) / x and phi2(x) = (x - 1 + e^-x) / x^2, accurate for small x."""
-    x = np.asarray(x, dtype=float)
-    small = np.abs(x) < 1e-4
-    safe = np.where(small, 1.0, x)
-    phi1 = np.where(small, 1.0 - x / 2 + x * x / 6, -np.expm1(-safe) / safe)
-    phi2 = np.where(small, 0.5 - x / 6 + x * x / 24, (safe + np.expm1(-safe)) / (safe * safe))
-    return phi1, phi2
-
-
 @dataclass(frozen=True)
 class AxisModel:
     """Per-axis linear model of one ball, identical on x and y.
@@ -81,12 +71,16 @@ class AxisModel:
 
         Gamma multiplies the held acceleration input u = F / M.
         """
-        a = self.decay
-        phi1, phi2 = (float(v) for v in _phi_functions(np.array(a * dt)))
+        x = self.decay * dt
+        if abs(x) < 1e-4:
+            phi1, phi2 = 1.0 - x / 2 + x * x / 6, 0.5 - x / 6 + x * x / 24
+        else:
+            em1 = math.expm1(-x)
+            phi1, phi2 = -em1 / x, (x + em1) / (x * x)
         n = self.size
         phi = np.eye(n)
         phi[0, 1] = phi1 * dt
-        phi[1, 1] = np.exp(-a * dt)
+        phi[1, 1] = math.exp(-x)
         gamma = np.zeros(n)
         gamma[0] = phi2 * dt * dt
         gamma[1] = phi1 * dt
