@@ -160,7 +160,7 @@ def test_orbit_phase_is_uniform_in_time_on_frictionless_orbit(small):
 
 
 def test_cascade_phase_loop_slows_the_ball_ahead(small):
-    ctrl = CascadeController(small, [0.0, np.pi / 2], [0.0, np.pi / 2], auto_sign=False)
+    ctrl = CascadeController(small, [0.0, np.pi / 2], [0.0, np.pi / 2], auto_sign=False, staged=False)
     orbit = ctrl.orbit
     # ball 0 at its centre crossing, ball 1 at its centre crossing too: ball 1 is 90 deg ahead
     # of its command (it should lag by 90 deg), so it must slow down and ball 0 speed up.

@@ -310,11 +310,23 @@ class CascadeController:
     auto_sign
         Quarter-period (or third-period) apart holds for lags psi and -psi alike; with
         ``auto_sign`` the controller picks, once every ball oscillates, the sign with the smaller
-        initial error and keeps it.
+        initial error and keeps it (only for ``staged=False``: a staged start releases the balls
+        in the commanded order).
+    staged
+        Start in stages (the default): *gather* every ball at rest at its parking point
+        -park_radius e_b on its own axis (position PD; the parking points of the scenarios are
+        >= 49 mm apart), then *release* ball b at t_r + (psi_b mod 2 pi) / (2 pi) T(V_nom), each
+        toward the centre, so the balls enter the oscillation already nearly in the commanded
+        pattern instead of all heading for the centre at once and fighting through the barrier.
+        ``staged=False`` starts every ball at once from where it lies.
+    park_radius, gather_timeout
+        Parking distance from the centre (m); longest gather stage (s), after which the release
+        starts wherever the balls are.
     """
 
     def __init__(self, platform, axis_angles: ArrayLike, phase_lags: ArrayLike, *, gains: CascadeGains | None = None,
-                 auto_sign: bool = True):
+                 auto_sign: bool = True, staged: bool = True, park_radius: float = 0.035,
+                 gather_timeout: float = 6.0):
         self.gains = gains or CascadeGains()
         angles = np.asarray(axis_angles, dtype=float)
         self.ball_count = angles.size
@@ -329,11 +341,17 @@ class CascadeController:
         self.orbit = OrbitPhase(platform, 0)
         self._axial = np.empty((self.ball_count, 4))
         self.flat_radius = self.orbit.flat_radius
+        self.staged = staged
+        self.park = -park_radius * self.axes
+        self.gather_timeout = float(gather_timeout)
         self.reset()
 
     def reset(self) -> None:
         self.lags = self.commanded_lags.copy()
-        self.sign_chosen = not self.auto_sign
+        self.sign_chosen = not self.auto_sign or self.staged
+        self.stage = "gather" if self.staged else "run"
+        self.release_times = np.zeros(self.ball_count) if not self.staged else np.full(self.ball_count, np.inf)
+        self._t0: float | None = None
         self.last_phase = np.zeros(self.ball_count)
         self.last_error = np.zeros(self.ball_count)
         self.last_speed_ref = np.full(self.ball_count, self.gains.speed)
@@ -369,7 +387,18 @@ class CascadeController:
         self._last_t = float(t)
         limit = g.cross_integral_limit
         self.cross_integral = np.clip(self.cross_integral + g.cross_integral_gain * axial[:, 2] * dt, -limit, limit)
-        oscillating = bool(np.all(energy > g.active_speed))
+        if self._t0 is None:
+            self._t0 = float(t)
+        if self.stage == "gather":
+            parked = np.all(np.sum((p - self.park) ** 2, axis=1) < 0.004**2) and np.all(np.sum(v**2, axis=1) < 0.02**2)
+            if parked or t - self._t0 >= self.gather_timeout:
+                period = float(self.orbit.period(g.speed))
+                self.release_times = float(t) + (self.commanded_lags % TWO_PI) / TWO_PI * period
+                self.stage = "release"
+        released = t >= self.release_times
+        if self.stage == "release" and np.all(released):
+            self.stage = "run"
+        oscillating = bool(np.all(energy > g.active_speed)) and self.stage == "run"
         if oscillating and not self.sign_chosen:
             plus = np.sum(self.phase_errors(phase, self.commanded_lags) ** 2)
             minus = np.sum(self.phase_errors(phase, -self.commanded_lags) ** 2)
@@ -393,6 +422,12 @@ class CascadeController:
         _cascade_force_kernel(axial, speed_ref, self.axes, self.cross, self.inertance, self.drag, self.flat_radius,
                               g.velocity_gain, g.cross_stiffness, g.cross_damping, self.cross_integral, self.force_limit,
                               force)
+        if not np.all(released):
+            # parked balls: position PD on the parking point (gravity-free on the flat)
+            hold = self.inertance[:, None] * (g.cross_stiffness * (self.park - p) - g.cross_damping * v) + self.drag * v
+            norm = np.sqrt(np.sum(hold**2, axis=1))
+            hold *= np.minimum(1.0, self.force_limit / np.maximum(norm, 1e-12))[:, None]
+            force = np.where(released[:, None], force, hold)
         self.last_phase, self.last_error, self.last_speed_ref = phase, error, speed_ref
         self.synchronizing = oscillating
         return force
