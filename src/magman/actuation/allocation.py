@@ -73,6 +73,7 @@ from .daqp_direct import (
     RESULT_ITERATIONS,
     UPDATE_ALL,
     DirectQP,
+    DirectQPFamily,
     c_interface_available,
     numba_solve,
     numba_update_ldp,
@@ -229,13 +230,11 @@ def _unpack(consts, work):
 
 
 @numba.njit(cache=True)
-def _prepare(positions, forces, heights, consts, work, H, f, upper, sense):
-    """Check the input and fill the scaled QP in place; returns a status code (_CODE_*).
+def _build(positions, forces, heights, consts, work, upper):
+    """Check the input, mark excluded coils (``upper`` 0, else 1), build G, A, b; returns a _CODE_*.
 
     ``G`` gets the physical G(p) (N per unit weight), ``desired`` the desired forces shortened to
-    ``force_limit``, A = sqrt(Q) G w_max / F_ref, b = sqrt(Q) desired / F_ref, H = 2 (A'A + g I),
-    f = -2 A'b + mu 1, ``upper`` 0 for excluded coils else 1, ``sense``: start with every coil at
-    its lower bound (most coils end there, so DAQP needs few iterations).
+    ``force_limit``, A = sqrt(Q) G w_max / F_ref, b = sqrt(Q) desired / F_ref.
     """
     coils, balls, coil_xy, scale, row_gain, rhs_gain, rho_max, G, A, b, desired = _unpack(consts, work)
     for j in range(balls):
@@ -256,7 +255,6 @@ def _prepare(positions, forces, heights, consts, work, H, f, upper, sense):
             return _CODE_OFF_SURFACE
     for k in range(coils):
         upper[k] = 1.0
-        sense[k] = ACTIVE_AT_LOWER
         for j in range(balls):
             dx = positions[j, 0] - coil_xy[k, 0]
             dy = positions[j, 1] - coil_xy[k, 1]
@@ -277,10 +275,22 @@ def _prepare(positions, forces, heights, consts, work, H, f, upper, sense):
         for k in range(coils):
             A[2 * j, k] = G[2 * j, k] * row_gain[j]
             A[2 * j + 1, k] = G[2 * j + 1, k] * row_gain[j]
+    return _CODE_OK
+
+
+@numba.njit(cache=True)
+def _prepare(positions, forces, heights, consts, work, H, f, upper, sense):
+    """:func:`_build`, then the full QP: H = 2 (A'A + g I), f = -2 A'b + mu 1, and ``sense``: start
+    with every coil at its lower bound (most coils end there, so DAQP needs few iterations)."""
+    code = _build(positions, forces, heights, consts, work, upper)
+    if code != _CODE_OK:
+        return code
+    coils, balls, coil_xy, scale, row_gain, rhs_gain, rho_max, G, A, b, desired = _unpack(consts, work)
     rows = 2 * balls
     mu = consts[_C_MU]
     g = consts[_C_G]
     for k in range(coils):
+        sense[k] = ACTIVE_AT_LOWER
         acc = 0.0
         for r in range(rows):
             acc += A[r, k] * b[r]
@@ -292,6 +302,114 @@ def _prepare(positions, forces, heights, consts, work, H, f, upper, sense):
             H[k, m] = 2.0 * acc
             H[m, k] = 2.0 * acc
         H[k, k] += 2.0 * g
+    return _CODE_OK
+
+
+_KKT_TOLERANCE = 1e-10
+"""Scaled gradient below which a coil left out of the screened QP counts as optimal at 0."""
+
+
+@numba.njit(cache=True)
+def _solve_screened(positions, forces, heights, consts, work, floats, ints, table, members, out):
+    """The hot path in one call, on a screened QP: only the coils that could help enter DAQP.
+
+    Start with S = the free coils whose pull has a positive component along the (weighted,
+    stacked) desired force, a_k'b > 0; solve the QP over S (the others held at 0) with the member of
+    the DirectQPFamily of size |S| (``table``); then check the KKT condition of every left-out free
+    coil, gradient 2 a_k'(A x - b) + mu >= 0. Coils that violate it join S and the QP is solved
+    again, until none does: x is then the optimum of the full problem (convex, KKT sufficient).
+    ``members`` (K,) int64 is scratch. Returns a _CODE_*.
+    """
+    coils = int(consts[_C_COILS])
+    balls = int(consts[_C_BALLS])
+    rows = 2 * balls
+    base = 2 * rows * coils + 2 * rows
+    x_full = work[base : base + coils]
+    upper = work[base + coils : base + 2 * coils]
+    correlation = work[base + 2 * coils : base + 3 * coils]
+    residual = work[base + 3 * coils : base + 3 * coils + rows]
+    code = _build(positions, forces, heights, consts, work, upper)
+    if code != _CODE_OK:
+        return code
+    _, _, _, _, _, _, _, _, A, b, _ = _unpack(consts, work)
+    mu = consts[_C_MU]
+    g = consts[_C_G]
+    for k in range(coils):
+        acc = 0.0
+        for r in range(rows):
+            acc += A[r, k] * b[r]
+        correlation[k] = acc
+        members[k] = 1 if (upper[k] > 0.0 and acc > 0.0) else 0
+    iterations = 0
+    for _ in range(coils + 1):
+        n = 0
+        for k in range(coils):
+            x_full[k] = 0.0
+            if members[k]:
+                n += 1
+        if n > 0:
+            fo = table[n, 3]
+            io = table[n, 4]
+            H = floats[fo : fo + n * n].reshape((n, n))
+            f = floats[fo + n * n : fo + n * n + n]
+            bu = floats[fo + n * n + n : fo + n * n + 2 * n]
+            bl = floats[fo + n * n + 2 * n : fo + n * n + 3 * n]
+            x = floats[fo + n * n + 3 * n : fo + n * n + 4 * n]
+            sense = ints[io + RESULT_INTS : io + RESULT_INTS + n]
+            i = 0
+            for k in range(coils):
+                if not members[k]:
+                    continue
+                f[i] = -2.0 * correlation[k] + mu
+                bu[i] = 1.0
+                bl[i] = 0.0
+                sense[i] = ACTIVE_AT_LOWER
+                j = 0
+                for m in range(k + 1):
+                    if not members[m]:
+                        continue
+                    acc = 0.0
+                    for r in range(rows):
+                        acc += A[r, k] * A[r, m]
+                    H[i, j] = 2.0 * acc
+                    H[j, i] = 2.0 * acc
+                    j += 1
+                H[i, i] += 2.0 * g
+                i += 1
+            flag = numba_update_ldp(UPDATE_ALL, table[n, 0], table[n, 1])
+            if flag < 0:
+                out[-1] = flag
+                return _CODE_SOLVER_FAILED
+            numba_solve(table[n, 2], table[n, 0])
+            exitflag = ints[io + RESULT_EXITFLAG]
+            out[-1] = exitflag
+            iterations += ints[io + RESULT_ITERATIONS]
+            if exitflag < 1:
+                return _CODE_SOLVER_FAILED
+            i = 0
+            for k in range(coils):
+                if members[k]:
+                    x_full[k] = x[i]
+                    i += 1
+        for r in range(rows):
+            acc = -b[r]
+            for k in range(coils):
+                acc += A[r, k] * x_full[k]
+            residual[r] = acc
+        joined = False
+        for k in range(coils):
+            if members[k] or upper[k] <= 0.0:
+                continue
+            acc = 0.0
+            for r in range(rows):
+                acc += A[r, k] * residual[r]
+            if 2.0 * acc + mu < -_KKT_TOLERANCE:
+                members[k] = 1
+                joined = True
+        if not joined:
+            break
+    out[-2] = iterations
+    _finish(consts, work, x_full, upper, out)
     return _CODE_OK
 
 
@@ -576,13 +694,17 @@ class Allocator:
             self.rho_max,
         ])
         rows = 2 * B
-        self._work = np.zeros(2 * rows * K + 2 * rows)
+        # G, A, b, desired; then the screened QP's x, upper, a'b and residual (see _solve_screened).
+        self._work = np.zeros(2 * rows * K + 2 * rows + 3 * K + rows)
+        self._upper_offset = 2 * rows * K + 2 * rows + K
         self._G = self._work[: rows * K].reshape(rows, K)
         self._A = self._work[rows * K : 2 * rows * K].reshape(rows, K)
         self._b = self._work[2 * rows * K : 2 * rows * K + rows]
         self._out_size = 3 * K + 4 * B + 4
         self._qp = DirectQP(K, use_c=use_c_interface)
-        self._fused = self._qp.direct and c_interface_available()
+        self._family = DirectQPFamily(K, use_c=use_c_interface)
+        self._members = np.zeros(K, dtype=np.int64)
+        self._fused = self._qp.direct and self._family.direct and c_interface_available()
         self._constrained: dict[tuple[int, bool], DirectQP] = {}
         self._upper = self._qp.bupper  # the bounds of the coils' weights, x = w / w_max
         self._qp.blower[:] = 0.0
@@ -610,11 +732,14 @@ class Allocator:
         out = np.empty(self._out_size)
         if self._fused and constraints is None:
             p, F, z = self._inputs(positions, forces, heights)
-            qp = self._qp
-            code = _solve_direct(p, F, z, self._consts, self._work, qp.floats, qp.ints, qp.handles, out)
+            family = self._family
+            code = _solve_screened(
+                p, F, z, self._consts, self._work, family.floats, family.ints, family.table, self._members, out,
+            )
             if code != _CODE_OK:
                 return self._all_off(_CODE_STATUS[code])
             slack = _NO_SLACK
+            upper = self._work[self._upper_offset : self._upper_offset + K]
         elif self._fused:
             p, F, z = self._inputs(positions, forces, heights)
             matrix, lower = self._constraint_arrays(constraints)
@@ -627,6 +752,7 @@ class Allocator:
             )
             if code != _CODE_OK:
                 return self._all_off(_CODE_STATUS[code])
+            upper = qp.bupper
         else:
             code = self._prepare(positions, forces, heights)
             if code != _CODE_OK:
@@ -642,12 +768,13 @@ class Allocator:
                 return self._all_off("solver-failed")
             _finish(self._consts, self._work, x, self._upper, out)
             out[-2] = iterations
+            upper = self._upper
         status = "saturated" if out[-3] > 0 else "optimal"
         if slack.size and slack.max() > RELAXED_SLACK:
             status = "relaxed"
         return AllocationResult(
             out[:K], out[K : 2 * K], out[2 * K : 3 * K], out[3 * K : 3 * K + 2 * B].reshape(B, 2), status,
-            out[3 * K + 2 * B : 3 * K + 4 * B].reshape(B, 2), float(out[-4]), int(out[-2]), self._upper[:K] == 0.0,
+            out[3 * K + 2 * B : 3 * K + 4 * B].reshape(B, 2), float(out[-4]), int(out[-2]), upper[:K] == 0.0,
             slack,
         )
 

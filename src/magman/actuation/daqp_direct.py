@@ -194,12 +194,18 @@ class DirectQP:
     kernels can then drive the solver with a few arguments (see :mod:`magman.actuation.allocation`).
     """
 
-    def __init__(self, n: int, general: int = 0, *, use_c: bool = True, library: _Library | None = None):
+    def __init__(
+        self, n: int, general: int = 0, *, use_c: bool = True, library: _Library | None = None,
+        floats: np.ndarray | None = None, ints: np.ndarray | None = None,
+    ):
         self.n = int(n)
         self.general = int(general)
         m = self.n + self.general
         o = float_layout(self.n, self.general)
-        self.floats = np.zeros(o[-1])
+        # Buffers may be handed in (views of larger ones that a kernel indexes, see DirectQPFamily).
+        self.floats = np.zeros(o[-1]) if floats is None else floats
+        if self.floats.shape != (o[-1],) or self.floats.dtype != np.float64 or not self.floats.flags.c_contiguous:
+            raise ValueError(f"floats: expected a contiguous float64 array of {o[-1]}")
         self.H = self.floats[o[0] : o[1]].reshape(self.n, self.n)
         self.f = self.floats[o[1] : o[2]]
         self.bupper = self.floats[o[2] : o[3]]
@@ -209,7 +215,10 @@ class DirectQP:
         self.H[:] = np.eye(self.n)
         self.bupper[:] = 1.0
         self.A = np.zeros((max(self.general, 1), self.n))
-        self.ints = np.zeros(RESULT_INTS + m, dtype=np.int32)
+        self.ints = np.zeros(RESULT_INTS + m, dtype=np.int32) if ints is None else ints
+        if (self.ints.shape != (RESULT_INTS + m,) or self.ints.dtype != np.int32
+                or self.ints.ctypes.data % 8 or not self.ints.flags.c_contiguous):
+            raise ValueError(f"ints: expected a contiguous, 8-byte aligned int32 array of {RESULT_INTS + m}")
         self.sense = self.ints[RESULT_INTS:]
         self.handles = np.zeros(3, dtype=np.int64)
         self._library = (_library() if library is None else library) if use_c else None
@@ -257,3 +266,36 @@ class DirectQP:
             self._live = False
             self._library.free_workspace(int(self.handles[0]))
             self._library.free_ldp(int(self.handles[0]))
+
+
+class DirectQPFamily:
+    """Live DAQP workspaces for every size n = 1..size (simple bounds only), in shared buffers.
+
+    A kernel that picks the problem size at run time (the allocation's screened QP) reads member n
+    through ``table[n]`` = (workspace, problem, result addresses, offset in ``floats``, offset in
+    ``ints``); member n's own arrays follow :func:`float_layout` (n, 0) from its offset.
+    """
+
+    def __init__(self, size: int, *, use_c: bool = True):
+        self.size = int(size)
+        float_sizes = [float_layout(n, 0)[-1] for n in range(self.size + 1)]
+        # Each member's int block starts 8-byte aligned: the DAQPResult struct holds doubles.
+        int_sizes = [RESULT_INTS + n + (RESULT_INTS + n) % 2 for n in range(self.size + 1)]
+        float_offsets = np.concatenate([[0], np.cumsum(float_sizes)])
+        int_offsets = np.concatenate([[0], np.cumsum(int_sizes)])
+        self.floats = np.zeros(int(float_offsets[-1]))
+        self.ints = np.zeros(int(int_offsets[-1]), dtype=np.int32)
+        self.table = np.zeros((self.size + 1, 5), dtype=np.int64)
+        self.members: list[DirectQP | None] = [None]
+        for n in range(1, self.size + 1):
+            fo, io = int(float_offsets[n]), int(int_offsets[n])
+            member = DirectQP(
+                n, use_c=use_c, floats=self.floats[fo : fo + float_sizes[n]], ints=self.ints[io : io + RESULT_INTS + n],
+            )
+            self.members.append(member)
+            self.table[n] = (*member.handles, fo, io)
+
+    @property
+    def direct(self) -> bool:
+        """True when every member solves through DAQP's C functions."""
+        return all(member.direct for member in self.members[1:])
