@@ -45,7 +45,7 @@ class Script:
         return None
 
 
-def make_loop(script, device, log, link_failures):
+def make_loop(script, device, log, link_failures, frame_timeout):
     platform = config.load("filip2015")
     # The script follows the tick index k = t / T, not a call count: on a loaded machine the real-time
     # loop may skip slots, and a frame is then delivered at the first tick of its frame slot.
@@ -78,17 +78,18 @@ def make_loop(script, device, log, link_failures):
     sensing = [FunctionBlock("camera", PERIOD, camera, outputs=("measurement",), initial={"measurement": no_frame})]
     control = [FunctionBlock("controller", PERIOD, controller, inputs=("measurement",),
                              outputs=("estimate", "excitation"))]
-    # A generous reply timeout and, outside the link tests, no link trips: on a busy machine the emulator
-    # process may not be scheduled for tens of milliseconds, which is not the fault under test.
+    # A generous reply timeout and, outside their own tests, no link or camera-timeout trips: on a busy
+    # machine the emulator process, or this one, may not be scheduled for tens of milliseconds, which is
+    # not the fault under test.
     driver = SerialCoilDriver(device.port, COILS, reply_timeout=0.1)
-    limits = SafetyLimits.for_platform(platform, link_failures=link_failures)
+    limits = SafetyLimits.for_platform(platform, link_failures=link_failures, frame_timeout_periods=frame_timeout)
     return HardwareLoop(platform, driver, sensing, control, rate=RATE, frame_rate=45.0, limits=limits, log=log)
 
 
-def run_fault(tmp_path, script, duration=0.35, link_failures=10**6, **emulator_options):
+def run_fault(tmp_path, script, duration=0.35, link_failures=10**6, frame_timeout=1e6, **emulator_options):
     with EmulatedDevice(COILS, trace=tmp_path / "trace.jsonl", **emulator_options) as device:
         log = RunLog.create(tmp_path / "runs", name="fault")
-        loop = make_loop(script, device, log, link_failures)
+        loop = make_loop(script, device, log, link_failures, frame_timeout)
         result = loop.run(duration)
         log.close()
         trace = device.trace()
@@ -125,7 +126,7 @@ def test_camera_timeout(tmp_path):
         def frame(self, k):
             return np.array([0.01, 0.0]) if k <= 12 else None
 
-    loop, result, trace, run = run_fault(tmp_path, NoFramesAfter12())
+    loop, result, trace, run = run_fault(tmp_path, NoFramesAfter12(), frame_timeout=3.0)
     # Last frame at tick 12; three frame periods (18 ticks) later the camera counts as gone.
     check_tripped(loop, result, trace, run, "camera-timeout", (30, 31))
 
