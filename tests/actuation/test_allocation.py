@@ -114,12 +114,14 @@ def test_optimum_equals_bounded_least_squares_on_random_cases(balls, count):
     allocator = Allocator(PLATFORM, balls)
     rng = np.random.default_rng(10 + balls)
     positions, forces = random_cases(rng, count, balls)
-    worst_gap, worst_kkt, compared = 0.0, 0.0, 0
+    worst_gap, worst_kkt, compared, beyond_screen = 0.0, 0.0, 0, 0
     for p, F in zip(positions, forces):
         result = allocator.solve(p, F)
         problem = allocator.reference_problem(p, F)
         assert result.ok and problem is not None
         x = result.w / allocator.w_max
+        # Coils the first screen leaves out (a_k'b <= 0) that the optimum uses: the KKT re-solve's work.
+        beyond_screen += np.any((x > 0) & (problem.A.T @ problem.b <= 0))
         ours = problem.objective(x)
         theirs = bvls_objective(problem)
         assert result.objective == pytest.approx(ours * allocator.force_scale**2, rel=1e-9, abs=1e-15)
@@ -127,6 +129,7 @@ def test_optimum_equals_bounded_least_squares_on_random_cases(balls, count):
         worst_kkt = max(worst_kkt, kkt_violation(problem, x))
         compared += 1
     assert compared == count
+    assert beyond_screen > 0.02 * count
     assert worst_gap <= 1e-6
     assert worst_kkt <= 1e-6
 
