@@ -24,12 +24,18 @@ from magman.estimation.model import SurfaceModel
 
 
 def climb_height(speed: float, inertia_factor: float = 0.4, gravity: float = 9.81) -> float:
-    """h = (1 + k) v^2 / (2 g): how high a ball of flat speed v climbs without losses (m)."""
+    """h = (1 + k) v^2 / (2 g): how high a ball of flat ``speed`` v climbs without losses (m).
+
+    ``inertia_factor`` is k (2/5 for a homogeneous ball), ``gravity`` g (m/s^2).
+    """
     return (1.0 + inertia_factor) * speed**2 / (2.0 * gravity)
 
 
 def speed_for_height(height: float, inertia_factor: float = 0.4, gravity: float = 9.81) -> float:
-    """v = sqrt(2 g h / (1 + k)): flat speed that climbs exactly to h without losses (m/s)."""
+    """v = sqrt(2 g h / (1 + k)): flat speed that climbs exactly to ``height`` h without losses (m/s).
+
+    ``inertia_factor`` is k, ``gravity`` g (m/s^2).
+    """
     return float(np.sqrt(2.0 * gravity * max(height, 0.0) / (1.0 + inertia_factor)))
 
 
@@ -77,7 +83,10 @@ def rim_time(surface: SurfaceModel, speed: float) -> float:
 
 
 def radial_period(surface: SurfaceModel, speed: float) -> float:
-    """Period of the frictionless radial oscillation through the centre at flat speed v (s)."""
+    """Period of the frictionless radial oscillation through the centre at flat ``speed`` v (s).
+
+    ``surface`` is the ball's :class:`SurfaceModel` (profile, masses, gravity).
+    """
     if speed <= 0:
         raise MagmanError(f"speed = {speed}: must be > 0")
     return 4.0 * surface.flat_radius / speed + 4.0 * rim_time(surface, speed)
@@ -104,6 +113,17 @@ def exit_speed_for_apex(
     Integrates the kinetic energy K(rho) backwards from the apex (K = 0) to rho = R:
     dK/drho = -(m g z' + (b sqrt(2 K / M) + mu_r m g / w) w), w = sqrt(1 + z'^2)
     (dsigma = w drho, cos(alpha) = 1/w).
+
+    Parameters
+    ----------
+    surface : SurfaceModel
+        The ball on the centre surface.
+    apex_height : float
+        Wanted centre height at the turning point (m above the flat).
+    drag : float
+        Viscous drag b (kg/s) on the climb.
+    rolling_resistance : float
+        Rolling-resistance coefficient mu_r (force mu_r times the normal load).
     """
     profile = surface.profile
     top = float(profile.height(profile.rho_max))

@@ -200,21 +200,30 @@ class FigureEight(Path):
 
 
 def circle(radius: float = 0.03, period: float = 3.0, centre=(0.0, 0.0), ramp: float = 1.0) -> PolarPath:
-    """Circle of ``radius`` (m) about ``centre`` at ``period`` (s), starting at rest at angle 0."""
+    """Circle of ``radius`` (m) about ``centre`` at ``period`` (s), starting at rest at angle 0.
+
+    The angular rate ramps up smoothly over ``ramp`` seconds.
+    """
     if radius <= 0 or period <= 0:
         raise MagmanError(f"circle radius = {radius}, period = {period}: both must be > 0")
     return PolarPath(float(radius), float(period), tuple(map(float, centre)), float(ramp))
 
 
 def figure_eight(size: float = 0.035, period: float = 4.0, centre=(0.0, 0.0), ramp: float = 1.0) -> FigureEight:
-    """Figure eight of half-width ``size`` (m) and period ``period`` (s), starting at the centre."""
+    """Figure eight of half-width ``size`` (m) and period ``period`` (s), starting at ``centre``.
+
+    The rate ramps up smoothly over ``ramp`` seconds.
+    """
     if size <= 0 or period <= 0:
         raise MagmanError(f"figure eight size = {size}, period = {period}: both must be > 0")
     return FigureEight(float(size), float(period), tuple(map(float, centre)), float(ramp))
 
 
 def orbit_period(platform, radius: float, ball_index: int = 0) -> float:
-    """Period of the free circular orbit at ``radius`` on the rim: v^2 = g rho tan(alpha)/(1 + k)."""
+    """Period of the free circular orbit at ``radius`` on the rim: v^2 = g rho tan(alpha)/(1 + k).
+
+    Ball ``ball_index`` of ``platform``.
+    """
     surface = SurfaceModel.from_platform(platform, ball_index)
     slope = float(surface.profile.slope(radius))
     if radius <= surface.flat_radius or slope <= 0 or radius >= surface.profile.rho_max:
@@ -243,6 +252,7 @@ def rim_path(
     they can pull on the rim) and the slope does part of the turning. Slower or wider orbits need
     outward or forward force beyond the outer coils that the array cannot give:
     :func:`check_reachable` rejects them (e.g. the free orbit at 58 mm misses 12 mN).
+    Ball ``ball_index`` of ``platform`` sets the orbit's speed.
     """
     if speed_factor <= 0:
         raise MagmanError(f"speed_factor = {speed_factor}: must be > 0")
@@ -300,6 +310,17 @@ def force_usage(coils: CoilModel, positions: ArrayLike, forces: ArrayLike, heigh
     Z(p) = {G(p) w : 0 <= w <= w_max} is a zonotope (a convex polygon in 2-D): its edges are
     translates of the generators g_k, its facet normals d_k are perpendicular to them and its
     support function is h(d) = sum_k max(0, d.g_k).
+
+    Parameters
+    ----------
+    coils : CoilModel
+        The force law (one ball).
+    positions, forces : array_like (N, 2)
+        Ball centres (m) and the wanted horizontal forces (N).
+    heights : array_like (N,), optional
+        Centre heights above the coil plane (m); default the flat's d.
+    exclusion_radius : float
+        Coils nearer than this to the ball are left out (m).
 
     Returns
     -------

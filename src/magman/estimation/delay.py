@@ -52,6 +52,19 @@ def kalman_gain(
     Process noise: an acceleration of std force_noise / M held over each frame enters like the
     input (Q = sigma_a^2 Gamma Gamma^T), the bias (if any) is a random walk with
     std ``bias_drift`` (m/s^2) per sqrt(s). R = measurement_noise^2.
+
+    Parameters
+    ----------
+    model : AxisModel
+        Per-axis model (with or without the bias state).
+    frame_period : float
+        Camera period (s): the gain is for one fusion per frame.
+    measurement_noise : float
+        Std of a measured position (m).
+    force_noise : float
+        Std of the unmodelled force held over a frame (N).
+    bias_drift : float
+        Random-walk intensity of the bias acceleration (m/s^2/sqrt(s)).
     """
     if measurement_noise <= 0 or force_noise <= 0:
         raise MagmanError(
