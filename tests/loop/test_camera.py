@@ -122,3 +122,18 @@ def test_bad_camera_settings_are_refused():
         CameraBlock(PLATFORM, latency=0.001)
     with pytest.raises(ValueError, match="drop_probability"):
         CameraBlock(PLATFORM, drop_probability=1.0)
+
+
+@pytest.mark.slow
+def test_rendering_and_the_real_detector_in_the_loop():
+    from magman.loop.runner import PlantMismatch
+    from magman.loop.scenarios import run_scenario
+
+    result = run_scenario("oscillate-natural", PLATFORM, duration=2.0, seed=1, vision=True,
+                          mismatch=PlantMismatch(noise=0.0))
+    camera, plant = result.record.channels["camera"], result.record.channels["plant"]
+    true_x = np.interp(camera["time"], plant["t"], plant["x"])
+    true_y = np.interp(camera["time"], plant["t"], plant["y"])
+    error = np.hypot(camera["x"] - true_x, camera["y"] - true_y)
+    assert result.metrics["frames_delivered"] >= 80
+    assert np.nanmedian(error) < 0.5e-3

@@ -175,7 +175,7 @@ class CameraBlock(Block):
         self.frames_taken += 1
         self._exposure = {"start": t, "end": t + self.exposure, "integral": np.zeros_like(position), "sequence": self._sequence}
 
-    def _finish_frame(self, position_now: np.ndarray, escaped) -> None:
+    def _finish_frame(self, position_now: np.ndarray, velocity_now: np.ndarray, escaped) -> None:
         exposure = self._exposure
         self._exposure = None
         if self.exposure > 0:
@@ -183,7 +183,7 @@ class CameraBlock(Block):
         else:
             mean = position_now.copy()
         if self.vision is not None:
-            mean = self.vision.measure(mean, exposure["start"], self.exposure)
+            mean = self.vision.measure(mean, velocity_now, exposure["start"] + self.exposure / 2)
         if self.noise > 0:
             mean = mean + self._rng.normal(0.0, self.noise, mean.shape)
         dropped = self.drop_probability > 0 and self._rng.random() < self.drop_probability
@@ -213,11 +213,11 @@ class CameraBlock(Block):
             if end > start:
                 exposure["integral"] += hermite_integral(t0, p0, v0, t, position, velocity, start, end)
         if exposure is not None and t >= exposure["end"] - TIME_EPS:
-            self._finish_frame(position, escaped)
+            self._finish_frame(position, velocity, escaped)
         if self._steps % self.steps_per_frame == 0:
             self._start_frame(t, position)
             if self.exposure == 0:
-                self._finish_frame(position, escaped)
+                self._finish_frame(position, velocity, escaped)
         self._steps += 1
         self._previous = (t, position.copy(), velocity.copy())
         newest = None
@@ -231,67 +231,40 @@ class CameraBlock(Block):
 
 
 class VisionPipeline:
-    """The real image pipeline in the loop: render the frame, track the ball, cast to the surface.
+    """The real image pipeline in the loop: render the frame, track the balls, cast to the surface.
 
-    Uses ``magman.vision`` (``CameraModel``, ``render_frame``, ``BallTracker``,
-    ``cast_to_surface``). ``measure(mean_positions, start, exposure)`` renders the balls at the
-    exposure-averaged centres (on the centre surface), runs the tracker and returns the
-    horizontal centres it finds (NaN rows where nothing is found).
+    ``measure(positions, velocities, time)`` renders the balls (``magman.vision.Renderer``, with
+    motion blur over the exposure, sensor noise and highlight) at the exposure-averaged centres
+    lifted onto the centre surface, runs ``magman.vision.BallTracker`` with the camera model and
+    the centre profile (exact ray cast) and returns the horizontal centres it finds, (B, 2), NaN
+    rows for balls not found. Costs a few milliseconds per frame.
     """
 
     def __init__(self, platform, seed: int = 0):
         from magman import vision
         from magman.geometry.profiles import centre_profile
 
-        self.platform = platform
         self.camera = vision.CameraModel.from_config(platform.camera)
         self.profile = centre_profile(platform.surface, platform.ball.radius)
-        self._vision = vision
-        self.tracker = vision.BallTracker(platform) if _accepts_platform(vision.BallTracker) else vision.BallTracker()
-        self.seed = seed
-        self._frame = 0
+        self.colors = [ball.color for ball in platform.balls]
+        self.renderer = vision.Renderer(self.camera, platform.surface, platform.ball.radius, seed=seed)
+        self.tracker = vision.BallTracker(self.colors, camera=self.camera, profile=self.profile,
+                                          ball_radius=platform.ball.radius)
 
-    def measure(self, positions: np.ndarray, start: float, exposure: float) -> np.ndarray:
-        heights = self.profile.height(np.hypot(positions[:, 0], positions[:, 1]))
-        centres3 = np.column_stack([positions, heights])
-        image = self._vision.render_frame(self.camera, self.platform, centres3, seed=self.seed + self._frame)
-        self._frame += 1
-        if isinstance(image, tuple):
-            image = image[0]
-        detections = self.tracker.track(image) if hasattr(self.tracker, "track") else self.tracker.detect(image)
-        pixels = _pixels_of(detections, len(positions))
-        centres = self._vision.cast_to_surface(self.camera, pixels, self.profile)
-        return np.asarray(centres)[:, :2]
-
-
-def _accepts_platform(cls) -> bool:
-    import inspect
-
-    try:
-        parameters = list(inspect.signature(cls).parameters)
-    except (TypeError, ValueError):
-        return False
-    return bool(parameters) and parameters[0] in ("platform", "config")
-
-
-def _pixels_of(detections, count: int) -> np.ndarray:
-    """(count, 2) pixel centres from a tracker's answer (array or objects with u, v); NaN if missing."""
-    pixels = np.full((count, 2), np.nan)
-    if detections is None:
-        return pixels
-    if isinstance(detections, np.ndarray):
-        found = np.atleast_2d(detections)[:count, :2]
-        pixels[: len(found)] = found
-        return pixels
-    for index, item in enumerate(list(detections)[:count]):
-        if item is None:
-            continue
-        u = getattr(item, "u", None)
-        v = getattr(item, "v", None)
-        if u is None and isinstance(item, (tuple, list, np.ndarray)):
-            u, v = item[0], item[1]
-        pixels[index] = (u, v)
-    return pixels
+    def measure(self, positions: np.ndarray, velocities: np.ndarray, t: float) -> np.ndarray:
+        rho = np.hypot(positions[:, 0], positions[:, 1])
+        heights = self.profile.height(rho)
+        # Vertical velocity from the slope along the radial direction (for the motion blur).
+        radial = np.where(rho[:, None] > 0, positions / np.maximum(rho, 1e-12)[:, None], 0.0)
+        vz = self.profile.slope(rho) * np.einsum("bi,bi->b", radial, velocities)
+        frame = self.renderer.render(np.column_stack([positions, heights]), self.colors,
+                                     velocities=np.column_stack([velocities, vz]), t=t)
+        found = np.full((len(positions), 2), np.nan)
+        for detection in self.tracker.update(frame.image, t):
+            index = detection.track if detection.track >= 0 else 0
+            if index < len(found) and detection.world is not None:
+                found[index] = np.asarray(detection.world)[:2]
+        return found
 
 
 __all__ = ["CameraBlock", "VisionPipeline", "hermite_integral"]
