@@ -174,7 +174,11 @@ class CoilProtocol(ABC):
 
     @abstractmethod
     def reply_receiver(self) -> FrameReceiver:
-        """A fresh host-side receiver of reply frames."""
+        """A fresh host-side receiver of reply frames.
+
+        Any object with ``feed(bytes) -> list[bytes]`` (complete, checked frame bodies) and a
+        ``crc_errors`` count will do; :class:`FrameReceiver` covers sync + header + CRC framings.
+        """
 
     @abstractmethod
     def decode_reply(self, frame: bytes) -> Reply | None:
