@@ -44,7 +44,7 @@ from .raycast import cast_to_surface
 
 Array = NDArray[np.float64]
 
-RAYS = 48
+RAYS = 32
 RESULT_FIELDS = 7  # u, v, radius, quality, edge count, rms, rays cut by the image border
 
 
@@ -184,15 +184,16 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     y0 = int(np.floor(v0)) - half
     size = 2 * half + 2
     buffer = np.full((size, size), -2.0, dtype=np.float32)
-    # Mean shift on the membership, on every second pixel (only a start point is needed).
+    # Mean shift on the membership, on a sparse grid (only a start point is needed).
     cx = u0 - x0
     cy = v0 - y0
-    for iteration in range(3):
+    for iteration in range(2):
         reach = expected_radius + search if iteration == 0 else expected_radius
         reach2 = reach * reach
+        stride = 3
         sw = sx = sy = 0.0
-        for j in range(max(0, int(cy - reach)), min(size, int(cy + reach) + 2), 2):
-            for i in range(max(0, int(cx - reach)), min(size, int(cx + reach) + 2), 2):
+        for j in range(max(0, int(cy - reach)), min(size, int(cy + reach) + 2), stride):
+            for i in range(max(0, int(cx - reach)), min(size, int(cx + reach) + 2), stride):
                 if (i - cx) ** 2 + (j - cy) ** 2 <= reach2:
                     m = _cell(buffer, image, x0, y0, i, j, lut, min_chroma)
                     if m > 0.0:
@@ -207,8 +208,8 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     level = 0.0
     count = 0
     inner = 0.6 * expected_radius
-    for j in range(max(0, int(cy - inner)), min(size, int(cy + inner) + 2), 2):
-        for i in range(max(0, int(cx - inner)), min(size, int(cx + inner) + 2), 2):
+    for j in range(max(0, int(cy - inner)), min(size, int(cy + inner) + 2), 3):
+        for i in range(max(0, int(cx - inner)), min(size, int(cx + inner) + 2), 3):
             if (i - cx) ** 2 + (j - cy) ** 2 <= inner * inner:
                 m = _cell(buffer, image, x0, y0, i, j, lut, min_chroma)
                 if m > 0.0:
@@ -219,64 +220,69 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     level /= count
     coarse = max(0.2 * level, 2.0 * min_chroma)
 
-    step = 0.5
+    fine = 0.5  # px between samples across an edge
+    window = 13  # fine samples: from 2 px outside to 4 px inside the coarse hit
     xs = np.empty(rays)
     ys = np.empty(rays)
     keep = np.zeros(rays, dtype=np.bool_)
     residuals = np.empty(rays)
-    values = np.empty(int(1.5 * expected_radius / step) + 8)
+    values = np.empty(window)
     radius = expected_radius
     rms = 0.0
     used = 0
     cut = 0
     for scan in range(2):
         cut = 0
-        # Scan each ray inward from outside the ball: the first rise above the coarse threshold
-        # is the outermost edge, so holes inside the ball never matter.
-        outer_r = 1.4 * radius + 2.0 if scan == 1 else 1.4 * expected_radius + 2.0
-        inner_r = 0.35 * (radius if scan == 1 else expected_radius)
-        samples = min(int((outer_r - inner_r) / step) + 1, len(values))
+        # Walk each ray inward from outside the ball in 1.5 px steps: the first rise above the coarse
+        # threshold is the outermost edge, so holes inside the ball never matter. The second scan
+        # starts from the fitted centre and radius and has less ground to cover.
+        outer_r = 1.4 * expected_radius + 2.0 if scan == 0 else radius + 4.0
+        inner_r = 0.35 * expected_radius if scan == 0 else 0.6 * radius
+        coarse_step = 1.5
+        steps = int((outer_r - inner_r) / coarse_step) + 1
         for k in range(rays):
             keep[k] = False
             angle = 2.0 * np.pi * k / rays
             c = np.cos(angle)
             s = np.sin(angle)
-            first_valid = -1
-            edge = -1
-            for q in range(samples):
-                rr = outer_r - q * step
+            seen_valid = False
+            hit_r = -1.0
+            for q in range(steps):
+                rr = outer_r - q * coarse_step
                 value = _sample(buffer, image, x0, y0, cx + rr * c, cy + rr * s, lut, min_chroma)
-                values[q] = value
                 if value < 0.0:
-                    if first_valid >= 0:
+                    if seen_valid:
                         break  # left the image again inside the ray: give up on it
                     continue
-                if first_valid < 0:
-                    first_valid = q
-                    if value >= coarse:
+                if value >= coarse:
+                    if not seen_valid:
                         if q > 0:
                             cut += 1  # the ball continues beyond the image border
                         break  # the ray starts on a ball (touching neighbour or image border)
-                if value >= coarse:
-                    edge = q
-                    # Read on inward, past the transition, for the edge's gradient profile.
-                    for extra in range(q + 1, min(q + 11, samples)):
-                        rr2 = outer_r - extra * step
-                        values[extra] = _sample(buffer, image, x0, y0, cx + rr2 * c, cy + rr2 * s, lut, min_chroma)
+                    hit_r = rr
                     break
-            if edge < 1 or first_valid < 0 or edge - first_valid < 2:
+                seen_valid = True
+            if hit_r < 0.0:
                 continue
-            last_q = min(edge + 10, samples - 1)
-            if values[last_q] < 0.0:
+            # Fine samples across the edge, outside to inside (the half-level edge lies inward of
+            # the coarse hit at 20 %, so the window reaches further in than out).
+            start = hit_r + 2.0
+            bad = False
+            for q in range(window):
+                rr = start - q * fine
+                values[q] = _sample(buffer, image, x0, y0, cx + rr * c, cy + rr * s, lut, min_chroma)
+                if values[q] < 0.0:
+                    bad = True
+                    break
+            if bad:
                 continue
             # The edge is the centroid of the inward rise of m (its gradient), in a window that is
             # re-centred on it: unlike a mid-level crossing it does not depend on how bright the
             # shaded ball is just inside its outline.
-            found = float(edge)
-            first_q = max(edge - 6, first_valid)
+            found = 5.0
             for _ in range(3):
-                lo = max(int(found - 4.0), first_q)
-                hi = min(int(found + 5.0), last_q)
+                lo = max(int(found - 4.0), 0)
+                hi = min(int(found + 5.0), window - 1)
                 weight = 0.0
                 moment = 0.0
                 for q in range(lo, hi):
@@ -290,7 +296,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
                 found = moment / weight
             if found < 0.0:
                 continue
-            rr = outer_r - found * step
+            rr = start - found * fine
             xs[k] = cx + rr * c
             ys[k] = cy + rr * s
             keep[k] = True
