@@ -194,11 +194,11 @@ def runs_list(
                      "wall_duration": r.wall_duration, "task": r.task} for r in runs])
         return
     table = Table(title=f"runs in {root or default_root()}")
-    for column in ("folder", "start (UTC)", "status", "wall s"):
+    for column in ("folder", "start (UTC)", "task", "status", "wall s"):
         table.add_column(column)
     for r in runs:
         duration = "" if r.wall_duration is None else f"{r.wall_duration:.1f}"
-        table.add_row(r.folder.name, r.start_time[:19], r.status, duration)
+        table.add_row(r.folder.name, r.start_time[:19], r.task or "", r.status, duration)
     console.print(table)
 
 

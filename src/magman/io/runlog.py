@@ -471,6 +471,7 @@ class RunInfo:
     status: str
     wall_duration: float | None
     task: str | None
+    """meta "task" or "scenario" (what the run did), if recorded."""
 
 
 def list_runs(root: str | Path | None = None) -> list[RunInfo]:
@@ -490,7 +491,7 @@ def list_runs(root: str | Path | None = None) -> list[RunInfo]:
             start_time=str(meta.get("start_time", "")),
             status=str(meta.get("status", "unknown")),
             wall_duration=meta.get("wall_duration"),
-            task=meta.get("task"),
+            task=meta.get("task") or meta.get("scenario"),
         ))
     return sorted(infos, key=lambda info: (info.start_time, info.folder.name))
 
