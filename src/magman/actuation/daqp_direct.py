@@ -77,8 +77,10 @@ def _version() -> str:
 
 # daqp_update_ldp mask: new Cholesky factor of H, linear term, bounds and working set (constants.h).
 UPDATE_ALL = 1 | 4 | 8 | 16
-# The DAQPWorkspace struct is well below 1 KiB in DAQP 0.11; it lives in a zeroed buffer this large.
-_WORKSPACE_BYTES = 16384
+# sizeof(DAQPWorkspace) is 328 bytes in DAQP 0.11 (and the DAQPProblem/DAQPResult offsets are those
+# of the ctypes structs above: checked by compiling against its headers); it lives in a zeroed
+# buffer with ample margin.
+_WORKSPACE_BYTES = 4096
 
 
 class _Library:
