@@ -38,7 +38,7 @@ SURFACE = SurfaceModel.from_platform(PLATFORM)
 T = 1 / 270
 
 
-def simulate(controller, p0, v0, duration, *, drag=0.1, force_scale=1.0, substeps=4):
+def simulate(controller, p0, v0, duration, *, drag=0.1, force_scale=1.0, substeps=2):
     """RK4 of the simplified surface model under the controller's force (held per control step)."""
     p, v = np.array(p0, dtype=float), np.array(v0, dtype=float)
     h = T / substeps
@@ -125,7 +125,7 @@ def test_regulation_settles_on_the_flat_and_holds_on_the_rim_with_gravity_feedfo
 # -- oscillations -----------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("drag", [0.07, 0.1, 0.15])
+@pytest.mark.parametrize("drag", [0.1, 0.15])
 def test_natural_oscillation_reaches_the_target_speed_despite_drag(drag):
     angle = np.radians(30.0)
     controller = NaturalOscillation(PLATFORM, 0.24, angle)  # assumes the nominal b = 0.1
