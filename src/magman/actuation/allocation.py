@@ -182,9 +182,11 @@ class ReferenceProblem:
 
 # --------------------------------------------------------------------------- numba kernels
 #
-# The hot path is two kernels around one DAQP solve. Their inputs are packed to keep numba's
-# per-argument dispatch cost (~0.1 us each) down: ``consts`` holds the platform numbers (layout in
-# _CONSTS_*), ``work`` holds G, A, b and the clipped desired forces (layout in _work_slices).
+# The hot path is one kernel that also calls DAQP (_solve_screened; _solve_constrained_direct with
+# constraints); without DAQP's C functions it is _prepare, daqp.solve, _finish. Inputs are packed
+# to keep numba's per-argument dispatch cost (~0.1 us each) down: ``consts`` holds the platform
+# numbers (layout _C_*), ``work`` holds G, A, b, the clipped desired forces (see _unpack) and the
+# screened QP's scratch (see _solve_screened).
 
 _C_WMAX, _C_IMAX, _C_A, _C_B3, _C_FREF, _C_MU, _C_G, _C_EXCL2, _C_REACH2, _C_FLIM, _C_SATTOL, _C_SATFRAC = range(12)
 _C_COILS, _C_BALLS = 12, 13
@@ -478,35 +480,6 @@ def _finish(consts, work, x, upper, out):
     fref = consts[_C_FREF]
     out[3 * coils + 4 * balls] = fref * fref * (misfit + penalty)
     out[3 * coils + 4 * balls + 1] = saturated
-
-
-@numba.njit(cache=True)
-def _solve_direct(positions, forces, heights, consts, work, floats, ints, handles, out):
-    """The whole hot path in one call: _prepare, DAQP's C functions on the live workspace, _finish.
-
-    ``floats``, ``ints``, ``handles`` are those of a :class:`DirectQP` with n = K, no general rows
-    (layout :func:`magman.actuation.daqp_direct.float_layout`). Returns a _CODE_*.
-    """
-    coils = int(consts[_C_COILS])
-    H = floats[: coils * coils].reshape((coils, coils))
-    f = floats[coils * coils : coils * coils + coils]
-    upper = floats[coils * coils + coils : coils * coils + 2 * coils]
-    x = floats[coils * coils + 3 * coils : coils * coils + 4 * coils]
-    sense = ints[RESULT_INTS : RESULT_INTS + coils]
-    code = _prepare(positions, forces, heights, consts, work, H, f, upper, sense)
-    if code != _CODE_OK:
-        return code
-    flag = numba_update_ldp(UPDATE_ALL, handles[0], handles[1])
-    if flag < 0:
-        out[-1] = flag
-        return _CODE_SOLVER_FAILED
-    numba_solve(handles[2], handles[0])
-    out[-1] = ints[RESULT_EXITFLAG]
-    out[-2] = ints[RESULT_ITERATIONS]
-    if ints[RESULT_EXITFLAG] < 1:
-        return _CODE_SOLVER_FAILED
-    _finish(consts, work, x, upper, out)
-    return _CODE_OK
 
 
 @numba.njit(cache=True)
