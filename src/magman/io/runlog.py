@@ -332,6 +332,17 @@ class RunLog:
         for channel in list(self.channels.values()):
             channel.flush_if_due(now)
 
+    def stop_background_flush(self) -> None:
+        """End the flusher thread; the caller then flushes (e.g. a real-time loop at the end of every tick).
+
+        A real-time thread should not share the GIL with a normal-priority thread that the OS may
+        deschedule while holding it (priority inversion).
+        """
+        self._stop.set()
+        if self._flusher is not None:
+            self._flusher.join(timeout=1.0)
+            self._flusher = None
+
     def close(self, status: str = "finished", error: str | None = None) -> None:
         """Flush and close everything; record the end time and status in meta.json. Idempotent."""
         if self._closed:

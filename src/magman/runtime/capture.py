@@ -20,6 +20,7 @@ and :class:`FrameCapture` reads them (or anything cv2.VideoCapture-like).
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from typing import Any, Callable
@@ -112,6 +113,8 @@ class FrameCapture:
         self.exposure = float(exposure)
         self.pace = pace
         self.stamped = stamps_on_the_wall_clock(source) if stamped is None else bool(stamped)
+        self.realtime_priority = False
+        """Run the grabber thread under SCHED_FIFO (below the loop's): it shares the GIL with the loop."""
         self.clock = clock
         self.epoch = 0.0
         self.frames = 0
@@ -152,6 +155,11 @@ class FrameCapture:
         return result.image, (float(result.t) if self.stamped else None)
 
     def _grab(self) -> None:
+        if self.realtime_priority:
+            try:  # on Linux this applies to the calling thread only
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+            except (AttributeError, OSError):
+                pass
         next_due = self.clock()
         while not self._stop.is_set():
             try:

@@ -236,6 +236,8 @@ class HardwareLoop:
             return
         supervisor.check_reply(t, reply)
         self._record(t, fresh, reply, lateness, time.monotonic() - began)
+        if self.log is not None:
+            self.log.flush()  # every row of this tick is in the kernel (kill -9 safe) before the next one
 
     # -- running ------------------------------------------------------------------------------------------
     def warm_up(self, ticks: int = 5) -> float:
@@ -287,10 +289,13 @@ class HardwareLoop:
         try:
             self.warm_up_seconds = self.warm_up() if self.control else 0.0
             self.driver.open()
-            # The run log's own flusher thread handles idle channels; rows of the tick go to buffers.
+            if self.log is not None:
+                # Rows are flushed at the end of each tick instead (see RunLog.stop_background_flush).
+                self.log.stop_background_flush()
             for block in self.sensing + self.control:
                 starter = getattr(block, "capture", None)
                 if starter is not None and hasattr(starter, "start"):
+                    starter.realtime_priority = self.loop.realtime_priority
                     starter.start(time.monotonic() + self.period)  # the loop's tick 0 is one period ahead
             supervisor.start(0.0)
             if self.log is not None:
