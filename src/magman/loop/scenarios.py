@@ -41,6 +41,8 @@ EIGHT_SIZE, EIGHT_PERIOD = 0.035, 5.0
 ESTIMATORS = ("delay", "observer", "reset")
 #: Bandwidth (rad/s) of the cross-axis loop of the oscillation tasks (thesis gains: about 4 rad/s).
 CROSS_BANDWIDTH = 10.0
+#: Bandwidth (rad/s) of the along-axis loop of ``oscillate-reference`` (thesis gains: about 4 rad/s).
+ALONG_BANDWIDTH = 6.0
 
 
 @dataclass
@@ -104,10 +106,12 @@ def _regulate(platform, rng) -> Task:
 
 
 def cross_axis_gains(platform, bandwidth: float = CROSS_BANDWIDTH):
-    """Cross-axis PID gains of the oscillation tasks: M s^2 + (b + K_D) s + K_P at ``bandwidth`` rad/s.
+    """PID gains that make M s^2 + (b + K_D) s + K_P have natural frequency ``bandwidth`` rad/s.
 
-    The thesis's Tab. 5.1 gains (about 4 rad/s) leave 1.1 mm of cross-axis RMS on the realistic
-    plant; with the delay-compensated estimate a 10 rad/s loop is stable and halves it.
+    Cross axis of the oscillation tasks: the thesis's Tab. 5.1 gains (about 4 rad/s) leave 1.1 mm
+    of cross-axis RMS on the realistic plant; with the delay-compensated estimate a 10 rad/s loop
+    is stable and halves it. The along-axis PID of ``oscillate-reference`` uses 6 rad/s: with
+    the thesis's gains the ball needs 14 s to lock onto the triangle reference, with 6 rad/s 1.4 s.
     """
     from magman.control import PIDGains
 
@@ -119,7 +123,8 @@ def cross_axis_gains(platform, bandwidth: float = CROSS_BANDWIDTH):
 def _oscillate_reference(platform, rng) -> Task:
     from magman.control.oscillation import ReferenceOscillation
 
-    controller = ReferenceOscillation(platform, TARGET_SPEED, 0.0, cross_gains=cross_axis_gains(platform))
+    controller = ReferenceOscillation(platform, TARGET_SPEED, 0.0, gains=cross_axis_gains(platform, ALONG_BANDWIDTH),
+                                      cross_gains=cross_axis_gains(platform))
     return Task(controller, _at_rest(random_flat_point(platform, rng)), "oscillation", 0.0, TARGET_SPEED, settle_time=6.0)
 
 
