@@ -125,7 +125,11 @@ def field_command(
     plot: Path = typer.Option(None, "--plot", help="Write the force field: |F| map, streamlines, coils (PNG)."),
     json_output: bool = typer.Option(False, "--json", help="Print SI values as JSON."),
 ) -> None:
-    """Force field on the flat for an excitation pattern (see the module help for the coil order)."""
+    """Force field on the flat for an excitation pattern.
+
+    Coil k = row * columns + column (row 0 at the lowest y, column 0 at the lowest x), the order
+    of platform.coil_positions; excitations u in [0, 1], i = u i_max. Example: --on 5,6 --u 0.8.
+    """
     platform = config.load(preset)
     model = CoilModel.from_platform(platform)
     u = _pattern(model.coil_count, on, level, pattern)
