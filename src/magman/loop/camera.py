@@ -200,7 +200,8 @@ class CameraBlock(Block):
         self._pending.append(Measurement(sequence=exposure["sequence"], time=stamp, arrival=arrival, positions=mean))
 
     def step(self, t, inputs):
-        state = inputs["plant_state"]
+        # One copy: the producer may reuse its array; the slices below are views of the copy.
+        state = inputs["plant_state"][:, 0:4].copy()
         position = state[:, 0:2]
         velocity = state[:, 2:4]
         escaped = inputs.get("escaped")
@@ -219,7 +220,7 @@ class CameraBlock(Block):
             if self.exposure == 0:
                 self._finish_frame(position, velocity, escaped)
         self._steps += 1
-        self._previous = (t, position.copy(), velocity.copy())
+        self._previous = (t, position, velocity)
         newest = None
         pending = self._pending
         while pending and pending[0].arrival <= t + TIME_EPS:
