@@ -331,3 +331,28 @@ def test_latency_bank_finds_an_extra_frame_of_delay():
     bank.reset()
     run_late(bank, 0)
     assert bank.best == 0
+
+
+def test_stacked_latency_bank_equals_separate_estimators():
+    from magman.estimation import LatencyAdaptiveEstimator
+
+    extra = (0.0, 3 * T, 7.5 * T)
+    bank = LatencyAdaptiveEstimator(PLATFORM, extra_latencies=extra)
+    singles = [DelayCompensatedEstimator(PLATFORM) for _ in extra]
+    start = (0.05, 0.01)  # near the rim, so the rim model takes part
+    bank.reset(start, (0.2, 0.0))
+    for single in singles:
+        single.reset(start, (0.2, 0.0))
+    rng = np.random.default_rng(4)
+    for k in range(120):
+        if k % FRAME == 3:
+            y, stamp = rng.normal(0.05, 0.01, 2), bank.t - 6 * T
+            bank.correct(y, stamp)
+            for single, delta in zip(singles, extra):
+                single.correct(y, stamp - delta)
+        force = rng.normal(0.0, 0.05, 2)
+        bank.predict(force)
+        for single in singles:
+            single.predict(force)
+    for i, single in enumerate(singles):
+        assert bank._states[i] == pytest.approx(single.state, abs=1e-12)

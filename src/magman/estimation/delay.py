@@ -198,15 +198,19 @@ class DelayCompensatedEstimator(Estimator):
 
 
 class LatencyAdaptiveEstimator:
-    """A bank of :class:`DelayCompensatedEstimator` s over candidate camera latencies; the best one speaks.
+    """A bank of delay-compensated estimators over candidate camera latencies; the best one speaks.
 
     The camera latency is known only nominally (an extra frame of delay happens when a frame is
-    processed late). Each member fuses every frame at t_m - delta_i, delta_i one of
-    ``extra_latencies`` added to the stamped measurement time. Their innovations
+    processed late). Member i fuses every frame at t_m - delta_i, delta_i one of
+    ``extra_latencies`` added to the stamped measurement time, exactly like
+    :class:`DelayCompensatedEstimator` (same model, gain and history re-run). Their innovations
     nu_i = y - C x_i(t_m - delta_i) are scored by an exponentially weighted mean of |nu_i|^2
     (time constant ``memory``); the estimate is the member with the smallest score. A wrong
     latency shows as innovations whenever the applied force changes (the response comes earlier or
     later than the model says), so the right member wins within a few force changes.
+
+    The members are stacked, (K, n, 2), and stepped together, so a bank of four costs about one
+    and a half single estimators per control step.
 
     Parameters
     ----------
@@ -220,7 +224,7 @@ class LatencyAdaptiveEstimator:
     memory : float
         Time constant of the score (s).
     **options
-        Passed to every member (latency, noise levels, bias, drag, rim_model, ...).
+        Passed to the member model (latency, noise levels, bias, drag, rim_model, ...).
     """
 
     def __init__(self, platform, period: float | None = None, *, extra_latencies: Sequence[float] | None = None,
@@ -229,58 +233,116 @@ class LatencyAdaptiveEstimator:
         extra = (0.0, 0.5 * frame, frame, 1.5 * frame) if extra_latencies is None else tuple(map(float, extra_latencies))
         if not extra or min(extra) < 0:
             raise MagmanError(f"extra_latencies = {extra_latencies}: need one or more delays >= 0")
-        self.extra_latencies = extra
-        self.members = [DelayCompensatedEstimator(platform, period, **options) for _ in extra]
-        self.period = self.members[0].period
+        self.extra_latencies = np.array(extra)
+        self.template = DelayCompensatedEstimator(platform, period, **options)
+        self.period = self.template.period
         self.memory = float(memory)
+        self._history: deque[tuple[float, Array, Array]] = deque(maxlen=self.template._history.maxlen)
         self.reset()
 
+    # -- state ---------------------------------------------------------------------------------------
+
     def reset(self, position=(0.0, 0.0), velocity=(0.0, 0.0), t: float = 0.0) -> None:
-        for member in self.members:
-            member.reset(position, velocity, t)
-        self.scores = np.zeros(len(self.members))
+        self.template.reset(position, velocity, t)
+        self._states = np.repeat(self.template.state[None], len(self.extra_latencies), axis=0)  # (K, n, 2)
+        self._history.clear()
+        self.t = float(t)
+        self.scores = np.zeros(len(self.extra_latencies))
         self.best = 0
         self._last_time: float | None = None
 
     @property
-    def t(self) -> float:
-        return self.members[0].t
-
-    @property
     def latency(self) -> float:
         """Total latency of the winning member (stamp offset included) (s)."""
-        return self.members[self.best].latency + self.extra_latencies[self.best]
+        return self.template.latency + float(self.extra_latencies[self.best])
 
     @property
     def state(self) -> Array:
-        return self.members[self.best].state
+        return self._states[self.best].copy()
 
     @property
     def position(self) -> Array:
-        return self.members[self.best].position
+        return self._states[self.best, 0].copy()
 
     @property
     def velocity(self) -> Array:
-        return self.members[self.best].velocity
+        return self._states[self.best, 1].copy()
 
     @property
     def bias_force(self) -> Array:
-        return self.members[self.best].bias_force
+        if not self.template.model.bias:
+            return np.zeros(2)
+        return self._states[self.best, 2] * self.template.model.inertance
+
+    # -- model ---------------------------------------------------------------------------------------
+
+    def _step_all(self, states: Array, force: Array, phi: Array | None = None, gamma: Array | None = None) -> Array:
+        template = self.template
+        phi = template.phi if phi is None else phi
+        gamma = template.gamma if gamma is None else gamma
+        u = np.broadcast_to(force / template.model.inertance, (states.shape[0], 2))
+        surface = template.surface
+        if surface is not None:
+            off_flat = np.hypot(states[:, 0, 0], states[:, 0, 1]) > surface.flat_radius
+            if off_flat.any():
+                u = u.copy()
+                for i in np.flatnonzero(off_flat):
+                    u[i] += surface.rim_acceleration(states[i, 0], states[i, 1], force)
+        return phi @ states + gamma[None, :, None] * u[:, None, :]
 
     def predict(self, force_applied: ArrayLike) -> None:
-        for member in self.members:
-            member.predict(force_applied)
+        force = as_force(force_applied)
+        self._history.append((self.t, self._states.copy(), force))
+        self._states = self._step_all(self._states, force)
+        self.t += self.period
 
     def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> None:
         y = valid_measurement(measured_position)
         if y is None:
             return
-        t_m = self.t - self.members[0].latency if measurement_time is None else float(measurement_time)
-        dt = self.members[0].frame_period if self._last_time is None else max(t_m - self._last_time, 0.0)
+        template = self.template
+        t_m = self.t - template.latency if measurement_time is None else float(measurement_time)
+        dt = template.frame_period if self._last_time is None else max(t_m - self._last_time, 0.0)
         self._last_time = t_m
+        gain = template.gain[:, None]
+        entries = self._history
+        count = len(self.extra_latencies)
+        innovations = np.empty(count)
+        if not entries:
+            for i in range(count):
+                nu = y - self._states[i, 0]
+                self._states[i] += gain * nu
+                innovations[i] = nu @ nu
+        else:
+            # Per member: the entry before its fusion time and its corrected state at the end of that step.
+            starts = np.empty(count, dtype=int)
+            landed = np.empty_like(self._states)
+            for i, extra in enumerate(self.extra_latencies):
+                t_i = min(t_m - extra, self.t)
+                j = len(entries) - 1
+                while j > 0 and entries[j][0] > t_i:
+                    j -= 1
+                t_j, stack, force_j = entries[j]
+                offset = min(max(t_i - t_j, 0.0), self.period)
+                phi, gamma = template.model.matrices(offset)
+                x = self._step_all(stack[i : i + 1], force_j, phi, gamma)
+                nu = y - x[0, 0]
+                innovations[i] = nu @ nu
+                x += gain * nu
+                phi, gamma = template.model.matrices(self.period - offset)
+                landed[i] = self._step_all(x, force_j, phi, gamma)[0]
+                starts[i] = j
+            # Re-run all members together from the earliest start, each taking over its corrected
+            # state after its own start step and keeping its stored past before it.
+            states = None
+            for e in range(int(starts.min()), len(entries)):
+                t_e, stored, force_e = entries[e]
+                current = stored if states is None else np.where((starts < e)[:, None, None], states, stored)
+                if states is not None:
+                    entries[e] = (t_e, current, force_e)
+                states = self._step_all(current, force_e)
+                states[starts == e] = landed[starts == e]
+            self._states = states
         forget = np.exp(-dt / self.memory)
-        innovations = np.empty(len(self.members))
-        for i, (member, extra) in enumerate(zip(self.members, self.extra_latencies)):
-            innovations[i] = member.correct(y, t_m - extra)
         self.scores = forget * self.scores + (1.0 - forget) * innovations
         self.best = int(np.argmin(self.scores))
