@@ -38,8 +38,8 @@ def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path, r
         platform = config.replace(platform, camera={"rate": 50.0}, rates={"control": rate, "plant": 2 * rate})
     from magman.runtime.supervisor import SafetyLimits
 
-    # The benchmark measures timing: a stall must not end the run early.
-    limits = SafetyLimits.for_platform(platform, frame_timeout_periods=1e9)
+    # The benchmark measures timing: neither a stall nor a ball the stalls let escape may end the run early.
+    limits = SafetyLimits(frame_timeout_periods=1e9, region_radius=None, divergence=1e9)
     with RunLog.create(root, name=f"bench-{rate:.0f}", platform=platform) as log:
         built = app.build("regulate", coils="sim", camera="sim", platform=platform, seed=0, log=log, limits=limits,
                           spin=spin, install_signals=False, realtime_priority=realtime)
@@ -57,6 +57,7 @@ def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path, r
         "overruns": summary.overruns,
         "cpu": summary.cpu_share,
         "fifo": raised,
+        "cause": result.cause,
     }
 
 
@@ -131,7 +132,8 @@ def main() -> int:
                 figures[(rate, label)] = r
                 print(f"{rate:6.0f} {label:>12} {r['ticks']:6d} {r['median_us']:10.1f} {r['p99_us']:9.0f} "
                       f"{r['max_us']:9.0f} {r['work_median_us']:9.0f} {r['work_p99_us']:9.0f} {r['missed']:7d} "
-                      f"{r['overruns']:7d} {100 * r['cpu']:4.0f}%", flush=True)
+                      f"{r['overruns']:7d} {100 * r['cpu']:4.0f}%" + (f"  stopped: {r['cause']}" if r["cause"] else ""),
+                      flush=True)
         for rate in (270.0, 1000.0):
             ours, peer = figures[(rate, "sleep+spin")], figures[(rate, "sleep only")]
             median_ratio = peer["median_us"] / max(ours["median_us"], 1e-3)
