@@ -166,6 +166,21 @@ def test_direct_qp_matches_daqp_solve_with_general_constraints():
         np.testing.assert_allclose(qp.x, x, atol=1e-9)
 
 
+@pytest.mark.parametrize("side", [8, 9])  # 64 coils: screened QP; 81: the full QP
+def test_larger_arrays_reach_the_same_optimum(side):
+    platform = config.replace(PLATFORM, coils={"rows": side, "columns": side, "pitch": 0.012})
+    allocator = Allocator(platform, 1)
+    assert allocator._screened == (side * side <= 64)
+    rng = np.random.default_rng(side)
+    positions, forces = random_cases(rng, 40, 1, radius=0.045, force=0.3)
+    for p, F in zip(positions, forces):
+        result = allocator.solve(p, F)
+        problem = allocator.reference_problem(p, F)
+        assert result.ok
+        ours, theirs = problem.objective(result.w / allocator.w_max), bvls_objective(problem)
+        assert abs(ours - theirs) <= 1e-6 * max(abs(theirs), 1e-12)
+
+
 def test_result_does_not_depend_on_the_previous_calls(one):
     # DAQP starts every solve from the same working set, and the optimum is unique (gamma > 0).
     a = ([0.011, -0.004], [0.03, 0.05])

@@ -94,6 +94,8 @@ DEFAULT_SATURATION_TOLERANCE = 1e-3  # N
 DEFAULT_SATURATION_FRACTION = 0.02
 DEFAULT_REACH_PITCHES = 3.0
 DEFAULT_FORCE_LIMIT_FACTOR = 100.0
+MAX_SCREENED_COILS = 64
+"""Arrays with more coils solve the full QP (one workspace) instead of the screened one."""
 
 _CODE_OK, _CODE_INVALID, _CODE_OFF_SURFACE, _CODE_SOLVER_FAILED, _CODE_INFEASIBLE = 0, 1, 2, 3, 4
 
@@ -675,9 +677,11 @@ class Allocator:
         self._b = self._work[2 * rows * K : 2 * rows * K + rows]
         self._out_size = 3 * K + 4 * B + 4
         self._qp = DirectQP(K, use_c=use_c_interface)
-        self._family = DirectQPFamily(K, use_c=use_c_interface)
+        self._fused = self._qp.direct and c_interface_available()
+        # The screened QP keeps a DAQP workspace per size 1..K (sum of n^2 floats): small arrays only.
+        self._family = DirectQPFamily(K) if self._fused and K <= MAX_SCREENED_COILS else None
+        self._screened = self._family is not None and self._family.direct
         self._members = np.zeros(K, dtype=np.int64)
-        self._fused = self._qp.direct and self._family.direct and c_interface_available()
         self._constrained: dict[tuple[int, bool], DirectQP] = {}
         self._upper = self._qp.bupper  # the bounds of the coils' weights, x = w / w_max
         self._qp.blower[:] = 0.0
@@ -703,7 +707,7 @@ class Allocator:
         """
         K, B = self.coil_count, self.ball_count
         out = np.empty(self._out_size)
-        if self._fused and constraints is None:
+        if self._screened and constraints is None:
             p, F, z = self._inputs(positions, forces, heights)
             family = self._family
             code = _solve_screened(
@@ -713,7 +717,7 @@ class Allocator:
                 return self._all_off(_CODE_STATUS[code])
             slack = _NO_SLACK
             upper = self._work[self._upper_offset : self._upper_offset + K]
-        elif self._fused:
+        elif self._fused and constraints is not None:
             p, F, z = self._inputs(positions, forces, heights)
             matrix, lower = self._constraint_arrays(constraints)
             qp = self._constrained_qp(matrix.shape[0], bool(constraints.soft))
