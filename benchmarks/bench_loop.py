@@ -83,6 +83,26 @@ def time_control_steps(platform, allocator=None) -> np.ndarray:
     return np.array(durations)
 
 
+def block_costs(platform) -> dict[str, float]:
+    """CPU time (s) per control step of each block inside the running loop (DAQP allocation)."""
+    loop = make_loop(platform)
+    loop.run(1.0)
+    totals: dict[str, float] = {}
+    for block in loop.scheduler.blocks:
+        step = block.step
+
+        def timed(t, inputs, step=step, name=block.name):
+            start = time.process_time()
+            out = step(t, inputs)
+            totals[name] = totals.get(name, 0.0) + time.process_time() - start
+            return out
+
+        block.step = timed
+    steps = loop.scheduler.ticks_for(STEP_SAMPLE)
+    loop.run(STEP_SAMPLE)
+    return {name: total / steps for name, total in totals.items()}
+
+
 def time_episode(platform, allocator=None) -> tuple[float, dict]:
     loop = make_loop(platform, allocator)
     loop.run(0.2)  # compile outside the timing
@@ -110,6 +130,10 @@ def main() -> None:
         print(f"  {label:36s} wall {wall:6.2f} s   {EPISODE / wall:6.1f}x real time   escaped {record.escaped}")
     print(f"  target: >= 50x real time -> {'met' if EPISODE / rows[0][3] >= 50 else 'NOT met'}; "
           f"ratio to the lsq_linear loop {rows[1][3] / rows[0][3]:.2f}x")
+    costs = block_costs(platform)
+    print("CPU per control step by block (DAQP loop): "
+          + ", ".join(f"{name} {cost * 1e6:.0f} us" for name, cost in costs.items())
+          + f", total {sum(costs.values()) * 1e6:.0f} us")
 
 
 if __name__ == "__main__":

@@ -64,7 +64,10 @@ def simulate_scenario(
     if duration is not None and not duration > 0:
         raise MagmanError(f"--duration = {duration}: must be > 0 s")
     platform = config.load(preset)
-    mismatch = parse_plant_options(plant or [])
+    # With the renderer and detector in the loop the measurement noise is the detector's own.
+    from magman.loop.runner import PlantMismatch
+
+    mismatch = parse_plant_options(plant or [], PlantMismatch(noise=0.0) if vision else None)
     task = build_task(name, platform, seed)  # user errors (an unreachable path) before any run folder exists
     meta = {"scenario": name, "seed": seed, "estimator": estimator, "plant_mismatch": mismatch.as_dict(),
             "duration_requested": duration if duration is not None else scenario.duration}
@@ -108,7 +111,8 @@ def _register(name: str, summary: str) -> None:
         out: Path | None = typer.Option(None, "--out", help="Folder of run folders (default $MAGMAN_RUNS or ./runs)."),
         json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
         estimator: str = typer.Option("delay", "--estimator", help="delay (compensated), observer, reset."),
-        vision: bool = typer.Option(False, "--vision", help="Render frames and run the detector in the loop (slow)."),
+        vision: bool = typer.Option(False, "--vision",
+                                    help="Render frames and run the real detector in the loop (slow; noise defaults to 0)."),
     ) -> None:
         simulate_scenario(name, preset=preset, duration=duration, seed=seed, plant=plant, out=out,
                           json_output=json_output, estimator=estimator, vision=vision)
