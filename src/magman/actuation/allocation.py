@@ -314,7 +314,7 @@ _KKT_TOLERANCE = 1e-10
 
 
 @numba.njit(cache=True)
-def _solve_screened(positions, forces, heights, consts, work, floats, ints, table, members, out):
+def _solve_screened(positions, forces, heights, consts, work, floats, ints, table, members, out, pairs, excluded):
     """The hot path in one call, on a screened QP: only the coils that could help enter DAQP.
 
     Start with S = the free coils whose pull has a positive component along the (weighted,
@@ -413,19 +413,20 @@ def _solve_screened(positions, forces, heights, consts, work, floats, ints, tabl
         if not joined:
             break
     out[-2] = iterations
-    _finish(consts, work, x_full, upper, out)
+    _finish(consts, work, x_full, upper, out, pairs, excluded)
     return _CODE_OK
 
 
 @numba.njit(cache=True)
-def _finish(consts, work, x, upper, out):
-    """From the scaled solution x: out = [u (K), w (K), current (K), force (2B), residual (2B),
-    objective (N^2), saturated (0/1), iterations, exit flag] (the last two are the caller's).
+def _finish(consts, work, x, upper, out, pairs, excluded):
+    """From the scaled solution x: out = [u (K), w (K), current (K), objective (N^2), saturated (0/1),
+    iterations, exit flag] (the last two are the caller's), ``pairs`` = [force (B, 2); residual
+    (B, 2)], ``excluded`` (K,) = coils held at 0 by the exclusion radius.
 
-    x is clipped to its bounds (DAQP meets them to its primal tolerance) and snapped to a bound within
-    1e-12. i = f^-1(sqrt(w)) by
-    Newton's method from sqrt(w / a), below the root on the increasing branch of a i^2 - b i^3, so
-    the iterates rise monotonically: the scalar form of :func:`magman.actuation.coils.current_for_weight`.
+    x is clipped to its bounds (DAQP meets them to its primal tolerance) and snapped to a bound
+    within 1e-12. i = f^-1(sqrt(w)) by Newton's method from sqrt(w / a), below the root on the
+    increasing branch of a i^2 - b i^3, so the iterates rise monotonically: the scalar form of
+    :func:`magman.actuation.coils.current_for_weight`.
     """
     coils, balls, coil_xy, scale, row_gain, rhs_gain, rho_max, G, A, b, desired = _unpack(consts, work)
     w_max = consts[_C_WMAX]
@@ -435,8 +436,8 @@ def _finish(consts, work, x, upper, out):
     u = out[:coils]
     w = out[coils : 2 * coils]
     current = out[2 * coils : 3 * coils]
-    force = out[3 * coils : 3 * coils + 2 * balls]
-    residual = out[3 * coils + 2 * balls : 3 * coils + 4 * balls]
+    force = pairs[:balls]
+    residual = pairs[balls:]
     penalty = 0.0
     for k in range(coils):
         xk = min(max(x[k], 0.0), upper[k])
@@ -471,22 +472,25 @@ def _finish(consts, work, x, upper, out):
             for k in range(coils):
                 acc += G[2 * j + i, k] * w[k]
                 scaled += A[2 * j + i, k] * w[k]
-            force[2 * j + i] = acc
-            residual[2 * j + i] = acc - desired[j, i]
+            force[j, i] = acc
+            residual[j, i] = acc - desired[j, i]
             r = scaled / w_max - b[2 * j + i]
             misfit += r * r
         wanted = math.hypot(desired[j, 0], desired[j, 1])
-        error = math.hypot(residual[2 * j], residual[2 * j + 1])
+        error = math.hypot(residual[j, 0], residual[j, 1])
         if error > consts[_C_SATTOL] + consts[_C_SATFRAC] * wanted:
             saturated = 1.0
     fref = consts[_C_FREF]
-    out[3 * coils + 4 * balls] = fref * fref * (misfit + penalty)
-    out[3 * coils + 4 * balls + 1] = saturated
+    out[3 * coils] = fref * fref * (misfit + penalty)
+    out[3 * coils + 1] = saturated
+    for k in range(coils):
+        excluded[k] = upper[k] <= 0.0
 
 
 @numba.njit(cache=True)
 def _solve_constrained_direct(
-    positions, forces, heights, consts, work, matrix, lower, settings, floats, ints, general, handles, out, slack,
+    positions, forces, heights, consts, work, matrix, lower, settings, floats, ints, general, handles, out, pairs,
+    excluded, slack,
 ):
     """The hot path with M linear force constraints (``matrix`` (M, 2B) @ F >= ``lower``), in one call.
 
@@ -555,7 +559,7 @@ def _solve_constrained_direct(
     out[-2] = ints[RESULT_ITERATIONS]
     if exitflag < 1:
         return _CODE_INFEASIBLE if (exitflag == -1 and not soft) else _CODE_SOLVER_FAILED
-    _finish(consts, work, x[:coils], upper[:coils], out)
+    _finish(consts, work, x[:coils], upper[:coils], out, pairs, excluded)
     for i in range(count):
         slack[i] = max(x[coils + i], 0.0) * fref if soft else 0.0
     return _CODE_OK
@@ -671,11 +675,10 @@ class Allocator:
         rows = 2 * B
         # G, A, b, desired; then the screened QP's x, upper, a'b and residual (see _solve_screened).
         self._work = np.zeros(2 * rows * K + 2 * rows + 3 * K + rows)
-        self._upper_offset = 2 * rows * K + 2 * rows + K
         self._G = self._work[: rows * K].reshape(rows, K)
         self._A = self._work[rows * K : 2 * rows * K].reshape(rows, K)
         self._b = self._work[2 * rows * K : 2 * rows * K + rows]
-        self._out_size = 3 * K + 4 * B + 4
+        self._out_size = 3 * K + 4
         self._qp = DirectQP(K, use_c=use_c_interface)
         self._fused = self._qp.direct and c_interface_available()
         # The screened QP keeps a DAQP workspace per size 1..K (sum of n^2 floats): small arrays only.
@@ -707,16 +710,18 @@ class Allocator:
         """
         K, B = self.coil_count, self.ball_count
         out = np.empty(self._out_size)
+        pairs = np.empty((2 * B, 2))  # force (B, 2) above residual (B, 2): views without reshaping
+        excluded = np.empty(K, dtype=np.bool_)
         if self._screened and constraints is None:
             p, F, z = self._inputs(positions, forces, heights)
             family = self._family
             code = _solve_screened(
                 p, F, z, self._consts, self._work, family.floats, family.ints, family.table, self._members, out,
+                pairs, excluded,
             )
             if code != _CODE_OK:
                 return self._all_off(_CODE_STATUS[code])
             slack = _NO_SLACK
-            upper = self._work[self._upper_offset : self._upper_offset + K]
         elif self._fused and constraints is not None:
             p, F, z = self._inputs(positions, forces, heights)
             matrix, lower = self._constraint_arrays(constraints)
@@ -725,11 +730,10 @@ class Allocator:
             settings = np.array([1.0 if constraints.soft else 0.0, float(constraints.slack_weight)])
             code = _solve_constrained_direct(
                 p, F, z, self._consts, self._work, matrix, lower, settings, qp.floats, qp.ints, qp.A, qp.handles,
-                out, slack,
+                out, pairs, excluded, slack,
             )
             if code != _CODE_OK:
                 return self._all_off(_CODE_STATUS[code])
-            upper = qp.bupper
         else:
             code = self._prepare(positions, forces, heights)
             if code != _CODE_OK:
@@ -743,15 +747,14 @@ class Allocator:
                     return self._all_off("infeasible")
             if exitflag < 1:
                 return self._all_off("solver-failed")
-            _finish(self._consts, self._work, x, self._upper, out)
+            _finish(self._consts, self._work, x, self._upper, out, pairs, excluded)
             out[-2] = iterations
-            upper = self._upper
         status = "saturated" if out[-3] > 0 else "optimal"
         if slack.size and slack.max() > RELAXED_SLACK:
             status = "relaxed"
         return AllocationResult(
-            out[:K], out[K : 2 * K], out[2 * K : 3 * K], out[3 * K : 3 * K + 2 * B].reshape(B, 2), status,
-            out[3 * K + 2 * B : 3 * K + 4 * B].reshape(B, 2), float(out[-4]), int(out[-2]), upper[:K] == 0.0,
+            out[:K], out[K : 2 * K], out[2 * K : 3 * K], pairs[:B], status, pairs[B:], float(out[-4]), int(out[-2]),
+            excluded,
             slack,
         )
 
