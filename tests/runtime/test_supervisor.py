@@ -108,12 +108,15 @@ def check_tripped(loop, result, trace, run, cause, tick, *, confirmed=True):
     assert len(events) == 1 and events[0]["cause"] == cause and events[0]["message"]
     assert run.metrics["fail_safe"] == cause
     supervisor = loop.supervisor
-    # The all-off command left in the tripping tick, well inside one control period of the decision.
-    assert supervisor.off_written - supervisor.trip_wall < PERIOD
+    # The all-off left synchronously inside the tripping tick (the tick that decided was the last one,
+    # above): on a quiet machine a few tens of microseconds after the decision; a busy machine may
+    # deschedule the process in between, hence the allowance.
+    assert 0 <= supervisor.off_written - supervisor.trip_wall < SCHEDULING_ALLOWANCE
     offs = [e for e in trace if e["kind"] == "coils-off" and e["reason"] == "all-off"]
     if confirmed:
         assert supervisor.off_reply.ok
         assert offs, trace
+        assert offs[0]["sequence"] == supervisor.off_reply.sequence  # the very command sent on tripping
         # The board's own clock: on a quiet machine this is ~0.2 ms; a busy one delays the emulator process.
         reaction = offs[0]["time"] - supervisor.trip_wall
         assert 0 <= reaction < SCHEDULING_ALLOWANCE, f"board switched off {reaction * 1e3:.2f} ms after the decision"
