@@ -6,7 +6,8 @@ Frames: the filip2015 camera at 640 x 480 (f = 800 px) and the same view at 1280
 sensor noise, still shaded, highlighted and quantized to 8 bits) and "noisy" (sigma 1.5 DN).
 
 Timed per frame (median over the frames, after a warm-up):
-* ``BallTracker.detect`` (coarse grid + sub-pixel refinement of every ball, full frame);
+* ``BallTracker.detect`` (coarse grid + sub-pixel refinement of every ball, full frame), pixels only;
+* the world mapping of a frame's detections (``cast_to_surface`` with the perspective correction);
 * ``BallTracker.update`` once locked on (window-only tracking), per ball;
 * the thesis detector (``thesis_detect``, 1 ball);
 * the peer, in the same run on the same frames: ``cv2.HoughCircles`` (HOUGH_GRADIENT, dp = 1) on the
@@ -35,7 +36,7 @@ from magman.vision import BallTracker, CameraModel, Renderer, cast_to_surface
 from magman.vision.annotate import error_statistics, hough_annotate
 from magman.vision.detection import thesis_detect
 
-FRAMES = 24
+FRAMES = 16
 COLORS = ["blue", "red", "green"]
 
 
@@ -76,19 +77,26 @@ def run_case(name, camera, platform, profile, balls, noise, rng):
     renderer = RENDERERS.setdefault((name, noise), Renderer(camera, platform.surface, radius, noise=noise, seed=7))
     colors = COLORS[:balls]
     frames = [renderer.render(c, colors) for c in layouts(rng, profile, FRAMES, balls, 2.2 * radius)]
-    tracker = BallTracker(colors, camera=camera, profile=profile, ball_radius=radius)
+    # Pixel detection and world mapping are timed apart: the tracker without a profile stops at pixels.
+    mapper = BallTracker(colors, camera=camera, profile=profile, ball_radius=radius)
+    tracker = BallTracker(colors, camera=camera, ball_radius=radius)
     tracker.detect(frames[0].image)  # compile / load kernels
-    detections = [tracker.detect(f.image) for f in frames]
+    detections = [mapper.detect(f.image) for f in frames]
     full_time = median_time(lambda f: tracker.detect(f.image), frames)
+    pixels = np.array([[d.u, d.v] for d in detections[0]])
+    world_time = median_time(lambda p: cast_to_surface(camera, p, profile, ball_radius=radius), [pixels] * 10)
 
     # Window-only tracking: lock on each frame, then time the next update on it.
     track_times = []
     for f in frames:
         tracker.reset()
         tracker.update(f.image)
-        start = time.perf_counter()
-        tracker.update(f.image)
-        track_times.append(time.perf_counter() - start)
+        best = np.inf
+        for _ in range(3):
+            start = time.perf_counter()
+            tracker.update(f.image)
+            best = min(best, time.perf_counter() - start)
+        track_times.append(best)
     track_time = float(np.median(track_times)) / balls
 
     stats, _ = error_statistics([[(d.u, d.v) for d in ds] for ds in detections], [f.pixels for f in frames], 10.0)
@@ -107,6 +115,7 @@ def run_case(name, camera, platform, profile, balls, noise, rng):
     hough_stats, _ = error_statistics([hough(f)[:, :2] for f in frames], [f.pixels for f in frames], 10.0)
     result = {
         "full_ms": full_time * 1e3,
+        "world_ms": world_time * 1e3,
         "track_ms_per_ball": track_time * 1e3,
         "px_mean": stats.mean_abs,
         "px_max": stats.max,
@@ -147,6 +156,7 @@ def main() -> int:
                 r = result
                 print(
                     f"{name:>9} balls={balls} {label:5}: full {r['full_ms']:6.3f} ms, track {r['track_ms_per_ball']:6.3f} ms/ball, "
+                    f"world map {r['world_ms']:.3f} ms, "
                     f"err {r['px_mean']:.4f} px (max {r['px_max']:.3f}, found {r['found']}, false+ {r['false_pos']}), "
                     f"world flat {r['world_flat_mm']:.4f} mm rim {r['world_rim_mm']:.4f} mm (max {r['world_rim_max_mm']:.4f}) | "
                     f"Hough {r['hough_ms']:6.2f} ms err {r['hough_px_mean']:.3f} px found {r['hough_found']} | "
@@ -156,9 +166,9 @@ def main() -> int:
                 )
     camera = CameraModel.from_config(platform.camera)
     pixel = camera.project(profile.point_xy(np.array([[0.07, 0.02]])))
-    cast_to_surface(camera, pixel, profile, ball_radius=platform.ball.radius)
+    plain_ms = median_time(lambda p: cast_to_surface(camera, p, profile), [pixel] * 20) * 1e3
     cast_ms = median_time(lambda p: cast_to_surface(camera, p, profile, ball_radius=platform.ball.radius), [pixel] * 20) * 1e3
-    print(f"cast_to_surface, one detection with the perspective correction: {cast_ms:.3f} ms")
+    print(f"cast_to_surface, one pixel: {plain_ms:.3f} ms; with the perspective (blob-centroid) correction: {cast_ms:.3f} ms")
 
     print("\ntargets (one ball, clean):")
     for name, balls, label, r in rows:

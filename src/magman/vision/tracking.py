@@ -190,7 +190,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     for iteration in range(2):
         reach = expected_radius + search if iteration == 0 else expected_radius
         reach2 = reach * reach
-        stride = 3
+        stride = max(2, int(expected_radius / 10))  # ~10 samples across the radius suffice
         sw = sx = sy = 0.0
         for j in range(max(0, int(cy - reach)), min(size, int(cy + reach) + 2), stride):
             for i in range(max(0, int(cx - reach)), min(size, int(cx + reach) + 2), stride):
@@ -208,8 +208,9 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     level = 0.0
     count = 0
     inner = 0.6 * expected_radius
-    for j in range(max(0, int(cy - inner)), min(size, int(cy + inner) + 2), 3):
-        for i in range(max(0, int(cx - inner)), min(size, int(cx + inner) + 2), 3):
+    stride = max(2, int(expected_radius / 15))
+    for j in range(max(0, int(cy - inner)), min(size, int(cy + inner) + 2), stride):
+        for i in range(max(0, int(cx - inner)), min(size, int(cx + inner) + 2), stride):
             if (i - cx) ** 2 + (j - cy) ** 2 <= inner * inner:
                 m = _cell(buffer, image, x0, y0, i, j, lut, min_chroma)
                 if m > 0.0:
@@ -221,7 +222,10 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     coarse = max(0.2 * level, 2.0 * min_chroma)
 
     fine = 0.5  # px between samples across an edge
-    window = 13  # fine samples: from 2 px outside to 4 px inside the coarse hit
+    # The walk to the edge takes steps growing with the ball (1.5 px for a 31 px ball); the fine
+    # window then spans one step plus 0.5 px outside the hit to 4 px inside it.
+    coarse_step = max(1.5, expected_radius / 25.0)
+    window = int((coarse_step + 4.5) / fine) + 1
     xs = np.empty(rays)
     ys = np.empty(rays)
     keep = np.zeros(rays, dtype=np.bool_)
@@ -233,12 +237,11 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     cut = 0
     for scan in range(2):
         cut = 0
-        # Walk each ray inward from outside the ball in 1.5 px steps: the first rise above the coarse
+        # Walk each ray inward from outside the ball in coarse steps: the first rise above the coarse
         # threshold is the outermost edge, so holes inside the ball never matter. The second scan
         # starts from the fitted centre and radius and has less ground to cover.
         outer_r = 1.4 * expected_radius + 2.0 if scan == 0 else radius + 4.0
         inner_r = 0.35 * expected_radius if scan == 0 else 0.6 * radius
-        coarse_step = 1.5
         steps = int((outer_r - inner_r) / coarse_step) + 1
         for k in range(rays):
             keep[k] = False
@@ -266,7 +269,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
                 continue
             # Fine samples across the edge, outside to inside (the half-level edge lies inward of
             # the coarse hit at 20 %, so the window reaches further in than out).
-            start = hit_r + 2.0
+            start = hit_r + coarse_step + 0.5
             bad = False
             for q in range(window):
                 rr = start - q * fine
@@ -279,7 +282,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
             # The edge is the centroid of the inward rise of m (its gradient), in a window that is
             # re-centred on it: unlike a mid-level crossing it does not depend on how bright the
             # shaded ball is just inside its outline.
-            found = 5.0
+            found = (coarse_step + 1.0) / fine  # start 0.5 px inside the coarse hit
             for _ in range(3):
                 lo = max(int(found - 4.0), 0)
                 hi = min(int(found + 5.0), window - 1)
