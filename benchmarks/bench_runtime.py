@@ -7,7 +7,9 @@
    (``--realtime``) where the OS allows it.
 2. Serial round trip of the real ``SerialCoilDriver`` against the emulator process on a pty (16 coils,
    40-byte command, 41-byte reply): median, p99. Peer: encoding + decoding the same frames in-process.
-3. Run-log append: binary channel (``Channel.append``) vs a line-buffered CSV writer (peer), us per row.
+3. Fail-safe reaction: from the supervisor's decision to the all-off on the wire and to the board
+   (emulator trace) switching off, over 10 trips caused by an error status.
+4. Run-log append: binary channel (``Channel.append``) vs a line-buffered CSV writer (peer), us per row.
 
 Usage: python benchmarks/bench_runtime.py [--seconds S]
 """
@@ -93,6 +95,43 @@ def serial_round_trip(count: int) -> dict:
             "max_us": trips.max() * 1e6, "failures": failures, "codec_median_us": np.median(codec) * 1e6}
 
 
+def fail_safe_reaction(trips: int, root: Path) -> dict:
+    """Supervisor decision -> all-off written -> board switched off (emulator trace), over several trips."""
+    import math
+
+    from magman.loop.blocks import Estimate, FunctionBlock, Measurement
+    from magman.runtime import SerialCoilDriver
+    from magman.runtime.emulator import EmulatedDevice
+    from magman.runtime.session import HardwareLoop
+    from magman.runtime.supervisor import SafetyLimits
+
+    platform = config.load("filip2015")
+    period = 1 / 270
+    written, switched = [], []
+    for trip in range(trips):
+        with EmulatedDevice(16, trace=root / f"trip{trip}.jsonl", error_after=30) as device:
+            def camera(t, inputs):
+                return {"measurement": Measurement(round(t / period), t - 0.02, t, np.array([[0.01, 0.0]]))}
+
+            def controller(t, inputs):
+                return {"estimate": Estimate(t, np.array([0.01, 0.0]), np.zeros(2)), "excitation": np.full(16, 0.3)}
+
+            no_frame = Measurement(-1, math.nan, math.nan, np.full((1, 2), np.nan))
+            loop = HardwareLoop(
+                platform, SerialCoilDriver(device.port, 16, reply_timeout=0.1),
+                [FunctionBlock("camera", period, camera, outputs=("measurement",), initial={"measurement": no_frame})],
+                [FunctionBlock("controller", period, controller, inputs=("measurement",),
+                               outputs=("estimate", "excitation"))],
+                limits=SafetyLimits(frame_timeout_periods=1e9, link_failures=10**6), install_signals=False)
+            loop.run(1.0)
+            supervisor = loop.supervisor
+            off = next(e for e in device.trace() if e["kind"] == "coils-off" and e["reason"] == "all-off")
+            written.append(supervisor.off_written - supervisor.trip_wall)
+            switched.append(off["time"] - supervisor.trip_wall)
+    return {"written_median_us": np.median(written) * 1e6, "written_max_us": np.max(written) * 1e6,
+            "switched_median_us": np.median(switched) * 1e6, "switched_max_us": np.max(switched) * 1e6}
+
+
 def log_append(rows: int, root: Path) -> dict:
     row = np.random.default_rng(2).random(17)
     with RunLog.create(root, name="bench-append") as log:
@@ -146,6 +185,11 @@ def main() -> int:
               f"failures {s['failures']}")
         print(f"peer: encode+decode of both frames in-process {s['codec_median_us']:.0f} us; "
               f"round trip / codec = {s['median_us'] / s['codec_median_us']:.1f}")
+
+        f = fail_safe_reaction(10, root)
+        print(f"\nfail-safe reaction (board error status -> supervisor -> all-off, 10 trips, 270 Hz): all-off written "
+              f"median {f['written_median_us']:.0f} us (max {f['written_max_us']:.0f}), board switched off median "
+              f"{f['switched_median_us']:.0f} us (max {f['switched_max_us']:.0f}) after the decision; period 3704 us")
 
         a = log_append(100_000, root)
         print(f"\nrun-log append of a 17-value row: binary channel {a['binary_us']:.2f} us/row, "
