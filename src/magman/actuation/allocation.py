@@ -581,6 +581,9 @@ def peak_coil_force(model: CoilModel, ball: int = 0) -> float:
 class Allocator:
     """Force allocation for a fixed platform and ball count, built once, solved every step.
 
+    An Allocator owns preallocated buffers and live DAQP workspaces: use one per thread. Results
+    are fresh arrays, never views of those buffers.
+
     Parameters
     ----------
     platform : magman.config.Platform
