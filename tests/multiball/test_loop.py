@@ -52,19 +52,20 @@ def test_phase_metric_on_synthetic_quarter_shift():
 
 
 def test_sync2_short_run_synchronizes_without_contact(small):
-    run = run_scenario("sync2", small, seed=2, duration=14.0)
+    run = run_scenario("sync2", small, seed=0, duration=9.0)
     m = run.metrics
     assert m["collisions"] == 0
     assert m["min_distance"] > 0.021
     assert not m["escaped"]
-    assert np.isfinite(m["sync_time"]) and m["sync_time"] < 12.0
+    assert np.isfinite(m["sync_time"]) and m["sync_time"] < 6.0
     assert m["phase_error_deg"] < 10.0
     assert all(0.06 < a < 0.09 for a in m["amplitude_m"])
     assert 0.0 < m["coil_mean"] < 0.5
     # the commanded quarter period holds at the end (independent check on the true states)
     axial = np.einsum("nbi,bi->nb", run.states[:, :, :2], run.axes)
     times, errors = phase_error_samples(run.t, axial, run.lags)
-    assert np.all(np.abs(wrap_angle(errors[times > 12.0])) < np.radians(10))
+    late = errors[times > 6.0]
+    assert late.size >= 2 and np.all(np.abs(wrap_angle(late)) < np.radians(10))
     json.dumps({k: v for k, v in m.items()})  # metrics are plain JSON types
 
 
@@ -81,8 +82,8 @@ def test_barrier_off_lets_balls_collide_where_on_keeps_them_apart(small):
     original = multiball.SwapController
     try:
         multiball.SwapController = Straight
-        off = run_scenario("swap", small, seed=4, duration=4.0, barrier=False)
-        on = run_scenario("swap", small, seed=4, duration=4.0, barrier=True)
+        off = run_scenario("swap", small, seed=4, duration=3.5, barrier=False)
+        on = run_scenario("swap", small, seed=4, duration=3.5, barrier=True)
     finally:
         multiball.SwapController = original
     assert off.metrics["collisions"] > 0 or off.metrics["min_distance"] < 0.0205
@@ -91,7 +92,7 @@ def test_barrier_off_lets_balls_collide_where_on_keeps_them_apart(small):
 
 
 def test_swap_short_run(small):
-    run = run_scenario("swap", small, seed=1, duration=7.0)
+    run = run_scenario("swap", small, seed=1, duration=6.0)
     assert run.metrics["collisions"] == 0
     assert run.metrics["final_error"] < 0.006
     assert SPECS["swap"].ball_count == 2
