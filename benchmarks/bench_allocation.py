@@ -9,6 +9,8 @@ its C API) is timed per call; the peer, in the same run and on the same problems
 (``Allocator.reference_problem(...).least_squares()``, whose G(p) comes from the same kernel), also
 timed including the building of G(p). Both optima are compared by their objective values.
 
+Also timed (no target): two balls with one soft constraint row, the multi-ball barrier's use.
+
 Targets: 1 ball median <= 25 us, 2 balls <= 50 us, >= 8x faster than lsq_linear, the same optimum
 (relative objective difference <= 1e-6). Exit status 1 only if the optima differ.
 """
@@ -22,7 +24,7 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from magman import config
-from magman.actuation import Allocator
+from magman.actuation import Allocator, LinearForceConstraints
 
 CASES = 3000
 TARGET_MEDIAN_US = {1: 25.0, 2: 50.0}
@@ -91,9 +93,30 @@ def run(platform, balls: int) -> bool:
     return bool(gaps.max() <= TARGET_GAP)
 
 
+def run_constrained(platform) -> None:
+    """Two balls with one soft separating row (the multi-ball barrier's use): (F1 - F0) . e >= 0."""
+    allocator = Allocator(platform, 2)
+    rng = np.random.default_rng(7)
+    positions, forces = cases(rng, CASES, 2)
+    clock = time.perf_counter
+    times = np.empty(CASES)
+    relaxed = 0
+    for n, (p, F) in enumerate(zip(positions, forces)):
+        e = p[1] - p[0]
+        e = e / max(np.linalg.norm(e), 1e-9)
+        constraint = LinearForceConstraints(np.concatenate([-e, e])[None, :], np.zeros(1))
+        start = clock()
+        result = allocator.solve(p, F, constraints=constraint)
+        times[n] = clock() - start
+        relaxed += result.status == "relaxed"
+    print(f"2 balls + 1 soft constraint row: median {np.median(times) * 1e6:.1f} us, "
+          f"p99 {np.percentile(times, 99) * 1e6:.1f} us ({relaxed} of {CASES} relaxed); no target")
+
+
 def main() -> int:
     platform = config.load("filip2015")
     same = [run(platform, balls) for balls in (1, 2)]
+    run_constrained(platform)
     return 0 if all(same) else 1
 
 
