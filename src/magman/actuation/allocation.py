@@ -757,8 +757,7 @@ class Allocator:
             status = "relaxed"
         return AllocationResult(
             out[:K], out[K : 2 * K], out[2 * K : 3 * K], pairs[:B], status, pairs[B:], float(out[-4]), int(out[-2]),
-            excluded,
-            slack,
+            excluded, slack,
         )
 
     def _inputs(self, positions, forces, heights) -> tuple[Array, Array, Array]:
