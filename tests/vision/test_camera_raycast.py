@@ -14,6 +14,7 @@ from magman.vision import (
     cast_to_surface,
     intersect_profile,
     plane_homography,
+    polygon_centroid,
     thesis_rim_correction,
 )
 
@@ -184,3 +185,12 @@ def test_compiled_and_numpy_ray_casts_agree(preset):
     reference = intersect_profile(origins, directions, profile, compiled=False)
     np.testing.assert_array_equal(np.isnan(fast), np.isnan(reference))
     np.testing.assert_allclose(fast, reference, atol=1e-12, equal_nan=True)
+
+
+def test_sphere_image_centre_closed_form_matches_the_sampled_outline():
+    camera = CAMERAS["axis"]
+    points = surface_points(PROFILE, count=50, seed=9)
+    closed = camera.sphere_image_centre(points, 0.015)
+    sampled = polygon_centroid(camera.sphere_outline(points, 0.015, samples=2048))
+    np.testing.assert_allclose(closed, sampled, atol=1e-6)
+    assert np.max(np.linalg.norm(closed - camera.project(points), axis=-1)) > 0.2  # outward offset on the rim

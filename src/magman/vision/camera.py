@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 
 import cv2
@@ -181,10 +182,21 @@ class CameraModel:
 
     # -- geometry -------------------------------------------------------------------------------
 
-    @property
+    @cached_property
     def centre(self) -> Array:
         """Projection centre in world coordinates, -R^T t (m)."""
-        return -self.R.T @ self.t
+        centre = -self.R.T @ self.t
+        centre.setflags(write=False)
+        return centre
+
+    @cached_property
+    def _k_inverse(self) -> Array:
+        return np.linalg.inv(self.K)
+
+    @cached_property
+    def distorted(self) -> bool:
+        """True if any distortion coefficient is non-zero."""
+        return bool(np.any(self.dist))
 
     @property
     def focal(self) -> float:
@@ -221,7 +233,7 @@ class CameraModel:
 
     def project_normalized(self, normalized: ArrayLike) -> Array:
         """Undistorted normalized coordinates (..., 2) -> pixels (..., 2)."""
-        xd = self.distort(normalized)
+        xd = self.distort(normalized) if self.distorted else np.asarray(normalized, dtype=float)
         k = self.K
         u = k[0, 0] * xd[..., 0] + k[0, 1] * xd[..., 1] + k[0, 2]
         v = k[1, 1] * xd[..., 1] + k[1, 2]
@@ -241,8 +253,8 @@ class CameraModel:
         pixels = np.asarray(pixels, dtype=float)
         shape = pixels.shape
         flat = np.ascontiguousarray(pixels.reshape(-1, 2))
-        if not np.any(self.dist):
-            kinv = np.linalg.inv(self.K)
+        kinv = self._k_inverse
+        if not self.distorted:
             xy = flat @ kinv[:2, :2].T + kinv[:2, 2]
             return xy.reshape(shape)
         if len(flat) == 0:
@@ -250,7 +262,6 @@ class CameraModel:
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-12)
         guess = cv2.undistortPoints(flat[:, None, :], self.K, self.dist, criteria=criteria)[:, 0, :].astype(float)
         # Newton on the exact forward model: cv2's fixed-point iteration stalls at strong distortion.
-        kinv = np.linalg.inv(self.K)
         target = flat @ kinv[:2, :2].T + kinv[:2, 2]
         xy = guess
         for _ in range(3):
@@ -305,9 +316,25 @@ class CameraModel:
         return self.project(points)
 
     def sphere_image_centre(self, centres: ArrayLike, radius: float, samples: int = 64) -> Array:
-        """Area centroid of the image of spheres (..., 3) -> (..., 2) pixels (what a blob detector measures)."""
-        outline = self.sphere_outline(centres, radius, samples)
-        return polygon_centroid(outline)
+        """Area centroid of the image of spheres (..., 3) -> (..., 2) pixels (what a blob detector measures).
+
+        Without distortion the image is the conic (d . a)^2 = cos^2(alpha) |d|^2 on the plane
+        z_cam = 1 (a the unit direction to the centre in camera coordinates, alpha = asin(r / D)),
+        whose centre is (a_x, a_y) a_z / (a_z^2 - sin^2 alpha): closed form. With distortion the
+        distorted outline is sampled (``samples`` points) and its polygon centroid taken.
+        """
+        if self.distorted:
+            return polygon_centroid(self.sphere_outline(centres, radius, samples))
+        cam = self.to_camera(centres)
+        distance2 = np.sum(cam**2, axis=-1)
+        a = cam / np.sqrt(distance2)[..., None]
+        sin2 = radius**2 / distance2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = a[..., 2] / (a[..., 2] ** 2 - sin2)
+            normalized = a[..., :2] * scale[..., None]
+        # Only spheres wholly in front of the camera have an ellipse for an image.
+        normalized = np.where((a[..., 2] ** 2 > sin2)[..., None] & (a[..., 2:3] > 0), normalized, np.nan)
+        return self.project_normalized(normalized)
 
     def sphere_pixel_radius(self, centres: ArrayLike, radius: float) -> Array:
         """Approximate image radius (pixels) of spheres at ``centres`` (..., 3): f tan(asin(r / D))."""
