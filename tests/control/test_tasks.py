@@ -255,3 +255,26 @@ def test_path_scalar_samples_equal_the_vectorized_ones_and_derivatives_are_consi
     assert ((p[2:] - p[:-2]) / (2 * dt)) == pytest.approx(v[1:-1], abs=2e-4)
     assert ((v[2:] - v[:-2]) / (2 * dt)) == pytest.approx(a[1:-1], abs=5e-3)
     assert np.linalg.norm(v[0]) == 0.0  # starts at rest
+
+
+class _BiasedVelocity:
+    """Feeds the controller a velocity estimate 6 % too fast (as a mis-modelled estimator might)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def reset(self):
+        self.inner.reset()
+
+    def update(self, t, p, v):
+        return self.inner.update(t, p, 1.06 * np.asarray(v))
+
+
+def test_timed_flat_crossings_remove_a_velocity_estimate_bias():
+    results = {}
+    for gain in (0.0, 0.5):
+        controller = NaturalOscillation(PLATFORM, 0.24, 0.0, pass_gain=gain)
+        times, ps, vs, _ = simulate(_BiasedVelocity(controller), (0.01, 0.0), (0.0, 0.0), 12.0)
+        results[gain] = flat_speed(times, ps, vs, 8.0)[0]
+    assert results[0.0] == pytest.approx(0.24 / 1.06, rel=0.02)  # the energy loop alone trusts the estimate
+    assert results[0.5] == pytest.approx(0.24, rel=0.02)

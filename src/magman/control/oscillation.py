@@ -18,8 +18,10 @@ F_s = sign(v_s) F_m while |v| < v_max (a limit cycle near |v| = F_m / b). ``mode
     F_s = sign(v_s) sat(F_0 + k_E (E_ref - E) / E_ref, F_max),
     dF_0/dt = k_I (E_ref - E) / E_ref        (only on the flat; F_0 clamped to [0, F_max])
 
-F_0 starts at the drag the model expects, b V (the thesis's F_m); the integral makes the flat
-speed converge to V whatever the real drag, and E > E_ref brakes. On the rim no axial force is
+F_0 starts at the drag the model expects, b V (the thesis's F_m); the integral removes the
+steady energy error whatever the real drag, and E > E_ref brakes. An outer loop times each
+crossing of the flat (positions only) and scales V in E_ref by the ratio of target to measured
+crossing speed, so a biased velocity estimate cannot bias the flat-region speed. On the rim no axial force is
 asked for (the coils barely reach there and gravity turns the ball). From rest the ball is
 pushed towards the centre.
 """
@@ -233,6 +235,9 @@ class NaturalOscillation(_AxisTask):
         Below this axial speed on the flat the ball is pushed towards the centre (m/s).
     drag : float, optional
         Drag b (kg/s) the pump starts from (F_0 = b V); default the platform's nominal.
+    pass_gain : float
+        k_pass of the outer loop that corrects the energy target by the timed crossings of the
+        flat (0 turns it off).
     cross_gains : PIDGains, optional
         Cross-axis gains; default :meth:`PIDGains.cross_axis` (8 rad/s).
     period : float, optional
@@ -257,6 +262,7 @@ class NaturalOscillation(_AxisTask):
         max_speed: float | None = None,
         start_speed: float = 0.03,
         drag: float | None = None,
+        pass_gain: float = 0.5,
         cross_gains: PIDGains | None = None,
         period: float | None = None,
         force_limit: float | None = None,
@@ -277,12 +283,41 @@ class NaturalOscillation(_AxisTask):
         self.max_speed = 0.95 * escape_speed if max_speed is None else float(max_speed)
         self.start_speed = float(start_speed)
         self.drag = platform.plant.viscous_drag if drag is None else float(drag)
-        self.target_energy = 0.5 * self.surface.inertance * self.speed**2
+        self.pass_gain = float(pass_gain)
+        self.pass_radius = self.surface.flat_radius
         self.reset()
 
     def reset(self) -> None:
         super().reset()
         self.feedforward = min(self.drag * self.speed, self.max_force)
+        self.speed_correction = 1.0
+        self.pass_speeds: list[float] = []
+        self._pass_start: tuple[float, float] | None = None
+
+    @property
+    def target_energy(self) -> float:
+        """E_ref = M (c V)^2 / 2, c the pass-speed correction (1 until a pass has been timed)."""
+        return 0.5 * self.surface.inertance * (self.speed_correction * self.speed) ** 2
+
+    def _time_pass(self, t: float, s: float, v_s: float) -> None:
+        """Time the crossings of |s| < pass_radius; correct the energy target by the mean pass speed.
+
+        The mean speed of a crossing, 2 pass_radius / duration, comes from positions only, so a
+        biased velocity estimate (e.g. when the real drag differs from the model's) cannot shift
+        the flat-region speed: c <- c (1 + k_pass (V / v_pass - 1)), clipped to [0.8, 1.25].
+        """
+        inside = abs(s) < self.pass_radius
+        if inside and self._pass_start is None and abs(v_s) >= self.start_speed:
+            self._pass_start = (t, s)
+        elif not inside and self._pass_start is not None:
+            t0, s0 = self._pass_start
+            self._pass_start = None
+            if (s - s0) * v_s > 0 and abs(s - s0) > self.pass_radius and t > t0:  # a full crossing
+                measured = abs(s - s0) / (t - t0)
+                self.pass_speeds.append(measured)
+                if self.pass_gain > 0 and len(self.pass_speeds) > 1:  # the first pass starts from rest
+                    factor = 1.0 + self.pass_gain * (self.speed / measured - 1.0)
+                    self.speed_correction = min(max(self.speed_correction * factor, 0.8), 1.25)
 
     def energy(self, position: ArrayLike, velocity: ArrayLike) -> float:
         """E = M |rdot|^2 / 2 + m g z(p) (J), rdot the 3-D velocity (zdot = z'(rho) v . e_rho)."""
@@ -308,6 +343,7 @@ class NaturalOscillation(_AxisTask):
         v_s, _ = self.frame.split(v)
         on_flat = bool(self.surface.on_flat(p))
         speed = math.hypot(float(v[0]), float(v[1]))
+        self._time_pass(t, s, v_s)
         if self.mode == "thesis":
             direction = (v_s > 0) - (v_s < 0)
             along = direction * self.thesis_force if speed < self.max_speed else 0.0
