@@ -69,9 +69,11 @@ DIAG_PULL = 2  # downward coil pull along -n (N)
 DIAG_SIZE = 4
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
+# the per-ball helpers are inlined into their callers (numba IR inlining): no call boundaries in the hot loop
+inline_jit = nb.njit(cache=True, error_model="numpy", inline="always")
 
 
-@jit
+@inline_jit
 def _meridian(kind, par, table, p, rho, branch):
     """z, z', z'' of meridian ``p`` at ``rho`` on the given branch (smooth extensions across the join)."""
     z0 = par[p, PROF_Z0]
@@ -115,7 +117,7 @@ def _meridian(kind, par, table, p, rho, branch):
     return z, zp, zpp
 
 
-@jit
+@inline_jit
 def surface_kernel(kind, par, table, p, bumps, x, y, branch):
     """Height, gradient and Hessian of the centre surface z = f(x, y) (profile plus unevenness).
 
@@ -162,7 +164,7 @@ def surface_kernel(kind, par, table, p, bumps, x, y, branch):
     return z, fx, fy, fxx, fxy, fyy
 
 
-@jit
+@inline_jit
 def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coils, weights, w_row, ext_x, ext_y, ext_z, branch):
     """Time derivative of ball ``b``'s state (x, y, vx, vy, s) and its contact diagnostics.
 

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import exact as ex
-from .exact import ball_derivative, ball_energy, branch_of, jit, surface_kernel
+from .exact import ball_derivative, ball_energy, branch_of, inline_jit, jit, surface_kernel
 
 EVENT_ESCAPED, EVENT_COLLISION, EVENT_WALL = 1.0, 2.0, 3.0
 EVENT_FIELDS = 5  # t, kind, ball, other ball (or -1), detail (impact / escape speed)
@@ -37,7 +37,7 @@ MAX_EVENTS = 256
 LIFT_OFF_RATIO = 1e6  # slip ratio reported when the normal load is not positive
 
 
-@jit
+@inline_jit
 def _episode_derivative(st, ball, kind, par, table, bumps, env, coils, weights, w_row, branches, active, out, diag, ext, pos3):
     """Derivatives of all balls of one episode (B, 5) into ``out``; contact diagnostics into ``diag``."""
     count = st.shape[0]

@@ -69,7 +69,7 @@ def figure_3_2(platform) -> tuple[Figure, str]:
         "released at rest on the rim at 7 r_c = 87.5 mm oscillates radially through the centre, its spin s stays 0. "
         "Right: started at 3 r_c with v = (20, 5) cm/s it never passes the centre; the spin changes only on the rim. "
         "Positions and velocities from the exact five-state model; Euler angles from the thesis's ZXZ "
-        "Lagrange-d'Alembert model derived with sympy, started at (pi/4, pi/4, pi/4). " + " ".join(notes)
+        "Lagrange-d'Alembert model derived with sympy, started at (pi/4, pi/4, pi/4). " + "; ".join(notes) + "."
     )
     return fig, caption
 

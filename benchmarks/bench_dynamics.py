@@ -1,0 +1,108 @@
+"""Fixed-step exact rolling model: ball-steps per second for batches of 1, 100 and 10 000 balls.
+
+10 s at dt = 1 ms on the thesis bowl (ideal plant, coils off), independent balls started at
+random on the flat and the rim. Peer, measured in the same run: scipy.integrate.solve_ivp on the
+same single trajectory (DOP853 at rtol 1e-10 with the join events = the accurate engine, and
+plain RK45 at rtol 1e-8 on the same numba right-hand side, no events).
+
+Targets (issue 3): >= 20 M ball-steps/s for the 10 000 batch on 2 cores, one 10 s trajectory in
+<= 20 ms, relative energy drift <= 1e-6 over 10 s.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numba
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from magman import config
+from magman.dynamics import simulate
+from magman.dynamics.integrate import _branches, episode_derivative_flat, run_fixed_step
+from magman.dynamics.system import PackedSystem
+
+DURATION = 10.0
+DT = 1e-3
+STEPS = int(round(DURATION / DT))
+
+
+def starts(count: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    rho = rng.uniform(0.0, 0.08, count)
+    angle = rng.uniform(0, 2 * np.pi, count)
+    return np.column_stack([rho * np.cos(angle), rho * np.sin(angle), rng.normal(0, 0.08, (count, 2)), rng.normal(0, 5, count)])
+
+
+def kernel_run(system, initial, save_every):
+    count = len(initial)
+    states = initial.reshape(count, 1, 5).copy()
+    ball = system.ball.reshape(count, 1, -1).copy()
+    return run_fixed_step(states, np.ones((count, 1), dtype=bool), np.zeros((count, 1, 1), dtype=bool), 0.0, DT, STEPS,
+                          save_every, ball, system.profiles, system.effects.bumps, system.env(0.0, np.zeros(16)),
+                          system.coils, np.zeros((count, 16)), record_contact=False)
+
+
+def best_of(repeats, function):
+    times = []
+    result = None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = function()
+        times.append(time.perf_counter() - start)
+    return min(times), result
+
+
+def main() -> None:
+    platform = config.load("filip2015")
+    print(f"numba threads: {numba.config.NUMBA_NUM_THREADS}, {STEPS} steps of {DT * 1e3:g} ms")
+    # compile / load the cached kernels first
+    warm = PackedSystem.build(platform, 128, plant="ideal")
+    kernel_run(warm, starts(128), STEPS)
+    kernel_run(PackedSystem.build(platform, 1, plant="ideal"), starts(1), 1)
+
+    rates = {}
+    for count in (1, 100, 10_000):
+        system = PackedSystem.build(platform, count, plant="ideal")
+        initial = starts(count, seed=count)
+        save_every = 1 if count == 1 else STEPS
+        elapsed, out = best_of(3 if count < 10_000 else 2, lambda: kernel_run(system, initial, save_every))
+        energy = out["energy"]
+        drift = np.max(np.abs(energy[-1] - energy[0]) / np.abs(energy[0]))
+        escaped = int(np.count_nonzero(out["event_count"]))
+        rates[count] = count * STEPS / elapsed
+        print(f"batch {count:>6}: {elapsed * 1e3:9.1f} ms, {rates[count] / 1e6:7.2f} M ball-steps/s, "
+              f"max relative energy drift {drift:.1e}, escaped {escaped}")
+
+    # the public API end to end (one trajectory, every sample kept)
+    one = starts(1, seed=1)
+    api_time, result = best_of(3, lambda: simulate(platform, one, DURATION, engine="fast", dt=DT))
+    drift = float(np.max(np.abs(result.energy[:, 0] - result.energy[0, 0])) / result.energy[0, 0])
+    print(f"simulate(engine='fast'), one 10 s trajectory: {api_time * 1e3:.1f} ms (target <= 20 ms), "
+          f"energy drift {drift:.1e} (target <= 1e-6)")
+
+    # peers: solve_ivp on the same trajectory
+    accurate_time, accurate = best_of(1, lambda: simulate(platform, one, DURATION, engine="accurate", dt=DT))
+    gap = float(np.max(np.abs(accurate.states[..., :2] - result.states[..., :2])))
+    system = PackedSystem.build(platform, 1, plant="ideal")
+    env = system.env(0.0, np.zeros(16))
+
+    def rhs(_t, y):
+        return episode_derivative_flat(y, system.ball, system.profiles.kind, system.profiles.par, system.profiles.table,
+                                       system.effects.bumps, env, system.coils, np.zeros(16),
+                                       _branches(y.reshape(1, 5), system.ball, system.profiles), np.ones(1, dtype=bool))
+
+    t_eval = np.arange(STEPS + 1) * DT
+    rk45_time, rk45 = best_of(1, lambda: solve_ivp(rhs, (0, DURATION), one[0], method="RK45", rtol=1e-8, atol=1e-11,
+                                                   t_eval=t_eval))
+    rk45_gap = float(np.max(np.abs(rk45.y[:2].T - result.states[:, 0, :2])))
+    print(f"peer solve_ivp DOP853 rtol 1e-10 + events (accurate engine): {accurate_time * 1e3:.0f} ms, "
+          f"fast engine {accurate_time / api_time:.0f}x faster, trajectories differ by {gap:.1e} m")
+    print(f"peer solve_ivp RK45 rtol 1e-8 (same numba RHS, no events): {rk45_time * 1e3:.0f} ms, "
+          f"fast engine {rk45_time / api_time:.0f}x faster, differ by {rk45_gap:.1e} m")
+    print(f"RESULT dynamics batch10000 {rates[10_000] / 1e6:.2f} Mball-steps/s (target 20), single {api_time * 1e3:.1f} ms "
+          f"(target 20), drift {drift:.1e} (target 1e-6)")
+
+
+if __name__ == "__main__":
+    main()
