@@ -243,8 +243,12 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
         outer_r = 1.4 * expected_radius + 2.0 if scan == 0 else radius + 4.0
         inner_r = 0.35 * expected_radius if scan == 0 else 0.6 * radius
         steps = int((outer_r - inner_r) / coarse_step) + 1
+        # The first scan only has to find the centre to ~1 px: every second ray will do.
+        ray_step = 2 if scan == 0 and rays >= 24 else 1
         for k in range(rays):
             keep[k] = False
+            if k % ray_step:
+                continue
             angle = 2.0 * np.pi * k / rays
             c = np.cos(angle)
             s = np.sin(angle)
