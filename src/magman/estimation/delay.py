@@ -82,6 +82,18 @@ def kalman_gain(
     return (prior @ c.T / (c @ prior @ c.T + r)).reshape(-1)
 
 
+def fusion_point(entries, t_m: float, period: float) -> tuple[int, float]:
+    """(j, offset): the last stored step j with t_j <= t_m and t_m - t_j in [0, period].
+
+    ``entries`` are (t_j, state_j, force_j) in time order; a time older than the history fuses at
+    its first entry (offset 0).
+    """
+    j = len(entries) - 1
+    while j > 0 and entries[j][0] > t_m:
+        j -= 1
+    return j, min(max(t_m - entries[j][0], 0.0), period)
+
+
 class DelayCompensatedEstimator(Estimator):
     """Kalman-type estimator that fuses each frame at the time it describes, then predicts to now.
 
@@ -178,11 +190,8 @@ class DelayCompensatedEstimator(Estimator):
             self._state += self.gain[:, None] * innovation
             return float(innovation @ innovation)
         entries = self._history
-        j = len(entries) - 1
-        while j > 0 and entries[j][0] > t_m:
-            j -= 1
-        t_j, x_j, force_j = entries[j]
-        offset = min(max(t_m - t_j, 0.0), self.period)  # older than the history: fuse at its start
+        j, offset = fusion_point(entries, t_m, self.period)
+        _, x_j, force_j = entries[j]
         phi, gamma = self.model.matrices(offset)
         x = self._step(x_j, force_j, phi, gamma)
         innovation = y - x[0]
@@ -318,12 +327,8 @@ class LatencyAdaptiveEstimator:
             starts = np.empty(count, dtype=int)
             landed = np.empty_like(self._states)
             for i, extra in enumerate(self.extra_latencies):
-                t_i = min(t_m - extra, self.t)
-                j = len(entries) - 1
-                while j > 0 and entries[j][0] > t_i:
-                    j -= 1
-                t_j, stack, force_j = entries[j]
-                offset = min(max(t_i - t_j, 0.0), self.period)
+                j, offset = fusion_point(entries, min(t_m - extra, self.t), self.period)
+                _, stack, force_j = entries[j]
                 phi, gamma = template.model.matrices(offset)
                 x = self._step_all(stack[i : i + 1], force_j, phi, gamma)
                 nu = y - x[0, 0]
