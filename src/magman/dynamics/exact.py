@@ -164,7 +164,7 @@ def surface_kernel(kind, par, table, p, bumps, x, y, branch):
     return z, fx, fy, fxx, fxy, fyy
 
 
-@inline_jit
+@jit
 def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coils, weights, w_row, ext_x, ext_y, ext_z, branch):
     """Time derivative of ball ``b``'s state (x, y, vx, vy, s) and its contact diagnostics.
 

@@ -416,6 +416,21 @@ def episode_diagnostics(st, ball, kind, par, table, bumps, env, coils, weights, 
     return energy, load, slip
 
 
+@jit
+def diagnostics_series(states, ball, kind, par, table, bumps, envs, coils, weights, active):
+    """Energy, normal load and slip ratio (N, B) for samples (N, B, 5); envs (N, E), weights (N, K), active (N, B)."""
+    samples, count = states.shape[0], states.shape[1]
+    energy = np.empty((samples, count))
+    load = np.empty((samples, count))
+    slip = np.empty((samples, count))
+    for n in range(samples):
+        e, ld, sl = episode_diagnostics(states[n], ball, kind, par, table, bumps, envs[n], coils, weights[n], active[n])
+        energy[n] = e
+        load[n] = ld
+        slip[n] = sl
+    return energy, load, slip
+
+
 def _branches(st, ball, profiles):
     out = np.zeros(st.shape[0], dtype=np.int64)
     for b in range(st.shape[0]):

@@ -16,7 +16,7 @@ import numpy as np
 from magman.errors import MagmanError
 
 from . import exact as ex
-from .integrate import EVENT_COLLISION, EVENT_ESCAPED, EVENT_WALL, integrate_accurate, episode_diagnostics, run_fixed_step
+from .integrate import EVENT_COLLISION, EVENT_ESCAPED, EVENT_WALL, diagnostics_series, integrate_accurate, run_fixed_step
 from .system import MODELS, PackedSystem
 
 ENGINES = ("accurate", "fast")
@@ -344,16 +344,22 @@ def _simulate_accurate(system, states0, n_steps, dt, weights_at, varying, indepe
     energy = np.empty((n_steps + 1, count))
     load = np.empty_like(energy)
     slip = np.empty_like(energy)
-    env0 = env_for(w0)
-    for n in range(n_steps + 1):
-        w = weights_at(t_eval[n], states[n]) if varying else w0
-        env = env_for(w) if varying else env0
-        for group in groups:
-            active = np.array([not (escaped[b] and _escaped_before(events, b, t_eval[n])) for b in group])
-            e, ld, sl = episode_diagnostics(np.ascontiguousarray(states[n, group]), np.ascontiguousarray(system.ball[group]),
-                                            system.profiles.kind, system.profiles.par, system.profiles.table, bumps, env,
-                                            system.coils, w, active)
-            energy[n, group], load[n, group], slip[n, group] = e, ld, sl
+    if varying:
+        weights = np.array([weights_at(t, states[n]) for n, t in enumerate(t_eval)])
+        envs = np.array([env_for(w) for w in weights])
+    else:
+        weights = np.tile(w0, (n_steps + 1, 1))
+        envs = np.tile(env_for(w0), (n_steps + 1, 1))
+    escape_at = {ev.ball: ev.t for ev in events if ev.kind == "escaped"}
+    active = np.ones((n_steps + 1, count), dtype=bool)
+    for b, t_escape in escape_at.items():
+        active[t_eval >= t_escape, b] = False
+    p = system.profiles
+    for group in groups:
+        e, ld, sl = diagnostics_series(np.ascontiguousarray(states[:, group]), np.ascontiguousarray(system.ball[group]),
+                                       p.kind, p.par, p.table, bumps, envs, system.coils, weights,
+                                       np.ascontiguousarray(active[:, group]))
+        energy[:, group], load[:, group], slip[:, group] = e, ld, sl
     events = sorted(events + slip_events(t_eval, slip), key=lambda ev: ev.t)
     escape_time = np.full(count, np.nan)
     for ev in events:
@@ -361,7 +367,3 @@ def _simulate_accurate(system, states0, n_steps, dt, weights_at, varying, indepe
             escape_time[ev.ball] = ev.t
     return SimulationResult(t_eval, states, energy, load, slip, escaped, escape_time, events, contacts, min_distance,
                             system.model, system.effects.name, "accurate", system)
-
-
-def _escaped_before(events, b, t):
-    return any(ev.kind == "escaped" and ev.ball == b and ev.t <= t for ev in events)
