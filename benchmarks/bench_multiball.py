@@ -89,6 +89,44 @@ def measure(scenario: str, close: bool, peer: bool) -> np.ndarray:
     return times[REPEATS // 10:] * 1e6
 
 
+def breakdown(scenario: str, close: bool) -> dict[str, float]:
+    """Median time (us) of each part of the step, measured separately on the same inputs."""
+    platform = config.load("filip2015-small-ball")
+    scheduler, blocks, start, task, platform = build_loop(scenario, platform, seed=0)
+    spec = SPECS[scenario]
+    estimator, controller = blocks["estimator"], blocks["controller"]
+    p, v = _states(spec, close)
+    for est, pos, vel in zip(estimator.estimators, p, v):
+        est.reset(pos, vel, 0.0)
+    assoc = estimator.associator
+    assoc.reset(0.0)
+    rng = np.random.default_rng(1)
+    parts = {"association": [], "estimators": [], "cascade": [], "barrier rows": [], "allocation": []}
+    force = np.zeros((spec.ball_count, 2))
+    for k in range(REPEATS // 2):
+        t = k / platform.rates.control
+        det = (p + rng.normal(0, 3e-4, p.shape))[rng.permutation(len(p))]
+        t0 = time.perf_counter()
+        result = assoc.assign(det, p, t)
+        t1 = time.perf_counter()
+        for b, est in enumerate(estimator.estimators):
+            est.correct(result.measured[b], t - 0.02)
+            est.predict(force[b])
+        t2 = time.perf_counter()
+        desired = task.update(t, p, v)
+        t3 = time.perf_counter()
+        matrix, lower, _ = controller.barrier.rows(p, v)
+        t4 = time.perf_counter()
+        out = controller.step(t, {"estimates": {"position": p, "velocity": v, "matched": result.matched}})
+        t5 = time.perf_counter()
+        force = out["force_applied"]
+        for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, (t5 - t4) - (t4 - t2))):
+            parts[name].append(dt)
+        for est, pos, vel in zip(estimator.estimators, p, v):
+            est.reset(pos, vel, t)
+    return {name: float(np.median(values[len(values) // 10:]) * 1e6) for name, values in parts.items()}
+
+
 def main() -> None:
     print(f"one multi-ball control step, {REPEATS} repetitions, a frame at every step (us)")
     print(f"{'case':44s} {'median':>8s} {'p99':>8s} {'peer med':>9s} {'peer p99':>9s} {'ratio':>6s} target")
@@ -102,6 +140,11 @@ def main() -> None:
             verdict = "ok" if med <= target else "MISSED"
             print(f"{label:44s} {med:8.1f} {p99:8.1f} {pmed:9.1f} {pp99:9.1f} {pmed / med:6.2f} <= {target:.0f}: {verdict}")
     print("peer: the same step with scipy.optimize.lsq_linear (bvls) allocation and no barrier; ratio = peer / ours")
+    for scenario in ("sync2", "sync3"):
+        for close in (False, True):
+            parts = breakdown(scenario, close)
+            text = ", ".join(f"{name} {value:.1f}" for name, value in parts.items())
+            print(f"breakdown {scenario}, barrier {'active' if close else 'idle'} (median us): {text}")
 
 
 if __name__ == "__main__":
