@@ -66,35 +66,31 @@ def _membership(image, x, y, lut, min_chroma):
 
 
 @numba.njit(cache=True, inline="always")
-def _cell(buffer, image, x0, y0, i, j, lut, min_chroma):
-    """Membership of window cell (i, j), computed on first use (-2 = not yet, -1 = outside the image)."""
-    m = buffer[j, i]
-    if m > -1.5:
-        return m
+def _cell(image, x0, y0, i, j, lut, min_chroma):
+    """Membership of window cell (i, j) (image pixel (x0 + i, y0 + j)); -1 outside the image.
+
+    Recomputing it (a max, a min and a table look-up) is as cheap as caching it.
+    """
     x = x0 + i
     y = y0 + j
     if x < 0 or y < 0 or x >= image.shape[1] or y >= image.shape[0]:
-        m = -1.0
-    else:
-        m = _membership(image, x, y, lut, min_chroma)
-    buffer[j, i] = m
-    return m
+        return -1.0
+    return _membership(image, x, y, lut, min_chroma)
 
 
 @numba.njit(cache=True, inline="always")
-def _sample(buffer, image, x0, y0, x, y, lut, min_chroma):
+def _sample(size, image, x0, y0, x, y, lut, min_chroma):
     """Bilinear sample of the membership at window coordinates (x, y); -1 outside the window or image."""
-    height, width = buffer.shape
-    if x < 0.0 or y < 0.0 or x > width - 1.0 or y > height - 1.0:
+    if x < 0.0 or y < 0.0 or x > size - 1.0 or y > size - 1.0:
         return -1.0
-    i = min(int(x), width - 2)
-    j = min(int(y), height - 2)
+    i = min(int(x), size - 2)
+    j = min(int(y), size - 2)
     fx = x - i
     fy = y - j
-    a = _cell(buffer, image, x0, y0, i, j, lut, min_chroma)
-    b = _cell(buffer, image, x0, y0, i + 1, j, lut, min_chroma)
-    c = _cell(buffer, image, x0, y0, i, j + 1, lut, min_chroma)
-    d = _cell(buffer, image, x0, y0, i + 1, j + 1, lut, min_chroma)
+    a = _cell(image, x0, y0, i, j, lut, min_chroma)
+    b = _cell(image, x0, y0, i + 1, j, lut, min_chroma)
+    c = _cell(image, x0, y0, i, j + 1, lut, min_chroma)
+    d = _cell(image, x0, y0, i + 1, j + 1, lut, min_chroma)
     if a < 0.0 or b < 0.0 or c < 0.0 or d < 0.0:
         return -1.0
     return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
@@ -183,7 +179,6 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     x0 = int(np.floor(u0)) - half
     y0 = int(np.floor(v0)) - half
     size = 2 * half + 2
-    buffer = np.full((size, size), -2.0, dtype=np.float32)
     # Mean shift on the membership, on a sparse grid (only a start point is needed).
     cx = u0 - x0
     cy = v0 - y0
@@ -195,7 +190,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
         for j in range(max(0, int(cy - reach)), min(size, int(cy + reach) + 2), stride):
             for i in range(max(0, int(cx - reach)), min(size, int(cx + reach) + 2), stride):
                 if (i - cx) ** 2 + (j - cy) ** 2 <= reach2:
-                    m = _cell(buffer, image, x0, y0, i, j, lut, min_chroma)
+                    m = _cell(image, x0, y0, i, j, lut, min_chroma)
                     if m > 0.0:
                         sw += m
                         sx += m * i
@@ -212,7 +207,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     for j in range(max(0, int(cy - inner)), min(size, int(cy + inner) + 2), stride):
         for i in range(max(0, int(cx - inner)), min(size, int(cx + inner) + 2), stride):
             if (i - cx) ** 2 + (j - cy) ** 2 <= inner * inner:
-                m = _cell(buffer, image, x0, y0, i, j, lut, min_chroma)
+                m = _cell(image, x0, y0, i, j, lut, min_chroma)
                 if m > 0.0:
                     level += m
                     count += 1
@@ -256,7 +251,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
             hit_r = -1.0
             for q in range(steps):
                 rr = outer_r - q * coarse_step
-                value = _sample(buffer, image, x0, y0, cx + rr * c, cy + rr * s, lut, min_chroma)
+                value = _sample(size, image, x0, y0, cx + rr * c, cy + rr * s, lut, min_chroma)
                 if value < 0.0:
                     if seen_valid:
                         break  # left the image again inside the ray: give up on it
@@ -277,7 +272,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
             bad = False
             for q in range(window):
                 rr = start - q * fine
-                values[q] = _sample(buffer, image, x0, y0, cx + rr * c, cy + rr * s, lut, min_chroma)
+                values[q] = _sample(size, image, x0, y0, cx + rr * c, cy + rr * s, lut, min_chroma)
                 if values[q] < 0.0:
                     bad = True
                     break
