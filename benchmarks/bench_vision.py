@@ -145,6 +145,9 @@ def main() -> int:
     platform = config.load("filip2015")
     profile = centre_profile(platform.surface, platform.ball.radius)
     cv2.setNumThreads(1)  # like-for-like single-thread comparison
+    gauge = np.random.default_rng(0).random(1_000_000)
+    load_ms = median_time(lambda a: a.sum(), [gauge] * 20) * 1e3
+    print(f"load gauge: numpy sum of 1e6 doubles {load_ms:.3f} ms (about 0.3-0.5 ms on an idle core)")
     all_ok = True
     rows = []
     for name, camera in cameras(platform).items():
