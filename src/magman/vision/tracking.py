@@ -2,21 +2,25 @@
 
 Pipeline (the aa4cc/raspi-ballpos idea, with a sub-pixel edge fit instead of moments):
 
-1. **Coarse** (full frame, only when a ball is not being tracked): the frame is shrunk by an
-   integer factor (``cv2.resize``, area averaging), classified per colour by hue/saturation
-   (:mod:`magman.vision.colors`) and split into connected components. Components are rejected
+1. **Coarse** (full frame, only when a ball is not being tracked): every ``factor``-th pixel
+   (a ball keeps >= 5 px of radius, the grid ~160 px of width) is classified per colour by
+   hue/saturation/value lookup tables (:mod:`magman.vision.colors`, one numba pass) and each
+   class mask is split into connected components. Components are rejected
    by area and roundness; a component whose area is k times a ball's (k >= 2: touching balls
    of one colour) is split into k seeds by k-means on its pixel coordinates.
 2. **Refine** (numba, in a window around each seed): the colour membership
    m = chroma (max - min of B, G, R) where the hue matches, else 0, is linear in the ball's
    coverage of a pixel, because mixing a colour with the neutral white surface keeps its hue.
-   A few mean-shift steps move the seed to the blob's centre; then rays are cast from it and
-   along each the *outermost* fall of m through the local mid-level (half-way between the
-   ball just inside and the background just outside) is located to sub-pixel precision. Taking
-   the outermost edge ignores holes punched by the specular highlight; a ray that meets a
-   touching ball or leaves the image finds no edge and is dropped. A circle is fitted to the
-   edge points (algebraic fit, then Gauss-Newton on the geometric distance, with outlier
-   rejection by the median absolute deviation), twice, the second time from the fitted centre.
+   A few mean-shift steps move the seed into the blob; then rays walk inward from outside the
+   ball and the first rise of m above 20 % of the ball's level marks the *outermost* edge, which
+   is located to sub-pixel precision as the centroid of m's gradient across it (0.5 px samples,
+   bilinear). Taking the outermost edge ignores holes punched by the specular highlight; a ray
+   that starts on a ball (a touching neighbour, or the ball running out of the image) has no
+   visible edge and is dropped. A circle is fitted to the edge points (algebraic fit, then
+   Gauss-Newton on the geometric distance, with outlier rejection by the median absolute
+   deviation), twice: 16 rays from the mean-shift point, then 32 from the fitted centre. For a
+   ball cut by the image border the silhouette cone is fitted to the edge rays instead
+   (:func:`fit_cone`), since a circle fit of part of an ellipse is biased.
 3. **Track**: while a ball is found, the next frame is only searched in a window around its
    constant-velocity prediction.
 
