@@ -246,7 +246,23 @@ class LatencyAdaptiveEstimator:
         self.template = DelayCompensatedEstimator(platform, period, **options)
         self.period = self.template.period
         self.memory = float(memory)
-        self._history: deque[tuple[float, Array, Array]] = deque(maxlen=self.template._history.maxlen)
+        template = self.template
+        n, count = template.model.size, len(extra)
+        # History as arrays (times, member states at the start of each step, forces held over it);
+        # twice the span is allocated so appending only copies the buffer back every span steps.
+        self._span = template._history.maxlen
+        self._times = np.empty(2 * self._span)
+        self._stored = np.empty((2 * self._span, count, n, 2))
+        self._forces = np.empty((2 * self._span, 2))
+        # Phi^k for the linear re-run on the flat (k = 0 .. span).
+        powers = np.empty((self._span + 1, n, n))
+        powers[0] = np.eye(n)
+        for k in range(1, self._span + 1):
+            powers[k] = template.phi @ powers[k - 1]
+        self._phi_powers = powers
+        self._gamma_column = template.gamma[:, None]
+        self._inverse_inertance = 1.0 / template.model.inertance
+        self._flat_radius = template.surface.flat_radius if template.surface is not None else np.inf
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------------
@@ -254,7 +270,8 @@ class LatencyAdaptiveEstimator:
     def reset(self, position=(0.0, 0.0), velocity=(0.0, 0.0), t: float = 0.0) -> None:
         self.template.reset(position, velocity, t)
         self._states = np.repeat(self.template.state[None], len(self.extra_latencies), axis=0)  # (K, n, 2)
-        self._history.clear()
+        self._start = 0
+        self._count = 0
         self.t = float(t)
         self.scores = np.zeros(len(self.extra_latencies))
         self.best = 0
@@ -286,68 +303,139 @@ class LatencyAdaptiveEstimator:
     # -- model ---------------------------------------------------------------------------------------
 
     def _step_all(self, states: Array, force: Array, phi: Array | None = None, gamma: Array | None = None) -> Array:
+        """Every member over one period (or the given Phi, Gamma) with ``force`` held; (K, n, 2)."""
         template = self.template
         phi = template.phi if phi is None else phi
-        gamma = template.gamma if gamma is None else gamma
-        u = np.broadcast_to(force / template.model.inertance, (states.shape[0], 2))
+        gamma_column = self._gamma_column if gamma is None else gamma[:, None]
+        u = force * self._inverse_inertance
+        result = phi @ states + gamma_column * u
         surface = template.surface
         if surface is not None:
-            off_flat = np.hypot(states[:, 0, 0], states[:, 0, 1]) > surface.flat_radius
+            positions = states[:, 0, :]
+            off_flat = positions[:, 0] ** 2 + positions[:, 1] ** 2 > self._flat_radius**2
             if off_flat.any():
-                u = u.copy()
                 for i in np.flatnonzero(off_flat):
-                    u[i] += surface.rim_acceleration(states[i, 0], states[i, 1], force)
-        return phi @ states + gamma[None, :, None] * u[:, None, :]
+                    result[i] += gamma_column * surface.rim_acceleration(states[i, 0], states[i, 1], force)
+        return result
+
+    def _step_members(self, states: Array, forces: Array, matrices) -> Array:
+        """Member i over its own (Phi_i, Gamma_i) with forces[i] held; (K, n, 2)."""
+        phis = np.stack([phi for phi, _ in matrices])
+        gammas = np.stack([gamma for _, gamma in matrices])
+        result = phis @ states + gammas[:, :, None] * (forces * self._inverse_inertance)[:, None, :]
+        surface = self.template.surface
+        if surface is not None:
+            positions = states[:, 0, :]
+            off_flat = positions[:, 0] ** 2 + positions[:, 1] ** 2 > self._flat_radius**2
+            for i in np.flatnonzero(off_flat):
+                result[i] += gammas[i][:, None] * surface.rim_acceleration(states[i, 0], states[i, 1], forces[i])
+        return result
+
+    def _window(self) -> tuple[Array, Array, Array]:
+        """Views of the stored (times, states, forces), oldest first."""
+        window = slice(self._start, self._start + self._count)
+        return self._times[window], self._stored[window], self._forces[window]
 
     def predict(self, force_applied: ArrayLike) -> None:
         force = as_force(force_applied)
-        self._history.append((self.t, self._states.copy(), force))
+        if self._count == self._span:  # drop the oldest entry
+            self._start += 1
+            self._count -= 1
+        end = self._start + self._count
+        if end == len(self._times):  # move the window back to the front of the buffer
+            window = slice(self._start, end)
+            self._times[: self._count] = self._times[window]
+            self._stored[: self._count] = self._stored[window]
+            self._forces[: self._count] = self._forces[window]
+            self._start, end = 0, self._count
+        self._times[end] = self.t
+        self._stored[end] = self._states
+        self._forces[end] = force
+        self._count += 1
         self._states = self._step_all(self._states, force)
         self.t += self.period
 
-    def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> None:
+    def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> float:
+        """Fuse the frame in every member; returns the winner's |innovation|^2 (m^2), NaN if ignored."""
         y = valid_measurement(measured_position)
         if y is None:
-            return
+            return float("nan")
         template = self.template
         t_m = self.t - template.latency if measurement_time is None else float(measurement_time)
         dt = template.frame_period if self._last_time is None else max(t_m - self._last_time, 0.0)
         self._last_time = t_m
         gain = template.gain[:, None]
-        entries = self._history
         count = len(self.extra_latencies)
         innovations = np.empty(count)
-        if not entries:
+        if self._count == 0:
             for i in range(count):
                 nu = y - self._states[i, 0]
                 self._states[i] += gain * nu
                 innovations[i] = nu @ nu
         else:
-            # Per member: the entry before its fusion time and its corrected state at the end of that step.
-            starts = np.empty(count, dtype=int)
-            landed = np.empty_like(self._states)
-            for i, extra in enumerate(self.extra_latencies):
-                j, offset = fusion_point(entries, min(t_m - extra, self.t), self.period)
-                _, stack, force_j = entries[j]
-                phi, gamma = template.model.matrices(offset)
-                x = self._step_all(stack[i : i + 1], force_j, phi, gamma)
-                nu = y - x[0, 0]
-                innovations[i] = nu @ nu
-                x += gain * nu
-                phi, gamma = template.model.matrices(self.period - offset)
-                landed[i] = self._step_all(x, force_j, phi, gamma)[0]
-                starts[i] = j
-            # Re-run all members together from the earliest start, each taking over its corrected
-            # state after its own start step and keeping its stored past before it.
-            states = None
-            for e in range(int(starts.min()), len(entries)):
-                t_e, stored, force_e = entries[e]
-                current = stored if states is None else np.where((starts < e)[:, None, None], states, stored)
-                if states is not None:
-                    entries[e] = (t_e, current, force_e)
-                states = self._step_all(current, force_e)
-                states[starts == e] = landed[starts == e]
-            self._states = states
+            times, stored, forces = self._window()
+            # Per member: the last step j with t_j <= its fusion time, and its corrected state at
+            # the end of that step ("landed", the new state at step j + 1).
+            fusion_times = np.minimum(t_m - self.extra_latencies, self.t)
+            starts = np.maximum(np.searchsorted(times, fusion_times, side="right") - 1, 0)
+            offsets = np.clip(fusion_times - times[starts], 0.0, self.period)
+            before = [template.model.matrices(offset) for offset in offsets]
+            after = [template.model.matrices(self.period - offset) for offset in offsets]
+            members = np.arange(count)
+            held = forces[starts]
+            x = self._step_members(stored[starts, members], held, before)
+            nu = y - x[:, 0, :]
+            innovations = np.einsum("ki,ki->k", nu, nu)
+            x += gain[None] * nu[:, None, :]
+            landed = self._step_members(x, held, after)
+            if not self._rerun_linear(stored, starts, landed):
+                self._rerun_exact(stored, forces, starts, landed)
         forget = np.exp(-dt / self.memory)
         self.scores = forget * self.scores + (1.0 - forget) * innovations
         self.best = int(np.argmin(self.scores))
+        return float(innovations[self.best])
+
+    def _rerun_linear(self, stored: Array, starts, landed: Array) -> bool:
+        """Re-run on the flat by superposition; False (nothing changed) if a state leaves the flat.
+
+        On the flat the model is linear with the same stored forces, so the corrected trajectory
+        of member i after its landing step is the stored one plus Phi^k (landed_i - stored_i).
+        """
+        length = len(stored)
+        first = int(starts.min()) + 1
+        if first < length and self.template.surface is not None:
+            old = stored[first:, :, 0, :]
+            if (np.einsum("kmi,kmi->km", old, old) > self._flat_radius**2).any():
+                return False
+        new_stored = stored[first:].copy()
+        new_states = self._states.copy()
+        for i in range(len(starts)):
+            begin = int(starts[i]) + 1  # first step whose start state changes
+            steps = length - begin
+            previous = stored[begin, i] if steps > 0 else self._states[i]
+            delta = landed[i] - previous
+            if steps > 0:
+                new_stored[begin - first :, i] += self._phi_powers[:steps] @ delta
+            new_states[i] += self._phi_powers[steps] @ delta
+        if new_stored.size and self.template.surface is not None:
+            new = new_stored[:, :, 0, :]
+            if (np.einsum("kmi,kmi->km", new, new) > self._flat_radius**2).any():
+                return False
+        stored[first:] = new_stored
+        self._states = new_states
+        return True
+
+    def _rerun_exact(self, stored: Array, forces: Array, starts, landed: Array) -> None:
+        """Re-run all members together from the earliest start with the model (rim included).
+
+        Each member takes over its corrected state after its own start step and keeps its stored
+        past before it.
+        """
+        states = None
+        for e in range(int(starts.min()), len(stored)):
+            current = stored[e] if states is None else np.where((starts < e)[:, None, None], states, stored[e])
+            if states is not None:
+                stored[e] = current
+            states = self._step_all(current, forces[e])
+            states[starts == e] = landed[starts == e]
+        self._states = states
