@@ -47,7 +47,7 @@ def simulate_scenario(
     plant: list[str] | None = None,
     out: Path | None = None,
     json_output: bool = False,
-    estimator: str = "delay",
+    estimator: str = "adaptive",
     vision: bool = False,
     save: bool = True,
 ) -> dict[str, Any]:
@@ -110,7 +110,9 @@ def _register(name: str, summary: str) -> None:
         ),
         out: Path | None = typer.Option(None, "--out", help="Folder of run folders (default $MAGMAN_RUNS or ./runs)."),
         json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
-        estimator: str = typer.Option("delay", "--estimator", help="delay (compensated), observer, reset."),
+        estimator: str = typer.Option("adaptive", "--estimator",
+                                      help="adaptive (latency bank of delay-compensated estimators), delay "
+                                           "(compensated, nominal latency), observer, reset."),
         vision: bool = typer.Option(False, "--vision",
                                     help="Render frames and run the real detector in the loop (slow; noise defaults to 0)."),
     ) -> None:

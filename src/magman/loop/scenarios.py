@@ -9,7 +9,7 @@
 ``apex``               launch the ball along x up the rim to a commanded apex height (3 shots)
 =====================  ===========================================================================
 
-Every scenario uses the delay-compensated estimator (contract E) unless told otherwise, the
+Every scenario uses the latency-adaptive bank of delay-compensated estimators unless told otherwise, the
 nominal platform on the controller side and a :class:`~magman.loop.runner.PlantMismatch` on the
 plant side. Starts are seeded: a ball at rest at a random point (oscillation, regulation) or
 near the start of the path (tracking).
@@ -38,7 +38,12 @@ APEX_SHOTS = 3
 CIRCLE_RADIUS, CIRCLE_PERIOD = 0.03, 3.0
 #: Half-width and period of ``track-eight``.
 EIGHT_SIZE, EIGHT_PERIOD = 0.035, 5.0
-ESTIMATORS = ("delay", "observer", "reset")
+ESTIMATORS = ("adaptive", "delay", "observer", "reset")
+#: The scenarios' estimator: the latency bank (delay-compensated members for 0 to 1.5 extra frames).
+#: An unknown extra frame of camera delay otherwise lags the along-axis estimate by v x 22 ms and
+#: the allocation computes the coil forces for a ball 5 mm away (cross RMS 1.4-2.0 mm instead of
+#: 0.7); the bank costs about twice one delay-compensated estimator (~55 vs ~26 us per step).
+DEFAULT_ESTIMATOR = "adaptive"
 #: Bandwidth (rad/s) of the cross-axis loop of the oscillation tasks (thesis gains: about 4 rad/s).
 CROSS_BANDWIDTH = 10.0
 #: Bandwidth (rad/s) of the along-axis loop of ``oscillate-reference`` (thesis gains: about 4 rad/s).
@@ -186,9 +191,16 @@ SCENARIOS: dict[str, Scenario] = {
 
 
 def make_estimator(name: str, platform):
-    """The estimator called ``name`` (``delay``, ``observer``, ``reset``) for the nominal platform."""
+    """The estimator called ``name`` for the nominal platform.
+
+    ``adaptive``: :class:`~magman.estimation.LatencyAdaptiveEstimator` (the default); ``delay``:
+    :class:`~magman.estimation.DelayCompensatedEstimator` with the nominal latency; ``observer``,
+    ``reset``: the thesis's estimators.
+    """
     from magman import estimation
 
+    if name == "adaptive":
+        return estimation.LatencyAdaptiveEstimator(platform)
     if name == "delay":
         return estimation.DelayCompensatedEstimator(platform)
     if name == "observer":
@@ -265,7 +277,7 @@ def run_scenario(
     duration: float | None = None,
     seed: int = 0,
     mismatch: PlantMismatch | None = None,
-    estimator: str = "delay",
+    estimator: str = DEFAULT_ESTIMATOR,
     log=None,
     vision: bool = False,
     task: Task | None = None,
