@@ -1,0 +1,60 @@
+"""Study plumbing (fast) and the issue's 100-seed targets (slow)."""
+
+import json
+
+import numpy as np
+import pytest
+
+import magman.config as config
+from magman.cli.multiball_cmd import _parse_shard, merge_study, parse_plant
+from magman.errors import MagmanError
+
+
+def test_parse_plant_and_shard():
+    assert parse_plant(["mass_scale=0.8", "b=0.12"]) == {"mass_scale": 0.8, "viscous_drag": 0.12}
+    with pytest.raises(MagmanError):
+        parse_plant(["colour=3"])
+    with pytest.raises(MagmanError):
+        parse_plant(["mass_scale=heavy"])
+    assert _parse_shard("1/4") == (1, 4)
+    for bad in ("4/4", "x", "1/0"):
+        with pytest.raises(MagmanError):
+            _parse_shard(bad)
+
+
+def test_merge_study_writes_table_summary_and_histograms(tmp_path):
+    seeds = tmp_path / "seeds"
+    seeds.mkdir()
+    for seed, (ok, err, dist) in enumerate([(True, 2.5, 0.031), (False, None, 0.019), (True, 3.0, 0.045)]):
+        record = {"seed": seed, "success": ok, "collisions": 0 if ok else 1, "min_distance": dist,
+                  "sync_time": 4.0 if ok else None, "phase_error_deg": err, "coil_mean": 0.07,
+                  "amplitude_m": [0.07, 0.072]}
+        (seeds / f"sync2-{seed:05d}.json").write_text(json.dumps(record))
+    rows, summary = merge_study(tmp_path, "sync2")
+    assert summary["seeds"] == 3 and summary["success"] == 2 and summary["contact_free"] == 2
+    assert summary["synchronized_15s"] == 2
+    assert summary["min_distance_min"] == pytest.approx(0.019)
+    assert (tmp_path / "sync2-histograms.png").stat().st_size > 1000
+    table = (tmp_path / "sync2-table.csv").read_text().splitlines()
+    assert len(table) == 4 and table[0].startswith("seed,success")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant", [{}, {"mass_scale": 0.8}, {"mass_scale": 1.2}, {"force_scale": 0.8}, {"force_scale": 1.2}])
+def test_issue_targets_100_seeds(plant):
+    """Issue 6 targets: sync2 >= 95/100 synchronized within 15 s and held 60 s without contact;
+    swap >= 99/100 without contact; nominal and with mass / force constant +-20 % in the plant."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from magman.cli.multiball_cmd import run_job
+
+    jobs = [{"scenario": s, "preset": "filip2015-small-ball", "seed": seed, "plant": plant}
+            for s in ("sync2", "swap") for seed in range(100)]
+    with ProcessPoolExecutor() as pool:
+        results = list(pool.map(run_job, jobs))
+    sync = [r for r in results if r["scenario"] == "sync2"]
+    swap = [r for r in results if r["scenario"] == "swap"]
+    assert sum(r["success"] for r in sync) >= 95
+    assert sum(r["collisions"] == 0 for r in swap) >= 99
+    assert np.all(np.isfinite([r["min_distance"] for r in results]))
+    assert config.load("filip2015-small-ball").ball.mass == pytest.approx(0.039)
