@@ -196,7 +196,23 @@ def _study(scenario: str, seeds: int, first_seed: int, workers: int, out: Path, 
     if as_json:
         print_json(summary)
         return
+    _print_seed_table(scenario, rows)
     print_table(f"study {scenario}: {out}", [(k, v, "") for k, v in summary.items()])
+
+
+def _print_seed_table(scenario: str, rows: list[dict]) -> None:
+    """The per-seed table (the CSV's main columns) for people."""
+    from rich.table import Table
+
+    keys = ["seed", "success", "collisions", "min_distance"]
+    keys += ["final_error"] if scenario == "swap" else ["sync_time", "phase_error_deg", "held_time"]
+    keys.append("coil_mean")
+    table = Table(title=f"{scenario}: {len(rows)} seeds")
+    for key in keys:
+        table.add_column(key, justify="right")
+    for r in rows:
+        table.add_row(*("-" if r.get(k) is None else f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]) for k in keys))
+    console.print(table)
 
 
 def _register(scenario: str) -> None:
