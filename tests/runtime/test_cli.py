@@ -58,7 +58,7 @@ def test_replay_reproduces_a_simulated_run_and_compares_another_estimator(tmp_pa
     platform = config.load("filip2015")
     with RunLog.create(tmp_path, name="regulate", platform=platform,
                        meta={"scenario": "regulate", "seed": 2, "estimator": "delay"}) as log:
-        run_scenario("regulate", platform, duration=1.0, seed=2, log=log)
+        run_scenario("regulate", platform, duration=1.0, seed=2, log=log, estimator="delay")
     assert main(["replay", str(log.folder), "--json"]) == 0
     same = json.loads(capsys.readouterr().out)
     # Same estimator, controller and measurements: the logged loop is reproduced exactly.

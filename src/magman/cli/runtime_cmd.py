@@ -42,7 +42,8 @@ def run_command(
     out: Path | None = typer.Option(None, "--out", help=ROOT_HELP),
     preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
     seed: int = typer.Option(0, "--seed", help="Seed of the task's start and the simulated camera."),
-    estimator: str = typer.Option("delay", "--estimator", help="delay (compensated), observer, reset."),
+    estimator: str | None = typer.Option(None, "--estimator", help="adaptive (latency bank), delay (compensated), "
+                                         "observer, reset; default as magman simulate."),
     plant: list[str] = typer.Option([], "--plant", help="Simulated-plant change key=value (as magman simulate)."),
     region: float | None = typer.Option(None, "--region", help="Allowed radius of the ball centre (m)."),
     frame_timeout: float = typer.Option(3.0, "--frame-timeout", help="Camera frame periods without a frame "
@@ -58,13 +59,14 @@ def run_command(
     """Run a task on the wall clock: supervised (coils off on any fault), logged to a run folder."""
     from magman.io import RunLog
     from magman.loop.plant_options import parse_plant_options
-    from magman.loop.scenarios import ESTIMATORS, get_scenario
+    from magman.loop.scenarios import DEFAULT_ESTIMATOR, ESTIMATORS, get_scenario
     from magman.runtime import app as runtime_app
     from magman.runtime.driver import parse_coils_spec
     from magman.runtime.supervisor import SafetyLimits
 
     scenario = get_scenario(task)
     parse_coils_spec(coils)
+    estimator = estimator or DEFAULT_ESTIMATOR
     if estimator not in ESTIMATORS:
         raise MagmanError(f"--estimator = {estimator!r}: allowed {', '.join(ESTIMATORS)}")
     duration = scenario.duration if duration is None else duration

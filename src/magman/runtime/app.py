@@ -74,15 +74,16 @@ class Built:
     simulator: Any = None
 
 
-def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int = 0, estimator: str = "delay",
+def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int = 0, estimator: str | None = None,
           mismatch: Any = None, log: Any = None, limits: SafetyLimits | None = None, spin: float | None = None,
           reply_timeout: float = 0.0025, install_signals: bool = True, realtime_priority: bool = False) -> Built:
     """Assemble the wall-clock loop of ``magman run`` (see the module docstring)."""
     from magman.actuation import Allocator
     from magman.loop import AllocatorBlock, CameraBlock, ControllerBlock, EstimatorBlock, PlantMismatch
     from magman.loop.blocks import period_from_rate
-    from magman.loop.scenarios import build_task, make_estimator
+    from magman.loop.scenarios import DEFAULT_ESTIMATOR, build_task, make_estimator
 
+    estimator = estimator or DEFAULT_ESTIMATOR
     kind, port = parse_coils_spec(coils)
     task = build_task(task_name, platform, seed)
     mismatch = mismatch or PlantMismatch()

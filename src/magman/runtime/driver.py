@@ -163,6 +163,10 @@ class SimulatedCoilDriver(CoilDriver):
         self._sequence = (self._sequence + 1) & 0xFFFF
         return DriverReply(True, u * self.i_max, 0, self._sequence, self.clock() - start)
 
+    def restart_clock(self) -> None:
+        """Forget the wall time since the last call (set-up pauses are not plant time)."""
+        self._last = self.clock()
+
     def sync(self) -> None:
         """Advance the plant to the present wall-clock moment with the weights held since the last send."""
         self._catch_up()

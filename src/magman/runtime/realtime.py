@@ -169,8 +169,12 @@ class RealtimeLoop:
                 pass
 
     def run(self, tick: Callable[[int, float], object], *, duration: float | None = None,
-            ticks: int | None = None) -> LatenessSummary:
-        """Run until ``ticks`` ticks, ``duration`` seconds, or :meth:`stop`; return the summary."""
+            ticks: int | None = None, on_start: Callable[[float], object] | None = None) -> LatenessSummary:
+        """Run until ``ticks`` ticks, ``duration`` seconds, or :meth:`stop`; return the summary.
+
+        ``on_start(start)`` is called once the set-up (collector frozen, priority) is done, with the
+        wall-clock deadline of tick 0, one period ahead.
+        """
         if ticks is None:
             ticks = math.ceil(duration / self.period - 1e-9) if duration is not None else None
         total = ticks if ticks is not None else self.capacity * 1_000_000
@@ -190,6 +194,8 @@ class RealtimeLoop:
         self.running = True
         cpu_start = time.process_time()
         self.start = start = clock() + period  # one period to settle before tick 0
+        if on_start is not None:
+            on_start(start)
         k = 0
         try:
             while self.running and k < total:

@@ -45,7 +45,7 @@ def replay(run: Any, *, estimator: str | None = None, scenario: str | None = Non
     from magman.loop import AllocatorBlock, ControllerBlock, EstimatorBlock
     from magman.loop.blocks import Measurement, period_from_rate
     from magman.loop.components import status_code
-    from magman.loop.scenarios import build_task, make_estimator
+    from magman.loop.scenarios import DEFAULT_ESTIMATOR, build_task, make_estimator
 
     for needed in ("camera", "control"):
         if needed not in run.channels:
@@ -56,7 +56,7 @@ def replay(run: Any, *, estimator: str | None = None, scenario: str | None = Non
     scenario = scenario or run.meta.get("scenario")
     if not scenario:
         raise MagmanError(f"run {run.folder.name}: no scenario in meta.json (give --scenario)")
-    estimator = estimator or run.meta.get("estimator") or "delay"
+    estimator = estimator or run.meta.get("estimator") or DEFAULT_ESTIMATOR
     seed = int(run.meta.get("seed", 0) if seed is None else seed)
     period = period_from_rate(platform.rates.control)
     task = build_task(scenario, platform, seed)

@@ -194,7 +194,8 @@ class HardwareLoop:
         channels["timing"].append(row)
         if self._simulator is not None:
             row = rows["plant"]
-            row[0] = t
+            # The plant's own time in loop time (it runs on the wall clock since the driver opened).
+            row[0] = self._simulator.t - self._plant_origin + (self._opened_at - self.loop.start)
             row[1:6] = self._simulator.states[0]
             row[6] = self._simulator.positions3[0, 2]
             channels["plant"].append(row)
@@ -272,12 +273,35 @@ class HardwareLoop:
                 capture.prime()
             if isinstance(block, WallClockPlantBlock):
                 try:
-                    copy.deepcopy(block.simulator).advance(self.period, np.zeros(self.coil_count))
+                    simulator = copy.deepcopy(block.simulator)
+                    simulator.advance(self.period, np.zeros(self.coil_count))
+                    board["plant_state"], board["escaped"] = simulator.states, simulator.escaped
+                    simulator.positions3  # noqa: B018 (logged every tick; its first call compiles)
                 except Exception:  # a plant that cannot be copied simply compiles in its first tick
+                    pass
+            elif capture is None and "plant_state" in board:
+                try:  # e.g. the simulated camera block: a copy steps over a few ticks
+                    twin = copy.deepcopy(block)
+                    for i in range(2 * ticks):
+                        twin.step(i * self.period, board)
+                except Exception:
                     pass
         for block in self.sensing + self.control:
             self.board.update(block.initial_outputs())
         return time.monotonic() - started
+
+    def _on_start(self, start: float) -> None:
+        """The clock starts: a simulated plant and the camera thread start their time now."""
+        restart = getattr(self.driver, "restart_clock", None)
+        if restart is not None:
+            restart()
+        self._opened_at = time.monotonic()
+        self._plant_origin = self._simulator.t if self._simulator is not None else 0.0
+        for block in self.sensing:
+            capture = getattr(block, "capture", None)
+            if capture is not None and hasattr(capture, "start"):
+                capture.realtime_priority = self.loop.realtime_priority
+                capture.start(start)  # measurement times in loop time: tick 0 is at `start`
 
     def run(self, duration: float | None = None) -> SessionResult:
         """Run until ``duration`` (s), a supervisor trip, or a signal. The coils are off when it returns."""
@@ -292,15 +316,10 @@ class HardwareLoop:
             if self.log is not None:
                 # Rows are flushed at the end of each tick instead (see RunLog.stop_background_flush).
                 self.log.stop_background_flush()
-            for block in self.sensing + self.control:
-                starter = getattr(block, "capture", None)
-                if starter is not None and hasattr(starter, "start"):
-                    starter.realtime_priority = self.loop.realtime_priority
-                    starter.start(time.monotonic() + self.period)  # the loop's tick 0 is one period ahead
             supervisor.start(0.0)
             if self.log is not None:
                 self.log.event(0.0, "start", f"real-time loop at {self.rate:g} Hz", rate=self.rate)
-            timing = self.loop.run(self._tick, duration=duration)
+            timing = self.loop.run(self._tick, duration=duration, on_start=self._on_start)
         finally:
             off = self.driver.all_off()
             try:
