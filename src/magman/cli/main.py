@@ -36,7 +36,10 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line; user errors print one line and give exit status 2."""
     _register()
     try:
-        app(args=argv, standalone_mode=False)
+        # In non-standalone mode click returns the code of a typer.Exit instead of exiting.
+        code = app(args=argv, standalone_mode=False)
+        if isinstance(code, int):
+            return code
     except MagmanError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -41,7 +41,7 @@ def _read_toml(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
         raise ConfigError(f"{source}: not valid TOML ({error})") from None
 
 
-def _describe(error: ValidationError, model: type[BaseModel]) -> str:
+def describe_validation_error(error: ValidationError, model: type[BaseModel]) -> str:
     """The first problem of a validation error as 'field = value: what is allowed'."""
     first = error.errors(include_url=False)[0]
     location = ".".join(f"[{part}]" if isinstance(part, int) else str(part) for part in first["loc"])
@@ -77,7 +77,7 @@ def from_dict(data: dict[str, Any], source: str = "config") -> Platform:
     try:
         return Platform.model_validate(data)
     except ValidationError as error:
-        raise ConfigError(f"{source}: {_describe(error, Platform)}") from None
+        raise ConfigError(f"{source}: {describe_validation_error(error, Platform)}") from None
 
 
 def load(name_or_path: str | Path = "filip2015") -> Platform:

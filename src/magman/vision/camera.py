@@ -356,11 +356,11 @@ def polygon_centroid(polygon: ArrayLike) -> Array:
 
 
 def _validated(data: dict, source: str) -> Camera:
-    from magman.config.loader import _describe  # the platform loader's one-line error wording
+    from magman.config.loader import describe_validation_error  # the platform loader's one-line error wording
 
     try:
         return Camera(**data)
     except ValidationError as error:
-        raise ConfigError(f"{source}: {_describe(error, Camera)}") from None
+        raise ConfigError(f"{source}: {describe_validation_error(error, Camera)}") from None
     except TypeError as error:
         raise ConfigError(f"{source}: {error}") from None
