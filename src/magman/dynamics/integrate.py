@@ -199,19 +199,13 @@ def _collide(st, ball, kind, par, table, bumps, branches, active, touching, env,
             if not touching[i, j]:
                 touching[i, j] = True
                 contact_count[e_index] += 1
-                n = event_count[e_index]
-                if n < events.shape[1]:
-                    events[e_index, n, 0] = t
-                    events[e_index, n, 1] = EVENT_COLLISION
-                    events[e_index, n, 2] = i
-                    events[e_index, n, 3] = j
-                    events[e_index, n, 4] = -closing
-                event_count[e_index] = n + 1
+                _record(events, event_count, e_index, t, EVENT_COLLISION, i, j, -closing)
     return smallest
 
 
 @jit
 def _record(events, event_count, e, t, kind_code, b, other, detail):
+    """Append an event row (t, kind, ball, other, detail) to episode e's buffer (counted even when full)."""
     n = event_count[e]
     if n < events.shape[1]:
         events[e, n, 0] = t
@@ -288,6 +282,50 @@ def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights,
             st[b, c] = res[b, c]
 
 
+@jit
+def _rk4_single(st, h, ball, kind, par, table, bumps, env, coils, weights, w_row, branch):
+    """One RK4 step of a lone ball in scalars (no scratch arrays): the hot path of independent batches.
+
+    Returns the new state as five scalars; the caller falls back to :func:`_step_episode` when the
+    step crosses the join or the rim.
+    """
+    x, y, vx, vy, s = st[0, 0], st[0, 1], st[0, 2], st[0, 3], st[0, 4]
+    a0, a1, a2, a3, a4, _, _, _ = ball_derivative(x, y, vx, vy, s, ball, 0, kind, par, table, bumps, env, coils, weights,
+                                                  w_row, 0.0, 0.0, 0.0, branch)
+    half = 0.5 * h
+    b0, b1, b2, b3, b4, _, _, _ = ball_derivative(x + half * a0, y + half * a1, vx + half * a2, vy + half * a3, s + half * a4,
+                                                  ball, 0, kind, par, table, bumps, env, coils, weights, w_row, 0.0, 0.0,
+                                                  0.0, branch)
+    c0, c1, c2, c3, c4, _, _, _ = ball_derivative(x + half * b0, y + half * b1, vx + half * b2, vy + half * b3, s + half * b4,
+                                                  ball, 0, kind, par, table, bumps, env, coils, weights, w_row, 0.0, 0.0,
+                                                  0.0, branch)
+    d0, d1, d2, d3, d4, _, _, _ = ball_derivative(x + h * c0, y + h * c1, vx + h * c2, vy + h * c3, s + h * c4, ball, 0, kind,
+                                                  par, table, bumps, env, coils, weights, w_row, 0.0, 0.0, 0.0, branch)
+    sixth = h / 6.0
+    return (x + sixth * (a0 + 2.0 * b0 + 2.0 * c0 + d0), y + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+            vx + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2), vy + sixth * (a3 + 2.0 * b3 + 2.0 * c3 + d3),
+            s + sixth * (a4 + 2.0 * b4 + 2.0 * c4 + d4))
+
+
+@jit
+def _lean_step(st, dt, ball, kind, par, table, bumps, env, coils, weights, w_row):
+    """Try a plain RK4 step for a lone active ball; True if taken (no join, rim or wall crossing)."""
+    p = int(ball[0, ex.BALL_PROFILE])
+    branch = branch_of(st[0, 0], st[0, 1], st[0, 2], st[0, 3], kind, par, p)
+    x, y, vx, vy, s = _rk4_single(st, dt, ball, kind, par, table, bumps, env, coils, weights, w_row, branch)
+    rho1 = math.sqrt(x * x + y * y)
+    if rho1 > par[p, ex.PROF_RHO_MAX]:
+        return False
+    if kind[p] != ex.KIND_FLAT and (rho1 > par[p, ex.PROF_R]) != (branch == 1):
+        return False
+    st[0, 0] = x
+    st[0, 1] = y
+    st[0, 2] = vx
+    st[0, 3] = vy
+    st[0, 4] = s
+    return True
+
+
 def _run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, kind, par, table, bumps, env, coils, weights,
                     states_out, energy_out, slip_out, load_out, record_contact, events, event_count, contact_count, min_distance):
     episodes = states.shape[0]
@@ -308,8 +346,10 @@ def _run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball,
         slot = 0
         for step in range(n_steps + 1):
             if step > 0:
-                _step_episode(st, t0 + (step - 1) * dt, dt, ball[e], kind, par, table, bumps, env, coils, weights, e, branches, act,
-                              res, k1, k2, k3, k4, tmp, diag, ext, pos3, events, event_count, e)
+                lone = count == 1 and act[0]
+                if not (lone and _lean_step(st, dt, ball[e], kind, par, table, bumps, env, coils, weights, e)):
+                    _step_episode(st, t0 + (step - 1) * dt, dt, ball[e], kind, par, table, bumps, env, coils, weights, e,
+                                  branches, act, res, k1, k2, k3, k4, tmp, diag, ext, pos3, events, event_count, e)
                 if count > 1:
                     d = _collide(st, ball[e], kind, par, table, bumps, branches, act, touching[e], env, t0 + step * dt,
                                  events, event_count, e, contact_count)

@@ -31,11 +31,11 @@ class PlantSimulator:
     model : "exact" or "simplified"
     plant : "realistic" (``platform.plant`` effects) or "ideal"
     dt : internal step (default 1 / platform.rates.plant)
-    seed : overrides ``platform.plant.seed`` for the unevenness (None keeps the platform's)
+    seed : seed of the unevenness; None (default) keeps ``platform.plant.seed`` (0 in the presets)
     """
 
     def __init__(self, platform, initial_states, *, model: str = "exact", plant: str = "realistic", dt: float | None = None,
-                 seed: int | None = 0):
+                 seed: int | None = None):
         if model not in ("exact", "simplified"):
             raise MagmanError(f"model = {model!r}: the plant simulator runs 'exact' or 'simplified'")
         states = np.array(initial_states, dtype=float)
