@@ -2,7 +2,7 @@
 
 1. One control step = estimator block + task controller block + allocator block (the work done
    every 1/270 s), timed inside a running oscillate-natural loop on filip2015 (realistic plant,
-   delay-compensated estimator), so the states, frame arrivals and active sets are the real
+   latency-adaptive estimator, the scenarios' default), so the states, frame arrivals and active sets are the real
    ones. Median and p99 over the steps. Target: median <= 100 us.
 2. One 30 s episode of oscillate-natural (camera, estimator, controller, allocator and the plant
    at 1080 Hz on the exact clock, signals recorded): wall time and the real-time factor.
@@ -24,7 +24,7 @@ from magman.actuation import Allocator
 from magman.actuation import current_for_weight
 from magman.actuation.allocation import AllocationResult
 from magman.loop.runner import ClosedLoop
-from magman.loop.scenarios import build_task, make_estimator
+from magman.loop.scenarios import DEFAULT_ESTIMATOR, build_task, make_estimator
 
 EPISODE = 30.0
 STEP_SAMPLE = 10.0  # simulated seconds over which control steps are timed
@@ -53,15 +53,15 @@ class LsqLinearAllocator:
         return AllocationResult(u, w, current, force.reshape(1, 2), "optimal", force.reshape(1, 2) - forces)
 
 
-def make_loop(platform, allocator=None) -> ClosedLoop:
+def make_loop(platform, allocator=None, estimator: str = DEFAULT_ESTIMATOR) -> ClosedLoop:
     task = build_task("oscillate-natural", platform, seed=0)
-    return ClosedLoop(platform, task.controller, make_estimator("delay", platform), task.initial_state,
+    return ClosedLoop(platform, task.controller, make_estimator(estimator, platform), task.initial_state,
                       seed=0, allocator=allocator)
 
 
-def time_control_steps(platform, allocator=None) -> np.ndarray:
+def time_control_steps(platform, allocator=None, estimator: str = DEFAULT_ESTIMATOR) -> np.ndarray:
     """Durations (s) of estimator + controller + allocator per control step inside a running loop."""
-    loop = make_loop(platform, allocator)
+    loop = make_loop(platform, allocator, estimator)
     loop.run(1.0)  # warm-up: numba compilation, caches, first frames
     durations = []
     blocks = [loop.estimator_block, loop.controller_block, loop.allocator_block]
@@ -123,6 +123,9 @@ def main() -> None:
     print(f"one control step (estimator + controller + allocation), {len(steps)} steps of oscillate-natural:")
     for label, median, p99, wall, _ in rows:
         print(f"  {label:36s} median {median * 1e6:8.1f} us   p99 {p99 * 1e6:8.1f} us")
+    single = time_control_steps(platform, None, "delay")
+    print(f"  {'DAQP, one delay-compensated estimator':36s} median {np.median(single) * 1e6:8.1f} us   "
+          f"p99 {np.percentile(single, 99) * 1e6:8.1f} us   (the default is the {DEFAULT_ESTIMATOR} bank)")
     print(f"  target: median <= 100 us -> {'met' if rows[0][1] <= 100e-6 else 'NOT met'}; "
           f"DAQP step is {rows[1][1] / rows[0][1]:.2f}x faster than with lsq_linear")
     print(f"closed-loop episode: oscillate-natural, {EPISODE:.0f} s simulated, plant at {platform.rates.plant:.0f} Hz:")

@@ -4,9 +4,10 @@ Realistic plant (b = 0.1 kg/s, rolling resistance, tilt 0.2 deg, bumps), camera 
 latency 26.1 ms (one frame, as the thesis models it). Targets (issue 5): steady oscillation
 within 6 s, flat-region speed within +-5 % of 24 cm/s, cross-axis RMS <= 1 mm, no escape;
 circle of 30 mm tracked with RMS <= 2 mm; apex within +-3 mm; the same with mass +-20 %, force
-constant +-20 %, tilt 0.5 deg or one extra frame of latency on the plant side (met when the
-frames carry their exposure time; NOT met when the extra latency is unknown: see
-``test_oscillation_with_an_unknown_extra_frame_of_latency``).
+constant +-20 %, tilt 0.5 deg or one extra frame of latency on the plant side, known (frames
+stamped with their exposure time) or unknown to the controller (the scenarios' latency-adaptive
+estimator finds it). Not met: the cross-axis RMS on some bump patterns (seed 2), see
+``test_natural_oscillation_cross_axis_over_bump_patterns``.
 """
 
 import numpy as np
@@ -28,11 +29,13 @@ MISMATCHES = {
     "force+20%": PlantMismatch(force_scale=1.2),
     "tilt0.5": PlantMismatch(tilt_deg=0.5),
     "latency+1frame-stamped": PlantMismatch(latency=PLATFORM.camera.latency + FRAME, timestamped=True),
+    "latency+1frame-unknown": PlantMismatch(latency=PLATFORM.camera.latency + FRAME),
 }
 #: One extra frame of latency that the controller side does not know about (frames stamped with
-#: the nominal latency): the along-axis estimate lags by v * 22 ms = 5 mm, the allocation then
-#: evaluates the coil forces at the wrong place and the cross axis suffers (measured 1.4-1.8 mm).
-UNKNOWN_LATENCY = PlantMismatch(latency=PLATFORM.camera.latency + FRAME)
+#: the nominal latency). With one delay-compensated estimator the along-axis estimate lags by
+#: v * 22 ms = 5 mm, the allocation evaluates the coil forces at the wrong place and the cross axis
+#: suffers (measured 1.4-2.0 mm); the latency bank (the scenarios' default) picks the late member.
+UNKNOWN_LATENCY = MISMATCHES["latency+1frame-unknown"]
 
 
 def check_oscillation(metrics):
@@ -48,10 +51,17 @@ def test_natural_oscillation_meets_the_targets_on_the_realistic_plant():
     assert 0.0 < result.metrics["coil_mean"] < 0.3
 
 
-def test_natural_oscillation_survives_one_extra_frame_of_timestamped_latency():
-    result = run_scenario("oscillate-natural", PLATFORM, duration=10.0, seed=1,
-                          mismatch=MISMATCHES["latency+1frame-stamped"])
+def test_natural_oscillation_survives_one_unknown_extra_frame_of_latency():
+    result = run_scenario("oscillate-natural", PLATFORM, duration=10.0, seed=1, mismatch=UNKNOWN_LATENCY)
     check_oscillation(result.metrics)
+
+
+@pytest.mark.slow
+def test_one_delay_compensated_estimator_misses_the_unknown_extra_frame():
+    # Why the scenarios use the bank: the same run with one nominal-latency estimator.
+    result = run_scenario("oscillate-natural", PLATFORM, duration=15.0, seed=0, mismatch=UNKNOWN_LATENCY,
+                          estimator="delay")
+    assert result.metrics["cross_rms"] > 1.2e-3
 
 
 def test_circle_is_tracked_within_2_mm():
@@ -106,23 +116,20 @@ def test_robustness_matrix_oscillation(case, seed):
     check_oscillation(result.metrics)
 
 
+#: Bump patterns (plant seeds) whose cross-axis RMS exceeds 1 mm (measured 2026-12-12, 12 s):
+#: the bumps' slope is a cross force that repeats with the along-axis position, about 3 Hz at
+#: 24 cm/s, faster than the 10 rad/s cross loop and not constant, so neither the bias state nor
+#: the integrator removes it.
+CROSS_AXIS_FAILING_SEEDS = {2}
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(reason="target not met: an unknown extra frame of latency leaves 1.4-1.8 mm cross-axis RMS",
-                   strict=False)
-def test_oscillation_with_an_unknown_extra_frame_of_latency():
-    result = run_scenario("oscillate-natural", PLATFORM, duration=20.0, seed=0, mismatch=UNKNOWN_LATENCY)
+@pytest.mark.parametrize("seed", range(10))
+def test_natural_oscillation_cross_axis_over_bump_patterns(seed, request):
+    if seed in CROSS_AXIS_FAILING_SEEDS:
+        request.applymarker(pytest.mark.xfail(reason="cross RMS 1.2-1.3 mm on this bump pattern", strict=False))
+    result = run_scenario("oscillate-natural", PLATFORM, duration=12.0, seed=seed)
     check_oscillation(result.metrics)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("kind", ["track-circle", "apex"])
-def test_unknown_extra_frame_of_latency_for_circle_and_apex(kind):
-    result = run_scenario(kind, PLATFORM, duration=30.0 if kind == "apex" else 10.0, seed=0, mismatch=UNKNOWN_LATENCY)
-    assert not result.metrics["escaped"]
-    if kind == "apex":
-        assert result.metrics["apex_error"] <= 3e-3
-    else:
-        assert result.metrics["track_rms"] <= 2e-3
 
 
 @pytest.mark.slow

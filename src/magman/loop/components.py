@@ -17,6 +17,8 @@ On hardware the plant block is replaced by a coil driver block (input ``weights`
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .blocks import Block, Estimate, Measurement, exact_period
@@ -197,7 +199,12 @@ class AllocatorBlock(Block):
         desired = inputs["force_desired"]
         if not np.isfinite(estimate.position).all():
             return {"weights": self._off, "excitation": self._off, "force_applied": self._zero_force, "allocation_status": "off"}
-        position = estimate.position + self.lead_time * np.nan_to_num(estimate.velocity)
+        velocity = estimate.velocity
+        lead = self.lead_time
+        # Plain floats: np.nan_to_num on a 2-vector costs more than the rest of this line.
+        vx, vy = float(velocity[0]), float(velocity[1])
+        position = np.array([estimate.position[0] + (lead * vx if math.isfinite(vx) else 0.0),
+                             estimate.position[1] + (lead * vy if math.isfinite(vy) else 0.0)])
         result = self.allocator.solve(position.reshape(1, 2), np.asarray(desired, dtype=float).reshape(1, 2))
         return {
             "weights": result.w,
