@@ -66,7 +66,7 @@ def main() -> None:
         system = PackedSystem.build(platform, count, plant="ideal")
         initial = starts(count, seed=count)
         save_every = 1 if count == 1 else STEPS
-        elapsed, out = best_of(3 if count < 10_000 else 2, lambda: kernel_run(system, initial, save_every))
+        elapsed, out = best_of(3 if count < 10_000 else 1, lambda: kernel_run(system, initial, save_every))
         energy = out["energy"]
         drift = np.max(np.abs(energy[-1] - energy[0]) / np.abs(energy[0]))
         escaped = int(np.count_nonzero(out["event_count"]))
