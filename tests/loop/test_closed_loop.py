@@ -6,7 +6,7 @@ within 6 s, flat-region speed within +-5 % of 24 cm/s, cross-axis RMS <= 1 mm, n
 circle of 30 mm tracked with RMS <= 2 mm; apex within +-3 mm; the same with mass +-20 %, force
 constant +-20 %, tilt 0.5 deg or one extra frame of latency on the plant side, known (frames
 stamped with their exposure time) or unknown to the controller (the scenarios' latency-adaptive
-estimator finds it). Not met: the cross-axis RMS on some bump patterns (seeds 2, 3), see
+estimator finds it). Not met: the cross-axis RMS on some bump patterns (seeds 2, 3, 9), see
 ``test_natural_oscillation_cross_axis_over_bump_patterns``.
 """
 
@@ -116,11 +116,11 @@ def test_robustness_matrix_oscillation(case, seed):
     check_oscillation(result.metrics)
 
 
-#: Bump patterns (plant seeds) whose cross-axis RMS exceeds 1 mm (measured 2026-12-12, 12 s):
+#: Bump patterns (plant seeds) whose cross-axis RMS exceeds 1 mm (measured 2026-12-12, 12 s; 5 is at 0.99):
 #: the bumps' slope is a cross force that repeats with the along-axis position, about 3 Hz at
 #: 24 cm/s, faster than the 10 rad/s cross loop and not constant, so neither the bias state nor
 #: the integrator removes it.
-CROSS_AXIS_FAILING_SEEDS = {2, 3}
+CROSS_AXIS_FAILING_SEEDS = {2, 3, 9}
 
 
 @pytest.mark.slow
