@@ -222,14 +222,10 @@ def _events_from_buffer(buffer, counts, times_offset_ball) -> list[PlantEvent]:
 
 def slip_events(t, slip_ratio, start_slipping=None) -> list[PlantEvent]:
     """A "slip" event whenever a ball's friction demand rises above mu_s (ratio crosses 1)."""
-    events = []
     slipping = np.asarray(slip_ratio) > 1.0
-    previous = np.zeros(slipping.shape[1], dtype=bool) if start_slipping is None else start_slipping
-    for n in range(slipping.shape[0]):
-        for b in np.nonzero(slipping[n] & ~previous)[0]:
-            events.append(PlantEvent(float(t[n]), "slip", int(b), {"ratio": float(slip_ratio[n, b])}))
-        previous = slipping[n]
-    return events
+    previous = np.zeros(slipping.shape[1], dtype=bool) if start_slipping is None else np.asarray(start_slipping, dtype=bool)
+    rising = slipping & ~np.concatenate([previous[None], slipping[:-1]], axis=0)
+    return [PlantEvent(float(t[n]), "slip", int(b), {"ratio": float(slip_ratio[n, b])}) for n, b in zip(*np.nonzero(rising))]
 
 
 def _simulate_fast(system, states0, n_steps, dt, weights_at, varying, independent, save_every) -> SimulationResult:
