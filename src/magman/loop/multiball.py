@@ -41,6 +41,7 @@ from magman.estimation.association import DetectionAssociator
 
 from .blocks import Block, Measurement, period_from_rate
 from .camera import CameraBlock
+from .components import PlantBlock
 from .scheduler import Scheduler
 
 SCENARIOS = ("sync2", "sync3", "swap")
@@ -303,35 +304,6 @@ class MultiBallControlBlock(Block):
                 "force_desired": desired, "barrier_slack": slack}
 
 
-class MultiBallPlantBlock(Block):
-    """Contract B's PlantSimulator held at the coil weights for one control period."""
-
-    name = "plant"
-    inputs = ("weights",)
-    outputs = ("plant_state", "escaped")
-
-    def __init__(self, platform, initial_states: np.ndarray, *, seed: int = 0, plant: str = "realistic"):
-        from magman.dynamics import PlantSimulator
-
-        self.period = period_from_rate(platform.rates.control)
-        self._args = (platform, np.asarray(initial_states, dtype=float))
-        self._kwargs = {"plant": plant, "seed": seed}
-        self._factory = PlantSimulator
-        self.reset()
-
-    def reset(self) -> None:
-        platform, states = self._args
-        self.sim = self._factory(platform, states.copy(), **self._kwargs)
-        self.events: list = []
-
-    def initial_outputs(self):
-        return {"plant_state": self.sim.states, "escaped": self.sim.escaped}
-
-    def step(self, t, inputs):
-        self.events.extend(self.sim.advance(float(self.period), np.asarray(inputs["weights"], dtype=float)))
-        return {"plant_state": self.sim.states, "escaped": self.sim.escaped}
-
-
 # ------------------------------------------------------------------------------------- the run
 @dataclass
 class MultiBallRun:
@@ -383,7 +355,13 @@ def build_loop(scenario: str, platform, *, seed: int = 0, plant_overrides: Mappi
     allocator = Allocator(platform, ball_count=spec.ball_count)
     pair_barrier = PairBarrier(platform, spec.ball_count) if barrier else None
     controller = MultiBallControlBlock(platform, task, barrier=pair_barrier, allocator=allocator)
-    plant = MultiBallPlantBlock(truth, states, seed=seed)
+    from magman.dynamics import PlantSimulator
+
+    initial = np.asarray(states, dtype=float)
+    plant = PlantBlock(
+        lambda: PlantSimulator(truth, initial.copy(), plant="realistic", seed=seed),
+        period_from_rate(truth.rates.control),
+    )
     blocks = {"camera": camera, "detector": detector, "estimator": estimator, "controller": controller, "plant": plant}
     scheduler = Scheduler(list(blocks.values()))
     return scheduler, blocks, start, task, platform
@@ -415,7 +393,7 @@ def run_scenario(scenario: str, platform, *, seed: int = 0, duration: float | No
     chunk = max(1, steps // 100)
     for k in range(steps):
         scheduler.run_ticks(1)
-        t[k] = blocks["plant"].sim.t
+        t[k] = blocks["plant"].simulator.t
         states[k] = board["plant_state"]
         estimates[k] = board["estimates"]["position"]
         excitation[k] = board["excitation"]
@@ -427,7 +405,7 @@ def run_scenario(scenario: str, platform, *, seed: int = 0, duration: float | No
         if np.all(board["escaped"]):
             t, states, estimates, excitation, slack = t[: k + 1], states[: k + 1], estimates[: k + 1], excitation[: k + 1], slack[: k + 1]
             break
-    sim = blocks["plant"].sim
+    sim = blocks["plant"].simulator
     is_sync = scenario != "swap"
     run = MultiBallRun(
         scenario=scenario, seed=seed, platform=platform, t=t, states=states, estimates=estimates,
