@@ -55,7 +55,8 @@ class LsqLinearPeer:
         return result.x
 
 
-def measure(scenario: str, close: bool, peer: bool) -> np.ndarray:
+def _prepared_loop(scenario: str, close: bool):
+    """The scenario's loop with its estimators started at the benchmark's ball states."""
     platform = config.load("filip2015-small-ball")
     scheduler, blocks, start, task, platform = build_loop(scenario, platform, seed=0)
     spec = SPECS[scenario]
@@ -63,6 +64,11 @@ def measure(scenario: str, close: bool, peer: bool) -> np.ndarray:
     p, v = _states(spec, close)
     for est, pos, vel in zip(estimator.estimators, p, v):
         est.reset(pos, vel, 0.0)
+    return platform, spec, task, estimator, controller, p, v
+
+
+def measure(scenario: str, close: bool, peer: bool) -> np.ndarray:
+    platform, spec, task, estimator, controller, p, v = _prepared_loop(scenario, close)
     estimator.associator.reset(0.0)
     lsq = LsqLinearPeer(platform, spec.ball_count) if peer else None
     rng = np.random.default_rng(0)
@@ -91,13 +97,7 @@ def measure(scenario: str, close: bool, peer: bool) -> np.ndarray:
 
 def breakdown(scenario: str, close: bool) -> dict[str, float]:
     """Median time (us) of each part of the step, measured separately on the same inputs."""
-    platform = config.load("filip2015-small-ball")
-    scheduler, blocks, start, task, platform = build_loop(scenario, platform, seed=0)
-    spec = SPECS[scenario]
-    estimator, controller = blocks["estimator"], blocks["controller"]
-    p, v = _states(spec, close)
-    for est, pos, vel in zip(estimator.estimators, p, v):
-        est.reset(pos, vel, 0.0)
+    platform, spec, task, estimator, controller, p, v = _prepared_loop(scenario, close)
     assoc = estimator.associator
     assoc.reset(0.0)
     rng = np.random.default_rng(1)
