@@ -23,6 +23,9 @@ def scene():
     for p in positions:
         centre = np.array([[p[0], p[1], float(profile.height(np.hypot(*p)))]])
         frames.append(render_frame(camera, platform.surface, centre, ["blue"]).image)
+    # Compile the tracker's numba kernels here, not inside a capture thread racing the wait
+    # timeout (on a fresh clone nothing is cached yet), as `magman run` primes it before the clock.
+    VisionLocator(platform)(frames[0])
     return platform, positions, frames
 
 
