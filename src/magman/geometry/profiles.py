@@ -128,8 +128,22 @@ class FlatProfile(Profile):
         return np.zeros_like(np.asarray(rho, dtype=float))
 
 
+class FlatJoinedRim(Profile):
+    """A flat disc of radius ``flat_radius`` joined (C1) to a rim given in u = rho - R."""
+
+    flat_radius: float
+
+    @property
+    def join_radius(self) -> float:  # type: ignore[override]
+        return self.flat_radius
+
+    def _u(self, rho):
+        """Distance past the join, zero on the flat."""
+        return np.clip(np.asarray(rho, dtype=float) - self.flat_radius, 0.0, None)
+
+
 @dataclass(frozen=True)
-class ArcRimProfile(Profile):
+class ArcRimProfile(FlatJoinedRim):
     """Flat disc of radius ``flat_radius`` joined (C1) to a circular arc of radius ``arc_radius``.
 
     z = z0 on [0, R]; z0 + r - sqrt(r^2 - (rho - R)^2) on (R, rho_max]. The thesis bowl
@@ -148,13 +162,6 @@ class ArcRimProfile(Profile):
                 f"rho_max = {self.rho_max}: the arc of radius {self.arc_radius} turns vertical at "
                 f"{self.flat_radius + self.arc_radius} m"
             )
-
-    @property
-    def join_radius(self) -> float:  # type: ignore[override]
-        return self.flat_radius
-
-    def _u(self, rho):
-        return np.clip(np.asarray(rho, dtype=float) - self.flat_radius, 0.0, None)
 
     def height(self, rho):
         u = self._u(rho)
@@ -179,7 +186,7 @@ class ArcRimProfile(Profile):
 
 
 @dataclass(frozen=True)
-class ParabolicRimProfile(Profile):
+class ParabolicRimProfile(FlatJoinedRim):
     """Flat disc joined (C1) to z = a (rho - R)^2."""
 
     flat_radius: float
@@ -187,13 +194,6 @@ class ParabolicRimProfile(Profile):
     rho_max: float
     z0: float = 0.0
     boundary: Boundary = "edge"
-
-    @property
-    def join_radius(self) -> float:  # type: ignore[override]
-        return self.flat_radius
-
-    def _u(self, rho):
-        return np.clip(np.asarray(rho, dtype=float) - self.flat_radius, 0.0, None)
 
     def height(self, rho):
         return self.z0 + self.coefficient * self._u(rho) ** 2
