@@ -24,7 +24,7 @@ axis (tilt, force-constant error, unmodelled drag) is estimated; :attr:`bias_for
 
 from __future__ import annotations
 
-from collections import deque
+import math
 from typing import Sequence
 
 import numpy as np
@@ -33,7 +33,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from magman.errors import MagmanError
 
-from .base import Estimator, as_force, valid_measurement
+from .base import Estimator, force_floats, measurement_floats
+from .kernels import bank_correct, bank_predict, model_parameters, surface_parameters, update_scores
 from .model import AxisModel
 from .observer import observer_gain
 
@@ -80,18 +81,6 @@ def kalman_gain(
     r = np.array([[measurement_noise**2]])
     prior = scipy.linalg.solve_discrete_are(phi.T, c.T, q, r)
     return (prior @ c.T / (c @ prior @ c.T + r)).reshape(-1)
-
-
-def fusion_point(entries, t_m: float, period: float) -> tuple[int, float]:
-    """(j, offset): the last stored step j with t_j <= t_m and t_m - t_j in [0, period].
-
-    ``entries`` are (t_j, state_j, force_j) in time order; a time older than the history fuses at
-    its first entry (offset 0).
-    """
-    j = len(entries) - 1
-    while j > 0 and entries[j][0] > t_m:
-        j -= 1
-    return j, min(max(t_m - entries[j][0], 0.0), period)
 
 
 class DelayCompensatedEstimator(Estimator):
@@ -161,7 +150,10 @@ class DelayCompensatedEstimator(Estimator):
             self.gain = observer_gain(self.model, self.frame_period, poles, form="current")
         self.compensate = bool(compensate)
         span = max(float(history), 3 * self.latency + self.frame_period)
-        self._history: deque[tuple[float, Array, Array]] = deque(maxlen=int(np.ceil(span / self.period)) + 2)
+        self.history_length = int(np.ceil(span / self.period)) + 2
+        """Control steps of past states and forces kept."""
+        self._bank = DelayBank(self, (0.0,))
+        self._state = self._bank.states[0]
 
     @property
     def error_matrix(self) -> Array:
@@ -171,39 +163,60 @@ class DelayCompensatedEstimator(Estimator):
 
     def reset(self, position=(0.0, 0.0), velocity=(0.0, 0.0), t: float = 0.0) -> None:
         super().reset(position, velocity, t)
-        self._history.clear()
+        self._bank.reset(self._state)
+        self._state = self._bank.states[0]  # the live state is the bank's only member (a view)
 
     def predict(self, force_applied: ArrayLike) -> None:
-        force = as_force(force_applied)
-        self._history.append((self.t, self._state.copy(), force))
-        self._state = self._step(self._state, force)
+        fx, fy = force_floats(force_applied)
+        self._bank.predict(self.t, fx, fy)
         self.t += self.period
 
     def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> float:
         """Fuse the frame at ``measurement_time``; returns |innovation|^2 (m^2), NaN if ignored."""
-        y = valid_measurement(measured_position)
+        y = measurement_floats(measured_position)
         if y is None:
-            return float("nan")
+            return math.nan
         t_m = self.t - self.latency if measurement_time is None else float(measurement_time)
-        if not self.compensate or t_m >= self.t or not self._history:
-            innovation = y - self._state[0]
-            self._state += self.gain[:, None] * innovation
-            return float(innovation @ innovation)
-        entries = self._history
-        j, offset = fusion_point(entries, t_m, self.period)
-        _, x_j, force_j = entries[j]
-        phi, gamma = self.model.matrices(offset)
-        x = self._step(x_j, force_j, phi, gamma)
-        innovation = y - x[0]
-        x += self.gain[:, None] * innovation
-        phi, gamma = self.model.matrices(self.period - offset)
-        x = self._step(x, force_j, phi, gamma)
-        for i in range(j + 1, len(entries)):
-            t_i, _, force_i = entries[i]
-            entries[i] = (t_i, x, force_i)
-            x = self._step(x, force_i)
-        self._state = x
-        return float(innovation @ innovation)
+        direct = not self.compensate or t_m >= self.t
+        self._bank.correct(self.t, y[0], y[1], t_m, direct)
+        return float(self._bank.innovations[0])
+
+
+class DelayBank:
+    """States, history and compiled model of K delay-compensated members (:mod:`.kernels`).
+
+    Member i fuses a frame stamped t_m at t_m - ``extra[i]``; every member has the model, gain and
+    history length of ``estimator`` (a :class:`DelayCompensatedEstimator`). All arrays are made
+    here once; :meth:`predict` and :meth:`correct` work on them in place (no allocation).
+    """
+
+    def __init__(self, estimator: DelayCompensatedEstimator, extra: Sequence[float]):
+        n, count, length = estimator.model.size, len(extra), estimator.history_length
+        self.extra = np.array(extra, dtype=float)
+        self.states = np.zeros((count, n, 2))
+        self.times = np.zeros(length)
+        self.stored = np.zeros((length, count, n, 2))
+        self.forces = np.zeros((length, 2))
+        self.ring = np.zeros(2, dtype=np.int64)  # [start, count] of the ring buffer
+        self.innovations = np.zeros(count)
+        self.scratch = np.zeros((n, 2))
+        self.model = model_parameters(estimator.model, estimator.period, estimator.gain)
+        self.surface, self.table = surface_parameters(estimator.surface)
+
+    def reset(self, state: Array) -> None:
+        """Every member at ``state`` (n, 2), history empty."""
+        self.states[:] = state
+        self.ring[:] = 0
+
+    def predict(self, t: float, fx: float, fy: float) -> None:
+        """Store the step starting at ``t`` and advance every member with the force (fx, fy) held."""
+        bank_predict(self.states, self.times, self.stored, self.forces, self.ring, t, fx, fy, self.model,
+                     self.surface, self.table)
+
+    def correct(self, t: float, yx: float, yy: float, t_m: float, direct: bool = False) -> None:
+        """Fuse a measured (yx, yy) stamped ``t_m`` in every member; |nu_i|^2 into :attr:`innovations`."""
+        bank_correct(self.states, self.times, self.stored, self.forces, self.ring, t, yx, yy, t_m, self.extra,
+                     direct, self.innovations, self.scratch, self.model, self.surface, self.table)
 
 
 class LatencyAdaptiveEstimator:
@@ -218,8 +231,9 @@ class LatencyAdaptiveEstimator:
     latency shows as innovations whenever the applied force changes (the response comes earlier or
     later than the model says), so the right member wins within a few force changes.
 
-    The members are stacked, (K, n, 2), and stepped together, so a bank of four costs about one
-    and a half single estimators per control step.
+    The members are stacked, (K, n, 2), and stepped together in one compiled call
+    (:class:`DelayBank`): the exact model, rim included, is re-run for every member after each
+    frame, with no allocation per control step.
 
     Parameters
     ----------
@@ -246,34 +260,18 @@ class LatencyAdaptiveEstimator:
         self.template = DelayCompensatedEstimator(platform, period, **options)
         self.period = self.template.period
         self.memory = float(memory)
-        template = self.template
-        n, count = template.model.size, len(extra)
-        # History as arrays (times, member states at the start of each step, forces held over it);
-        # twice the span is allocated so appending only copies the buffer back every span steps.
-        self._span = template._history.maxlen
-        self._times = np.empty(2 * self._span)
-        self._stored = np.empty((2 * self._span, count, n, 2))
-        self._forces = np.empty((2 * self._span, 2))
-        # Phi^k for the linear re-run on the flat (k = 0 .. span).
-        powers = np.empty((self._span + 1, n, n))
-        powers[0] = np.eye(n)
-        for k in range(1, self._span + 1):
-            powers[k] = template.phi @ powers[k - 1]
-        self._phi_powers = powers
-        self._gamma_column = template.gamma[:, None]
-        self._inverse_inertance = 1.0 / template.model.inertance
-        self._flat_radius = template.surface.flat_radius if template.surface is not None else np.inf
+        self._bank = DelayBank(self.template, extra)
+        self._states = self._bank.states  # (K, n, 2), updated in place
+        self.scores = np.zeros(len(extra))
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------------
 
     def reset(self, position=(0.0, 0.0), velocity=(0.0, 0.0), t: float = 0.0) -> None:
         self.template.reset(position, velocity, t)
-        self._states = np.repeat(self.template.state[None], len(self.extra_latencies), axis=0)  # (K, n, 2)
-        self._start = 0
-        self._count = 0
+        self._bank.reset(self.template._state)
         self.t = float(t)
-        self.scores = np.zeros(len(self.extra_latencies))
+        self.scores[:] = 0.0
         self.best = 0
         self._last_time: float | None = None
 
@@ -294,148 +292,34 @@ class LatencyAdaptiveEstimator:
     def velocity(self) -> Array:
         return self._states[self.best, 1].copy()
 
+    def write_estimate(self, position: Array, velocity: Array) -> None:
+        """Copy the estimate into ``position`` (2,) and ``velocity`` (2,) (no allocation)."""
+        position[:] = self._states[self.best, 0]
+        velocity[:] = self._states[self.best, 1]
+
     @property
     def bias_force(self) -> Array:
         if not self.template.model.bias:
             return np.zeros(2)
         return self._states[self.best, 2] * self.template.model.inertance
 
-    # -- model ---------------------------------------------------------------------------------------
-
-    def _step_all(self, states: Array, force: Array, phi: Array | None = None, gamma: Array | None = None) -> Array:
-        """Every member over one period (or the given Phi, Gamma) with ``force`` held; (K, n, 2)."""
-        template = self.template
-        phi = template.phi if phi is None else phi
-        gamma_column = self._gamma_column if gamma is None else gamma[:, None]
-        u = force * self._inverse_inertance
-        result = phi @ states + gamma_column * u
-        surface = template.surface
-        if surface is not None:
-            positions = states[:, 0, :]
-            off_flat = positions[:, 0] ** 2 + positions[:, 1] ** 2 > self._flat_radius**2
-            if off_flat.any():
-                for i in np.flatnonzero(off_flat):
-                    result[i] += gamma_column * surface.rim_acceleration(states[i, 0], states[i, 1], force)
-        return result
-
-    def _step_members(self, states: Array, forces: Array, matrices) -> Array:
-        """Member i over its own (Phi_i, Gamma_i) with forces[i] held; (K, n, 2)."""
-        phis = np.stack([phi for phi, _ in matrices])
-        gammas = np.stack([gamma for _, gamma in matrices])
-        result = phis @ states + gammas[:, :, None] * (forces * self._inverse_inertance)[:, None, :]
-        surface = self.template.surface
-        if surface is not None:
-            positions = states[:, 0, :]
-            off_flat = positions[:, 0] ** 2 + positions[:, 1] ** 2 > self._flat_radius**2
-            for i in np.flatnonzero(off_flat):
-                result[i] += gammas[i][:, None] * surface.rim_acceleration(states[i, 0], states[i, 1], forces[i])
-        return result
-
-    def _window(self) -> tuple[Array, Array, Array]:
-        """Views of the stored (times, states, forces), oldest first."""
-        window = slice(self._start, self._start + self._count)
-        return self._times[window], self._stored[window], self._forces[window]
+    # -- steps ---------------------------------------------------------------------------------------
 
     def predict(self, force_applied: ArrayLike) -> None:
-        force = as_force(force_applied)
-        if self._count == self._span:  # drop the oldest entry
-            self._start += 1
-            self._count -= 1
-        end = self._start + self._count
-        if end == len(self._times):  # move the window back to the front of the buffer
-            window = slice(self._start, end)
-            self._times[: self._count] = self._times[window]
-            self._stored[: self._count] = self._stored[window]
-            self._forces[: self._count] = self._forces[window]
-            self._start, end = 0, self._count
-        self._times[end] = self.t
-        self._stored[end] = self._states
-        self._forces[end] = force
-        self._count += 1
-        self._states = self._step_all(self._states, force)
+        fx, fy = force_floats(force_applied)
+        self._bank.predict(self.t, fx, fy)
         self.t += self.period
 
     def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> float:
         """Fuse the frame in every member; returns the winner's |innovation|^2 (m^2), NaN if ignored."""
-        y = valid_measurement(measured_position)
+        y = measurement_floats(measured_position)
         if y is None:
-            return float("nan")
+            return math.nan
         template = self.template
         t_m = self.t - template.latency if measurement_time is None else float(measurement_time)
         dt = template.frame_period if self._last_time is None else max(t_m - self._last_time, 0.0)
         self._last_time = t_m
-        gain = template.gain[:, None]
-        count = len(self.extra_latencies)
-        innovations = np.empty(count)
-        if self._count == 0:
-            for i in range(count):
-                nu = y - self._states[i, 0]
-                self._states[i] += gain * nu
-                innovations[i] = nu @ nu
-        else:
-            times, stored, forces = self._window()
-            # Per member: the last step j with t_j <= its fusion time, and its corrected state at
-            # the end of that step ("landed", the new state at step j + 1).
-            fusion_times = np.minimum(t_m - self.extra_latencies, self.t)
-            starts = np.maximum(np.searchsorted(times, fusion_times, side="right") - 1, 0)
-            offsets = np.clip(fusion_times - times[starts], 0.0, self.period)
-            before = [template.model.matrices(offset) for offset in offsets]
-            after = [template.model.matrices(self.period - offset) for offset in offsets]
-            members = np.arange(count)
-            held = forces[starts]
-            x = self._step_members(stored[starts, members], held, before)
-            nu = y - x[:, 0, :]
-            innovations = np.einsum("ki,ki->k", nu, nu)
-            x += gain[None] * nu[:, None, :]
-            landed = self._step_members(x, held, after)
-            if not self._rerun_linear(stored, starts, landed):
-                self._rerun_exact(stored, forces, starts, landed)
-        forget = np.exp(-dt / self.memory)
-        self.scores = forget * self.scores + (1.0 - forget) * innovations
-        self.best = int(np.argmin(self.scores))
-        return float(innovations[self.best])
-
-    def _rerun_linear(self, stored: Array, starts, landed: Array) -> bool:
-        """Re-run on the flat by superposition; False (nothing changed) if a state leaves the flat.
-
-        On the flat the model is linear with the same stored forces, so the corrected trajectory
-        of member i after its landing step is the stored one plus Phi^k (landed_i - stored_i).
-        """
-        length = len(stored)
-        first = int(starts.min()) + 1
-        if first < length and self.template.surface is not None:
-            old = stored[first:, :, 0, :]
-            if (np.einsum("kmi,kmi->km", old, old) > self._flat_radius**2).any():
-                return False
-        new_stored = stored[first:].copy()
-        new_states = self._states.copy()
-        for i in range(len(starts)):
-            begin = int(starts[i]) + 1  # first step whose start state changes
-            steps = length - begin
-            previous = stored[begin, i] if steps > 0 else self._states[i]
-            delta = landed[i] - previous
-            if steps > 0:
-                new_stored[begin - first :, i] += self._phi_powers[:steps] @ delta
-            new_states[i] += self._phi_powers[steps] @ delta
-        if new_stored.size and self.template.surface is not None:
-            new = new_stored[:, :, 0, :]
-            if (np.einsum("kmi,kmi->km", new, new) > self._flat_radius**2).any():
-                return False
-        stored[first:] = new_stored
-        self._states = new_states
-        return True
-
-    def _rerun_exact(self, stored: Array, forces: Array, starts, landed: Array) -> None:
-        """Re-run all members together from the earliest start with the model (rim included).
-
-        Each member takes over its corrected state after its own start step and keeps its stored
-        past before it.
-        """
-        states = None
-        for e in range(int(starts.min()), len(stored)):
-            current = stored[e] if states is None else np.where((starts < e)[:, None, None], states, stored[e])
-            if states is not None:
-                stored[e] = current
-            states = self._step_all(current, forces[e])
-            states[starts == e] = landed[starts == e]
-        self._states = states
+        bank = self._bank
+        bank.correct(self.t, y[0], y[1], t_m)
+        self.best = int(update_scores(self.scores, bank.innovations, math.exp(-dt / self.memory)))
+        return float(bank.innovations[self.best])

@@ -32,6 +32,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from magman.geometry.profiles import ArcRimProfile, FlatProfile, ParabolicRimProfile, centre_profile
 
+from .kernels import zoh_coefficients  # one ZOH formula for the Python and the compiled estimators
+
 Array = NDArray[np.float64]
 
 #: Standard gravity (m/s^2).
@@ -71,19 +73,14 @@ class AxisModel:
 
         Gamma multiplies the held acceleration input u = F / M.
         """
-        x = self.decay * dt
-        if abs(x) < 1e-4:
-            phi1, phi2 = 1.0 - x / 2 + x * x / 6, 0.5 - x / 6 + x * x / 24
-        else:
-            em1 = math.expm1(-x)
-            phi1, phi2 = -em1 / x, (x + em1) / (x * x)
+        phi01, phi11, g0, g1 = zoh_coefficients(self.decay, float(dt))
         n = self.size
         phi = np.eye(n)
-        phi[0, 1] = phi1 * dt
-        phi[1, 1] = math.exp(-x)
+        phi[0, 1] = phi01
+        phi[1, 1] = phi11
         gamma = np.zeros(n)
-        gamma[0] = phi2 * dt * dt
-        gamma[1] = phi1 * dt
+        gamma[0] = g0
+        gamma[1] = g1
         if self.bias:
             phi[0, 2] = gamma[0]
             phi[1, 2] = gamma[1]
