@@ -57,16 +57,17 @@ LUT_SHIFT = 8 - LUT_BITS
 
 @numba.njit(cache=True, inline="always")
 def _membership(image, x, y, lut, min_chroma):
-    """Chroma (max - min of B, G, R) where the hue table accepts the pixel, else 0."""
-    b = image[y, x, 0]
-    g = image[y, x, 1]
-    r = image[y, x, 2]
-    high = max(b, max(g, r))
-    low = min(b, min(g, r))
-    chroma = float(high) - float(low)
-    if chroma < min_chroma or lut[b >> LUT_SHIFT, g >> LUT_SHIFT, r >> LUT_SHIFT] == 0:
-        return 0.0
-    return chroma
+    """Chroma (max - min of B, G, R) where the hue table accepts the pixel and chroma >= min_chroma, else 0.
+
+    Integer arithmetic and no branches: the pixels around an edge make a data-dependent branch
+    mispredict often, which cost more than the arithmetic (~3x in the refinement).
+    """
+    b = np.int32(image[y, x, 0])
+    g = np.int32(image[y, x, 1])
+    r = np.int32(image[y, x, 2])
+    chroma = max(b, max(g, r)) - min(b, min(g, r))
+    accept = np.int32(lut[b >> LUT_SHIFT, g >> LUT_SHIFT, r >> LUT_SHIFT]) * np.int32(chroma >= min_chroma)
+    return float(chroma * accept)
 
 
 @numba.njit(cache=True, inline="always")
@@ -91,12 +92,15 @@ def _sample(size, image, x0, y0, x, y, lut, min_chroma):
     j = min(int(y), size - 2)
     fx = x - i
     fy = y - j
-    a = _cell(image, x0, y0, i, j, lut, min_chroma)
-    b = _cell(image, x0, y0, i + 1, j, lut, min_chroma)
-    c = _cell(image, x0, y0, i, j + 1, lut, min_chroma)
-    d = _cell(image, x0, y0, i + 1, j + 1, lut, min_chroma)
-    if a < 0.0 or b < 0.0 or c < 0.0 or d < 0.0:
+    # The four cells lie in the image iff the first and the last do (one bounds check, not four).
+    xi = x0 + i
+    yj = y0 + j
+    if xi < 0 or yj < 0 or xi + 1 >= image.shape[1] or yj + 1 >= image.shape[0]:
         return -1.0
+    a = _membership(image, xi, yj, lut, min_chroma)
+    b = _membership(image, xi + 1, yj, lut, min_chroma)
+    c = _membership(image, xi, yj + 1, lut, min_chroma)
+    d = _membership(image, xi + 1, yj + 1, lut, min_chroma)
     return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
 
 
@@ -160,14 +164,19 @@ def _circle_fit(xs, ys, keep, cx, cy, radius):
                 b0 -= jx * res
                 b1 -= jy * res
                 b2 += res
-        m = np.array([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]])
-        rhs = np.array([b0, b1, b2])
-        if abs(np.linalg.det(m)) < 1e-12:
+        # Solve the symmetric 3x3 system by Cramer's rule: LAPACK through numba costs ~10 us a call.
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        if abs(det) < 1e-12:
             break
-        step = np.linalg.solve(m, rhs)
-        cx += step[0]
-        cy += step[1]
-        radius += step[2]
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        cx += (c00 * b0 + c01 * b1 + c02 * b2) / det
+        cy += (c01 * b0 + c11 * b1 + c12 * b2) / det
+        radius += (c02 * b0 + c12 * b1 + c22 * b2) / det
     return cx, cy, radius, True
 
 
@@ -374,24 +383,42 @@ def refine_balls(image, seeds, expected_radii, search, luts, lut_index, min_chro
 
 
 @numba.njit(cache=True)
-def classify_grid(image, factor, luts):
-    """Coarse classification on every ``factor``-th pixel: (C, H // factor, W // factor) masks (0/255)."""
+def classify_grid(image, factor, class_bits, classes):
+    """Coarse classification on every ``factor``-th pixel.
+
+    ``class_bits`` (32, 32, 32) has bit c set where class c accepts the colour cell (one look-up
+    per pixel for all classes). Returns (C, H // factor, W // factor) masks (0/255) and (C, 4)
+    bounding boxes (x_min, y_min, x_max, y_max) of each mask's set pixels, (-1, -1, -2, -2) when
+    empty, so the connected components need only label the part of the grid that has any.
+    """
     height = image.shape[0] // factor
     width = image.shape[1] // factor
-    classes = luts.shape[0]
     masks = np.zeros((classes, height, width), dtype=np.uint8)
+    boxes = np.empty((classes, 4), dtype=np.int64)
+    boxes[:, 0] = width
+    boxes[:, 1] = height
+    boxes[:, 2] = -1
+    boxes[:, 3] = -1
     offset = factor // 2
     for j in range(height):
         y = j * factor + offset
         for i in range(width):
             x = i * factor + offset
-            b = image[y, x, 0] >> LUT_SHIFT
-            g = image[y, x, 1] >> LUT_SHIFT
-            r = image[y, x, 2] >> LUT_SHIFT
+            bits = class_bits[image[y, x, 0] >> LUT_SHIFT, image[y, x, 1] >> LUT_SHIFT, image[y, x, 2] >> LUT_SHIFT]
+            if bits == 0:
+                continue
             for c in range(classes):
-                if luts[c, b, g, r]:
+                if bits & (1 << c):
                     masks[c, j, i] = 255
-    return masks
+                    boxes[c, 0] = min(boxes[c, 0], i)
+                    boxes[c, 1] = min(boxes[c, 1], j)
+                    boxes[c, 2] = max(boxes[c, 2], i)
+                    boxes[c, 3] = max(boxes[c, 3], j)
+    for c in range(classes):
+        if boxes[c, 2] < 0:
+            boxes[c, 0] = boxes[c, 1] = -1
+            boxes[c, 2] = boxes[c, 3] = -2
+    return masks, boxes
 
 
 @dataclass
@@ -420,8 +447,14 @@ class CoarseBlob:
 
 
 @lru_cache(maxsize=64)
-def _class_luts(classes: tuple[ColorClass, ...]) -> NDArray[np.uint8]:
-    return np.stack([class_lut(c) for c in classes])
+def _class_bits(classes: tuple[ColorClass, ...]) -> NDArray[np.uint32]:
+    """(32, 32, 32) table with bit c set where ``classes[c]`` accepts the colour cell."""
+    if len(classes) > 32:
+        raise ValueError(f"{len(classes)} colour classes: at most 32")
+    bits = np.zeros((2**LUT_BITS,) * 3, dtype=np.uint32)
+    for index, cls in enumerate(classes):
+        bits |= class_lut(cls).astype(np.uint32) << np.uint32(index)
+    return bits
 
 
 @lru_cache(maxsize=64)
@@ -463,22 +496,25 @@ def coarse_blobs(
     height, width = image.shape[:2]
     factor = factor or _shrink_factor(width, expected_radius)
     image = np.ascontiguousarray(image)
-    masks = classify_grid(image, factor, _class_luts(tuple(classes)))
+    masks, boxes = classify_grid(image, factor, _class_bits(tuple(classes)), len(classes))
     small_shape = masks.shape[1:]
     radius_small = expected_radius / factor
     ball_area = np.pi * radius_small**2
     blobs: list[CoarseBlob] = []
     for index, cls in enumerate(classes):
-        mask = masks[index]
         wanted = 1 if counts is None else counts.get(cls.name, 0)
-        if wanted <= 0:
+        x_min, y_min, x_max, y_max = (int(value) for value in boxes[index])
+        if wanted <= 0 or x_max < 0:
             continue
-        n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        # Label only the bounding box of the set pixels (BBDT: ~3x faster than OpenCV's default here).
+        crop = masks[index, y_min : y_max + 1, x_min : x_max + 1]
+        n, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(crop, 8, cv2.CV_32S, cv2.CCL_BBDT)
         found: list[tuple[float, CoarseBlob]] = []
         for label in range(1, n):
             x, y, w, h, area = stats[label]
             if area < min_area_ratio * ball_area:
                 continue
+            x, y = x + x_min, y + y_min
             at_border = x == 0 or y == 0 or x + w >= small_shape[1] or y + h >= small_shape[0]
             balls_in_blob = max(1, int(np.floor(area / ball_area + 0.35)))
             if balls_in_blob == 1 and not at_border:
@@ -487,10 +523,10 @@ def coarse_blobs(
                     continue
             k = min(balls_in_blob, wanted)
             if k == 1:
-                centres = centroids[label][None, :]
+                centres = centroids[label][None, :] + (x_min, y_min)
             else:
                 # Touching balls of one colour: split the component into k seeds.
-                ys, xs = np.nonzero(labels[y : y + h, x : x + w] == label)
+                ys, xs = np.nonzero(labels[y - y_min : y - y_min + h, x - x_min : x - x_min + w] == label)
                 points = np.column_stack([xs + x, ys + y]).astype(np.float32)
                 criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 20, 0.05)
                 _, _, centres = cv2.kmeans(points, k, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
