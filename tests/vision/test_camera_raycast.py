@@ -194,3 +194,23 @@ def test_sphere_image_centre_closed_form_matches_the_sampled_outline():
     sampled = polygon_centroid(camera.sphere_outline(points, 0.015, samples=2048))
     np.testing.assert_allclose(closed, sampled, atol=1e-6)
     assert np.max(np.linalg.norm(closed - camera.project(points), axis=-1)) > 0.2  # outward offset on the rim
+
+
+@pytest.mark.parametrize("name", list(CAMERAS))
+@pytest.mark.parametrize("preset", ["filip2015", "flat"])
+def test_compiled_pixel_to_world_mapping_matches_the_numpy_path(name, preset):
+    # The one-kernel cast (undistortion, ray, root, blob-centroid correction) against the vectorized
+    # camera methods: same hits and misses, same centres to round-off, for any pose and distortion.
+    platform = config.load(preset)
+    profile = centre_profile(platform.surface, platform.ball.radius)
+    camera = CAMERAS[name]
+    points = surface_points(profile, count=150, seed=11)
+    blobs = camera.sphere_image_centre(points, platform.ball.radius)
+    stray = np.random.default_rng(12).uniform([0, 0], [639, 479], (50, 2))  # many of these miss the surface
+    pixels = np.concatenate([blobs[np.all(np.isfinite(blobs), axis=-1)], stray])
+    for ball_radius in (None, platform.ball.radius):
+        fast = cast_to_surface(camera, pixels, profile, ball_radius=ball_radius)
+        reference = cast_to_surface(camera, pixels, profile, ball_radius=ball_radius, compiled=False)
+        np.testing.assert_array_equal(np.isnan(fast), np.isnan(reference))
+        np.testing.assert_allclose(fast, reference, atol=1e-11, equal_nan=True)
+    assert fast.reshape(-1).size and cast_to_surface(camera, pixels.reshape(10, -1, 2), profile).shape == (10, len(pixels) // 10, 3)

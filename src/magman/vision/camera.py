@@ -28,6 +28,7 @@ from functools import cached_property
 from pathlib import Path
 
 import cv2
+import numba
 import numpy as np
 import tomli_w
 from numpy.typing import ArrayLike, NDArray
@@ -194,6 +195,11 @@ class CameraModel:
         return np.linalg.inv(self.K)
 
     @cached_property
+    def kernel_params(self) -> tuple[Array, Array, Array, Array, Array, Array]:
+        """(K, K^-1, dist, R, t, centre) as contiguous arrays, for the compiled single-point kernels."""
+        return tuple(np.ascontiguousarray(a, dtype=float) for a in (self.K, self._k_inverse, self.dist, self.R, self.t, self.centre))
+
+    @cached_property
     def distorted(self) -> bool:
         """True if any distortion coefficient is non-zero."""
         return bool(np.any(self.dist))
@@ -341,6 +347,144 @@ class CameraModel:
         offset = np.asarray(centres, dtype=float) - self.centre
         distance = np.linalg.norm(offset, axis=-1)
         return self.focal * radius / np.sqrt(np.maximum(distance**2 - radius**2, 1e-300))
+
+
+# -- compiled single-point kernels (the world mapping of a detection in the hot path) ----------------
+# The same model as the vectorized methods above, one point at a time: for a handful of pixels the
+# numpy versions spend their time in array overhead (~0.2 ms for a corrected cast), these in ~10 us.
+# ``params`` is CameraModel.kernel_params: K (3, 3), K^-1 (3, 3), dist (5,), R (3, 3), t (3,), centre (3,).
+
+
+@numba.njit(cache=True, inline="always")
+def _distort_one(x, y, dist):
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    return x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+
+
+@numba.njit(cache=True)
+def normalized_one(u, v, kinv, dist, distorted):
+    """Pixel -> undistorted normalized (x, y): OpenCV's fixed-point iteration, then Newton on the exact model."""
+    xd = kinv[0, 0] * u + kinv[0, 1] * v + kinv[0, 2]
+    yd = kinv[1, 1] * v + kinv[1, 2]
+    if not distorted:
+        return xd, yd
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    x, y = xd, yd
+    for _ in range(20):
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        if radial <= 0.0:
+            x, y = xd, yd
+            break
+        x = (xd - 2 * p1 * x * y - p2 * (r2 + 2 * x * x)) / radial
+        y = (yd - p1 * (r2 + 2 * y * y) - 2 * p2 * x * y) / radial
+    for _ in range(6):
+        fx, fy = _distort_one(x, y, dist)
+        rx = fx - xd
+        ry = fy - yd
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+        j00 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
+        j01 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+        j11 = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
+        det = j00 * j11 - j01 * j01
+        if det == 0.0:
+            break
+        dx = (j11 * rx - j01 * ry) / det
+        dy = (j00 * ry - j01 * rx) / det
+        x -= dx
+        y -= dy
+        if abs(dx) + abs(dy) < 1e-17:
+            break
+    return x, y
+
+
+@numba.njit(cache=True)
+def ray_one(u, v, params, distorted):
+    """Unit world direction (dx, dy, dz) of the viewing ray of pixel (u, v) (origin: the camera centre)."""
+    kinv, dist, rotation = params[1], params[2], params[3]
+    x, y = normalized_one(u, v, kinv, dist, distorted)
+    # R^T (x, y, 1)
+    dx = rotation[0, 0] * x + rotation[1, 0] * y + rotation[2, 0]
+    dy = rotation[0, 1] * x + rotation[1, 1] * y + rotation[2, 1]
+    dz = rotation[0, 2] * x + rotation[1, 2] * y + rotation[2, 2]
+    norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+    return dx / norm, dy / norm, dz / norm
+
+
+@numba.njit(cache=True, inline="always")
+def _pixel_of_normalized(x, y, k, dist, distorted):
+    if distorted:
+        x, y = _distort_one(x, y, dist)
+    return k[0, 0] * x + k[0, 1] * y + k[0, 2], k[1, 1] * y + k[1, 2]
+
+
+@numba.njit(cache=True)
+def project_one(px, py, pz, params, distorted):
+    """World point -> pixel (u, v); NaN when not in front of the camera (as :meth:`CameraModel.project`)."""
+    k, dist, rotation, t = params[0], params[2], params[3], params[4]
+    cx = rotation[0, 0] * px + rotation[0, 1] * py + rotation[0, 2] * pz + t[0]
+    cy = rotation[1, 0] * px + rotation[1, 1] * py + rotation[1, 2] * pz + t[1]
+    cz = rotation[2, 0] * px + rotation[2, 1] * py + rotation[2, 2] * pz + t[2]
+    if not cz > 1e-12:
+        return np.nan, np.nan
+    return _pixel_of_normalized(cx / cz, cy / cz, k, dist, distorted)
+
+
+@numba.njit(cache=True)
+def sphere_image_centre_one(px, py, pz, radius, params, distorted, samples):
+    """Area centroid (u, v) of the image of a sphere (as :meth:`CameraModel.sphere_image_centre`)."""
+    k, dist, rotation, t, origin = params[0], params[2], params[3], params[4], params[5]
+    if not distorted:
+        cx = rotation[0, 0] * px + rotation[0, 1] * py + rotation[0, 2] * pz + t[0]
+        cy = rotation[1, 0] * px + rotation[1, 1] * py + rotation[1, 2] * pz + t[1]
+        cz = rotation[2, 0] * px + rotation[2, 1] * py + rotation[2, 2] * pz + t[2]
+        distance = np.sqrt(cx * cx + cy * cy + cz * cz)
+        ax, ay, az = cx / distance, cy / distance, cz / distance
+        sin2 = radius * radius / (distance * distance)
+        if not (az * az > sin2 and az > 0.0):
+            return np.nan, np.nan
+        scale = az / (az * az - sin2)
+        return _pixel_of_normalized(ax * scale, ay * scale, k, dist, False)
+    # Distorted: the polygon centroid of the projected silhouette circle (see sphere_outline).
+    ox, oy, oz = px - origin[0], py - origin[1], pz - origin[2]
+    distance2 = ox * ox + oy * oy + oz * oz
+    distance = np.sqrt(distance2)
+    ax, ay, az = ox / distance, oy / distance, oz / distance
+    ratio = radius * radius / distance2
+    tx, ty, tz = px - ratio * ox, py - ratio * oy, pz - ratio * oz
+    touch = radius * np.sqrt(max(1.0 - ratio, 0.0))
+    if abs(az) < 0.9:
+        hx, hy, hz = 0.0, 0.0, 1.0
+    else:
+        hx, hy, hz = 1.0, 0.0, 0.0
+    e1x, e1y, e1z = ay * hz - az * hy, az * hx - ax * hz, ax * hy - ay * hx
+    norm = np.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+    e1x, e1y, e1z = e1x / norm, e1y / norm, e1z / norm
+    e2x, e2y, e2z = ay * e1z - az * e1y, az * e1x - ax * e1z, ax * e1y - ay * e1x
+    area = sx = sy = 0.0
+    first_u = first_v = previous_u = previous_v = 0.0
+    for n in range(samples + 1):
+        if n < samples:
+            angle = 2.0 * np.pi * n / samples
+            c = np.cos(angle)
+            s = np.sin(angle)
+            u, v = project_one(tx + touch * (c * e1x + s * e2x), ty + touch * (c * e1y + s * e2y),
+                               tz + touch * (c * e1z + s * e2z), params, True)
+        else:
+            u, v = first_u, first_v
+        if n == 0:
+            first_u, first_v = u, v
+        else:
+            cross = previous_u * v - u * previous_v
+            area += cross
+            sx += (previous_u + u) * cross
+            sy += (previous_v + v) * cross
+        previous_u, previous_v = u, v
+    return sx / (3.0 * area), sy / (3.0 * area)
 
 
 def polygon_centroid(polygon: ArrayLike) -> Array:

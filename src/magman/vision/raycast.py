@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from magman.geometry.profiles import ArcRimProfile, FlatProfile, ParabolicRimProfile, Profile
 
-from .camera import CameraModel
+from .camera import CameraModel, ray_one, sphere_image_centre_one
 
 Array = NDArray[np.float64]
 
@@ -86,74 +86,106 @@ def _profile_height(kind, flat_radius, shape, z0, rho):
 
 
 @numba.njit(cache=True)
+def _first_hit(ox, oy, oz, dx, dy, dz, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance):
+    """First fall of one ray o + s d from above to below the closed-form surface: (x, y, z), NaN if none."""
+    nan = np.nan
+    # Slab of heights.
+    if abs(dz) < 1e-15:
+        if oz < z_low or oz > z_high:
+            return nan, nan, nan
+        s0, s1 = 0.0, np.inf
+    else:
+        sa = (z_low - oz) / dz
+        sb = (z_high - oz) / dz
+        s0, s1 = min(sa, sb), max(sa, sb)
+    # Cylinder rho <= rho_max.
+    a = dx * dx + dy * dy
+    b = 2.0 * (ox * dx + oy * dy)
+    c = ox * ox + oy * oy - rho_max * rho_max
+    if a < 1e-30:
+        if c > 0.0:
+            return nan, nan, nan
+    else:
+        disc = b * b - 4.0 * a * c
+        if disc < 0.0:
+            return nan, nan, nan
+        root = np.sqrt(disc)
+        s0 = max(s0, (-b - root) / (2.0 * a))
+        s1 = min(s1, (-b + root) / (2.0 * a))
+    s0 = max(s0, 0.0)
+    if not (s1 > s0) or not np.isfinite(s1):
+        return nan, nan, nan
+    # First fall from above to below the surface along the clipped ray.
+    previous_s = s0
+    previous_f = oz + s0 * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s0 * dx, oy + s0 * dy), rho_max))
+    lo = hi = f_lo = f_hi = 0.0
+    found = False
+    for k in range(1, samples + 1):
+        s = s0 + (s1 - s0) * k / samples
+        f = oz + s * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s * dx, oy + s * dy), rho_max))
+        if previous_f > 0.0 and f <= 0.0:
+            lo, hi, f_lo, f_hi = previous_s, s, previous_f, f
+            found = True
+            break
+        previous_s, previous_f = s, f
+    if not found:
+        return nan, nan, nan
+    side = 0
+    for _ in range(100):
+        if hi - lo <= tolerance * max(1.0, abs(hi)) or f_hi == 0.0:
+            break
+        s = hi - f_hi * (hi - lo) / (f_hi - f_lo)
+        if not (s > lo and s < hi):
+            s = 0.5 * (lo + hi)
+        f = oz + s * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s * dx, oy + s * dy), rho_max))
+        if f > 0.0:
+            lo, f_lo = s, f
+            if side == -1:
+                f_hi *= 0.5
+            side = -1
+        else:
+            hi, f_hi = s, f
+            if side == 1:
+                f_lo *= 0.5
+            side = 1
+    s = lo if abs(f_lo) < abs(f_hi) else hi
+    return ox + s * dx, oy + s * dy, oz + s * dz
+
+
+@numba.njit(cache=True)
 def _intersect_closed_form(o, d, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance, out):
     for n in range(o.shape[0]):
-        out[n, 0] = out[n, 1] = out[n, 2] = np.nan
-        ox, oy, oz = o[n, 0], o[n, 1], o[n, 2]
-        dx, dy, dz = d[n, 0], d[n, 1], d[n, 2]
-        # Slab of heights.
-        if abs(dz) < 1e-15:
-            if oz < z_low or oz > z_high:
-                continue
-            s0, s1 = 0.0, np.inf
-        else:
-            sa = (z_low - oz) / dz
-            sb = (z_high - oz) / dz
-            s0, s1 = min(sa, sb), max(sa, sb)
-        # Cylinder rho <= rho_max.
-        a = dx * dx + dy * dy
-        b = 2.0 * (ox * dx + oy * dy)
-        c = ox * ox + oy * oy - rho_max * rho_max
-        if a < 1e-30:
-            if c > 0.0:
-                continue
-        else:
-            disc = b * b - 4.0 * a * c
-            if disc < 0.0:
-                continue
-            root = np.sqrt(disc)
-            s0 = max(s0, (-b - root) / (2.0 * a))
-            s1 = min(s1, (-b + root) / (2.0 * a))
-        s0 = max(s0, 0.0)
-        if not (s1 > s0) or not np.isfinite(s1):
-            continue
-        # First fall from above to below the surface along the clipped ray.
-        previous_s = s0
-        previous_f = oz + s0 * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s0 * dx, oy + s0 * dy), rho_max))
-        lo = hi = f_lo = f_hi = 0.0
-        found = False
-        for k in range(1, samples + 1):
-            s = s0 + (s1 - s0) * k / samples
-            f = oz + s * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s * dx, oy + s * dy), rho_max))
-            if previous_f > 0.0 and f <= 0.0:
-                lo, hi, f_lo, f_hi = previous_s, s, previous_f, f
-                found = True
-                break
-            previous_s, previous_f = s, f
-        if not found:
-            continue
-        side = 0
-        for _ in range(100):
-            if hi - lo <= tolerance * max(1.0, abs(hi)) or f_hi == 0.0:
-                break
-            s = hi - f_hi * (hi - lo) / (f_hi - f_lo)
-            if not (s > lo and s < hi):
-                s = 0.5 * (lo + hi)
-            f = oz + s * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s * dx, oy + s * dy), rho_max))
-            if f > 0.0:
-                lo, f_lo = s, f
-                if side == -1:
-                    f_hi *= 0.5
-                side = -1
-            else:
-                hi, f_hi = s, f
-                if side == 1:
-                    f_lo *= 0.5
-                side = 1
-        s = lo if abs(f_lo) < abs(f_hi) else hi
-        out[n, 0] = ox + s * dx
-        out[n, 1] = oy + s * dy
-        out[n, 2] = oz + s * dz
+        out[n, 0], out[n, 1], out[n, 2] = _first_hit(
+            o[n, 0], o[n, 1], o[n, 2], d[n, 0], d[n, 1], d[n, 2], kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance
+        )
+
+
+@numba.njit(cache=True)
+def _cast_pixels(pixels, params, distorted, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance,
+                 ball_radius, iterations, outline_samples, out):
+    """cast_to_surface for closed-form profiles, one pixel at a time (same rays, same root finder).
+
+    ``ball_radius`` <= 0 means the pixels are centre projections (no blob-centroid correction).
+    """
+    origin = params[5]
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    for n in range(pixels.shape[0]):
+        u, v = pixels[n, 0], pixels[n, 1]
+        qu, qv = u, v
+        dx, dy, dz = ray_one(qu, qv, params, distorted)
+        x, y, z = _first_hit(ox, oy, oz, dx, dy, dz, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance)
+        if ball_radius > 0.0:
+            for _ in range(iterations):
+                if not np.isfinite(x):
+                    break  # the ray misses: nothing to correct
+                bu, bv = sphere_image_centre_one(x, y, z, ball_radius, params, distorted, outline_samples)
+                if not (np.isfinite(bu) and np.isfinite(bv)):
+                    break
+                qu += u - bu
+                qv += v - bv
+                dx, dy, dz = ray_one(qu, qv, params, distorted)
+                x, y, z = _first_hit(ox, oy, oz, dx, dy, dz, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance)
+        out[n, 0], out[n, 1], out[n, 2] = x, y, z
 
 
 def intersect_profile(
@@ -273,6 +305,7 @@ def cast_to_surface(
     *,
     ball_radius: float | None = None,
     iterations: int = 2,
+    compiled: bool = True,
 ) -> Array:
     """World ball centres (..., 3) seen at ``pixels`` (..., 2); NaN rows where the ray misses.
 
@@ -292,8 +325,23 @@ def cast_to_surface(
     iterations : int
         Fixed-point iterations for the blob-centroid correction (each shrinks the error by the
         offset's relative change across it, ~1e-3: two leave ~1e-6 px).
+    compiled : bool
+        For the closed-form profiles, run the whole mapping (undistortion, ray, root, blob
+        centroid) in one numba kernel, ~20x faster for a frame's few detections; the numpy path
+        below is the same mathematics and cross-checks it in the tests.
     """
     pixels = np.asarray(pixels, dtype=float)
+    closed = _closed_form(profile) if compiled else None
+    if closed is not None:
+        kind, flat_radius, shape = closed
+        z_low, z_high = _height_range(profile)
+        flat = np.ascontiguousarray(pixels.reshape(-1, 2))
+        out = np.empty((len(flat), 3))
+        _cast_pixels(
+            flat, camera.kernel_params, camera.distorted, kind, flat_radius, shape, float(profile.z0), float(profile.rho_max),
+            z_low, z_high, 48, 1e-13, -1.0 if ball_radius is None else float(ball_radius), int(iterations), 64, out,
+        )
+        return out.reshape(pixels.shape[:-1] + (3,))
     origins, directions = camera.rays(pixels)
     centres = intersect_profile(origins, directions, profile)
     if ball_radius is None:
@@ -302,7 +350,9 @@ def cast_to_surface(
     for _ in range(iterations):
         blob = camera.sphere_image_centre(np.where(np.isfinite(centres), centres, 0.0), ball_radius)
         step = pixels - blob
-        query = np.where(np.isfinite(step), query + step, query)
+        # A ray that misses has no centre to correct: its query stays, and its cast stays a miss.
+        hit = np.all(np.isfinite(centres), axis=-1, keepdims=True)
+        query = np.where(np.isfinite(step) & hit, query + step, query)
         origins, directions = camera.rays(query)
         centres = intersect_profile(origins, directions, profile)
     return centres
