@@ -32,6 +32,7 @@ centre by :func:`magman.vision.cast_to_surface` with ``ball_radius`` (perspectiv
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -613,11 +614,12 @@ class BallTracker:
         if self.camera is not None:
             # A ball cut by the image border shows only part of its (elliptical) outline, where a
             # circle fit is biased by up to a pixel: fit the silhouette cone to the edge rays instead.
-            for row, points in zip(result, edges):
-                if np.isfinite(row[0]) and row[6] > 0:
+            for b in np.flatnonzero(result[:, 6] > 0):
+                if np.isfinite(result[b, 0]):
+                    points = edges[b]
                     centroid = silhouette_centroid(self.camera, points[np.isfinite(points[:, 0])])
                     if centroid is not None:
-                        row[0], row[1] = centroid
+                        result[b, 0], result[b, 1] = centroid
         return result
 
     def _world(self, detections: list[Detection]) -> None:
@@ -627,6 +629,7 @@ class BallTracker:
         centres = cast_to_surface(self.camera, pixels, self.profile, ball_radius=self.ball_radius)
         for d, c in zip(detections, centres):
             d.world = c
+        return centres
 
     def detect(self, image: NDArray[np.uint8]) -> list[Detection]:
         """Full-frame detection, no tracking state used or changed."""
@@ -664,16 +667,22 @@ class BallTracker:
         if found_tracks:
             seeds = np.array([[tr.u + tr.du, tr.v + tr.dv] for tr in found_tracks])
             radii = np.array([tr.radius for tr in found_tracks])
-            search = np.array([self.search + 0.5 * np.hypot(tr.du, tr.dv) for tr in found_tracks])
+            search = np.array([self.search + 0.5 * math.hypot(tr.du, tr.dv) for tr in found_tracks])
             result = self._refine(image, seeds, radii, search, [tr.color for tr in found_tracks])
-            for tr, r in zip(found_tracks, result):
-                if np.isfinite(r[0]) and r[3] >= self.min_quality:
-                    tr.du, tr.dv = r[0] - tr.u, r[1] - tr.v
-                    tr.u, tr.v, tr.radius = float(r[0]), float(r[1]), float(r[2])
-                    detections.append(Detection(tr.color, tr.u, tr.v, tr.radius, float(r[3]), track=tr.ident))
+            # Plain floats from here: per-element numpy scalars cost more than the refinement of a ball.
+            for tr, (u, v, radius, quality, *_) in zip(found_tracks, result.tolist()):
+                if math.isfinite(u) and quality >= self.min_quality:
+                    tr.du, tr.dv = u - tr.u, v - tr.v
+                    tr.u, tr.v, tr.radius = u, v, radius
                 else:
                     tr.found = False
             _drop_duplicate_tracks(self.tracks, 0.8 * self.expected_radius)
+            # A track dropped as a duplicate reports nothing (the ball is reported by the other one).
+            detections = [
+                Detection(tr.color, tr.u, tr.v, tr.radius, quality, track=tr.ident)
+                for tr, quality in zip(found_tracks, result[:, 3].tolist())
+                if tr.found
+            ]
         lost = [tr for tr in self.tracks if not tr.found]
         if lost:
             counts: dict[str, int] = {}
@@ -749,7 +758,7 @@ def _drop_duplicate_tracks(tracks: list[_Track], min_distance: float) -> None:
     alive = [tr for tr in tracks if tr.found]
     for i, a in enumerate(alive):
         for b in alive[i + 1 :]:
-            if a.found and b.found and np.hypot(a.u - b.u, a.v - b.v) < min_distance:
+            if a.found and b.found and math.hypot(a.u - b.u, a.v - b.v) < min_distance:
                 b.found = False
 
 
