@@ -7,15 +7,18 @@ from scipy.spatial.transform import Rotation
 from magman.errors import MagmanError
 from magman.vision import CameraModel
 from magman.vision.calibration import (
+    CharucoSpec,
     board_points,
     calibrate_intrinsics,
+    calibrate_intrinsics_charuco,
+    find_charuco,
     find_chessboard,
     fit_plane_homography,
     pose_from_markers,
     read_markers,
     write_markers,
 )
-from magman.vision.render import render_chessboard
+from magman.vision.render import render_charuco, render_chessboard
 
 TRUTH = CameraModel(
     K=[[820.0, 0.0, 322.3], [0.0, 815.0, 236.8], [0.0, 0.0, 1.0]],
@@ -92,3 +95,57 @@ def test_plane_homography_fits_a_plane_exactly():
     pixels = camera.project(np.column_stack([plane, np.zeros(20)]))
     _, errors = fit_plane_homography(pixels, plane)
     assert np.max(errors) < 1e-4
+
+
+CHARUCO = CharucoSpec((7, 5), 0.03, 0.022)
+
+
+def charuco_poses(count, seed=0):
+    """Board poses over the field of view, the last two partly outside the image (a chessboard detector fails there)."""
+    rng = np.random.default_rng(seed)
+    for index in range(count):
+        rotation = Rotation.from_euler("xyz", rng.uniform(-30, 30, 3), degrees=True).as_matrix()
+        centre = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.04, 0.04), rng.uniform(0.38, 0.5)])
+        if index >= count - 2:
+            centre[0] = (-1) ** index * 0.13  # a third of the board off the image
+        yield rotation, centre - rotation @ np.array([0.105, 0.075, 0.0])
+
+
+@pytest.fixture(scope="module")
+def charuco_views():
+    return [(r, t, render_charuco(TRUTH, r, t, CHARUCO, seed=i)) for i, (r, t) in enumerate(charuco_poses(8))]
+
+
+def test_charuco_corners_are_identified_at_the_projected_board_corners(charuco_views):
+    partial = 0
+    for rotation, translation, image in charuco_views:
+        found = find_charuco(image, CHARUCO)
+        assert found is not None
+        corners, ids = found
+        expected = TRUTH.project(CHARUCO.corners[ids] @ rotation.T + translation)
+        assert np.max(np.linalg.norm(corners - expected, axis=-1)) < 0.15
+        partial += len(ids) < len(CHARUCO.corners)
+    assert partial >= 2  # views with part of the board out of the image still count
+
+
+def test_charuco_intrinsics_recover_the_camera(charuco_views):
+    result = calibrate_intrinsics_charuco([image for _, _, image in charuco_views], CHARUCO, fix_k3=True)
+    assert result.rms < 0.1 and len(result.used) == len(charuco_views)
+    np.testing.assert_allclose(result.K[[0, 1], [0, 1]], TRUTH.K[[0, 1], [0, 1]], rtol=3e-3)
+    np.testing.assert_allclose(result.K[:2, 2], TRUTH.K[:2, 2], atol=1.5)
+    recovered = result.camera()
+    rng = np.random.default_rng(3)
+    points = np.column_stack([rng.uniform(-0.07, 0.07, (300, 2)), rng.uniform(0.35, 0.42, 300)])
+    assert np.max(np.linalg.norm(recovered.project(points) - TRUTH.project(points), axis=-1)) < 1.0
+
+
+def test_charuco_user_errors():
+    with pytest.raises(MagmanError, match="smaller than the square"):
+        CharucoSpec((7, 5), 0.03, 0.03)
+    with pytest.raises(MagmanError, match="unknown"):
+        CharucoSpec((7, 5), 0.03, 0.02, "DICT_NOPE")
+    with pytest.raises(MagmanError, match="needs 55"):
+        CharucoSpec((11, 10), 0.03, 0.02, "DICT_4X4_50")
+    blank = np.full((480, 640), 128, np.uint8)
+    with pytest.raises(MagmanError, match="found in 0 of 3"):
+        calibrate_intrinsics_charuco([blank] * 3, CHARUCO)

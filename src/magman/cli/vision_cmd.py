@@ -101,44 +101,66 @@ def detect_command(
         _table(result["image"], [["colour", "u px", "v px", "x mm", "y mm", "z mm", "quality"], *rows])
 
 
-def _pattern(text: str) -> tuple[int, int]:
+def _grid(text: str, name: str, what: str, minimum: int) -> tuple[int, int]:
+    """COLUMNSxROWS -> (columns, rows); MagmanError naming the option otherwise."""
     try:
         columns, rows = (int(x) for x in text.lower().split("x"))
     except ValueError:
-        raise MagmanError(f"pattern = {text!r}: must be COLUMNSxROWS of inner corners, e.g. 9x6") from None
-    if columns < 2 or rows < 2:
-        raise MagmanError(f"pattern = {text!r}: needs at least 2x2 inner corners")
+        raise MagmanError(f"{name} = {text!r}: must be COLUMNSxROWS of {what}, e.g. {minimum + 5}x{minimum + 2}") from None
+    if columns < minimum or rows < minimum:
+        raise MagmanError(f"{name} = {text!r}: needs at least {minimum}x{minimum} {what}")
     return columns, rows
+
+
+def _pattern(text: str) -> tuple[int, int]:
+    return _grid(text, "pattern", "inner corners", 2)
 
 
 @vision_app.command("calibrate")
 def calibrate_command(
     out: Path = typer.Option(..., "--out", help="Camera TOML to write."),
-    images: Path | None = typer.Option(None, "--images", help="Folder of chessboard images for the intrinsics (K, dist)."),
+    images: Path | None = typer.Option(None, "--images", help="Folder of chessboard or ChArUco images for the intrinsics (K, dist)."),
+    board: str = typer.Option("chessboard", "--board", help="Calibration target in --images: chessboard or charuco."),
     pattern: str = typer.Option("9x6", "--pattern", help="Inner corners of the chessboard, COLUMNSxROWS."),
-    square: float = typer.Option(0.02, "--square", min=1e-4, help="Chessboard square size (m)."),
+    squares: str = typer.Option("7x5", "--squares", help="ChArUco board: squares COLUMNSxROWS."),
+    square: float = typer.Option(0.02, "--square", min=1e-4, help="Chessboard or ChArUco square size (m)."),
+    marker: float | None = typer.Option(None, "--marker", min=1e-5, help="ChArUco marker size (m); default 0.75 of the square."),
+    dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="ChArUco ArUco dictionary (OpenCV name)."),
     markers: Path | None = typer.Option(None, "--markers", help="CSV u,v,x,y,z of markers at known world points, for the pose (R, t)."),
     camera_file: Path | None = typer.Option(None, "--camera", help="Start from this camera (intrinsics if no --images, timing)."),
     preset: str = typer.Option("filip2015", "--preset", help="Platform preset whose camera is the default start."),
     fix_k3: bool = typer.Option(False, "--fix-k3", help="Keep k3 = 0 (advisable with few or flat views)."),
     json_output: bool = typer.Option(False, "--json", help="Print the report as JSON."),
 ) -> None:
-    """Calibrate intrinsics from chessboard images and/or the platform pose from markers; report reprojection errors."""
-    from magman.vision import CameraModel
-    from magman.vision.calibration import calibrate_intrinsics, fit_plane_homography, pose_from_markers, read_markers
+    """Calibrate intrinsics from chessboard or ChArUco images and/or the platform pose from markers; report reprojection errors."""
+    from magman.vision.calibration import (
+        CharucoSpec,
+        calibrate_intrinsics,
+        calibrate_intrinsics_charuco,
+        fit_plane_homography,
+        pose_from_markers,
+        read_markers,
+    )
     from magman.vision.sources import ImageFolderSource
 
     if images is None and markers is None:
         raise MagmanError("nothing to calibrate: give --images (intrinsics) and/or --markers (pose)")
+    if board not in ("chessboard", "charuco"):
+        raise MagmanError(f"board = {board!r}: must be chessboard or charuco")
     _, camera = _platform_and_camera(preset, camera_file)
     report: dict = {"out": str(out)}
     if images is not None:
         frames = [frame.image for frame in ImageFolderSource(images)]
         if not frames:
             raise MagmanError(f"{images}: no images")
-        intrinsics = calibrate_intrinsics(frames, _pattern(pattern), square, fix_k3=fix_k3)
+        if board == "charuco":
+            spec = CharucoSpec(_grid(squares, "squares", "squares", 3), square, 0.75 * square if marker is None else marker, dictionary)
+            intrinsics = calibrate_intrinsics_charuco(frames, spec, fix_k3=fix_k3)
+        else:
+            intrinsics = calibrate_intrinsics(frames, _pattern(pattern), square, fix_k3=fix_k3)
         camera = intrinsics.camera(like=camera)
         report["intrinsics"] = {
+            "board": board,
             "images": len(frames),
             "used": len(intrinsics.used),
             "rms_px": intrinsics.rms,
@@ -163,7 +185,7 @@ def calibrate_command(
     rows = []
     if "intrinsics" in report:
         r = report["intrinsics"]
-        rows.append(["intrinsics", f"{r['used']}/{r['images']} boards", f"{r['rms_px']:.3f}", f"{r['worst_view_px']:.3f}"])
+        rows.append([f"intrinsics ({r['board']})", f"{r['used']}/{r['images']} boards", f"{r['rms_px']:.3f}", f"{r['worst_view_px']:.3f}"])
     if "pose" in report:
         r = report["pose"]
         rows.append(["pose (solvePnP)", f"{r['markers']} markers", f"{r['rms_px']:.3f}", f"{r['max_px']:.3f}"])
@@ -172,6 +194,30 @@ def calibrate_command(
         rows.append(["plane homography", "same markers", f"{r['rms_px']:.3f}", f"{r['max_px']:.3f}"])
     _table("Reprojection error", [["step", "data", "rms px", "max px"], *rows])
     console.print(f"wrote {out}")
+
+
+@vision_app.command("charuco-board")
+def charuco_board_command(
+    out: Path = typer.Option(..., "--out", help="Image file to write (PNG), for printing."),
+    squares: str = typer.Option("7x5", "--squares", help="Squares COLUMNSxROWS."),
+    square: float = typer.Option(0.03, "--square", min=1e-4, help="Square size (m) when printed at --dpi."),
+    marker: float | None = typer.Option(None, "--marker", min=1e-5, help="Marker size (m); default 0.75 of the square."),
+    dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="ArUco dictionary (OpenCV name)."),
+    dpi: float = typer.Option(300.0, "--dpi", min=50.0, help="Print resolution (dots per inch)."),
+) -> None:
+    """Write a printable ChArUco board for `vision calibrate --board charuco` (check the printed square size)."""
+    import cv2
+
+    from magman.vision.calibration import CharucoSpec
+
+    spec = CharucoSpec(_grid(squares, "squares", "squares", 3), square, 0.75 * square if marker is None else marker, dictionary)
+    texels = max(20, round(square / 0.0254 * dpi))
+    image, margin = spec.texture(texels)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), image):
+        raise MagmanError(f"{out}: could not write the image (unknown extension?)")
+    console.print(f"wrote {out}: {image.shape[1]}x{image.shape[0]} px, {texels} px per {square * 1e3:g} mm square at {dpi:g} dpi, "
+                  f"margin {margin * 1e3:.1f} mm")
 
 
 @vision_app.command("render")

@@ -1,8 +1,11 @@
-"""Camera calibration: intrinsics from chessboard images, the platform pose from markers, and the
-thesis-style plane homography for comparison.
+"""Camera calibration: intrinsics from chessboard or ChArUco images, the platform pose from markers,
+and the thesis-style plane homography for comparison.
 
-* Intrinsics: ``cv2.findChessboardCorners`` + ``cv2.cornerSubPix`` on each image, then
-  ``cv2.calibrateCamera`` (K and the five distortion coefficients k1 k2 p1 p2 k3).
+* Intrinsics: ``cv2.findChessboardCorners`` + ``cv2.cornerSubPix`` on each image, or
+  ``cv2.aruco.CharucoDetector`` for a ChArUco board (a chessboard whose white squares carry ArUco
+  markers: every corner is identified, so boards seen partly, cut by the image border or at
+  steep angles still count), then ``cv2.calibrateCamera`` (K and the five distortion
+  coefficients k1 k2 p1 p2 k3).
 * Pose: markers (or ball positions) at known world points on or around the surface and their
   measured pixels; ``cv2.solvePnP`` (SQPnP for the start, Levenberg-Marquardt refinement) gives
   R, t with x_cam = R x_world + t.
@@ -51,6 +54,76 @@ def find_chessboard(image: NDArray[np.uint8], pattern: tuple[int, int]) -> Array
     return corners
 
 
+@dataclass(frozen=True)
+class CharucoSpec:
+    """A ChArUco board: ``squares`` = (columns, rows) of chessboard squares of side ``square`` (m),
+    ArUco markers of side ``marker`` (m) from the OpenCV dictionary ``dictionary`` in the white ones.
+
+    Board coordinates (OpenCV's): origin at the outer top-left corner of the printed squares,
+    x along the columns, y along the rows, z = 0 on the board; the (columns - 1) x (rows - 1)
+    inner corners are :attr:`corners`, indexed by the ids the detector reports.
+    """
+
+    squares: tuple[int, int] = (7, 5)
+    square: float = 0.03
+    marker: float = 0.022
+    dictionary: str = "DICT_5X5_100"
+
+    def __post_init__(self):
+        columns, rows = (int(n) for n in self.squares)
+        object.__setattr__(self, "squares", (columns, rows))
+        if columns < 3 or rows < 3:
+            raise MagmanError(f"charuco squares = {columns}x{rows}: need at least 3x3 squares")
+        if not 0 < self.marker < self.square:
+            raise MagmanError(f"charuco marker = {self.marker} m: must be > 0 and smaller than the square ({self.square} m)")
+        if not self.dictionary.startswith("DICT_") or not hasattr(cv2.aruco, self.dictionary):
+            known = ", ".join(name for name in dir(cv2.aruco) if name.startswith("DICT_"))
+            raise MagmanError(f"charuco dictionary = {self.dictionary!r}: unknown (known: {known})")
+        markers = len(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList)
+        if markers < columns * rows // 2:
+            raise MagmanError(f"charuco dictionary {self.dictionary} has {markers} markers: a {columns}x{rows} board needs {columns * rows // 2}")
+
+    def board(self) -> cv2.aruco.CharucoBoard:
+        """The OpenCV board object (made afresh: OpenCV objects are not shared between threads)."""
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return cv2.aruco.CharucoBoard(self.squares, float(self.square), float(self.marker), dictionary)
+
+    @property
+    def corners(self) -> Array:
+        """Inner-corner coordinates (N, 3) on the board (m), row by row; row i has id i."""
+        return np.asarray(self.board().getChessboardCorners(), dtype=float).reshape(-1, 3)
+
+    def texture(self, texels_per_square: int = 100, margin_squares: float = 0.5) -> tuple[NDArray[np.uint8], float]:
+        """The print (rows, columns of texels) with a white margin, and the margin (m) around the squares.
+
+        Squares span exactly ``texels_per_square`` texels, so their corners lie on texel edges.
+        """
+        columns, rows = self.squares
+        margin = int(round(margin_squares * texels_per_square))
+        size = (columns * texels_per_square + 2 * margin, rows * texels_per_square + 2 * margin)
+        image = self.board().generateImage(size, marginSize=margin, borderBits=1)
+        return image, margin * self.square / texels_per_square
+
+
+def find_charuco(image: NDArray[np.uint8], spec: CharucoSpec, min_corners: int = 6) -> tuple[Array, NDArray[np.int64]] | None:
+    """Sub-pixel ChArUco corners (N, 2) and their ids (N,), or None if fewer than ``min_corners`` are found."""
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(spec.board()).detectBoard(gray)
+    if corners is None or ids is None or len(ids) < min_corners:
+        return None
+    corners = corners.reshape(-1, 2).astype(np.float32)
+    # The detector's own refinement leaves up to ~0.3 px on steep views; cornerSubPix in a window
+    # that stays inside the white gap between the corner and the nearest marker (a marker edge
+    # in the window would pull the corner) brings it to ~0.05-0.1 px on rendered boards.
+    gaps = np.linalg.norm(corners[:, None] - corners[None], axis=-1) + np.eye(len(corners)) * 1e9
+    square_px = float(np.median(gaps.min(axis=1)))
+    gap_px = 0.5 * (spec.square - spec.marker) / spec.square * square_px
+    half = int(np.clip(np.floor(0.8 * gap_px), 2, 5))
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    corners = cv2.cornerSubPix(gray, corners.reshape(-1, 1, 2).copy(), (half, half), (-1, -1), criteria)
+    return corners.reshape(-1, 2).astype(float), ids.reshape(-1).astype(np.int64)
+
+
 @dataclass
 class IntrinsicCalibration:
     """Result of :func:`calibrate_intrinsics`: K, dist, the RMS reprojection error and per-view errors (px)."""
@@ -89,6 +162,42 @@ def calibrate_intrinsics(
             used.append(index)
     if len(used) < 3:
         raise MagmanError(f"chessboard {pattern[0]}x{pattern[1]} found in {len(used)} of {len(images)} images: need at least 3")
+    return _calibrate(object_points, image_points, used, resolution, fix_k3)
+
+
+def calibrate_intrinsics_charuco(
+    images: Sequence[NDArray[np.uint8]],
+    spec: CharucoSpec,
+    *,
+    fix_k3: bool = False,
+    min_corners: int = 6,
+) -> IntrinsicCalibration:
+    """Calibrate K and dist from ChArUco images (each view may show part of the board).
+
+    A view counts if at least ``min_corners`` identified corners are found; MagmanError if
+    fewer than 3 views count.
+    """
+    object_points, image_points, used = [], [], []
+    resolution = None
+    template = spec.corners.astype(np.float32)
+    for index, image in enumerate(images):
+        resolution = (image.shape[1], image.shape[0])
+        found = find_charuco(image, spec, min_corners)
+        if found is not None:
+            corners, ids = found
+            object_points.append(template[ids])
+            image_points.append(corners.astype(np.float32)[:, None, :])
+            used.append(index)
+    if len(used) < 3:
+        columns, rows = spec.squares
+        raise MagmanError(
+            f"charuco board {columns}x{rows} squares ({spec.dictionary}) found in {len(used)} of {len(images)} images: need at least 3"
+        )
+    return _calibrate(object_points, image_points, used, resolution, fix_k3)
+
+
+def _calibrate(object_points: list, image_points: list, used: list[int], resolution, fix_k3: bool) -> IntrinsicCalibration:
+    """``cv2.calibrateCamera`` on the views' correspondences, with the per-view RMS reprojection errors."""
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     rms, k, dist, rvecs, tvecs = cv2.calibrateCamera(object_points, image_points, resolution, None, None, flags=flags)
     errors = []

@@ -346,6 +346,72 @@ def _square_wave(x: Array, footprint: Array) -> Array:
     return sign * np.clip(distance / np.maximum(footprint, 1e-12), 0.0, 0.5) * 2.0
 
 
+def _board_coordinates(camera: CameraModel, board_rotation: ArrayLike, board_translation: ArrayLike) -> tuple[Array, Array, Array]:
+    """Where every pixel's ray meets a board plane: board (x, y) (m) and the ray length s (H, W) each.
+
+    Board points map to the world as X = R_b x + t_b; in board coordinates the ray is
+    R_b^T (O - t_b) + s R_b^T d and meets the plane z = 0 at s = -o_z / d_z (s <= 0: behind).
+    """
+    rotation = np.asarray(board_rotation, dtype=float)
+    translation = np.asarray(board_translation, dtype=float)
+    directions = pixel_rays(camera)
+    o = (camera.centre - translation) @ rotation
+    d = directions @ rotation
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = -o[2] / d[..., 2]
+    return o[0] + s * d[..., 0], o[1] + s * d[..., 1], s
+
+
+def render_board_image(
+    camera: CameraModel,
+    board_rotation: ArrayLike,
+    board_translation: ArrayLike,
+    texture: NDArray[np.uint8],
+    texels_per_metre: float,
+    texture_origin: tuple[float, float] = (0.0, 0.0),
+    *,
+    supersample: int = 3,
+    black: float = 30.0,
+    white: float = 225.0,
+    background: float = 110.0,
+    psf_sigma: float = 0.5,
+    noise: float = 1.0,
+    seed: int = 0,
+) -> NDArray[np.uint8]:
+    """Grey image of a printed planar target (a ChArUco board) seen by ``camera``.
+
+    ``texture`` (h, w) is the print, 0 = black, 255 = white; its x (columns) and y (rows) run
+    along the board's x and y axes at ``texels_per_metre``, its top-left texel corner lies at
+    board coordinates ``texture_origin`` (m). Each pixel averages ``supersample``^2 sub-pixel samples, placed with
+    the local Jacobian of the pixel -> board mapping and read bilinearly from the texture (its
+    texel size should be at most a sub-sample's footprint); then a Gaussian PSF and noise.
+    """
+    board_x, board_y, s = _board_coordinates(camera, board_rotation, board_translation)
+    # Texture coordinates with texel centres at integers (the cv2.remap convention).
+    tx = (board_x - texture_origin[0]) * texels_per_metre - 0.5
+    ty = (board_y - texture_origin[1]) * texels_per_metre - 0.5
+    seen = np.isfinite(tx) & np.isfinite(ty) & (s > 0)
+    tx = np.where(seen, tx, -1e6)
+    ty = np.where(seen, ty, -1e6)
+    dtx_dv, dtx_du = (g.astype(np.float32) for g in np.gradient(tx))
+    dty_dv, dty_du = (g.astype(np.float32) for g in np.gradient(ty))
+    tx32, ty32 = tx.astype(np.float32), ty.astype(np.float32)
+    print_ = (texture.astype(np.float32) / 255.0) * (white - black) + black
+    total = np.zeros(tx.shape, np.float32)
+    offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
+    for dv in np.float32(offsets):
+        for du in np.float32(offsets):
+            map_x = tx32 + (du * dtx_du + dv * dtx_dv)
+            map_y = ty32 + (du * dty_du + dv * dty_dv)
+            total += cv2.remap(print_, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=float(background))
+    value = np.where(seen, total / np.float32(supersample**2), np.float32(background))
+    if psf_sigma > 0:
+        value = cv2.GaussianBlur(value, (0, 0), psf_sigma)
+    if noise > 0:
+        value = value + np.random.default_rng(seed).normal(0.0, noise, value.shape)
+    return np.clip(np.rint(value), 0, 255).astype(np.uint8)
+
+
 def render_chessboard(
     camera: CameraModel,
     board_rotation: ArrayLike,
@@ -363,16 +429,9 @@ def render_chessboard(
     (columns + 1) x (rows + 1) squares have a one-square white margin. Edges are anti-aliased
     analytically: each checker edge ramps over the pixel's footprint on the board.
     """
-    rotation = np.asarray(board_rotation, dtype=float)
-    translation = np.asarray(board_translation, dtype=float)
-    directions = pixel_rays(camera)
-    # Into board coordinates: x = R_b^T (X - t_b); intersect with the board plane z = 0.
-    o = (camera.centre - translation) @ rotation
-    d = directions @ rotation
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = -o[2] / d[..., 2]
-    x = (o[0] + s * d[..., 0]) / square + 1.0  # in squares; inner corner (0, 0) sits at 1
-    y = (o[1] + s * d[..., 1]) / square + 1.0
+    board_x, board_y, s = _board_coordinates(camera, board_rotation, board_translation)
+    x = board_x / square + 1.0  # in squares; inner corner (0, 0) sits at 1
+    y = board_y / square + 1.0
     columns, rows = pattern
     footprint_x = np.hypot(*np.gradient(x))
     footprint_y = np.hypot(*np.gradient(y))
@@ -384,3 +443,24 @@ def render_chessboard(
     if noise > 0:
         value = value + np.random.default_rng(seed).normal(0.0, noise, value.shape)
     return np.clip(np.rint(value), 0, 255).astype(np.uint8)
+
+
+def render_charuco(
+    camera: CameraModel,
+    board_rotation: ArrayLike,
+    board_translation: ArrayLike,
+    spec,
+    *,
+    texels_per_square: int = 160,
+    noise: float = 1.0,
+    seed: int = 0,
+) -> NDArray[np.uint8]:
+    """Grey image of the ChArUco board ``spec`` (:class:`magman.vision.calibration.CharucoSpec`) seen by ``camera``.
+
+    The board maps to the world as X = R_b x + t_b (board coordinates as in ``spec.corners``),
+    printed with a half-square white margin; see :func:`render_board_image`.
+    """
+    texture, margin = spec.texture(texels_per_square)
+    return render_board_image(
+        camera, board_rotation, board_translation, texture, texels_per_square / spec.square, (-margin, -margin), noise=noise, seed=seed
+    )
