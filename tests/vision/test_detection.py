@@ -157,3 +157,22 @@ def test_hough_annotator_evaluation_and_threshold_picking(renderer):
     assert len(table) == 3
     assert best.saturation_min in (60, 120)  # 250 finds nothing
     assert next(row for row in table if row["saturation_min"] == 250)["detection_rate"] == 0.0
+
+
+def test_ball_locator_returns_world_centres_in_platform_ball_order(renderer):
+    from magman.vision import BallLocator
+
+    platform = PLATFORM.with_ball_count(3)
+    locator = BallLocator(platform)
+    xy = np.array([[0.085, 0.01], [-0.02, 0.03], [0.01, -0.07]])  # the first on the rim
+    colors = [ball.color for ball in platform.balls]
+    frames = [renderer.render(centres(xy + [0.0004 * k, 0.0]), colors) for k in range(3)]
+    for k, frame in enumerate(frames):  # the first frame is a full search, then window tracking
+        located = locator.locate(frame.image, t=k / 45)
+        assert located.found.all() and np.all(located.quality > 0.5)
+        assert np.max(np.linalg.norm(located.centres - frame.centres, axis=-1)) < 2e-4
+        np.testing.assert_allclose(located.pixels, frame.pixels, atol=0.15)
+    np.testing.assert_allclose(locator(frames[-1].image), frames[-1].centres[:, :2], atol=2e-4)  # the (B, 2) call
+    empty = renderer.render(np.empty((0, 3)), [])
+    located = locator.locate(empty.image)
+    assert not located.found.any() and np.all(located.quality == 0) and np.isnan(locator(empty.image)).all()

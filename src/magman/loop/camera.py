@@ -243,14 +243,14 @@ class VisionPipeline:
 
     def __init__(self, platform, seed: int = 0):
         from magman import vision
-        from magman.geometry.profiles import centre_profile
 
-        self.camera = vision.CameraModel.from_config(platform.camera)
-        self.profile = centre_profile(platform.surface, platform.ball.radius)
-        self.colors = [ball.color for ball in platform.balls]
+        # The tracker and the world mapping are the vision layer's BallLocator (shared with the runtime).
+        self.locator = vision.BallLocator(platform)
+        self.camera = self.locator.camera
+        self.profile = self.locator.profile
+        self.colors = self.locator.colors
+        self.tracker = self.locator.tracker
         self.renderer = vision.Renderer(self.camera, platform.surface, platform.ball.radius, seed=seed)
-        self.tracker = vision.BallTracker(self.colors, camera=self.camera, profile=self.profile,
-                                          ball_radius=platform.ball.radius)
 
     def measure(self, positions: np.ndarray, velocities: np.ndarray, t: float) -> np.ndarray:
         rho = np.hypot(positions[:, 0], positions[:, 1])
@@ -261,10 +261,9 @@ class VisionPipeline:
         frame = self.renderer.render(np.column_stack([positions, heights]), self.colors,
                                      velocities=np.column_stack([velocities, vz]), t=t)
         found = np.full((len(positions), 2), np.nan)
-        for detection in self.tracker.update(frame.image, t):
-            index = detection.track if detection.track >= 0 else 0
-            if index < len(found) and detection.world is not None:
-                found[index] = np.asarray(detection.world)[:2]
+        located = self.locator.horizontal(frame.image, t)
+        rows = min(len(found), len(located))
+        found[:rows] = located[:rows]
         return found
 
 

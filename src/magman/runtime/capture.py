@@ -37,6 +37,10 @@ def _measurement(sequence: int, frame_time: float, arrival: float, positions: np
 class VisionLocator:
     """Frame -> (B, 2) ball centres (m) with the vision layer's tracker and the exact ray cast.
 
+    A thin adapter over :class:`magman.vision.BallLocator` (the same set-up the closed loop's
+    ``VisionPipeline`` uses): ``locator(frame)`` returns the horizontal centres, NaN rows for balls
+    not found.
+
     Parameters
     ----------
     platform : the platform (camera model, surface, balls and their colours).
@@ -44,23 +48,16 @@ class VisionLocator:
     """
 
     def __init__(self, platform: Any, camera: Any = None):
-        from magman import vision
-        from magman.geometry.profiles import centre_profile
-        from magman.vision.tracking import BallTracker
+        from magman.vision import BallLocator
 
-        self.camera = camera or vision.CameraModel.from_config(platform.camera)
-        self.profile = centre_profile(platform.surface, platform.ball.radius)
-        self.ball_count = len(platform.balls)
-        self.tracker = BallTracker([ball.color for ball in platform.balls], camera=self.camera,
-                                   profile=self.profile, ball_radius=platform.ball.radius)
+        self.locator = BallLocator(platform, camera)
+        self.camera = self.locator.camera
+        self.profile = self.locator.profile
+        self.ball_count = self.locator.ball_count
+        self.tracker = self.locator.tracker
 
     def __call__(self, frame: np.ndarray) -> np.ndarray:
-        positions = np.full((self.ball_count, 2), np.nan)
-        for detection in self.tracker.update(frame):
-            index = detection.track if detection.track >= 0 else 0
-            if index < self.ball_count and detection.world is not None:
-                positions[index] = detection.world[:2]
-        return positions
+        return self.locator.horizontal(frame)
 
 
 def open_frame_source(spec: str, platform: Any) -> Any:

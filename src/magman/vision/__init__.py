@@ -2,6 +2,7 @@
 
 from .camera import CameraModel, polygon_centroid
 from .colors import DEFAULT_COLORS, PRESETS, ColorClass, color_classes
+from .locate import BallLocator, Located
 from .raycast import (
     apply_homography,
     cast_to_plane,
@@ -15,11 +16,13 @@ from .tracking import BallTracker, Detection, coarse_blobs, detect_balls, refine
 
 __all__ = [
     "BALL_COLORS_BGR",
+    "BallLocator",
     "BallTracker",
     "CameraModel",
     "ColorClass",
     "DEFAULT_COLORS",
     "Detection",
+    "Located",
     "PRESETS",
     "RenderedFrame",
     "Renderer",
