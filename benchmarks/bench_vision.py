@@ -8,7 +8,9 @@ sensor noise, still shaded, highlighted and quantized to 8 bits) and "noisy" (si
 Timed per frame (median over the frames, after a warm-up):
 * ``BallTracker.detect`` (coarse grid + sub-pixel refinement of every ball, full frame), pixels only;
 * the world mapping of a frame's detections (``cast_to_surface`` with the perspective correction);
-* ``BallTracker.update`` once locked on (window-only tracking), per ball;
+* ``BallTracker.update`` once locked on (window-only tracking), per ball, pixels only ("track"), and
+  with the world mapping of its detections ("track+world": ``BallLocator.locate``, what the loop and
+  the runtime call per frame);
 * the thesis detector (``thesis_detect``, 1 ball);
 * the peer, in the same run on the same frames: ``cv2.HoughCircles`` (HOUGH_GRADIENT, dp = 1) on the
   median-blurred saturation channel, colour conversion included, radius range +-20 %.
@@ -32,7 +34,7 @@ import numpy as np
 
 from magman import config
 from magman.geometry import centre_profile
-from magman.vision import BallTracker, CameraModel, Renderer, cast_to_surface
+from magman.vision import BallLocator, BallTracker, CameraModel, Renderer, cast_to_surface
 from magman.vision.annotate import error_statistics, hough_annotate
 from magman.vision.detection import thesis_detect
 
@@ -87,17 +89,23 @@ def run_case(name, camera, platform, profile, balls, noise, rng):
     world_time = median_time(lambda p: cast_to_surface(camera, p, profile, ball_radius=radius), [pixels] * 10)
 
     # Window-only tracking: lock on each frame, then time the next update on it.
-    track_times = []
-    for f in frames:
-        tracker.reset()
-        tracker.update(f.image)
-        best = np.inf
-        for _ in range(3):
-            start = time.perf_counter()
-            tracker.update(f.image)
-            best = min(best, time.perf_counter() - start)
-        track_times.append(best)
-    track_time = float(np.median(track_times)) / balls
+    def locked_update_time(update, reset):
+        times = []
+        for f in frames:
+            reset()
+            update(f.image)
+            best = np.inf
+            for _ in range(3):
+                start = time.perf_counter()
+                update(f.image)
+                best = min(best, time.perf_counter() - start)
+            times.append(best)
+        return float(np.median(times)) / balls
+
+    track_time = locked_update_time(tracker.update, tracker.reset)
+    locator = BallLocator(platform.with_ball_count(balls), camera)
+    locator.locate(frames[0].image)
+    locate_time = locked_update_time(locator.locate, locator.reset)
 
     stats, _ = error_statistics([[(d.u, d.v) for d in ds] for ds in detections], [f.pixels for f in frames], 10.0)
     world = {"flat": [], "rim": []}
@@ -117,6 +125,7 @@ def run_case(name, camera, platform, profile, balls, noise, rng):
         "full_ms": full_time * 1e3,
         "world_ms": world_time * 1e3,
         "track_ms_per_ball": track_time * 1e3,
+        "locate_ms_per_ball": locate_time * 1e3,
         "px_mean": stats.mean_abs,
         "px_max": stats.max,
         "found": f"{stats.matched}/{stats.references}",
@@ -158,7 +167,8 @@ def main() -> int:
                 rows.append((name, balls, label, result))
                 r = result
                 print(
-                    f"{name:>9} balls={balls} {label:5}: full {r['full_ms']:6.3f} ms, track {r['track_ms_per_ball']:6.3f} ms/ball, "
+                    f"{name:>9} balls={balls} {label:5}: full {r['full_ms']:6.3f} ms, track {r['track_ms_per_ball']:6.3f} ms/ball "
+                    f"(+world {r['locate_ms_per_ball']:.3f}), "
                     f"world map {r['world_ms']:.3f} ms, "
                     f"err {r['px_mean']:.4f} px (max {r['px_max']:.3f}, found {r['found']}, false+ {r['false_pos']}), "
                     f"world flat {r['world_flat_mm']:.4f} mm rim {r['world_rim_mm']:.4f} mm (max {r['world_rim_max_mm']:.4f}) | "
@@ -173,8 +183,14 @@ def main() -> int:
     cast_ms = median_time(lambda p: cast_to_surface(camera, p, profile, ball_radius=platform.ball.radius), [pixel] * 20) * 1e3
     print(f"cast_to_surface, one pixel: {plain_ms:.3f} ms; with the perspective (blob-centroid) correction: {cast_ms:.3f} ms")
 
-    print("\ntargets (one ball, clean):")
+    print("\ntargets (clean renders; the full-frame limits are for one ball):")
     for name, balls, label, r in rows:
+        if balls == 3 and label == "clean":
+            print(
+                f"  {name}, 3 balls: full {r['full_ms']:.3f} ms; track {r['track_ms_per_ball']:.3f} ms/ball (<= 0.1) "
+                f"{'ok' if r['track_ms_per_ball'] <= 0.1 else 'MISS'}; vs Hough: x{r['hough_ms'] / r['full_ms']:.1f} faster, "
+                f"x{r['hough_px_mean'] / r['px_mean']:.1f} more accurate (>= 5)"
+            )
         if balls == 1 and label == "clean":
             limit = 1.0 if name == "640x480" else 3.0
             print(
