@@ -119,6 +119,34 @@ def test_association_gates_out_far_detection_and_regains_ball():
     assert result.detection.tolist() == [0, 1]
 
 
+def test_exhaustive_association_matches_hungarian_optimum():
+    """The small-problem search gives scipy's gated optimum (most matches, then least cost)."""
+    from scipy.optimize import linear_sum_assignment
+
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        balls = int(rng.integers(1, 5))
+        count = int(rng.integers(0, 6))
+        predicted = rng.uniform(-0.05, 0.05, (balls, 2))
+        detections = rng.uniform(-0.05, 0.05, (count, 2))
+        if count and trial % 3 == 0:
+            detections[rng.integers(count)] = np.nan
+        assoc = DetectionAssociator(balls, gate=0.03)
+        assoc.reset(0.0)
+        result = assoc.assign(detections, predicted, 0.0)
+        expected = np.full(balls, -1)
+        valid = np.flatnonzero(np.all(np.isfinite(detections), axis=1)) if count else np.zeros(0, int)
+        if valid.size:
+            cost = np.sum((predicted[:, None] - detections[None, valid]) ** 2, axis=-1) / 0.03**2
+            allowed = cost <= 1.0
+            rows, cols = linear_sum_assignment(np.where(allowed, cost, 1e6))
+            keep = allowed[rows, cols]
+            expected[rows[keep]] = valid[cols[keep]]
+        assert result.detection.tolist() == expected.tolist(), (trial, balls, count)
+        np.testing.assert_array_equal(result.matched, expected >= 0)
+        assert np.all(np.isnan(result.measured[expected < 0]))
+
+
 # ---------------------------------------------------------------- phase
 def test_phase_plane_angle_on_clean_sinusoid():
     t = np.linspace(0, 3, 500)

@@ -210,39 +210,6 @@ class OrbitPhase:
 
 
 @numba.njit(cache=True)
-def _axial_kernel(p, v, axes, cross, out):
-    """out[:, 0..3] = (s, v_s, c, v_c): positions and velocities along and across each axis."""
-    for b in range(p.shape[0]):
-        out[b, 0] = p[b, 0] * axes[b, 0] + p[b, 1] * axes[b, 1]
-        out[b, 1] = v[b, 0] * axes[b, 0] + v[b, 1] * axes[b, 1]
-        out[b, 2] = p[b, 0] * cross[b, 0] + p[b, 1] * cross[b, 1]
-        out[b, 3] = v[b, 0] * cross[b, 0] + v[b, 1] * cross[b, 1]
-
-
-@numba.njit(cache=True)
-def _cascade_force_kernel(axial, speed_ref, axes, cross, inertance, drag, flat_radius, velocity_gain,
-                          cross_stiffness, cross_damping, cross_integral, force_limit, force):
-    """Inner loops of :meth:`CascadeController.update`: axial velocity loop, cross-axis PD, limit."""
-    for b in range(axial.shape[0]):
-        s, vs, c, vc = axial[b, 0], axial[b, 1], axial[b, 2], axial[b, 3]
-        if abs(vs) > 0.02:
-            direction = 1.0 if vs > 0 else -1.0
-        else:
-            direction = -1.0 if s + 1e-12 > 0 else 1.0  # from rest: toward the centre
-        if abs(s) < flat_radius:
-            along = inertance[b] * velocity_gain * (direction * speed_ref[b] - vs) + drag * vs
-        else:
-            along = 0.0
-        across = -inertance[b] * (cross_stiffness * c + cross_damping * vc + cross_integral[b]) + drag * vc
-        fx = along * axes[b, 0] + across * cross[b, 0]
-        fy = along * axes[b, 1] + across * cross[b, 1]
-        norm = np.sqrt(fx * fx + fy * fy)
-        scale = min(1.0, force_limit[b] / max(norm, 1e-12))
-        force[b, 0] = fx * scale
-        force[b, 1] = fy * scale
-
-
-@numba.njit(cache=True)
 def _phase_error_kernel(phases, lags, out):
     """out_b = r_b - mean(r), r_b = wrap(phi_b + psi_b - phi_0 - psi_0) (ball 0 as the reference).
 
@@ -262,9 +229,147 @@ def _phase_error_kernel(phases, lags, out):
         out[b] -= mean
 
 
+# Controller state vector (floats, so the whole step is one kernel call) and stages.
+_T0, _LAST_T, _STAGE, _SIGN_CHOSEN, _FILTER_READY, _OSCILLATING = range(6)
+_STATE_SIZE = 6
+GATHER, RELEASE, RUN = 0, 1, 2
+STAGE_NAMES = ("gather", "release", "run")
+# Layout of the packed gains (see CascadeController._pack_gains).
+(_G_SPEED, _G_KV, _G_KC, _G_DC, _G_KPHI, _G_KPHI_I, _G_WINDOW, _G_KC_I, _G_CI_LIMIT, _G_AUTHORITY, _G_ACTIVE,
+ _G_FILTER, _G_DRAG, _G_FLAT, _G_GATHER_TIMEOUT, _G_RELEASE_PERIOD, _G_PARK_TOL, _G_PARK_SPEED) = range(18)
+_GAIN_COUNT = 18
+
+
+@numba.njit(cache=True)
+def _cascade_step(t, p, v, axes, cross, park, inertance, force_limit, commanded_lags, lags, release_times,
+                  launch, phase_integral, cross_integral, filtered_error, state, gains,
+                  rho_step, z_table, zp_table, speed0, speed_step, apex, rim_time, rim_apex, energy_gain,
+                  axial, phase, energy, amplitude, raw_error, speed_ref, force):
+    """One control step of :class:`CascadeController` (stage logic, outer phase loop, inner loops).
+
+    Everything the Python method did with small numpy arrays, as scalar loops: no temporaries.
+    """
+    B = p.shape[0]
+    flat = gains[_G_FLAT]
+    for b in range(B):
+        axial[0, b] = p[b, 0] * axes[b, 0] + p[b, 1] * axes[b, 1]
+        axial[1, b] = v[b, 0] * axes[b, 0] + v[b, 1] * axes[b, 1]
+        axial[2, b] = p[b, 0] * cross[b, 0] + p[b, 1] * cross[b, 1]
+        axial[3, b] = v[b, 0] * cross[b, 0] + v[b, 1] * cross[b, 1]
+    _orbit_phase_kernel(axial[0], axial[1], rho_step, z_table, zp_table, speed0, speed_step, apex, rim_time,
+                        rim_apex, flat, energy_gain, phase, energy, amplitude)
+    dt = 0.0 if np.isnan(state[_LAST_T]) else max(t - state[_LAST_T], 0.0)
+    state[_LAST_T] = t
+    limit = gains[_G_CI_LIMIT]
+    for b in range(B):
+        cross_integral[b] = min(max(cross_integral[b] + gains[_G_KC_I] * axial[2, b] * dt, -limit), limit)
+    if np.isnan(state[_T0]):
+        state[_T0] = t
+    if state[_STAGE] == GATHER:
+        parked = True
+        tol2 = gains[_G_PARK_TOL] ** 2
+        speed2 = gains[_G_PARK_SPEED] ** 2
+        for b in range(B):
+            dx = p[b, 0] - park[b, 0]
+            dy = p[b, 1] - park[b, 1]
+            if dx * dx + dy * dy >= tol2 or v[b, 0] ** 2 + v[b, 1] ** 2 >= speed2:
+                parked = False
+        if parked or t - state[_T0] >= gains[_G_GATHER_TIMEOUT]:
+            for b in range(B):
+                release_times[b] = t + (commanded_lags[b] % TWO_PI) / TWO_PI * gains[_G_RELEASE_PERIOD]
+            state[_STAGE] = RELEASE
+    all_released = True
+    for b in range(B):
+        if t < release_times[b]:
+            all_released = False
+    if state[_STAGE] == RELEASE and all_released:
+        state[_STAGE] = RUN
+    oscillating = state[_STAGE] == RUN
+    for b in range(B):
+        if not energy[b] > gains[_G_ACTIVE]:
+            oscillating = False
+    if oscillating and state[_SIGN_CHOSEN] == 0.0:
+        # the pattern with lags psi and with -psi are the same task: keep the nearer one
+        _phase_error_kernel(phase, commanded_lags, raw_error)
+        plus = 0.0
+        for b in range(B):
+            plus += raw_error[b] ** 2
+        for b in range(B):
+            lags[b] = -commanded_lags[b]
+        _phase_error_kernel(phase, lags, raw_error)
+        minus = 0.0
+        for b in range(B):
+            minus += raw_error[b] ** 2
+        if plus <= minus:
+            for b in range(B):
+                lags[b] = commanded_lags[b]
+        state[_SIGN_CHOSEN] = 1.0
+    state[_OSCILLATING] = 1.0 if oscillating else 0.0
+    authority = gains[_G_AUTHORITY]
+    if oscillating:
+        _phase_error_kernel(phase, lags, raw_error)
+        # first-order low-pass of the error (on the circle), time constant gains[_G_FILTER]: the
+        # orbit phase of a driven, damped ball ripples within each cycle
+        blend = 1.0 if state[_FILTER_READY] == 0.0 else dt / (gains[_G_FILTER] + dt)
+        state[_FILTER_READY] = 1.0
+        for b in range(B):
+            filtered_error[b] += blend * ((raw_error[b] - filtered_error[b] + np.pi) % TWO_PI - np.pi)
+            e = filtered_error[b]
+            # conditional integration (|e| < window) with clamping anti-windup: the integral only
+            # trims the steady error left by different natural periods, the proportional part
+            # does the approach without winding the integral up into an overshoot
+            if abs(e) < gains[_G_WINDOW]:
+                phase_integral[b] = min(max(phase_integral[b] + gains[_G_KPHI_I] * e * dt, -authority), authority)
+            factor = min(max(1.0 - gains[_G_KPHI] * e - phase_integral[b], 1.0 - authority), 1.0 + authority)
+            speed_ref[b] = gains[_G_SPEED] * factor
+    else:
+        state[_FILTER_READY] = 0.0
+        for b in range(B):
+            raw_error[b] = 0.0
+            filtered_error[b] = 0.0
+            speed_ref[b] = gains[_G_SPEED]
+    kv, kc, dc, drag = gains[_G_KV], gains[_G_KC], gains[_G_DC], gains[_G_DRAG]
+    for b in range(B):
+        s, vs, c, vc = axial[0, b], axial[1, b], axial[2, b], axial[3, b]
+        if t < release_times[b]:
+            # parked ball: position PD on its parking point (gravity-free on the flat)
+            fx = inertance[b] * (kc * (park[b, 0] - p[b, 0]) - dc * v[b, 0]) + drag * v[b, 0]
+            fy = inertance[b] * (kc * (park[b, 1] - p[b, 1]) - dc * v[b, 1]) + drag * v[b, 1]
+        else:
+            if launch[b] == 0.0 and state[_STAGE] != GATHER and release_times[b] > -np.inf:
+                # just released: launched toward the centre, and kept so until it crosses it
+                launch[b] = -1.0 if s > 0 else 1.0
+            if launch[b] != 0.0 and launch[b] * s > 0.0:
+                launch[b] = 2.0  # crossed its centre: free oscillation from now on
+            if launch[b] == 1.0 or launch[b] == -1.0:
+                direction = launch[b]
+            elif abs(vs) > 0.02:
+                direction = 1.0 if vs > 0 else -1.0
+            else:
+                direction = -1.0 if s + 1e-12 > 0 else 1.0  # from rest: toward the centre
+            along = inertance[b] * kv * (direction * speed_ref[b] - vs) + drag * vs if abs(s) < flat else 0.0
+            across = -inertance[b] * (kc * c + dc * vc + cross_integral[b]) + drag * vc
+            fx = along * axes[b, 0] + across * cross[b, 0]
+            fy = along * axes[b, 1] + across * cross[b, 1]
+        norm = np.sqrt(fx * fx + fy * fy)
+        scale = min(1.0, force_limit[b] / max(norm, 1e-12))
+        force[b, 0] = fx * scale
+        force[b, 1] = fy * scale
+
+
 @dataclass(frozen=True)
 class CascadeGains:
-    """Gains of the cascade (accelerations per error, so they carry over between ball masses)."""
+    """Gains of the cascade (accelerations per error, so they carry over between ball masses).
+
+    Phase loop design: a relative speed change f of one ball changes its period by
+    d ln T / d ln V ~ -0.54 f (small balls, V = 0.24 m/s: ``OrbitPhase.period``), so its phase
+    error obeys de/dt = -a u with a = 0.54 omega = 2.1 rad/s per unit of relative speed and
+    u = k_phi e + k_phi,i int e. With k_phi = 0.5 the proportional loop closes at a k_phi = 1.05 1/s
+    (a 30 deg error is under 10 deg in about 1 s); the integral is small (a k_phi,i = 0.1 1/s^2)
+    and runs only near synchronism, so it trims steady errors without the overshoot that a
+    k_phi = 0.25, k_phi,i = 0.1 pair gave (zeta 0.57, natural frequency 0.46 rad/s: errors that
+    took 10-20 s to settle, observed in sync3).
+    """
 
     speed: float = 0.24
     """Nominal flat speed V_nom (m/s); thesis: 24 cm/s."""
@@ -274,13 +379,15 @@ class CascadeGains:
     """k_c (1/s^2) of the cross-axis PD."""
     cross_damping: float = 10.0
     """d_c (1/s) of the cross-axis PD."""
-    phase_gain: float = 0.25
+    phase_gain: float = 0.5
     """k_phi (1/rad): relative change of the flat speed per radian of phase error."""
-    phase_integral_gain: float = 0.1
+    phase_integral_gain: float = 0.05
     """k_phi,i (1/(rad s)): integral action, removes the steady phase error that different
     natural periods of the balls (tilt, uneven surface, off-axis motion) would leave."""
-    integral_window: float = 0.5
+    integral_window: float = 0.2
     """Phase error (rad) below which the phase integrator runs (conditional integration)."""
+    error_filter: float = 0.3
+    """Time constant (s) of the low-pass on the phase error."""
     cross_integral_gain: float = 60.0
     """k_c,i (1/s^3): integral action of the cross-axis loop (a tilt is a constant force)."""
     cross_integral_limit: float = 0.5
@@ -322,6 +429,10 @@ class CascadeController:
     park_radius, gather_timeout
         Parking distance from the centre (m); longest gather stage (s), after which the release
         starts wherever the balls are.
+
+    The whole step is one numba kernel (``_cascade_step``) on preallocated buffers; the
+    attributes ``last_phase``, ``last_error`` (filtered, rad), ``last_speed_ref`` are those
+    buffers (read them, do not keep them across steps).
     """
 
     def __init__(self, platform, axis_angles: ArrayLike, phase_lags: ArrayLike, *, gains: CascadeGains | None = None,
@@ -329,36 +440,77 @@ class CascadeController:
                  gather_timeout: float = 6.0):
         self.gains = gains or CascadeGains()
         angles = np.asarray(axis_angles, dtype=float)
-        self.ball_count = angles.size
+        self.ball_count = B = angles.size
         platform = platform.with_ball_count(self.ball_count)
         self.axes = np.ascontiguousarray(np.column_stack([np.cos(angles), np.sin(angles)]))
         self.cross = np.ascontiguousarray(np.column_stack([-np.sin(angles), np.cos(angles)]))
-        self.commanded_lags = np.asarray(phase_lags, dtype=float)
+        self.commanded_lags = np.ascontiguousarray(phase_lags, dtype=float)
         self.auto_sign = auto_sign
         self.inertance = np.array([(1.0 + b.inertia_factor) * b.mass for b in platform.balls])
         self.force_limit = self.gains.force_limit * np.array([b.mass for b in platform.balls]) / 0.110
         self.drag = platform.plant.viscous_drag
         self.orbit = OrbitPhase(platform, 0)
-        self._axial = np.empty((self.ball_count, 4))
         self.flat_radius = self.orbit.flat_radius
         self.staged = staged
-        self.park = -park_radius * self.axes
+        self.park = np.ascontiguousarray(-park_radius * self.axes)
         self.gather_timeout = float(gather_timeout)
+        self._packed_gains = self._pack_gains()
+        orbit = self.orbit
+        self._orbit_tables = (orbit._rho_step, orbit._z_table, orbit._zp_table, float(orbit.speeds[0]),
+                              float(orbit.speeds[1] - orbit.speeds[0]), orbit.apex, orbit._rim_time,
+                              orbit.rim_time_to_apex, orbit.energy_gain)
+        self._axial = np.zeros((4, B))
+        self._energy = np.zeros(B)
+        self._amplitude = np.zeros(B)
+        self._raw_error = np.zeros(B)
+        self.lags = self.commanded_lags.copy()
+        self.release_times = np.zeros(B)
+        self._launch = np.zeros(B)  # 0 not launched, +-1 launch direction, 2 free (see _cascade_step)
+        self.phase_integral = np.zeros(B)  # k_phi,i * int e dt, relative speed
+        self.cross_integral = np.zeros(B)  # k_c,i * int c dt, m/s^2
+        self.last_phase = np.zeros(B)
+        self.last_error = np.zeros(B)  # the filtered error the loop acts on
+        self.last_speed_ref = np.zeros(B)
+        self._state = np.zeros(_STATE_SIZE)
         self.reset()
 
+    def _pack_gains(self):
+        g = self.gains
+        packed = np.zeros(_GAIN_COUNT)
+        packed[[_G_SPEED, _G_KV, _G_KC, _G_DC, _G_KPHI, _G_KPHI_I, _G_WINDOW, _G_KC_I, _G_CI_LIMIT, _G_AUTHORITY,
+                _G_ACTIVE, _G_FILTER]] = (
+            g.speed, g.velocity_gain, g.cross_stiffness, g.cross_damping, g.phase_gain, g.phase_integral_gain,
+            g.integral_window, g.cross_integral_gain, g.cross_integral_limit, g.speed_authority, g.active_speed,
+            max(g.error_filter, 0.0))
+        packed[[_G_DRAG, _G_FLAT, _G_GATHER_TIMEOUT, _G_RELEASE_PERIOD, _G_PARK_TOL, _G_PARK_SPEED]] = (
+            self.drag, self.flat_radius, self.gather_timeout, float(self.orbit.period(g.speed)), 0.004, 0.02)
+        return packed
+
     def reset(self) -> None:
-        self.lags = self.commanded_lags.copy()
-        self.sign_chosen = not self.auto_sign or self.staged
-        self.stage = "gather" if self.staged else "run"
-        self.release_times = np.zeros(self.ball_count) if not self.staged else np.full(self.ball_count, np.inf)
-        self._t0: float | None = None
-        self.last_phase = np.zeros(self.ball_count)
-        self.last_error = np.zeros(self.ball_count)
-        self.last_speed_ref = np.full(self.ball_count, self.gains.speed)
-        self.synchronizing = False
-        self.phase_integral = np.zeros(self.ball_count)  # k_phi,i * int e dt, relative speed
-        self.cross_integral = np.zeros(self.ball_count)  # k_c,i * int c dt, m/s^2
-        self._last_t: float | None = None
+        self.lags[:] = self.commanded_lags
+        self.release_times[:] = np.inf if self.staged else -np.inf
+        self._launch[:] = 0.0
+        self.phase_integral[:] = 0.0
+        self.cross_integral[:] = 0.0
+        self.last_phase[:] = 0.0
+        self.last_error[:] = 0.0
+        self.last_speed_ref[:] = self.gains.speed
+        self._state[:] = (np.nan, np.nan, GATHER if self.staged else RUN,
+                          0.0 if self.auto_sign and not self.staged else 1.0, 0.0, 0.0)
+
+    @property
+    def stage(self) -> str:
+        """"gather", "release" or "run"."""
+        return STAGE_NAMES[int(self._state[_STAGE])]
+
+    @property
+    def sign_chosen(self) -> bool:
+        return bool(self._state[_SIGN_CHOSEN])
+
+    @property
+    def synchronizing(self) -> bool:
+        """True while the phase loop acts (every ball released and oscillating)."""
+        return bool(self._state[_OSCILLATING])
 
     def phases(self, positions: ArrayLike, velocities: ArrayLike) -> tuple[Array, Array, Array]:
         """(phase, energy speed, amplitude) of every ball, each (B,)."""
@@ -369,65 +521,19 @@ class CascadeController:
         return self.orbit.estimate(s, vs)
 
     def phase_errors(self, phases: ArrayLike, lags: ArrayLike | None = None) -> Array:
-        """e_b = r_b - mean(r), r_b = wrap(phi_b + psi_b - phi_0 - psi_0) (rad)."""
-        lags = self.lags if lags is None else np.asarray(lags, dtype=float)
+        """e_b = r_b - mean(r), r_b = wrap(phi_b + psi_b - phi_0 - psi_0) (rad), unfiltered."""
+        lags = self.lags if lags is None else np.ascontiguousarray(lags, dtype=float)
         out = np.empty(self.ball_count)
-        _phase_error_kernel(np.asarray(phases, dtype=float), lags, out)
+        _phase_error_kernel(np.ascontiguousarray(phases, dtype=float), lags, out)
         return out
 
     def update(self, t: float, positions: ArrayLike, velocities: ArrayLike) -> Array:
         """Desired force (B, 2) N for estimated positions and velocities (B, 2)."""
-        g = self.gains
-        p = np.ascontiguousarray(positions, dtype=float)
-        v = np.ascontiguousarray(velocities, dtype=float)
-        axial = self._axial
-        _axial_kernel(p, v, self.axes, self.cross, axial)
-        phase, energy, _ = self.orbit.estimate(axial[:, 0], axial[:, 1])
-        dt = 0.0 if self._last_t is None else max(float(t) - self._last_t, 0.0)
-        self._last_t = float(t)
-        limit = g.cross_integral_limit
-        self.cross_integral = np.clip(self.cross_integral + g.cross_integral_gain * axial[:, 2] * dt, -limit, limit)
-        if self._t0 is None:
-            self._t0 = float(t)
-        if self.stage == "gather":
-            parked = np.all(np.sum((p - self.park) ** 2, axis=1) < 0.004**2) and np.all(np.sum(v**2, axis=1) < 0.02**2)
-            if parked or t - self._t0 >= self.gather_timeout:
-                period = float(self.orbit.period(g.speed))
-                self.release_times = float(t) + (self.commanded_lags % TWO_PI) / TWO_PI * period
-                self.stage = "release"
-        released = t >= self.release_times
-        if self.stage == "release" and np.all(released):
-            self.stage = "run"
-        oscillating = bool(np.all(energy > g.active_speed)) and self.stage == "run"
-        if oscillating and not self.sign_chosen:
-            plus = np.sum(self.phase_errors(phase, self.commanded_lags) ** 2)
-            minus = np.sum(self.phase_errors(phase, -self.commanded_lags) ** 2)
-            self.lags = self.commanded_lags if plus <= minus else -self.commanded_lags
-            self.sign_chosen = True
-        if oscillating:
-            error = self.phase_errors(phase)
-            authority = g.speed_authority
-            # clamping anti-windup: the integral alone may use at most the whole authority
-            # and it integrates only near synchronism (|e| < integral_window), so the large errors of
-            # the approach (handled by the proportional part) do not wind it up into an overshoot
-            near = np.abs(error) < g.integral_window
-            self.phase_integral = np.clip(self.phase_integral + g.phase_integral_gain * error * dt * near,
-                                          -authority, authority)
-            factor = np.clip(1.0 - g.phase_gain * error - self.phase_integral, 1.0 - authority, 1.0 + authority)
-        else:
-            error = np.zeros(self.ball_count)
-            factor = np.ones(self.ball_count)
-        speed_ref = g.speed * factor
+        p = np.ascontiguousarray(positions, dtype=np.float64)
+        v = np.ascontiguousarray(velocities, dtype=np.float64)
         force = np.empty((self.ball_count, 2))
-        _cascade_force_kernel(axial, speed_ref, self.axes, self.cross, self.inertance, self.drag, self.flat_radius,
-                              g.velocity_gain, g.cross_stiffness, g.cross_damping, self.cross_integral, self.force_limit,
-                              force)
-        if not np.all(released):
-            # parked balls: position PD on the parking point (gravity-free on the flat)
-            hold = self.inertance[:, None] * (g.cross_stiffness * (self.park - p) - g.cross_damping * v) + self.drag * v
-            norm = np.sqrt(np.sum(hold**2, axis=1))
-            hold *= np.minimum(1.0, self.force_limit / np.maximum(norm, 1e-12))[:, None]
-            force = np.where(released[:, None], force, hold)
-        self.last_phase, self.last_error, self.last_speed_ref = phase, error, speed_ref
-        self.synchronizing = oscillating
+        _cascade_step(float(t), p, v, self.axes, self.cross, self.park, self.inertance, self.force_limit,
+                      self.commanded_lags, self.lags, self.release_times, self._launch, self.phase_integral, self.cross_integral,
+                      self.last_error, self._state, self._packed_gains, *self._orbit_tables, self._axial,
+                      self.last_phase, self._energy, self._amplitude, self._raw_error, self.last_speed_ref, force)
         return force

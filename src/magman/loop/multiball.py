@@ -61,6 +61,12 @@ class ScenarioSpec:
     axis_angles: tuple[float, ...] = ()
     phase_lags: tuple[float, ...] = ()
     default_duration: float = 75.0
+    barrier_rate: float = 12.0
+    """lam of the pair barrier (1/s), see :class:`PairBarrier`: the sync patterns' fly-bys (pairs
+    >= 50 mm apart at up to 0.3-0.4 m/s relative speed, both balls pulled toward the centre on
+    the rim) meet the exponential CBF condition unaided for lam >= 8, so at 12 the barrier stays
+    idle on the pattern and acts only on real conflicts. At lam = 5 it was active in 55 % of the
+    steps of a synchronized sync3 run and deformed the orbits the phase loop was trying to lock."""
 
 
 SPECS = {
@@ -69,7 +75,9 @@ SPECS = {
     # ball equal to its direction angle, the pairs never come closer than 56 mm on the nominal
     # orbit; the same lags on directions 0, 60, 120 deg would pass two pairs at 32 mm.
     "sync3": ScenarioSpec("sync3", 3, (0.0, 2 * np.pi / 3, 4 * np.pi / 3), (0.0, 2 * np.pi / 3, 4 * np.pi / 3)),
-    "swap": ScenarioSpec("swap", 2, default_duration=8.0),
+    # swap passes the balls deliberately close: the early, gentle braking of lam = 5 (validated
+    # on 300 seeds, every one contact-free) is kept
+    "swap": ScenarioSpec("swap", 2, default_duration=8.0, barrier_rate=5.0),
 }
 
 
@@ -176,30 +184,32 @@ class MultiBallEstimatorBlock(Block):
         self.misses = 0
 
     def _current(self) -> dict:
-        return {
-            "position": np.array([e.position for e in self.estimators]),
-            "velocity": np.array([e.velocity for e in self.estimators]),
-            "matched": self._matched.copy(),
-        }
+        """The estimates now, in fresh arrays (a signal must not change after it is published)."""
+        position = np.empty((self.ball_count, 2))
+        velocity = np.empty((self.ball_count, 2))
+        for b, est in enumerate(self.estimators):
+            est.write_estimate(position[b], velocity[b])
+        return {"position": position, "velocity": velocity, "matched": self._matched}
 
     def initial_outputs(self):
         return {"estimates": self._current(), "force_applied": np.zeros((self.ball_count, 2))}
 
     def step(self, t, inputs):
         det: Measurement | None = inputs["detections"]
+        out = self._current()
         if det is not None and det.sequence != self._last:
             self._last = det.sequence
-            now = self._current()
             # where each ball was at the exposure: the estimate now, back along its velocity
-            predicted = now["position"] - now["velocity"] * max(t - det.time, 0.0)
+            predicted = out["position"] - out["velocity"] * max(t - det.time, 0.0)
             result = self.associator.assign(det.positions, predicted, det.time)
             self._matched = result.matched
-            self.misses += int(np.count_nonzero(~result.matched))
+            self.misses += self.ball_count - int(np.count_nonzero(result.matched))
+            measured = result.measured
             for b, est in enumerate(self.estimators):
                 if result.matched[b]:
-                    est.correct(result.measured[b], det.time)
-        out = self._current()
-        force = np.asarray(inputs["force_applied"], dtype=float)
+                    est.correct(measured[b], det.time)
+            out = self._current()
+        force = inputs["force_applied"]
         for b, est in enumerate(self.estimators):
             est.predict(force[b])
         return {"estimates": out}
@@ -353,7 +363,7 @@ def build_loop(scenario: str, platform, *, seed: int = 0, plant_overrides: Mappi
     detector = DetectorBlock(period, seed=seed)
     estimator = MultiBallEstimatorBlock(platform, start, rim_model=rim_model)
     allocator = Allocator(platform, ball_count=spec.ball_count)
-    pair_barrier = PairBarrier(platform, spec.ball_count) if barrier else None
+    pair_barrier = PairBarrier(platform, spec.ball_count, rate=spec.barrier_rate) if barrier else None
     controller = MultiBallControlBlock(platform, task, barrier=pair_barrier, allocator=allocator)
     from magman.dynamics import PlantSimulator
 
