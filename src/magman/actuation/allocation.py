@@ -582,7 +582,7 @@ class Allocator:
     """Force allocation for a fixed platform and ball count, built once, solved every step.
 
     An Allocator owns preallocated buffers and live DAQP workspaces: use one per thread. Results
-    are fresh arrays, never views of those buffers.
+    are fresh arrays, never views of those buffers, unless ``reuse_results`` is set.
 
     Parameters
     ----------
@@ -606,6 +606,10 @@ class Allocator:
         Desired forces are shortened to at most this (N). Default 100 x the peak coil force.
     use_c_interface : bool
         Call DAQP's C functions directly when their layout is known (default); False: ``daqp.solve``.
+    reuse_results : bool
+        Every :meth:`solve` returns the same :class:`AllocationResult` object, its arrays
+        overwritten in place: no allocation per call (a real-time tick), for callers that are done
+        with a result before the next solve (copy what you keep). Default False: fresh arrays.
     """
 
     def __init__(
@@ -622,6 +626,7 @@ class Allocator:
         saturation_fraction: float = DEFAULT_SATURATION_FRACTION,
         force_limit: float | None = None,
         use_c_interface: bool = True,
+        reuse_results: bool = False,
     ):
         if int(ball_count) < 1:
             raise ValueError(f"ball_count = {ball_count}: must be >= 1")
@@ -691,6 +696,16 @@ class Allocator:
         self._constrained: dict[tuple[int, bool], DirectQP] = {}
         self._upper = self._qp.bupper  # the bounds of the coils' weights, x = w / w_max
         self._qp.blower[:] = 0.0
+        self.reuse_results = bool(reuse_results)
+        # Output buffers: u, w, current, objective, saturated, iterations, exit flag | force over
+        # residual (2B, 2) | excluded (K,). Fresh per solve unless reuse_results.
+        self._out = np.empty(self._out_size)
+        self._pairs = np.empty((2 * B, 2))
+        self._excluded = np.empty(K, dtype=np.bool_)
+        self._result = AllocationResult(
+            self._out[:K], self._out[K : 2 * K], self._out[2 * K : 3 * K], self._pairs[:B], "optimal", self._pairs[B:],
+            math.nan, 0, self._excluded, _NO_SLACK,
+        )
 
     @property
     def direct(self) -> bool:
@@ -712,9 +727,12 @@ class Allocator:
         Never raises for bad numbers: see the module docstring for the statuses.
         """
         K, B = self.coil_count, self.ball_count
-        out = np.empty(self._out_size)
-        pairs = np.empty((2 * B, 2))  # force (B, 2) above residual (B, 2): views without reshaping
-        excluded = np.empty(K, dtype=np.bool_)
+        if self.reuse_results:
+            out, pairs, excluded = self._out, self._pairs, self._excluded
+        else:
+            out = np.empty(self._out_size)
+            pairs = np.empty((2 * B, 2))  # force (B, 2) above residual (B, 2): views without reshaping
+            excluded = np.empty(K, dtype=np.bool_)
         if self._screened and constraints is None:
             p, F, z = self._inputs(positions, forces, heights)
             family = self._family
@@ -755,6 +773,13 @@ class Allocator:
         status = "saturated" if out[-3] > 0 else "optimal"
         if slack.size and slack.max() > RELAXED_SLACK:
             status = "relaxed"
+        if self.reuse_results:
+            result = self._result
+            result.status = status
+            result.objective = float(out[-4])
+            result.iterations = int(out[-2])
+            result.constraint_slack = slack
+            return result
         return AllocationResult(
             out[:K], out[K : 2 * K], out[2 * K : 3 * K], pairs[:B], status, pairs[B:], float(out[-4]), int(out[-2]),
             excluded, slack,
@@ -835,6 +860,14 @@ class Allocator:
 
     def _all_off(self, status: str) -> AllocationResult:
         K, B = self.coil_count, self.ball_count
+        if self.reuse_results:
+            result = self._result
+            self._out[: 3 * K] = 0.0
+            self._pairs[:B] = 0.0
+            self._pairs[B:] = math.nan
+            self._excluded[:] = False
+            result.status, result.objective, result.iterations, result.constraint_slack = status, math.nan, 0, _NO_SLACK
+            return result
         return AllocationResult(
             np.zeros(K), np.zeros(K), np.zeros(K), np.zeros((B, 2)), status, np.full((B, 2), np.nan),
             math.nan, 0, np.zeros(K, dtype=bool), _NO_SLACK,

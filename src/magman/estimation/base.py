@@ -48,25 +48,6 @@ def valid_measurement(measured_position: ArrayLike) -> Array | None:
     return y
 
 
-def measurement_floats(measured_position: ArrayLike) -> tuple[float, float] | None:
-    """(x, y) of a measurement as floats, None if it holds NaN/inf: :func:`valid_measurement` without
-    an array (the estimators' hot path)."""
-    if type(measured_position) is np.ndarray and measured_position.shape == (2,):
-        x, y = float(measured_position[0]), float(measured_position[1])
-        return (x, y) if math.isfinite(x) and math.isfinite(y) else None
-    checked = valid_measurement(measured_position)  # any other shape or type: checked, or refused
-    return None if checked is None else (float(checked[0]), float(checked[1]))
-
-
-def force_floats(force_applied: ArrayLike) -> tuple[float, float]:
-    """The applied force (fx, fy) as floats; NaN/inf (a failed allocation) counts as no force."""
-    if type(force_applied) is np.ndarray and force_applied.shape == (2,):
-        x, y = float(force_applied[0]), float(force_applied[1])
-    else:
-        x, y = (float(v) for v in as_force(force_applied))
-    return (x if math.isfinite(x) else 0.0), (y if math.isfinite(y) else 0.0)
-
-
 class Estimator(ABC):
     """Common state handling of the one-ball estimators.
 

@@ -33,8 +33,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from magman.errors import MagmanError
 
-from .base import Estimator, force_floats, measurement_floats
-from .kernels import bank_correct, bank_predict, model_parameters, surface_parameters, update_scores
+from . import kernels
+from .base import Estimator, as_force, valid_measurement
+from .kernels import bank_correct, bank_layout, bank_predict, model_parameters, surface_parameters
 from .model import AxisModel
 from .observer import observer_gain
 
@@ -166,57 +167,83 @@ class DelayCompensatedEstimator(Estimator):
         self._bank.reset(self._state)
         self._state = self._bank.states[0]  # the live state is the bank's only member (a view)
 
+    def estimate_views(self) -> tuple[Array, Array]:
+        """(position, velocity) (2,) views that every later predict/correct keeps current (read only)."""
+        return self._bank.position, self._bank.velocity
+
     def predict(self, force_applied: ArrayLike) -> None:
-        fx, fy = force_floats(force_applied)
-        self._bank.predict(self.t, fx, fy)
+        self._bank.predict(self.t, force_applied)
         self.t += self.period
 
     def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> float:
         """Fuse the frame at ``measurement_time``; returns |innovation|^2 (m^2), NaN if ignored."""
-        y = measurement_floats(measured_position)
-        if y is None:
-            return math.nan
         t_m = self.t - self.latency if measurement_time is None else float(measurement_time)
-        direct = not self.compensate or t_m >= self.t
-        self._bank.correct(self.t, y[0], y[1], t_m, direct)
-        return float(self._bank.innovations[0])
+        return self._bank.correct(self.t, measured_position, t_m, not self.compensate or t_m >= self.t)
 
 
 class DelayBank:
     """States, history and compiled model of K delay-compensated members (:mod:`.kernels`).
 
     Member i fuses a frame stamped t_m at t_m - ``extra[i]``; every member has the model, gain and
-    history length of ``estimator`` (a :class:`DelayCompensatedEstimator`). All arrays are made
-    here once; :meth:`predict` and :meth:`correct` work on them in place (no allocation).
+    history length of ``estimator`` (a :class:`DelayCompensatedEstimator`). All arrays are views of
+    one buffer made here once; :meth:`predict` and :meth:`correct` work on it in place (no
+    allocation): ``states`` (K, n, 2), ``innovations`` and ``scores`` (K,), ``best``, and
+    ``position`` / ``velocity`` (2,) of the winner. ``memory`` is the scores' time constant (s).
     """
 
-    def __init__(self, estimator: DelayCompensatedEstimator, extra: Sequence[float]):
+    def __init__(self, estimator: DelayCompensatedEstimator, extra: Sequence[float], memory: float = math.inf):
         n, count, length = estimator.model.size, len(extra), estimator.history_length
-        self.extra = np.array(extra, dtype=float)
-        self.states = np.zeros((count, n, 2))
-        self.times = np.zeros(length)
-        self.stored = np.zeros((length, count, n, 2))
-        self.forces = np.zeros((length, 2))
-        self.ring = np.zeros(2, dtype=np.int64)  # [start, count] of the ring buffer
-        self.innovations = np.zeros(count)
-        self.scratch = np.zeros((n, 2))
-        self.model = model_parameters(estimator.model, estimator.period, estimator.gain)
-        self.surface, self.table = surface_parameters(estimator.surface)
+        surface, table = surface_parameters(estimator.surface)
+        self.layout, size = bank_layout(count, n, length, len(table))
+        self.buffer = np.zeros(size)
+
+        def view(slot, length, shape=None):
+            start = int(self.layout[slot])
+            block = self.buffer[start : start + length]
+            return block if shape is None else block.reshape(shape)
+
+        view(kernels.L_MODEL, kernels.MODEL_SIZE)[:] = model_parameters(estimator.model, estimator.period,
+                                                                        estimator.gain)
+        view(kernels.L_SURFACE, kernels.SURFACE_SIZE)[:] = surface
+        view(kernels.L_TABLE, table.size)[:] = table.ravel()
+        self.extra = view(kernels.L_EXTRA, count)
+        self.extra[:] = extra
+        self.states = view(kernels.L_STATES, count * n * 2, (count, n, 2))
+        self.innovations = view(kernels.L_INNOVATIONS, count)
+        self.scores = view(kernels.L_SCORES, count)
+        output = view(kernels.L_OUTPUT, 4, (2, 2))
+        self.position, self.velocity = output[0], output[1]
+        self._scalars = view(kernels.L_SCALARS, kernels.SCALARS)
+        self._scalars[1] = float(memory)
+        self.default_frame = float(estimator.frame_period)
+
+    @property
+    def best(self) -> int:
+        return int(self.layout[kernels.L_BEST])
 
     def reset(self, state: Array) -> None:
-        """Every member at ``state`` (n, 2), history empty."""
+        """Every member at ``state`` (n, 2), history empty, scores zero, no frame yet."""
         self.states[:] = state
-        self.ring[:] = 0
+        self.scores[:] = 0.0
+        self.layout[[kernels.L_START, kernels.L_COUNT, kernels.L_BEST]] = 0
+        self._scalars[0] = math.nan
+        self.position[:] = state[0]
+        self.velocity[:] = state[1]
 
-    def predict(self, t: float, fx: float, fy: float) -> None:
-        """Store the step starting at ``t`` and advance every member with the force (fx, fy) held."""
-        bank_predict(self.states, self.times, self.stored, self.forces, self.ring, t, fx, fy, self.model,
-                     self.surface, self.table)
+    def predict(self, t: float, force_applied: ArrayLike) -> None:
+        """Store the step starting at ``t`` and advance every member with the force held (NaN: 0)."""
+        if not (type(force_applied) is np.ndarray and force_applied.shape == (2,) and force_applied.dtype == np.float64):
+            force_applied = as_force(force_applied)
+        bank_predict(self.buffer, self.layout, t, force_applied)
 
-    def correct(self, t: float, yx: float, yy: float, t_m: float, direct: bool = False) -> None:
-        """Fuse a measured (yx, yy) stamped ``t_m`` in every member; |nu_i|^2 into :attr:`innovations`."""
-        bank_correct(self.states, self.times, self.stored, self.forces, self.ring, t, yx, yy, t_m, self.extra,
-                     direct, self.innovations, self.scratch, self.model, self.surface, self.table)
+    def correct(self, t: float, measured_position: ArrayLike, t_m: float, direct: bool = False) -> float:
+        """Fuse a measured position (2,) stamped ``t_m`` in every member; the winner's |nu|^2 (NaN: ignored)."""
+        if not (type(measured_position) is np.ndarray and measured_position.shape == (2,)
+                and measured_position.dtype == np.float64):
+            measured_position = valid_measurement(measured_position)  # checks the shape (raises)
+            if measured_position is None:
+                return math.nan
+        return bank_correct(self.buffer, self.layout, t, measured_position, t_m, direct, self.default_frame)
 
 
 class LatencyAdaptiveEstimator:
@@ -260,9 +287,9 @@ class LatencyAdaptiveEstimator:
         self.template = DelayCompensatedEstimator(platform, period, **options)
         self.period = self.template.period
         self.memory = float(memory)
-        self._bank = DelayBank(self.template, extra)
+        self._bank = DelayBank(self.template, extra, self.memory)
         self._states = self._bank.states  # (K, n, 2), updated in place
-        self.scores = np.zeros(len(extra))
+        self.scores = self._bank.scores
         self.reset()
 
     # -- state ---------------------------------------------------------------------------------------
@@ -271,9 +298,11 @@ class LatencyAdaptiveEstimator:
         self.template.reset(position, velocity, t)
         self._bank.reset(self.template._state)
         self.t = float(t)
-        self.scores[:] = 0.0
-        self.best = 0
-        self._last_time: float | None = None
+
+    @property
+    def best(self) -> int:
+        """Index of the winning member."""
+        return self._bank.best
 
     @property
     def latency(self) -> float:
@@ -294,8 +323,12 @@ class LatencyAdaptiveEstimator:
 
     def write_estimate(self, position: Array, velocity: Array) -> None:
         """Copy the estimate into ``position`` (2,) and ``velocity`` (2,) (no allocation)."""
-        position[:] = self._states[self.best, 0]
-        velocity[:] = self._states[self.best, 1]
+        position[:] = self._bank.position
+        velocity[:] = self._bank.velocity
+
+    def estimate_views(self) -> tuple[Array, Array]:
+        """(position, velocity) (2,) views of the winner that every later predict/correct keeps current."""
+        return self._bank.position, self._bank.velocity
 
     @property
     def bias_force(self) -> Array:
@@ -306,20 +339,10 @@ class LatencyAdaptiveEstimator:
     # -- steps ---------------------------------------------------------------------------------------
 
     def predict(self, force_applied: ArrayLike) -> None:
-        fx, fy = force_floats(force_applied)
-        self._bank.predict(self.t, fx, fy)
+        self._bank.predict(self.t, force_applied)
         self.t += self.period
 
     def correct(self, measured_position: ArrayLike, measurement_time: float | None = None) -> float:
         """Fuse the frame in every member; returns the winner's |innovation|^2 (m^2), NaN if ignored."""
-        y = measurement_floats(measured_position)
-        if y is None:
-            return math.nan
-        template = self.template
-        t_m = self.t - template.latency if measurement_time is None else float(measurement_time)
-        dt = template.frame_period if self._last_time is None else max(t_m - self._last_time, 0.0)
-        self._last_time = t_m
-        bank = self._bank
-        bank.correct(self.t, y[0], y[1], t_m)
-        self.best = int(update_scores(self.scores, bank.innovations, math.exp(-dt / self.memory)))
-        return float(bank.innovations[self.best])
+        t_m = self.t - self.template.latency if measurement_time is None else float(measurement_time)
+        return self._bank.correct(self.t, measured_position, t_m)

@@ -17,7 +17,8 @@ u is the acceleration held over the step: F / M plus, off the flat, what the sur
 the state at the start of the step.
 
 The history is a ring buffer: ``times`` (H,), ``stored`` (H, K, n, 2) (each member's state at the
-start of the step), ``forces`` (H, 2) (the force held over it), ``ring`` = [start, count].
+start of the step), ``forces`` (H, 2) (the force held over it). A bank's arrays are views of one
+float buffer described by an int ``layout`` (:func:`bank_layout`), so a call passes two arrays.
 """
 
 from __future__ import annotations
@@ -150,11 +151,69 @@ def _fuse(state, model, yx, yy):
     return nx * nx + ny * ny
 
 
+# Layout of a bank's ``layout`` vector (int64): sizes, the ring buffer, the winner, then the offsets of
+# the arrays in its one float ``buffer`` (one array argument per call: numba's dispatch costs ~0.3 us
+# per argument, more than the model steps of a frame).
+(L_MEMBERS, L_SIZE, L_HISTORY, L_START, L_COUNT, L_BEST, L_MODEL, L_SURFACE, L_TABLE, L_TABLE_ROWS, L_STATES,
+ L_STORED, L_TIMES, L_FORCES, L_INNOVATIONS, L_SCRATCH, L_SCORES, L_OUTPUT, L_EXTRA, L_SCALARS) = range(20)
+LAYOUT_SIZE = 20
+_LAST_TIME, _MEMORY = 0, 1  # scalars: time of the last fused frame (NaN: none yet), score memory (s)
+SCALARS = 2
+
+
+def bank_layout(members: int, size: int, history: int, table_rows: int) -> tuple[np.ndarray, int]:
+    """(layout (LAYOUT_SIZE,) int64, buffer length) of a bank of ``members`` (n = ``size``) states."""
+    layout = np.zeros(LAYOUT_SIZE, dtype=np.int64)
+    layout[[L_MEMBERS, L_SIZE, L_HISTORY, L_TABLE_ROWS]] = members, size, history, table_rows
+    lengths = [
+        (L_MODEL, MODEL_SIZE), (L_SURFACE, SURFACE_SIZE), (L_TABLE, 2 * table_rows), (L_STATES, members * size * 2),
+        (L_STORED, history * members * size * 2), (L_TIMES, history), (L_FORCES, 2 * history),
+        (L_INNOVATIONS, members), (L_SCRATCH, size * 2), (L_SCORES, members), (L_OUTPUT, 4), (L_EXTRA, members),
+        (L_SCALARS, SCALARS),
+    ]
+    offset = 0
+    for slot, length in lengths:
+        layout[slot] = offset
+        offset += length
+    return layout, offset
+
+
 @numba.njit(cache=True)
-def bank_predict(states, times, stored, forces, ring, t, fx, fy, model, surface, table):
-    """Store (t, states, F) as the newest history entry and advance every member one period."""
+def _views(buffer, layout):
+    k, n, h = layout[L_MEMBERS], layout[L_SIZE], layout[L_HISTORY]
+    o = layout
+    model = buffer[o[L_MODEL] : o[L_MODEL] + MODEL_SIZE]
+    surface = buffer[o[L_SURFACE] : o[L_SURFACE] + SURFACE_SIZE]
+    table = buffer[o[L_TABLE] : o[L_TABLE] + 2 * o[L_TABLE_ROWS]].reshape((o[L_TABLE_ROWS], 2))
+    states = buffer[o[L_STATES] : o[L_STATES] + k * n * 2].reshape((k, n, 2))
+    stored = buffer[o[L_STORED] : o[L_STORED] + h * k * n * 2].reshape((h, k, n, 2))
+    times = buffer[o[L_TIMES] : o[L_TIMES] + h]
+    forces = buffer[o[L_FORCES] : o[L_FORCES] + 2 * h].reshape((h, 2))
+    return model, surface, table, states, stored, times, forces
+
+
+@numba.njit(cache=True)
+def _publish(buffer, layout, states):
+    """Position and velocity of the winning member into the output block (rows p, v)."""
+    best = layout[L_BEST]
+    out = layout[L_OUTPUT]
+    buffer[out] = states[best, 0, 0]
+    buffer[out + 1] = states[best, 0, 1]
+    buffer[out + 2] = states[best, 1, 0]
+    buffer[out + 3] = states[best, 1, 1]
+
+
+@numba.njit(cache=True)
+def bank_predict(buffer, layout, t, force):
+    """Store (t, states, F) as the newest history entry and advance every member one period.
+
+    ``force`` (2,) N is held over the step; NaN/inf components (a failed allocation) count as 0.
+    """
+    model, surface, table, states, stored, times, forces = _views(buffer, layout)
+    fx = force[0] if math.isfinite(force[0]) else 0.0
+    fy = force[1] if math.isfinite(force[1]) else 0.0
     capacity = times.shape[0]
-    start, count = ring[0], ring[1]
+    start, count = layout[L_START], layout[L_COUNT]
     if count == capacity:  # drop the oldest entry
         start = (start + 1) % capacity
         count -= 1
@@ -166,23 +225,35 @@ def bank_predict(states, times, stored, forces, ring, t, fx, fy, model, surface,
     for i in range(states.shape[0]):
         _copy_state(states[i], stored[e, i])
         _step(states[i], states[i], phi01, phi11, g0, g1, model, fx, fy, surface, table)
-    ring[0] = start
-    ring[1] = count + 1
+    layout[L_START] = start
+    layout[L_COUNT] = count + 1
+    _publish(buffer, layout, states)
 
 
 @numba.njit(cache=True)
-def bank_correct(states, times, stored, forces, ring, t, yx, yy, t_m, extra, direct, innovations, scratch, model,
-                 surface, table):
+def bank_correct(buffer, layout, t, measured, t_m, direct, default_frame):
     """Fuse a frame describing ``t_m`` in every member (member i at t_m - extra[i]) and re-run to now.
 
     Member i: the last stored step j with t_j <= its fusion time (the oldest if none), the stored
     state there propagated over the fraction of the step, fused, propagated over the rest of the
     step, then the model re-run with the stored forces to now, overwriting the member's stored
     states after j (so a later frame fuses with the corrected past). ``direct`` (or an empty
-    history): fuse with the state now. ``innovations[i]`` gets |nu_i|^2.
+    history): fuse with the state now. Then the scores, an exponentially weighted mean of |nu_i|^2
+    with the memory of the bank (the weight from the time since the previous frame,
+    ``default_frame`` for the first), and the winner. Returns the winner's |nu|^2, NaN (nothing
+    done) for a measurement with NaN/inf.
     """
+    yx, yy = measured[0], measured[1]
+    if not (math.isfinite(yx) and math.isfinite(yy)):
+        return math.nan
+    model, surface, table, states, stored, times, forces = _views(buffer, layout)
+    innovations = buffer[layout[L_INNOVATIONS] : layout[L_INNOVATIONS] + states.shape[0]]
+    scores = buffer[layout[L_SCORES] : layout[L_SCORES] + states.shape[0]]
+    extra = buffer[layout[L_EXTRA] : layout[L_EXTRA] + states.shape[0]]
+    scratch = buffer[layout[L_SCRATCH] : layout[L_SCRATCH] + 2 * states.shape[1]].reshape((states.shape[1], 2))
+    scalars = layout[L_SCALARS]
     capacity = times.shape[0]
-    start, count = ring[0], ring[1]
+    start, count = layout[L_START], layout[L_COUNT]
     period = model[_M_PERIOD]
     decay = model[_M_DECAY]
     phi01, phi11, g0, g1 = model[_M_PHI01], model[_M_PHI11], model[_M_G0], model[_M_G1]
@@ -207,17 +278,18 @@ def bank_correct(states, times, stored, forces, ring, t, yx, yy, t_m, extra, dir
             _copy_state(scratch, stored[e, i])
             _step(scratch, scratch, phi01, phi11, g0, g1, model, forces[e, 0], forces[e, 1], surface, table)
         _copy_state(scratch, states[i])
-
-
-@numba.njit(cache=True)
-def update_scores(scores, innovations, forget):
-    """scores = forget scores + (1 - forget) innovations in place; returns the index of the smallest."""
+    last = buffer[scalars + _LAST_TIME]
+    dt = default_frame if math.isnan(last) else max(t_m - last, 0.0)
+    buffer[scalars + _LAST_TIME] = t_m
+    forget = math.exp(-dt / buffer[scalars + _MEMORY])
     best = 0
     for i in range(scores.shape[0]):
         scores[i] = forget * scores[i] + (1.0 - forget) * innovations[i]
         if scores[i] < scores[best]:
             best = i
-    return best
+    layout[L_BEST] = best
+    _publish(buffer, layout, states)
+    return innovations[best]
 
 
 def model_parameters(model, period: float, gain) -> np.ndarray:

@@ -95,9 +95,14 @@ class Measurement:
         return self.positions[0]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Estimate:
-    """The estimator's belief about the controlled ball at the time of the control step."""
+    """The estimator's belief about the controlled ball at the time of the control step.
+
+    Mutable: :class:`~magman.loop.components.EstimatorBlock` publishes one object per block and
+    overwrites its time and arrays in place every step (no allocation in the tick), so a consumer
+    that keeps an estimate beyond the current step must copy it.
+    """
 
     time: float
     position: np.ndarray

@@ -28,13 +28,12 @@ _STATUS_CODES: dict[str, int] = {}
 
 def status_code(status: str) -> int:
     """A small integer per allocation status (for numeric logs); see ``magman.actuation.allocation.STATUSES``."""
-    try:
+    code = _STATUS_CODES.get(status)
+    if code is None:
         from magman.actuation.allocation import STATUSES
-    except ImportError:  # pragma: no cover - the allocation module is part of the package
-        STATUSES = ()
-    if status not in _STATUS_CODES:
-        _STATUS_CODES[status] = STATUSES.index(status) if status in STATUSES else 99
-    return _STATUS_CODES[status]
+
+        code = _STATUS_CODES[status] = STATUSES.index(status) if status in STATUSES else 99
+    return code
 
 
 class PlantBlock(Block):
@@ -89,6 +88,10 @@ class EstimatorBlock(Block):
     estimator propagates it to now with its stored inputs). The estimator starts at the first
     valid measurement (position measured, velocity zero); before that the estimate is NaN and the
     controller block commands no force.
+
+    The published :class:`Estimate` is one object per block, updated in place every step: its
+    arrays are the estimator's own live views when it offers them (``estimate_views``, the
+    delay-compensated estimators), else copies (``write_estimate``): nothing is allocated per step.
     """
 
     name = "estimator"
@@ -104,38 +107,67 @@ class EstimatorBlock(Block):
         self.name = name
         self.output = output
         self.outputs = (output,)
+        self._zero = np.zeros(2)
         self.reset()
 
     def reset(self) -> None:
         self._started = False
         self._last_sequence = -1
-        self._nan = np.full(2, np.nan)
+        self._waiting = {self.output: Estimate(0.0, np.full(2, np.nan), np.full(2, np.nan))}  # before the start
+        views = getattr(self.estimator, "estimate_views", None)
+        self._live = views is not None
+        position, velocity = views() if views is not None else (np.zeros(2), np.zeros(2))
+        self._estimate = Estimate(0.0, position, velocity)
+        self._published = {self.output: self._estimate}
 
     def initial_outputs(self):
         return {self.output: Estimate(0.0, np.full(2, np.nan), np.full(2, np.nan))}
 
+    def _publish(self, t: float) -> dict:
+        estimate, estimator = self._estimate, self.estimator
+        estimate.time = t
+        if not self._live:
+            write = getattr(estimator, "write_estimate", None)
+            if write is not None:
+                write(estimate.position, estimate.velocity)
+            else:
+                estimate.position[:] = estimator.position
+                estimate.velocity[:] = estimator.velocity
+        return self._published
+
     def step(self, t, inputs):
-        key = self.output
         measurement: Measurement = inputs["measurement"]
         fresh = measurement.sequence > self._last_sequence
-        position = measurement.positions[self.ball] if fresh else None
+        valid = False
         if fresh:
             self._last_sequence = measurement.sequence
+            position = measurement.positions[self.ball]
+            valid = math.isfinite(position[0]) and math.isfinite(position[1])
         estimator = self.estimator
         if not self._started:
-            if fresh and np.all(np.isfinite(position)):
-                estimator.reset(position, np.zeros(2), t)
+            if valid:
+                estimator.reset(position, self._zero, t)
                 self._started = True
-                return {key: Estimate(t, estimator.position, estimator.velocity)}
-            return {key: Estimate(t, self._nan, self._nan)}
+                return self._publish(t)
+            waiting = self._waiting
+            waiting[self.output].time = t
+            return waiting
         estimator.predict(inputs["force_applied"])
-        if fresh and np.all(np.isfinite(position)):
+        if valid:
             estimator.correct(position, measurement.time)
-        return {key: Estimate(t, estimator.position, estimator.velocity)}
+        return self._publish(t)
+
+
+def _finite_pair(vector) -> bool:
+    return math.isfinite(vector[0]) and math.isfinite(vector[1])
 
 
 class ControllerBlock(Block):
-    """Runs a task controller (``update(t, position, velocity) -> force (2,)``) at the control rate."""
+    """Runs a task controller (``update(t, position, velocity) -> force (2,)``) at the control rate.
+
+    The published ``force_desired`` is one (2,) array overwritten every step (zero when the estimate
+    or the controller's answer is not finite).
+    """
 
     name = "controller"
     inputs = ("estimate",)
@@ -144,22 +176,29 @@ class ControllerBlock(Block):
     def __init__(self, controller, period):
         self.controller = controller
         self.period = exact_period(period)
-        self._zero = np.zeros(2)
+        self._force = np.zeros(2)
+        self._published = {"force_desired": self._force}
 
     def reset(self) -> None:
         self.controller.reset()
+        self._force[:] = 0.0
 
     def initial_outputs(self):
         return {"force_desired": np.zeros(2)}
 
     def step(self, t, inputs):
         estimate: Estimate = inputs["estimate"]
-        if not (np.isfinite(estimate.position).all() and np.isfinite(estimate.velocity).all()):
-            return {"force_desired": self._zero}
-        force = np.asarray(self.controller.update(t, estimate.position, estimate.velocity), dtype=float)
-        if not np.isfinite(force).all():
-            force = self._zero
-        return {"force_desired": force}
+        force = self._force
+        if not (_finite_pair(estimate.position) and _finite_pair(estimate.velocity)):
+            force[0] = force[1] = 0.0
+            return self._published
+        wanted = self.controller.update(t, estimate.position, estimate.velocity)
+        fx, fy = float(wanted[0]), float(wanted[1])
+        if math.isfinite(fx) and math.isfinite(fy):
+            force[0], force[1] = fx, fy
+        else:
+            force[0] = force[1] = 0.0
+        return self._published
 
 
 class AllocatorBlock(Block):
@@ -169,6 +208,11 @@ class AllocatorBlock(Block):
     moment inside the coming hold interval, p + lead T v: the weights act over the whole
     interval while the ball moves, and the middle (lead 0.5) is where the mean force is best
     matched to first order.
+
+    The inputs of the allocator are preallocated (1, 2) arrays filled with floats; with an
+    ``Allocator(..., reuse_results=True)`` (as :class:`~magman.loop.runner.ClosedLoop` builds it)
+    the published weights, excitation and force are the allocator's own buffers, overwritten by
+    the next step: nothing is allocated per step.
     """
 
     name = "allocator"
@@ -180,11 +224,16 @@ class AllocatorBlock(Block):
         self.period = exact_period(period)
         self.lead_time = float(lead) * float(self.period)
         self._coil_count = int(allocator.coil_count)
-        self._zero_force = np.zeros(2)
+        self._position = np.zeros((1, 2))
+        self._desired = np.zeros((1, 2))
         self.reset()
 
     def reset(self) -> None:
         self._off = np.zeros(self._coil_count)
+        self._off_outputs = {"weights": self._off, "excitation": self._off, "force_applied": np.zeros(2),
+                             "allocation_status": "off"}
+        self._published: dict = {}
+        self._result = None
 
     def initial_outputs(self):
         return {
@@ -196,19 +245,23 @@ class AllocatorBlock(Block):
 
     def step(self, t, inputs):
         estimate: Estimate = inputs["estimate"]
-        desired = inputs["force_desired"]
-        if not np.isfinite(estimate.position).all():
-            return {"weights": self._off, "excitation": self._off, "force_applied": self._zero_force, "allocation_status": "off"}
-        velocity = estimate.velocity
+        p, v = estimate.position, estimate.velocity
+        px, py = float(p[0]), float(p[1])
+        if not (math.isfinite(px) and math.isfinite(py)):
+            return self._off_outputs
+        vx, vy = float(v[0]), float(v[1])
         lead = self.lead_time
-        # Plain floats: np.nan_to_num on a 2-vector costs more than the rest of this line.
-        vx, vy = float(velocity[0]), float(velocity[1])
-        position = np.array([estimate.position[0] + (lead * vx if math.isfinite(vx) else 0.0),
-                             estimate.position[1] + (lead * vy if math.isfinite(vy) else 0.0)])
-        result = self.allocator.solve(position.reshape(1, 2), np.asarray(desired, dtype=float).reshape(1, 2))
-        return {
-            "weights": result.w,
-            "excitation": result.u,
-            "force_applied": result.force[0],
-            "allocation_status": result.status,
-        }
+        position, desired = self._position, self._desired
+        position[0, 0] = px + (lead * vx if math.isfinite(vx) else 0.0)
+        position[0, 1] = py + (lead * vy if math.isfinite(vy) else 0.0)
+        wanted = inputs["force_desired"]
+        desired[0, 0], desired[0, 1] = float(wanted[0]), float(wanted[1])
+        result = self.allocator.solve(position, desired)
+        published = self._published
+        if result is not self._result:  # a fresh result (or the first of a reused one): new views
+            self._result = result
+            published["weights"] = result.w
+            published["excitation"] = result.u
+            published["force_applied"] = result.force[0]
+        published["allocation_status"] = result.status
+        return published

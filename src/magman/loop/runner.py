@@ -193,7 +193,7 @@ class ClosedLoop:
             vision=vision_pipeline,
             timestamped=self.mismatch.timestamped,
         )
-        self.allocator = allocator if allocator is not None else Allocator(platform, 1)
+        self.allocator = allocator if allocator is not None else Allocator(platform, 1, reuse_results=True)
         self.estimator_block = EstimatorBlock(estimator, control_period)
         self.controller_block = ControllerBlock(controller, control_period)
         self.allocator_block = AllocatorBlock(self.allocator, control_period, lead=allocation_lead)
@@ -229,29 +229,59 @@ class ClosedLoop:
         initial[0] = self.scheduler.t
         initial[1:6] = simulator.states[0]
         initial[6] = simulator.positions3[0, 2]
+        self._heights_done = 1
         return tables
+
+    def _heights_function(self):
+        """centre heights z (N,) of plant rows (N, 5), in one batch, or None (then z is taken per tick).
+
+        The plant's own ``positions3`` (bumps included) costs more per call than the rest of the
+        recording; ``magman.dynamics.simulate.centre_points`` does the same for a batch of rows.
+        """
+        try:
+            from magman.dynamics.simulate import centre_points
+
+            self.plant_block.simulator.system  # noqa: B018 (present in this version of the dynamics)
+        except (ImportError, AttributeError):
+            return None
+
+        def heights(rows: np.ndarray) -> np.ndarray:
+            return centre_points(self.plant_block.simulator.system, rows[:, None, :])[:, 0, 2]
+
+        return heights
+
+    def _fill_heights(self) -> None:
+        """The z column of the plant rows recorded since the last call (batch mode)."""
+        table = self.tables["plant"]
+        start, end = self._heights_done, table.count
+        if self._heights is not None and end > start:
+            table.data[start:end, 6] = self._heights(table.data[start:end, 1:6])
+        self._heights_done = end
 
     def _install_recorders(self) -> None:
         self.tables = self._new_tables()
         plant_block = self.plant_block
         plant_period = float(self.control_period)
+        self._heights = self._heights_function()
+        batch_heights = self._heights is not None
 
         def on_plant(t, block, outputs):
             row = self.tables["plant"].row()
             row[0] = t + plant_period
             row[1:6] = outputs["plant_state"][0]
-            row[6] = plant_block.simulator.positions3[0, 2]
+            if not batch_heights:
+                row[6] = plant_block.simulator.positions3[0, 2]
 
         def on_allocator(t, block, outputs):
             board = self.scheduler.signals
             estimate = board["estimate"]
-            row = self.tables["control"].row()
-            row[0] = t
-            row[1:3] = estimate.position
-            row[3:5] = estimate.velocity
-            row[5:7] = board["force_desired"]
-            row[7:9] = outputs["force_applied"]
-            row[9] = status_code(outputs["allocation_status"]) if outputs["allocation_status"] != "off" else -1
+            position, velocity, desired = estimate.position, estimate.velocity, board["force_desired"]
+            applied = outputs["force_applied"]
+            status = outputs["allocation_status"]
+            self.tables["control"].row()[:] = (
+                t, position[0], position[1], velocity[0], velocity[1], desired[0], desired[1], applied[0], applied[1],
+                status_code(status) if status != "off" else -1,
+            )
             coils = self.tables["coils"].row()
             coils[0] = t
             coils[1:] = outputs["excitation"]
@@ -290,12 +320,13 @@ class ClosedLoop:
             channels = {name: log.channel(name, table.columns) for name, table in self.tables.items()}
         total = self.scheduler.ticks_for(duration)
         per_chunk = max(1, self.scheduler.ticks_for(chunk))
-        stop = (lambda board: bool(np.any(board["escaped"]))) if stop_on_escape else None
+        stop = (lambda board: board["escaped"].any()) if stop_on_escape else None
         done = 0
         escaped = False
         while done < total:
             ticks = self.scheduler.run_ticks(min(per_chunk, total - done), stop=stop)
             done += ticks
+            self._fill_heights()
             if log is not None:
                 self._flush(channels)
             if stop is not None and stop(self.scheduler.signals):

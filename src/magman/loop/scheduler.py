@@ -169,21 +169,32 @@ class Scheduler:
     def run_ticks(self, count: int, stop: Callable[[Mapping[str, Any]], bool] | None = None) -> int:
         """Execute ``count`` ticks (or until ``stop(signals)`` is true after a tick); returns ticks done."""
         board = self.signals
-        recorders = self._recorders
         numerator, denominator = self.base_period.numerator, self.base_period.denominator
+        # The dispatch plan of this call: per phase of the hyperperiod, (step, block, recorders) of the
+        # blocks due, looked up once here rather than per block and tick (``step`` is read now, so a
+        # block's step may be replaced between calls, as the benchmarks do).
+        if self._table is not None:
+            entries = {b.name: (b.step, b, tuple(self._recorders.get(b.name, ()))) for b in self.blocks}
+            plan = [tuple(entries[b.name] for b in phase) for phase in self._table]
+        else:
+            plan = None
+        hyper = self.hyperperiod
         done = 0
+        tick = self.tick
         for _ in range(int(count)):
-            tick = self.tick
             t = tick * numerator / denominator
-            for block in self.due(tick):
-                outputs = block.step(t, board)
+            if plan is not None:
+                due = plan[tick % hyper]
+            else:
+                due = [(b.step, b, tuple(self._recorders.get(b.name, ()))) for b in self.due(tick)]
+            for step, block, hooks in due:
+                outputs = step(t, board)
                 if outputs:
                     board.update(outputs)
-                hooks = recorders.get(block.name)
-                if hooks:
-                    for hook in hooks:
-                        hook(t, block, outputs)
-            self.tick = tick + 1
+                for hook in hooks:
+                    hook(t, block, outputs)
+            tick += 1
+            self.tick = tick
             done += 1
             if stop is not None and stop(board):
                 break

@@ -91,7 +91,7 @@ def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int =
     control = [
         EstimatorBlock(make_estimator(estimator, platform), period),
         ControllerBlock(task.controller, period),
-        AllocatorBlock(Allocator(platform, 1), period),
+        AllocatorBlock(Allocator(platform, 1, reuse_results=True), period),
     ]
     simulator = None
     camera_block = None
