@@ -75,6 +75,19 @@ def test_barrier_rows_match_finite_difference(small):
     lam = barrier.rate
     cbf = hddot + 2 * lam * hdot + lam**2 * h
     np.testing.assert_allclose(matrix @ forces.ravel() - lower, cbf, rtol=1e-5, atol=1e-8)
+    # the hot-path check agrees with the rows, and keeps them for the constrained allocation
+    assert barrier.violated(p, v, forces) == bool(np.any(matrix @ forces.ravel() < lower))
+    kept = barrier.last_constraints()
+    np.testing.assert_array_equal(kept.matrix, matrix)
+    np.testing.assert_array_equal(kept.lower, lower)
+    assert kept.soft
+    # forces that push every pair apart hard enough meet every row
+    apart = np.zeros((3, 2))
+    for i, j in zip(barrier.first, barrier.second):
+        u = (p[i] - p[j]) / np.linalg.norm(p[i] - p[j])
+        apart[i] += 50 * u
+        apart[j] -= 50 * u
+    assert not barrier.violated(p, v, apart)
 
 
 # ---------------------------------------------------------------- association

@@ -101,6 +101,21 @@ def _barrier_kernel(p, v, mass, alpha, first, second, contact, d_min, drag, attr
         matrix[k, 2 * j + 1] = -2.0 * alpha[j] * dy
 
 
+@numba.njit(cache=True)
+def _barrier_check_kernel(p, v, mass, alpha, first, second, contact, d_min, drag, attraction, attraction_range,
+                          rho_step, slope_table, gravity_on, rate, matrix, lower, h, known, produced):
+    """:func:`_barrier_kernel`, then whether the stacked forces ``produced`` violate any row."""
+    _barrier_kernel(p, v, mass, alpha, first, second, contact, d_min, drag, attraction, attraction_range,
+                    rho_step, slope_table, gravity_on, rate, matrix, lower, h, known)
+    for k in range(matrix.shape[0]):
+        total = 0.0
+        for c in range(matrix.shape[1]):
+            total += matrix[k, c] * produced[c]
+        if total < lower[k]:
+            return True
+    return False
+
+
 def pair_indices(ball_count: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Indices (i, j), i < j, of every pair of ``ball_count`` balls, in row-major order."""
     i, j = np.triu_indices(ball_count, k=1)
@@ -166,9 +181,35 @@ class PairBarrier:
             for r in self.radius
         ])
 
+        P = self.first.shape[0]
+        self._matrix = np.zeros((P, 2 * ball_count))
+        self._lower = np.zeros(P)
+        self._h = np.zeros(P)
+        self._known = np.zeros((ball_count, 2))
+
     @property
     def pair_count(self) -> int:
         return self.first.shape[0]
+
+    def violated(self, positions: ArrayLike, velocities: ArrayLike, forces: ArrayLike) -> bool:
+        """Whether the forces (B, 2) the allocation produces violate any pair's row (hot path).
+
+        The rows are kept: :meth:`last_constraints` gives them to the constrained allocation.
+        """
+        p = np.ascontiguousarray(positions, dtype=np.float64).reshape(self.ball_count, 2)
+        v = np.ascontiguousarray(velocities, dtype=np.float64).reshape(self.ball_count, 2)
+        produced = np.ascontiguousarray(forces, dtype=np.float64).reshape(-1)
+        return bool(_barrier_check_kernel(
+            p, v, self.mass, self.alpha, self.first, self.second, self.contact_distance, self.d_min, self.drag,
+            self.attraction, self.attraction_range, self._rho_step, self._slope_table, self.include_gravity,
+            self.rate, self._matrix, self._lower, self._h, self._known, produced))
+
+    def last_constraints(self):
+        """The soft ``LinearForceConstraints`` of the rows the last :meth:`violated` call built."""
+        from magman.actuation import LinearForceConstraints
+
+        return LinearForceConstraints(matrix=self._matrix.copy(), lower=self._lower.copy(), soft=True,
+                                      slack_weight=self.slack_weight)
 
     def _evaluate(self, positions: ArrayLike, velocities: ArrayLike) -> tuple[Array, Array, Array, Array]:
         p = np.ascontiguousarray(positions, dtype=float).reshape(self.ball_count, 2)

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from magman import config
-from magman.actuation import Allocator, LinearForceConstraints
+from magman.actuation import Allocator
 from magman.control.barrier import PairBarrier
 from magman.control.cascade import CascadeController, CascadeGains
 from magman.errors import MagmanError
@@ -199,16 +199,19 @@ class MultiBallEstimatorBlock(Block):
         out = self._current()
         if det is not None and det.sequence != self._last:
             self._last = det.sequence
+            position, velocity = out["position"], out["velocity"]
             # where each ball was at the exposure: the estimate now, back along its velocity
-            predicted = out["position"] - out["velocity"] * max(t - det.time, 0.0)
+            predicted = position - velocity * max(t - det.time, 0.0)
             result = self.associator.assign(det.positions, predicted, det.time)
-            self._matched = result.matched
-            self.misses += self.ball_count - int(np.count_nonzero(result.matched))
+            self._matched = matched = result.matched
             measured = result.measured
             for b, est in enumerate(self.estimators):
-                if result.matched[b]:
+                if matched[b]:
                     est.correct(measured[b], det.time)
-            out = self._current()
+                    est.write_estimate(position[b], velocity[b])
+                else:
+                    self.misses += 1
+            out["matched"] = matched
         force = inputs["force_applied"]
         for b, est in enumerate(self.estimators):
             est.predict(force[b])
@@ -299,17 +302,15 @@ class MultiBallControlBlock(Block):
         result = self.allocator.solve(p, desired)
         slack = np.zeros(0)
         if self.barrier is not None:
-            matrix, lower, _ = self.barrier.rows(p, v)
             # Exact shortcut: when the unconstrained optimum already meets every barrier row it is
             # also the optimum of the constrained QP (zero slack costs nothing), so the larger QP
             # is solved only when a barrier row is violated.
-            if not result.ok or np.any(matrix @ result.force.reshape(-1) < lower):
-                constraints = LinearForceConstraints(matrix=matrix, lower=lower, soft=True,
-                                                     slack_weight=self.barrier.slack_weight)
-                result = self.allocator.solve(p, desired, constraints=constraints)
+            if self.barrier.violated(p, v, result.force) or not result.ok:
+                result = self.allocator.solve(p, desired, constraints=self.barrier.last_constraints())
                 slack = result.constraint_slack
                 self.barrier_active += 1
-        self.statuses[result.status] = self.statuses.get(result.status, 0) + 1
+        statuses = self.statuses
+        statuses[result.status] = statuses.get(result.status, 0) + 1
         return {"weights": result.w, "excitation": result.u, "force_applied": result.force,
                 "force_desired": desired, "barrier_slack": slack}
 
