@@ -102,11 +102,8 @@ def _barrier_kernel(p, v, mass, alpha, first, second, contact, d_min, drag, attr
 
 
 @numba.njit(cache=True)
-def _barrier_check_kernel(p, v, mass, alpha, first, second, contact, d_min, drag, attraction, attraction_range,
-                          rho_step, slope_table, gravity_on, rate, matrix, lower, h, known, produced):
-    """:func:`_barrier_kernel`, then whether the stacked forces ``produced`` violate any row."""
-    _barrier_kernel(p, v, mass, alpha, first, second, contact, d_min, drag, attraction, attraction_range,
-                    rho_step, slope_table, gravity_on, rate, matrix, lower, h, known)
+def _rows_violated(matrix, lower, produced):
+    """Whether the stacked forces ``produced`` violate any row: matrix @ produced < lower."""
     for k in range(matrix.shape[0]):
         total = 0.0
         for c in range(matrix.shape[1]):
@@ -191,18 +188,23 @@ class PairBarrier:
     def pair_count(self) -> int:
         return self.first.shape[0]
 
-    def violated(self, positions: ArrayLike, velocities: ArrayLike, forces: ArrayLike) -> bool:
-        """Whether the forces (B, 2) the allocation produces violate any pair's row (hot path).
-
-        The rows are kept: :meth:`last_constraints` gives them to the constrained allocation.
-        """
+    def update(self, positions: ArrayLike, velocities: ArrayLike) -> None:
+        """Build every pair's row for the current estimates into the kept buffers (hot path)."""
         p = np.ascontiguousarray(positions, dtype=np.float64).reshape(self.ball_count, 2)
         v = np.ascontiguousarray(velocities, dtype=np.float64).reshape(self.ball_count, 2)
-        produced = np.ascontiguousarray(forces, dtype=np.float64).reshape(-1)
-        return bool(_barrier_check_kernel(
-            p, v, self.mass, self.alpha, self.first, self.second, self.contact_distance, self.d_min, self.drag,
-            self.attraction, self.attraction_range, self._rho_step, self._slope_table, self.include_gravity,
-            self.rate, self._matrix, self._lower, self._h, self._known, produced))
+        _barrier_kernel(p, v, self.mass, self.alpha, self.first, self.second, self.contact_distance, self.d_min,
+                        self.drag, self.attraction, self.attraction_range, self._rho_step, self._slope_table,
+                        self.include_gravity, self.rate, self._matrix, self._lower, self._h, self._known)
+
+    def violated_by(self, forces: ArrayLike) -> bool:
+        """Whether forces (B, 2) violate any row built by the last :meth:`update`."""
+        return bool(_rows_violated(self._matrix, self._lower,
+                                   np.ascontiguousarray(forces, dtype=np.float64).reshape(-1)))
+
+    def violated(self, positions: ArrayLike, velocities: ArrayLike, forces: ArrayLike) -> bool:
+        """:meth:`update`, then :meth:`violated_by`; the rows are kept for :meth:`last_constraints`."""
+        self.update(positions, velocities)
+        return self.violated_by(forces)
 
     def last_constraints(self):
         """The soft ``LinearForceConstraints`` of the rows the last :meth:`violated` call built."""

@@ -299,14 +299,23 @@ class MultiBallControlBlock(Block):
         est = inputs["estimates"]
         p, v = est["position"], est["velocity"]
         desired = self.task.update(t, p, v)
-        result = self.allocator.solve(p, desired)
         slack = np.zeros(0)
-        if self.barrier is not None:
-            # Exact shortcut: when the unconstrained optimum already meets every barrier row it is
-            # also the optimum of the constrained QP (zero slack costs nothing), so the larger QP
-            # is solved only when a barrier row is violated.
-            if self.barrier.violated(p, v, result.force) or not result.ok:
-                result = self.allocator.solve(p, desired, constraints=self.barrier.last_constraints())
+        barrier = self.barrier
+        if barrier is None:
+            result = self.allocator.solve(p, desired)
+        else:
+            # Exact shortcuts: when the unconstrained (box) optimum meets every barrier row it is
+            # also the optimum of the constrained QP (zero slack costs nothing; the regularized
+            # QP's optimum is unique), so the larger QP is solved only when a row is violated.
+            # When the desired forces themselves violate a row the box optimum almost always
+            # does too: the constrained QP is then solved directly (exact either way).
+            barrier.update(p, v)
+            constrain = barrier.violated_by(desired)
+            if not constrain:
+                result = self.allocator.solve(p, desired)
+                constrain = not result.ok or barrier.violated_by(result.force)
+            if constrain:
+                result = self.allocator.solve(p, desired, constraints=barrier.last_constraints())
                 slack = result.constraint_slack
                 self.barrier_active += 1
         statuses = self.statuses
