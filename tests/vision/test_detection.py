@@ -42,7 +42,9 @@ def test_sub_pixel_accuracy_and_world_error_on_flat_and_rim(renderer):
         (detection,) = tracker.detect(frame.image)
         pixel_errors.append(np.hypot(detection.u - frame.pixels[0, 0], detection.v - frame.pixels[0, 1]))
         world_errors.append(np.linalg.norm(detection.world - truth[0]))
-        assert 0.6 < detection.quality <= 1.0
+        # On the rim the image is an ellipse (up to ~0.3 px off a circle here): geometry, which
+        # the quality must not count as a poor edge fit.
+        assert 0.9 < detection.quality <= 1.0
     assert np.mean(pixel_errors) < 0.05 and np.max(pixel_errors) < 0.15
     assert np.max(world_errors[6:]) < 1e-4  # rim, with the perspective (blob-centroid) correction
 

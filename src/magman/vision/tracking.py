@@ -18,14 +18,16 @@ Pipeline (the aa4cc/raspi-ballpos idea, with a sub-pixel edge fit instead of mom
    that starts on a ball (a touching neighbour, or the ball running out of the image) has no
    visible edge and is dropped. A circle is fitted to the edge points (algebraic fit, then
    Gauss-Newton on the geometric distance, with outlier rejection by the median absolute
-   deviation), twice: 16 rays from the mean-shift point, then 32 from the fitted centre. For a
+   deviation), twice: 16 rays from the mean-shift point (their coarse threshold crossings only), then
+   32 from the fitted centre (gradient centroids). For a
    ball cut by the image border the silhouette cone is fitted to the edge rays instead
    (:func:`fit_cone`), since a circle fit of part of an ellipse is biased.
 3. **Track**: while a ball is found, the next frame is only searched in a window around its
    constant-velocity prediction.
 
 Each detection carries a quality in [0, 1]: the fraction of rays that found the edge times
-exp(-(rms / 0.5 px)^2), rms the residual of the circle fit. The returned centre is the
+exp(-(rms / 0.5 px)^2), rms the residual of the circle fit once its second harmonic (the
+elliptical image of a sphere off the optical axis) is removed. The returned centre is the
 centroid of the ball's image (a circle fit of the silhouette ellipse), to be turned into a world
 centre by :func:`magman.vision.cast_to_surface` with ``ball_radius`` (perspective correction).
 """
@@ -182,6 +184,53 @@ def _circle_fit(xs, ys, keep, cx, cy, radius):
 
 
 @numba.njit(cache=True)
+def _shape_rms(xs, ys, keep, cx, cy, radius, residuals):
+    """RMS of the edge points' radial residuals about the circle once their second harmonic is removed.
+
+    Off the optical axis a sphere's image is an ellipse, whose radial deviation from the fitted
+    circle is (to first order) a cos 2 theta + b sin 2 theta: up to ~0.6 px for a 62 px ball on the
+    rim. That is geometry, not a bad edge, so the quality must not count it; the centre is not
+    moved by it (the circle fit of a symmetric ellipse outline has the ellipse's centre).
+    """
+    n = 0
+    scc = scs = sss = sdc = sds = 0.0
+    for k in range(len(xs)):
+        if keep[k]:
+            dx = xs[k] - cx
+            dy = ys[k] - cy
+            dist = np.sqrt(dx * dx + dy * dy)
+            d = dist - radius
+            # cos 2 theta and sin 2 theta from the direction, without trigonometric calls.
+            c2 = (dx * dx - dy * dy) / max(dist * dist, 1e-12)
+            s2 = 2.0 * dx * dy / max(dist * dist, 1e-12)
+            residuals[n] = d
+            scc += c2 * c2
+            scs += c2 * s2
+            sss += s2 * s2
+            sdc += d * c2
+            sds += d * s2
+            n += 1
+    if n == 0:
+        return 0.0
+    det = scc * sss - scs * scs
+    a = b = 0.0
+    if n >= 5 and det > 1e-9 * n * n:
+        a = (sdc * sss - sds * scs) / det
+        b = (sds * scc - sdc * scs) / det
+    total = 0.0
+    m = 0
+    for k in range(len(xs)):
+        if keep[k]:
+            dx = xs[k] - cx
+            dy = ys[k] - cy
+            dist2 = max(dx * dx + dy * dy, 1e-12)
+            e = residuals[m] - a * (dx * dx - dy * dy) / dist2 - b * 2.0 * dx * dy / dist2
+            total += e * e
+            m += 1
+    return np.sqrt(total / n)
+
+
+@numba.njit(cache=True)
 def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, out, edges):
     """Refine one ball near (u0, v0); writes the RESULT_FIELDS into ``out``, edge points into ``edges``."""
     out[:] = np.nan
@@ -199,7 +248,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     for iteration in range(2):
         reach = expected_radius + search if iteration == 0 else expected_radius
         reach2 = reach * reach
-        stride = max(2, int(expected_radius / 10))  # ~10 samples across the radius suffice
+        stride = max(2, int(expected_radius / 6))  # ~6 samples across the radius place the first scan well enough
         sw = sx = sy = 0.0
         for j in range(max(0, int(cy - reach)), min(size, int(cy + reach) + 2), stride):
             for i in range(max(0, int(cx - reach)), min(size, int(cx + reach) + 2), stride):
@@ -217,7 +266,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
     level = 0.0
     count = 0
     inner = 0.6 * expected_radius
-    stride = max(2, int(expected_radius / 15))
+    stride = max(2, int(expected_radius / 8))
     for j in range(max(0, int(cy - inner)), min(size, int(cy + inner) + 2), stride):
         for i in range(max(0, int(cx - inner)), min(size, int(cx + inner) + 2), stride):
             if (i - cx) ** 2 + (j - cy) ** 2 <= inner * inner:
@@ -263,6 +312,7 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
             s = np.sin(angle)
             seen_valid = False
             hit_r = -1.0
+            value = previous = 0.0
             for q in range(steps):
                 rr = outer_r - q * coarse_step
                 value = _sample(size, image, x0, y0, cx + rr * c, cy + rr * s, lut, min_chroma)
@@ -278,7 +328,16 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
                     hit_r = rr
                     break
                 seen_valid = True
+                previous = value
             if hit_r < 0.0:
+                continue
+            if scan == 0:
+                # The first scan only places the second one's rays (to ~0.5 px): the threshold
+                # crossing between the last two coarse samples will do, without the fine window.
+                rr = hit_r + coarse_step * (value - coarse) / max(value - previous, 1e-9)
+                xs[k] = cx + rr * c
+                ys[k] = cy + rr * s
+                keep[k] = True
                 continue
             # Fine samples across the edge, outside to inside (the half-level edge lies inward of
             # the coarse hit at 20 %, so the window reaches further in than out).
@@ -344,12 +403,10 @@ def _refine_one(image, u0, v0, expected_radius, search, lut, min_chroma, rays, o
         if radius < 0.5 * expected_radius or radius > 1.6 * expected_radius:
             return
         used = 0
-        total = 0.0
         for k in range(rays):
             if keep[k]:
                 used += 1
-                total += (np.sqrt((xs[k] - cx) ** 2 + (ys[k] - cy) ** 2) - radius) ** 2
-        rms = np.sqrt(total / max(used, 1))
+        rms = _shape_rms(xs, ys, keep, cx, cy, radius, residuals)
     if used < max(8, rays // 4) or radius < 0.6 * expected_radius or radius > 1.5 * expected_radius:
         return
     out[0] = cx + x0
@@ -370,7 +427,8 @@ def refine_balls(image, seeds, expected_radii, search, luts, lut_index, min_chro
     """Sub-pixel refinement of several balls, one per row of ``seeds`` (B, 2).
 
     Returns (B, 7) results and (B, rays, 2) edge points (NaN where rejected). Result columns:
-    u, v, radius (px), quality, edge points used, fit rms (px), rays cut by the image border; NaN
+    u, v, radius (px), quality, edge points used, fit rms (px, about the circle plus its second
+    harmonic: see :func:`_shape_rms`), rays cut by the image border; NaN
     position when the ball was not found near its seed. ``luts`` (C, 32, 32, 32) are hue tables
     (:func:`magman.vision.colors.hue_lut`), ``lut_index`` (B,) picks each ball's table.
     """
