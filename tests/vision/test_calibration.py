@@ -50,10 +50,9 @@ def test_corners_are_found_at_the_projected_board_corners(boards):
     assert np.max(np.linalg.norm(corners - expected, axis=-1)) < 0.15
 
 
-def test_intrinsics_recover_the_camera(boards):
-    result = calibrate_intrinsics([image for _, _, image in boards], PATTERN, SQUARE, fix_k3=True)
-    assert result.rms < 0.15 and len(result.used) == len(boards)
-    np.testing.assert_allclose(result.K[[0, 1], [0, 1]], TRUTH.K[[0, 1], [0, 1]], rtol=4e-3)
+def assert_recovers_truth(result, views, rms, focal_rtol):
+    assert result.rms < rms and len(result.used) == views
+    np.testing.assert_allclose(result.K[[0, 1], [0, 1]], TRUTH.K[[0, 1], [0, 1]], rtol=focal_rtol)
     np.testing.assert_allclose(result.K[:2, 2], TRUTH.K[:2, 2], atol=1.5)
     # The two cameras map the viewed region of space to the same pixels.
     recovered = result.camera()
@@ -61,6 +60,11 @@ def test_intrinsics_recover_the_camera(boards):
     points = np.column_stack([rng.uniform(-0.07, 0.07, (300, 2)), rng.uniform(0.35, 0.42, 300)])
     difference = np.linalg.norm(recovered.project(points) - TRUTH.project(points), axis=-1)
     assert np.max(difference) < 1.0  # about the principal-point uncertainty of 8 views
+
+
+def test_intrinsics_recover_the_camera(boards):
+    result = calibrate_intrinsics([image for _, _, image in boards], PATTERN, SQUARE, fix_k3=True)
+    assert_recovers_truth(result, len(boards), rms=0.15, focal_rtol=4e-3)
 
 
 def test_too_few_boards_is_a_user_error():
@@ -130,13 +134,7 @@ def test_charuco_corners_are_identified_at_the_projected_board_corners(charuco_v
 
 def test_charuco_intrinsics_recover_the_camera(charuco_views):
     result = calibrate_intrinsics_charuco([image for _, _, image in charuco_views], CHARUCO, fix_k3=True)
-    assert result.rms < 0.1 and len(result.used) == len(charuco_views)
-    np.testing.assert_allclose(result.K[[0, 1], [0, 1]], TRUTH.K[[0, 1], [0, 1]], rtol=3e-3)
-    np.testing.assert_allclose(result.K[:2, 2], TRUTH.K[:2, 2], atol=1.5)
-    recovered = result.camera()
-    rng = np.random.default_rng(3)
-    points = np.column_stack([rng.uniform(-0.07, 0.07, (300, 2)), rng.uniform(0.35, 0.42, 300)])
-    assert np.max(np.linalg.norm(recovered.project(points) - TRUTH.project(points), axis=-1)) < 1.0
+    assert_recovers_truth(result, len(charuco_views), rms=0.1, focal_rtol=3e-3)
 
 
 def test_charuco_user_errors():
