@@ -467,3 +467,28 @@ def test_any_position_and_force_on_one_ball(x, y, fx, fy):
         assert result.status == "off-surface"
     else:
         assert result.ok
+
+
+def test_reused_results_equal_fresh_ones_and_keep_their_arrays():
+    fresh, reused = Allocator(PLATFORM, 1), Allocator(PLATFORM, 1, reuse_results=True)
+    rng = np.random.default_rng(11)
+    first = reused.solve(np.array([[0.0, 0.0]]), np.array([[0.0, 0.0]]))
+    arrays = (first.u, first.w, first.current, first.force, first.residual, first.excluded)
+    for k in range(40):
+        p = rng.uniform(-0.05, 0.05, (1, 2))
+        F = rng.normal(0.0, 0.1, (1, 2))
+        if k % 10 == 9:
+            p[0, 0] = np.nan  # the all-off path writes into the same buffers too
+        expected, got = fresh.solve(p, F), reused.solve(p, F)
+        assert got is first
+        assert all(a is b for a, b in zip(arrays, (got.u, got.w, got.current, got.force, got.residual, got.excluded)))
+        assert got.status == expected.status
+        for name in ("u", "w", "current", "force", "excluded"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
+        np.testing.assert_array_equal(got.residual, expected.residual)  # NaN where the input was invalid
+        assert got.iterations == expected.iterations
+    # Fresh results stay independent of later calls.
+    kept = fresh.solve(np.array([[0.01, 0.0]]), np.array([[0.05, 0.0]]))
+    u = kept.u.copy()
+    fresh.solve(np.array([[-0.02, 0.01]]), np.array([[0.0, 0.08]]))
+    np.testing.assert_array_equal(kept.u, u)

@@ -148,42 +148,66 @@ class PID:
             self._last_error = list(errors)
             self._last_rate = None if rates is None else list(rates)
             self._saturated = [False] * len(errors)
-        kp, ki, period = self.kp, self.ki, self.period
-        limit = self.output_limit
-        nt = self.derivative_filter * period
-        backward = self.method == "backward"
-        outputs = []
-        for i, e in enumerate(errors):
-            last = self._last_error[i]
-            increment = ki * period * e if backward else ki * period * 0.5 * (e + last)
-            integral = self._integral[i] + increment
-            derivative = self._derivative[i]
-            if rates is None:
-                derivative = self._d_pole * derivative + self._d_gain * (e - last)
-            else:
-                r = rates[i]
-                last_rate = r if self._last_rate is None else self._last_rate[i]
-                if backward:
-                    derivative = (derivative + nt * self.kd * r) / (1.0 + nt)
-                else:
-                    derivative = self._d_pole * derivative + nt * self.kd * (r + last_rate) / (2.0 + nt)
-            self._derivative[i] = derivative
-            self._last_error[i] = e
-            raw = kp * e + integral + derivative
-            if limit is None:
-                self._integral[i] = integral
-                self._saturated[i] = False
-                outputs.append(raw)
-                continue
-            saturated = raw > limit or raw < -limit
-            # Clamping: keep the old integrator where it would wind the output further out.
-            if saturated and increment != 0.0 and (raw > 0) == (increment > 0):
-                integral = self._integral[i]
-            self._integral[i] = integral
-            self._saturated[i] = saturated
-            outputs.append(min(max(kp * e + integral + derivative, -limit), limit))
+        outputs = [self._element(i, e, None if rates is None else rates[i]) for i, e in enumerate(errors)]
         if rates is not None:
             self._last_rate = rates
         if not shape:
             return outputs[0]
         return np.array(outputs).reshape(shape)
+
+    def update_pair(self, error_x: float, error_y: float, rate_x: float | None = None,
+                    rate_y: float | None = None) -> tuple[float, float]:
+        """:meth:`update` for a two-axis error given as floats, returning floats (no array made).
+
+        Same state as ``update`` with a (2,) error: the two calls may be mixed.
+        """
+        rated = rate_x is not None
+        if self._shape != (2,):
+            self._shape = (2,)
+            self._integral = [0.0, 0.0]
+            self._derivative = [rate_x * self.kd, rate_y * self.kd] if rated else [0.0, 0.0]
+            self._last_error = [error_x, error_y]
+            self._last_rate = [rate_x, rate_y] if rated else None
+            self._saturated = [False, False]
+        fx = self._element(0, error_x, rate_x)
+        fy = self._element(1, error_y, rate_y)
+        if rated:
+            last = self._last_rate
+            if last is None:
+                self._last_rate = [rate_x, rate_y]
+            else:
+                last[0], last[1] = rate_x, rate_y
+        return fx, fy
+
+    def _element(self, i: int, e: float, r: float | None) -> float:
+        """Element i of one step (error e, known rate r or None); updates the element's state."""
+        kp, ki, period = self.kp, self.ki, self.period
+        limit = self.output_limit
+        nt = self.derivative_filter * period
+        backward = self.method == "backward"
+        last = self._last_error[i]
+        increment = ki * period * e if backward else ki * period * 0.5 * (e + last)
+        integral = self._integral[i] + increment
+        derivative = self._derivative[i]
+        if r is None:
+            derivative = self._d_pole * derivative + self._d_gain * (e - last)
+        else:
+            last_rate = r if self._last_rate is None else self._last_rate[i]
+            if backward:
+                derivative = (derivative + nt * self.kd * r) / (1.0 + nt)
+            else:
+                derivative = self._d_pole * derivative + nt * self.kd * (r + last_rate) / (2.0 + nt)
+        self._derivative[i] = derivative
+        self._last_error[i] = e
+        raw = kp * e + integral + derivative
+        if limit is None:
+            self._integral[i] = integral
+            self._saturated[i] = False
+            return raw
+        saturated = raw > limit or raw < -limit
+        # Clamping: keep the old integrator where it would wind the output further out.
+        if saturated and increment != 0.0 and (raw > 0) == (increment > 0):
+            integral = self._integral[i]
+        self._integral[i] = integral
+        self._saturated[i] = saturated
+        return min(max(kp * e + integral + derivative, -limit), limit)

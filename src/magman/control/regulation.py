@@ -13,6 +13,8 @@ Task controllers share one call: ``update(t, position (2,), velocity (2,)) -> fo
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -85,9 +87,20 @@ class PositionRegulator:
         self.pid.reset()
 
     def update(self, t: float, position: ArrayLike, velocity: ArrayLike) -> Array:
-        p = np.asarray(position, dtype=float)
-        v = np.asarray(velocity, dtype=float)
-        force = np.asarray(self.pid.update(self.target - p, -v), dtype=float)
+        return self.update_into(t, position, velocity, np.empty(2))
+
+    def update_into(self, t: float, position: ArrayLike, velocity: ArrayLike, out: Array) -> Array:
+        """:meth:`update` written into ``out`` (2,) in plain floats (no array made); returns ``out``."""
+        px, py = float(position[0]), float(position[1])
+        fx, fy = self.pid.update_pair(float(self.target[0]) - px, float(self.target[1]) - py,
+                                      -float(velocity[0]), -float(velocity[1]))
         if self.gravity_feedforward:
-            force = force + self.surface.gravity_force(p)
-        return limit_norm(force, self.force_limit)
+            gravity_x, gravity_y = self.surface.gravity_force_floats(px, py)
+            fx, fy = fx + gravity_x, fy + gravity_y
+        limit = self.force_limit
+        if limit is not None:
+            norm = math.hypot(fx, fy)
+            scale = min(1.0, limit / max(norm, 1e-300))
+            fx, fy = fx * scale, fy * scale
+        out[0], out[1] = fx, fy
+        return out

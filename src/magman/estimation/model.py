@@ -203,10 +203,14 @@ class SurfaceModel:
         slope force m g_0 sin(alpha). Zero on the flat.
         """
         if self._is_point(position):
-            gx, gy, _ = self._point(float(position[0]), float(position[1]), 0.0, 0.0)
-            weight = self.mass * self.gravity
-            return np.array([weight * gx, weight * gy])
+            return np.array(self.gravity_force_floats(float(position[0]), float(position[1])))
         return self.mass * self.gravity * self.profile.gradient_xy(position)
+
+    def gravity_force_floats(self, x: float, y: float) -> tuple[float, float]:
+        """:meth:`gravity_force` at one point (x, y) as two floats (the controllers' hot path)."""
+        gx, gy, _ = self._point(x, y, 0.0, 0.0)
+        weight = self.mass * self.gravity
+        return weight * gx, weight * gy
 
     def acceleration(self, position: ArrayLike, velocity: ArrayLike, force: ArrayLike) -> Array:
         """Horizontal acceleration qddot (..., 2) under the horizontal force ``force`` (N)."""

@@ -166,7 +166,8 @@ class ControllerBlock(Block):
     """Runs a task controller (``update(t, position, velocity) -> force (2,)``) at the control rate.
 
     The published ``force_desired`` is one (2,) array overwritten every step (zero when the estimate
-    or the controller's answer is not finite).
+    or the controller's answer is not finite). Controllers with ``update_into(t, p, v, out)`` write
+    their force into a buffer of the block instead of returning a new array.
     """
 
     name = "controller"
@@ -177,6 +178,8 @@ class ControllerBlock(Block):
         self.controller = controller
         self.period = exact_period(period)
         self._force = np.zeros(2)
+        self._wanted = np.zeros(2)
+        self._update_into = getattr(controller, "update_into", None)
         self._published = {"force_desired": self._force}
 
     def reset(self) -> None:
@@ -192,7 +195,11 @@ class ControllerBlock(Block):
         if not (_finite_pair(estimate.position) and _finite_pair(estimate.velocity)):
             force[0] = force[1] = 0.0
             return self._published
-        wanted = self.controller.update(t, estimate.position, estimate.velocity)
+        update_into = self._update_into
+        if update_into is not None:  # the controller writes into the block's buffer (no array made)
+            wanted = update_into(t, estimate.position, estimate.velocity, self._wanted)
+        else:
+            wanted = self.controller.update(t, estimate.position, estimate.velocity)
         fx, fy = float(wanted[0]), float(wanted[1])
         if math.isfinite(fx) and math.isfinite(fy):
             force[0], force[1] = fx, fy
