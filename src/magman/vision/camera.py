@@ -355,7 +355,7 @@ class CameraModel:
 # ``params`` is CameraModel.kernel_params: K (3, 3), K^-1 (3, 3), dist (5,), R (3, 3), t (3,), centre (3,).
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _distort_one(x, y, dist):
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
     r2 = x * x + y * y
@@ -415,7 +415,7 @@ def ray_one(u, v, params, distorted):
     return dx / norm, dy / norm, dz / norm
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _pixel_of_normalized(x, y, k, dist, distorted):
     if distorted:
         x, y = _distort_one(x, y, dist)

@@ -73,7 +73,7 @@ def _closed_form(profile: Profile) -> tuple[int, float, float] | None:
     return None
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _profile_height(kind, flat_radius, shape, z0, rho):
     if kind == _FLAT:
         return z0

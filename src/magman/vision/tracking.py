@@ -58,7 +58,7 @@ RESULT_FIELDS = 7  # u, v, radius, quality, edge count, rms, rays cut by the ima
 LUT_SHIFT = 8 - LUT_BITS
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _membership(image, x, y, lut, min_chroma):
     """Chroma (max - min of B, G, R) where the hue table accepts the pixel and chroma >= min_chroma, else 0.
 
@@ -73,7 +73,7 @@ def _membership(image, x, y, lut, min_chroma):
     return float(chroma * accept)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _cell(image, x0, y0, i, j, lut, min_chroma):
     """Membership of window cell (i, j) (image pixel (x0 + i, y0 + j)); -1 outside the image.
 
@@ -86,7 +86,7 @@ def _cell(image, x0, y0, i, j, lut, min_chroma):
     return _membership(image, x, y, lut, min_chroma)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _sample(size, image, x0, y0, x, y, lut, min_chroma):
     """Bilinear sample of the membership at window coordinates (x, y); -1 outside the window or image."""
     if x < 0.0 or y < 0.0 or x > size - 1.0 or y > size - 1.0:
