@@ -24,16 +24,34 @@ crossing of the flat (positions only) and scales V in E_ref by the ratio of targ
 crossing speed, so a biased velocity estimate cannot bias the flat-region speed. On the rim no axial force is
 asked for (the coils barely reach there and gravity turns the ball). From rest the ball is
 pushed towards the centre.
+
+Cross axis on an uneven surface (both controllers): the bumps' slope is a cross force that
+depends on the place along the axis, so it repeats with the oscillation (about 1-3 Hz, above
+what the cross PID rejects) and it is largest on the rim, where the ball turns slowly and the
+coils barely reach. Two things make the cross axis hold there:
+
+* :class:`CrossForceLearner`, a repetitive (iterative-learning) feed-forward of the cross force
+  indexed by the place s along the axis and the direction of travel: the PD force the feedback
+  needed ``lead`` seconds after the ball passed a place is added, times a learning gain, to the
+  table at that place, so the next pass applies it early, before an error builds up.
+* Requests the coils can give: coils only pull towards themselves, so beyond the outermost coil
+  on the ball's side of the axis (``_reachable``) nothing pushes outward, and a cross force comes
+  with an inward pull of at least r(s) = min_k (|s| - a_k) / |n_k| per newton (the coil at
+  (a_k, n_k) in the axis frame with the best angle). The outward part of a request is dropped
+  there and the inward part raised to r(s) |F_c|; otherwise the allocator returns the closest
+  reachable force, which then has little of the cross force that was asked for.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from magman.actuation.coils import CoilModel
 from magman.errors import MagmanError
 from magman.estimation.base import control_period
 from magman.estimation.model import SurfaceModel
@@ -68,30 +86,189 @@ class AxisFrame:
         return np.array([along * self._c - across * self._s, along * self._s + across * self._c])
 
 
-class _AxisTask:
-    """Shared parts: axis frame, surface model, cross-axis PID with gravity feed-forward."""
+class CrossForceLearner:
+    """Repetitive feed-forward of the cross-axis force along a periodic path (iterative learning).
 
-    def __init__(self, platform, speed, angle, cross_gains, period, force_limit, ball_index):
+    Two tables u_d[j] (d: direction of travel, + or -) of the cross force (N) on nodes
+    s_j = -span + j ds along the axis; the feed-forward at (s, v_s) interpolates linearly. Each
+    control step the sample taken ``lead`` seconds earlier, at (s', d'), learns the PD force the
+    loop needs now for the current error e (= -c) and its rate:
+
+        u_d'(s') += gain w' (K_P e + K_D de/dt),      w' = |v_s'| T / ds
+
+    spread over the two nodes around s' by the interpolation weights. w' is the fraction of a
+    bin the ball crossed in that step, so one pass moves each node by ``gain`` times the mean
+    correction, whatever the speed (the rim is crossed slowly and sampled often). This is
+    feedback-error learning: what the feedback had to do shortly after a place is applied at that
+    place the next time, early. Per harmonic of the cross loop's complementary sensitivity
+    T(jw) a pass multiplies the error by 1 - gain T(jw) e^{jw lead}; the lead offsets the loop's
+    phase lag up to about 3 Hz, so 0 < gain < 1 converges there. The table is learned on the
+    whole path, clamped per node to ``limit`` (the largest cross force the coils can give there):
+    on the rim the error cannot be removed, and an unclamped table would wind up there.
+
+    Plain floats, no allocation per step.
+    """
+
+    def __init__(self, span: float, period: float, kp: float, kd: float, *, gain: float = 0.4,
+                 lead: float = 0.1, bin_width: float = 0.005, limit=None):
+        if not (span > 0 and period > 0 and bin_width > 0 and lead >= 0 and 0 <= gain < 2):
+            raise MagmanError(f"learner: span {span}, period {period}, bin width {bin_width}, lead {lead} "
+                              f"and gain {gain} must be > 0 (gain in [0, 2))")
+        self.span, self.period, self.kp, self.kd = float(span), float(period), float(kp), float(kd)
+        self.gain, self.lead, self.bin_width = float(gain), float(lead), float(bin_width)
+        self.nodes = int(math.ceil(2.0 * self.span / self.bin_width)) + 1
+        limits = np.broadcast_to(np.inf if limit is None else np.asarray(limit, dtype=float), (self.nodes,))
+        self.limits = [float(x) for x in limits]
+        self.lead_steps = max(1, int(round(self.lead / self.period)))
+        self.reset()
+
+    @property
+    def positions(self) -> Array:
+        """The nodes s_j (m along the axis)."""
+        return -self.span + self.bin_width * np.arange(self.nodes)
+
+    def reset(self) -> None:
+        self.tables = ([0.0] * self.nodes, [0.0] * self.nodes)
+        # Ring of the last lead_steps samples: direction, node, interpolation fraction, weight.
+        self._ring_direction = [0] * self.lead_steps
+        self._ring_node = [0] * self.lead_steps
+        self._ring_fraction = [0.0] * self.lead_steps
+        self._ring_weight = [0.0] * self.lead_steps
+        self._slot = 0
+
+    def _locate(self, s: float) -> tuple[int, float]:
+        u = (s + self.span) / self.bin_width
+        if u <= 0.0:
+            return 0, 0.0
+        last = self.nodes - 2
+        j = int(u)
+        if j > last:
+            return last, 1.0
+        return j, u - j
+
+    def feedforward(self, s: float, v_s: float) -> float:
+        """u(s, direction of v_s) (N), without learning."""
+        j, f = self._locate(s)
+        table = self.tables[0 if v_s >= 0.0 else 1]
+        return (1.0 - f) * table[j] + f * table[j + 1]
+
+    def step(self, s: float, v_s: float, error: float, error_rate: float) -> float:
+        """Learn from the current error (m) and its rate (m/s), record this sample; the feed-forward here (N)."""
+        slot = self._slot
+        weight = self._ring_weight[slot]
+        if weight > 0.0:
+            correction = self.gain * weight * (self.kp * error + self.kd * error_rate)
+            table = self.tables[self._ring_direction[slot]]
+            j, f = self._ring_node[slot], self._ring_fraction[slot]
+            limit, next_limit = self.limits[j], self.limits[j + 1]
+            table[j] = min(max(table[j] + (1.0 - f) * correction, -limit), limit)
+            table[j + 1] = min(max(table[j + 1] + f * correction, -next_limit), next_limit)
+        j, f = self._locate(s)
+        direction = 0 if v_s >= 0.0 else 1
+        self._ring_direction[slot], self._ring_node[slot], self._ring_fraction[slot] = direction, j, f
+        self._ring_weight[slot] = min(abs(v_s) * self.period / self.bin_width, 1.0)
+        self._slot = slot + 1 if slot + 1 < self.lead_steps else 0
+        table = self.tables[direction]
+        return (1.0 - f) * table[j] + f * table[j + 1]
+
+
+class _AxisTask:
+    """Shared parts: axis frame, surface model, cross-axis PID with gravity feed-forward and the learner."""
+
+    def __init__(self, platform, speed, angle, cross_gains, period, force_limit, ball_index, learning,
+                 integral_share):
         if not (np.isfinite(speed) and speed > 0):
             raise MagmanError(f"speed = {speed}: must be > 0 m/s")
         self.platform = platform
+        self.ball_index = int(ball_index)
         self.period = control_period(platform, period)
         self.surface = SurfaceModel.from_platform(platform, ball_index)
         self.speed = float(speed)
         turning_radius(self.surface, self.speed)  # raises if the ball would leave the surface
         self.frame = AxisFrame(angle)
         self.cross_gains = cross_gains or PIDGains.cross_axis(platform, ball_index)
-        self.cross_pid = self.cross_gains.make(self.period)
         self.force_limit = force_limit
+        self._coil_reach(np.asarray(platform.coil_positions, dtype=float))
+        options = {} if learning is True else (dict(learning) if learning else None)
+        self.learner = None
+        pid_gains = self.cross_gains
+        if options is not None:
+            options.setdefault("limit", None)
+            # The table carries the steady cross force too (its constant part); a full integrator on
+            # top integrates the alternating error pattern and the start-up offset (measured: cross RMS
+            # 0.95 -> 0.75 mm on bump pattern 2 with a quarter of K_I). Part of K_I stays so a constant
+            # force is removed before the table has learned.
+            pid_gains = replace(pid_gains, ki=integral_share * pid_gains.ki)
+            limit = options.pop("limit")
+            self.learner = CrossForceLearner(
+                self.surface.profile.rho_max, self.period, self.cross_gains.kp, self.cross_gains.kd, **options
+            )
+            if limit is None:
+                reach = self.cross_reach(self.learner.positions)
+                output_limit = self.cross_gains.output_limit
+                limit = reach if output_limit is None else np.minimum(reach, output_limit)
+            self.learner.limits = [float(x) for x in np.broadcast_to(limit, (self.learner.nodes,))]
+        self.cross_pid = pid_gains.make(self.period)
+
+    def _coil_reach(self, coils: Array, step: float = 5e-4) -> None:
+        """Precompute the outermost coil on each side of the axis and the inward ratio r(s) on a grid."""
+        along = coils @ self.frame.along
+        across = np.abs(coils @ self.frame.across)
+        self._outer = (float(along.max()), float(along.min()))
+        rho_max = self.surface.profile.rho_max
+        grid = np.arange(-rho_max, rho_max + step, step)
+        usable = across > 1e-9
+        # Coil k pulls the ball at (s, 0) along (a_k - s, n_k): inward |s - a_k| per |n_k| of cross force.
+        outward = np.where(grid[:, None] >= 0.0, grid[:, None] - along[usable], along[usable] - grid[:, None])
+        ratio = np.maximum(np.min(outward / across[usable], axis=1), 0.0)
+        self._ratio_grid = ratio.tolist()
+        self._ratio_start, self._ratio_step = float(grid[0]), step
+
+    def cross_reach(self, s: ArrayLike) -> Array:
+        """Largest cross force (N) the coils can give at s along the axis (all coils pulling that way at full).
+
+        Planar coil law at the ball-centre height over the coils (d plus the surface height),
+        the smaller of the two directions.
+        """
+        s = np.asarray(s, dtype=float)
+        coils = CoilModel.from_platform(self.platform, ball_count=self.ball_index + 1)
+        points = s[:, None] * self.frame.along
+        heights = coils.height + self.surface.profile.height(np.abs(s))
+        g = coils.force_matrix(points[:, None, :], heights[:, None])[:, self.ball_index]  # (N, 2, K)
+        cross = np.einsum("i,nik->nk", self.frame.across, g)
+        return coils.w_max * np.minimum(np.maximum(cross, 0.0).sum(axis=1), np.maximum(-cross, 0.0).sum(axis=1))
+
+    def inward_ratio(self, s: float) -> float:
+        """r(s): the least inward pull (N) per newton of cross force at s along the axis (0 inside the array)."""
+        u = (s - self._ratio_start) / self._ratio_step
+        j = min(max(int(u), 0), len(self._ratio_grid) - 2)
+        f = min(max(u - j, 0.0), 1.0)
+        return (1.0 - f) * self._ratio_grid[j] + f * self._ratio_grid[j + 1]
+
+    def _reachable(self, s: float, along: float, across: float) -> float:
+        """The along-axis request made compatible with what the coils can give at s (see the module doc)."""
+        if s > self._outer[0]:
+            return min(along, -self.inward_ratio(s) * abs(across))
+        if s < self._outer[1]:
+            return max(along, self.inward_ratio(s) * abs(across))
+        return along
 
     def _cross_force(self, p: Array, v: Array) -> float:
-        _, c = self.frame.split(p)
-        _, v_c = self.frame.split(v)
+        s, c = self.frame.split(p)
+        v_s, v_c = self.frame.split(v)
         gravity = self.frame.split(self.surface.gravity_force(p))[1]
-        return float(self.cross_pid.update(-c, -v_c)) + gravity
+        force = float(self.cross_pid.update(-c, -v_c)) + gravity
+        if self.learner is not None:
+            force += self.learner.step(s, v_s, -c, -v_c)
+        return force
+
+    def _output(self, s: float, along: float, across: float) -> Array:
+        return limit_norm(self.frame.join(self._reachable(s, along, across), across), self.force_limit)
 
     def reset(self) -> None:
         self.cross_pid.reset()
+        if self.learner is not None:
+            self.learner.reset()
 
 
 class ReferenceOscillation(_AxisTask):
@@ -120,6 +297,12 @@ class ReferenceOscillation(_AxisTask):
         Limit of |F| (N); default None.
     ball_index : int
         Ball of the platform.
+    learning : bool or dict
+        Cross-axis repetitive feed-forward (:class:`CrossForceLearner`); a dict gives its keyword
+        arguments (gain, lead, bin_width, limit); False turns it off.
+    integral_share : float
+        With learning, the cross PID keeps this fraction of the cross gains' K_I (the table
+        carries the steady cross force).
     """
 
     def __init__(
@@ -136,8 +319,11 @@ class ReferenceOscillation(_AxisTask):
         period: float | None = None,
         force_limit: float | None = None,
         ball_index: int = 0,
+        learning: bool | dict = True,
+        integral_share: float = 0.25,
     ):
-        super().__init__(platform, speed, angle, cross_gains, period, force_limit, ball_index)
+        super().__init__(platform, speed, angle, cross_gains, period, force_limit, ball_index, learning,
+                         integral_share)
         if shape not in ("triangle", "natural"):
             raise MagmanError(f"shape = {shape!r}: use 'triangle' or 'natural'")
         self.shape = shape
@@ -205,7 +391,7 @@ class ReferenceOscillation(_AxisTask):
             p_ref, w_ref = s_ref * self.frame.along, v_ref * self.frame.along
             feedforward = self.surface.force_for(p_ref, w_ref, a_ref * self.frame.along) @ self.frame.along
             along += feedforward + self.drag * v_ref
-        return limit_norm(self.frame.join(along, self._cross_force(p, v)), self.force_limit)
+        return self._output(s, along, self._cross_force(p, v))
 
 
 class NaturalOscillation(_AxisTask):
@@ -246,6 +432,12 @@ class NaturalOscillation(_AxisTask):
         Limit of |F| (N); default None.
     ball_index : int
         Ball of the platform.
+    learning : bool or dict
+        Cross-axis repetitive feed-forward (:class:`CrossForceLearner`); a dict gives its keyword
+        arguments (gain, lead, bin_width, limit); False turns it off.
+    integral_share : float
+        With learning, the cross PID keeps this fraction of the cross gains' K_I (the table
+        carries the steady cross force).
     """
 
     def __init__(
@@ -267,8 +459,11 @@ class NaturalOscillation(_AxisTask):
         period: float | None = None,
         force_limit: float | None = None,
         ball_index: int = 0,
+        learning: bool | dict = True,
+        integral_share: float = 0.25,
     ):
-        super().__init__(platform, speed, angle, cross_gains, period, force_limit, ball_index)
+        super().__init__(platform, speed, angle, cross_gains, period, force_limit, ball_index, learning,
+                         integral_share)
         if mode not in ("energy", "thesis"):
             raise MagmanError(f"mode = {mode!r}: use 'energy' or 'thesis'")
         self.mode = mode
@@ -357,4 +552,4 @@ class NaturalOscillation(_AxisTask):
             if speed >= self.max_speed:
                 magnitude = min(magnitude, 0.0)
             along = self._direction(s, v_s, on_flat) * magnitude
-        return limit_norm(self.frame.join(along, self._cross_force(p, v)), self.force_limit)
+        return self._output(s, along, self._cross_force(p, v))
