@@ -103,13 +103,14 @@ def block_costs(platform) -> dict[str, float]:
     return {name: total / steps for name, total in totals.items()}
 
 
-def time_episode(platform, allocator=None) -> tuple[float, dict]:
+def time_episode(platform, allocator=None) -> tuple[float, dict, float]:
+    """(wall s, record, CPU s) of one episode; CPU time is what a shared machine's load inflates least."""
     loop = make_loop(platform, allocator)
     loop.run(0.2)  # compile outside the timing
     loop = make_loop(platform, allocator)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     record = loop.run(EPISODE)
-    return time.perf_counter() - start, record
+    return time.perf_counter() - start, record, time.process_time() - cpu
 
 
 def main() -> None:
@@ -118,10 +119,10 @@ def main() -> None:
     for label, factory in (("DAQP (magman.actuation.Allocator)", lambda: None),
                            ("scipy lsq_linear (bvls)", lambda: LsqLinearAllocator(platform))):
         steps = time_control_steps(platform, factory())
-        wall, record = time_episode(platform, factory())
-        rows.append((label, np.median(steps), np.percentile(steps, 99), wall, record))
+        wall, record, cpu = time_episode(platform, factory())
+        rows.append((label, np.median(steps), np.percentile(steps, 99), wall, record, cpu))
     print(f"one control step (estimator + controller + allocation), {len(steps)} steps of oscillate-natural:")
-    for label, median, p99, wall, _ in rows:
+    for label, median, p99, wall, _, _ in rows:
         print(f"  {label:36s} median {median * 1e6:8.1f} us   p99 {p99 * 1e6:8.1f} us")
     single = time_control_steps(platform, None, "delay")
     print(f"  {'DAQP, one delay-compensated estimator':36s} median {np.median(single) * 1e6:8.1f} us   "
@@ -129,8 +130,10 @@ def main() -> None:
     print(f"  target: median <= 100 us -> {'met' if rows[0][1] <= 100e-6 else 'NOT met'}; "
           f"DAQP step is {rows[1][1] / rows[0][1]:.2f}x faster than with lsq_linear")
     print(f"closed-loop episode: oscillate-natural, {EPISODE:.0f} s simulated, plant at {platform.rates.plant:.0f} Hz:")
-    for label, _, _, wall, record in rows:
-        print(f"  {label:36s} wall {wall:6.2f} s   {EPISODE / wall:6.1f}x real time   escaped {record.escaped}")
+    for label, _, _, wall, record, cpu in rows:
+        print(f"  {label:36s} wall {wall:6.2f} s   {EPISODE / wall:6.1f}x real time   escaped {record.escaped}   "
+              f"(CPU {cpu:.2f} s = {EPISODE / cpu:.1f}x, {cpu / (EPISODE * platform.rates.control) * 1e6:.0f} us "
+              "per control period)")
     print(f"  target: >= 50x real time -> {'met' if EPISODE / rows[0][3] >= 50 else 'NOT met'}; "
           f"ratio to the lsq_linear loop {rows[1][3] / rows[0][3]:.2f}x")
     costs = block_costs(platform)

@@ -10,6 +10,9 @@
 3. Fail-safe reaction: from the supervisor's decision to the all-off on the wire and to the board
    (emulator trace) switching off, over 10 trips caused by an error status.
 4. Run-log append: binary channel (``Channel.append``) vs a line-buffered CSV writer (peer), us per row.
+5. Allocation in the tick (``--coils sim --camera sim``, regulate, simulated clock): growth of the
+   interpreter's allocated blocks over 1000 ticks after warm-up, and tracemalloc's transient peak per
+   step of each control block. Peer: the same loop with an allocator that returns fresh arrays.
 
 Usage: python benchmarks/bench_runtime.py [--seconds S]
 """
@@ -149,6 +152,65 @@ def log_append(rows: int, root: Path) -> dict:
     return {"binary_us": binary * 1e6, "csv_us": csv * 1e6}
 
 
+def tick_allocation(root: Path, reuse: bool = True, warm: int = 1500, measured: int = 1000, traced: int = 200) -> dict:
+    """Allocated-block growth over ``measured`` ticks and per-block transient peaks (bytes) of the tick."""
+    import tracemalloc
+
+    from magman.actuation import Allocator
+    from magman.runtime import app
+
+    platform = config.load("filip2015")
+
+    class Clock:  # simulated: 1 us per reading, sleeps add their time
+        now = 1000.0
+
+        def __call__(self):
+            self.now += 1e-6
+            return self.now
+
+        def sleep(self, seconds):
+            self.now += max(seconds, 0.0)
+
+    with RunLog.create(root, name="bench-allocation", platform=platform) as log:
+        built = app.build("regulate", coils="sim", camera="sim", platform=platform, log=log, install_signals=False)
+        hw = built.loop
+        if not reuse:
+            hw.control[2].allocator = Allocator(platform, 1)
+        clock = Clock()
+        hw.loop.clock, hw.loop.sleep, hw.driver.clock = clock, clock.sleep, clock
+        blocks, peaks = {}, {block.name: [] for block in hw.control}
+        tick = hw._tick
+
+        def wrap(block):
+            step = block.step
+
+            def measured_step(t, inputs):
+                tracemalloc.reset_peak()
+                start = tracemalloc.get_traced_memory()[0]
+                out = step(t, inputs)
+                peaks[block.name].append(tracemalloc.get_traced_memory()[1] - start)
+                return out
+
+            return measured_step
+
+        def counting(k, t):
+            if k == warm:
+                blocks["before"] = sys.getallocatedblocks()
+            if k == warm + measured:
+                blocks["after"] = sys.getallocatedblocks()
+                tracemalloc.start()
+                for block in hw.control:
+                    block.step = wrap(block)
+            tick(k, t)
+
+        hw._tick = counting
+        try:
+            hw.run(duration=(warm + measured + traced) * hw.period)
+        finally:
+            tracemalloc.stop()
+    return {"growth": blocks["after"] - blocks["before"], **{name: float(np.median(v)) for name, v in peaks.items()}}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=5.0)
@@ -194,6 +256,12 @@ def main() -> int:
         a = log_append(100_000, root)
         print(f"\nrun-log append of a 17-value row: binary channel {a['binary_us']:.2f} us/row, "
               f"peer line-buffered CSV {a['csv_us']:.2f} us/row, CSV / binary = {a['csv_us'] / a['binary_us']:.1f}")
+        ours, peer = tick_allocation(root), tick_allocation(root, reuse=False)
+        print("\nallocation in the tick (sim coils + camera, regulate, after 1500 ticks of warm-up): allocated-block "
+              f"growth over 1000 ticks {ours['growth']:+d} (peer: fresh allocation results {peer['growth']:+d}); "
+              "transient peak per step, bytes (median): "
+              + ", ".join(f"{name} {ours[name]:.0f}" for name in ("estimator", "controller", "allocator"))
+              + f" (peer allocator {peer['allocator']:.0f}; one (16,) float array alone is 256)")
     load = os.getloadavg()
     print(f"\nload average at end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     return 0

@@ -33,8 +33,6 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
-import numpy as np
-
 from .protocol import STATUS_ERROR_MASK, describe_status
 
 CAUSES = ("camera-timeout", "ball-lost", "out-of-region", "divergence", "exception", "link", "device-error",
@@ -60,6 +58,12 @@ class SafetyLimits:
 
         reach = centre_profile(platform.surface, platform.ball.radius).rho_max
         return cls(**{"region_radius": margin * float(reach), **changes})
+
+
+def _point(positions: Any, ball: int) -> tuple[float, float]:
+    """(x, y) of one ball in a (B, 2) array of measured positions, as floats."""
+    row = positions[ball]
+    return float(row[0]), float(row[1])
 
 
 class Supervisor:
@@ -162,14 +166,14 @@ class Supervisor:
                           f"({silence / self.frame_period:.1f} frame periods)")
             return self.tripped
         self._last_frame = t
-        position = np.asarray(measurement.positions, dtype=float)[self.ball]
-        if not np.all(np.isfinite(position)):
+        x, y = _point(measurement.positions, self.ball)  # floats: no array made in the tick
+        if not (math.isfinite(x) and math.isfinite(y)):
             self._lost += 1
             if self._lost >= limits.lost_frames:
                 self.trip(t, "ball-lost", f"ball {self.ball} not found in {self._lost} frame(s)")
             return self.tripped
         self._lost = 0
-        radius = math.hypot(position[0], position[1])
+        radius = math.hypot(x, y)
         if limits.region_radius is not None and radius > limits.region_radius:
             self.trip(t, "out-of-region", f"ball {self.ball} at {radius * 1e3:.1f} mm from the axis "
                       f"(allowed {limits.region_radius * 1e3:.1f} mm)")
@@ -183,18 +187,18 @@ class Supervisor:
         """
         if self.tripped or measurement is None:
             return self.tripped
-        measured = np.asarray(measurement.positions, dtype=float)[self.ball]
-        if not np.all(np.isfinite(measured)):
+        mx, my = _point(measurement.positions, self.ball)
+        if not (math.isfinite(mx) and math.isfinite(my)):
             return False
-        position = np.asarray(estimate.position, dtype=float)
-        velocity = np.asarray(estimate.velocity, dtype=float)
-        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
+        px, py = float(estimate.position[0]), float(estimate.position[1])
+        vx, vy = float(estimate.velocity[0]), float(estimate.velocity[1])
+        if not all(math.isfinite(value) for value in (px, py, vx, vy)):
             if self._estimate_started:
                 self.trip(t, "divergence", "estimate is not finite")
             return self.tripped
         self._estimate_started = True
         age = t - float(measurement.time) if math.isfinite(float(measurement.time)) else 0.0
-        error = math.hypot(*(position - velocity * age - measured))
+        error = math.hypot(px - vx * age - mx, py - vy * age - my)
         if error > self.limits.divergence:
             self._diverged += 1
             if self._diverged >= self.limits.divergence_frames:
