@@ -18,10 +18,10 @@ Pipeline (the aa4cc/raspi-ballpos idea, with a sub-pixel edge fit instead of mom
    that starts on a ball (a touching neighbour, or the ball running out of the image) has no
    visible edge and is dropped. A circle is fitted to the edge points (algebraic fit, then
    Gauss-Newton on the geometric distance, with outlier rejection by the median absolute
-   deviation), twice: 16 rays from the mean-shift point (their coarse threshold crossings only), then
-   32 from the fitted centre (gradient centroids). For a
-   ball cut by the image border the silhouette cone is fitted to the edge rays instead
-   (:func:`fit_cone`), since a circle fit of part of an ellipse is biased.
+   deviation), twice: 16 rays from the mean-shift point (their coarse threshold crossings
+   only), then 32 from the fitted centre (gradient centroids). For a ball cut by the image
+   border the silhouette cone is fitted to the edge rays instead (:func:`fit_cone`), since a
+   circle fit of part of an ellipse is biased.
 3. **Track**: while a ball is found, the next frame is only searched in a window around its
    constant-velocity prediction.
 
