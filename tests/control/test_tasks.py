@@ -38,15 +38,19 @@ SURFACE = SurfaceModel.from_platform(PLATFORM)
 T = 1 / 270
 
 
-def simulate(controller, p0, v0, duration, *, drag=0.1, force_scale=1.0, substeps=2):
-    """RK4 of the simplified surface model under the controller's force (held per control step)."""
+def simulate(controller, p0, v0, duration, *, drag=0.1, force_scale=1.0, substeps=2, disturbance=None):
+    """RK4 of the simplified surface model under the controller's force (held per control step).
+
+    ``disturbance(p) -> (2,)``: an extra force of the place (N), e.g. the slope of surface bumps.
+    """
     p, v = np.array(p0, dtype=float), np.array(v0, dtype=float)
     h = T / substeps
     times, ps, vs, fs = [], [], [], []
     controller.reset()
 
     def acc(q, w, force):
-        return SURFACE.acceleration(q, w, force - drag * w)
+        extra = 0.0 if disturbance is None else disturbance(q)
+        return SURFACE.acceleration(q, w, force + extra - drag * w)
 
     for k in range(int(round(duration / T))):
         t = k * T
@@ -165,6 +169,68 @@ def test_reference_oscillation_tracks_its_reference(shape):
     assert np.sqrt(np.mean(ps[late, 0] ** 2)) < 1e-3  # cross axis (x) held at zero
     mean, _ = flat_speed(times, ps, vs, 4.0)
     assert mean == pytest.approx(0.24, rel=0.1 if shape == "natural" else 0.3)
+
+
+def _bump_force(p):
+    """The cross force of bumps along the x axis: the slope of h = a sin(k x) cos(k' y) (here a place force)."""
+    return np.array([0.0, 0.012 * np.sin(2 * np.pi * p[0] / 0.1 + 0.8)])
+
+
+def test_learned_cross_feedforward_removes_a_force_that_repeats_with_the_place():
+    # A cross force that depends on the place along the axis (as bumps' slopes do) reaches the
+    # oscillating ball at 1-3 Hz, above what the cross PID rejects; the learner's table removes it.
+    rms = {}
+    for learning in (False, True):
+        controller = NaturalOscillation(PLATFORM, 0.24, 0.0, learning=learning)
+        times, ps, vs, _ = simulate(controller, (0.01, 0.0), (0.0, 0.0), 12.0, disturbance=_bump_force)
+        late = times >= 8.0
+        rms[learning] = np.sqrt(np.mean(ps[late, 1] ** 2))
+        assert flat_speed(times, ps, vs, 8.0)[0] == pytest.approx(0.24, rel=0.05)
+    assert rms[True] < 0.4 * rms[False]
+    table = np.array(controller.learner.tables)  # what it learned cancels the force on the flat
+    nodes = controller.learner.positions
+    flat = np.abs(nodes) < 0.8 * SURFACE.flat_radius
+    wanted = -np.array([_bump_force((s, 0.0))[1] for s in nodes[flat]])
+    assert np.sqrt(np.mean((table[:, flat] - wanted) ** 2)) < 0.3 * np.sqrt(np.mean(wanted**2))
+
+
+def test_learner_is_clamped_to_the_coils_reach_and_resets():
+    controller = NaturalOscillation(PLATFORM, 0.24, 0.0)
+    learner = controller.learner
+    reach = controller.cross_reach(learner.positions)
+    coils = CoilModel.from_platform(PLATFORM)
+    # Reach = the support function of the achievable zonotope across the axis (all pulling coils on).
+    for s in (0.0, 0.06):
+        g = coils.force_matrix(np.array([[s, 0.0]]), np.array([coils.height + SURFACE.height(np.array([s, 0.0]))]))[0]
+        assert controller.cross_reach([s])[0] == pytest.approx(coils.w_max * np.maximum(g[1], 0).sum(), rel=1e-9)
+    assert reach[np.abs(learner.positions) < 0.03].min() > 0.2  # inside the array: hundreds of mN
+    assert reach[np.abs(learner.positions) > 0.075].max() < 0.01  # high on the rim: a few mN
+    for _ in range(2000):  # a large error that never goes away: the table saturates at the reach
+        learner.step(0.07, 0.1, 0.05, 0.0)
+    assert np.all(np.abs(learner.tables[0]) <= np.array(learner.limits) + 1e-15)
+    assert max(learner.tables[0]) == pytest.approx(learner.limits[learner._locate(0.07)[0]], rel=1e-6)
+    controller.reset()
+    assert not any(learner.tables[0]) and not any(learner.tables[1])
+
+
+def test_requests_beyond_the_outer_coils_are_ones_the_coils_can_give():
+    # Coils only pull towards themselves: beyond the outer column (37.5 mm) nothing pushes outward,
+    # and a cross force needs an inward pull of (|s| - 37.5 mm) / 37.5 mm per newton (corner coil).
+    controller = NaturalOscillation(PLATFORM, 0.24, 0.0, learning=False)
+    assert controller.inward_ratio(0.02) == 0.0
+    assert controller.inward_ratio(0.06) == pytest.approx((0.06 - 0.0375) / 0.0375, rel=1e-6)
+    assert controller.inward_ratio(-0.06) == pytest.approx(controller.inward_ratio(0.06))
+    coils = CoilModel.from_platform(PLATFORM)
+    for s, along, across in [(0.06, 0.0, 0.005), (0.05, 0.03, -0.01), (-0.065, -0.002, 0.004), (0.06, 0.0, 0.03)]:
+        shaped = controller._reachable(s, along, across)
+        assert shaped * np.sign(s) <= -controller.inward_ratio(s) * abs(across) + 1e-15
+        _, deficit_raw = force_usage(coils, [[s, 0.0]], [[along, across]])
+        _, deficit = force_usage(coils, [[s, 0.0]], [[shaped, across]])
+        if abs(across) < 0.02:  # small forces: the shaped request is inside the achievable set
+            assert deficit[0] < 1e-9 < deficit_raw[0]
+        else:  # beyond the coils' magnitude there: still closer
+            assert deficit[0] < 0.7 * deficit_raw[0]
+    assert controller._reachable(0.02, 0.03, 0.02) == 0.03  # inside the array: untouched
 
 
 def test_oscillation_speed_that_would_escape_is_refused():

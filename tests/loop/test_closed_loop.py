@@ -6,8 +6,9 @@ within 6 s, flat-region speed within +-5 % of 24 cm/s, cross-axis RMS <= 1 mm, n
 circle of 30 mm tracked with RMS <= 2 mm; apex within +-3 mm; the same with mass +-20 %, force
 constant +-20 %, tilt 0.5 deg or one extra frame of latency on the plant side, known (frames
 stamped with their exposure time) or unknown to the controller (the scenarios' latency-adaptive
-estimator finds it). Not met: the cross-axis RMS on some bump patterns (seeds 2, 3, 9), see
-``test_natural_oscillation_cross_axis_over_bump_patterns``.
+estimator finds it). The cross-axis target holds on every bump pattern 0-9
+(``test_natural_oscillation_cross_axis_over_bump_patterns``) thanks to the oscillation
+controllers' repetitive cross-force feed-forward.
 """
 
 import numpy as np
@@ -116,20 +117,15 @@ def test_robustness_matrix_oscillation(case, seed):
     check_oscillation(result.metrics)
 
 
-#: Bump patterns (plant seeds) whose cross-axis RMS exceeds 1 mm (measured 2026-12-12, 12 s; 5 is at 0.99):
-#: the bumps' slope is a cross force that repeats with the along-axis position, about 3 Hz at
-#: 24 cm/s, faster than the 10 rad/s cross loop and not constant, so neither the bias state nor
-#: the integrator removes it.
-CROSS_AXIS_FAILING_SEEDS = {2, 3, 9}
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(10))
-def test_natural_oscillation_cross_axis_over_bump_patterns(seed, request):
-    if seed in CROSS_AXIS_FAILING_SEEDS:
-        request.applymarker(pytest.mark.xfail(reason="cross RMS 1.1-1.3 mm on this bump pattern", strict=False))
+def test_natural_oscillation_cross_axis_over_bump_patterns(seed):
+    # The bumps' slope is a cross force that repeats with the along-axis position, strongest on the
+    # rim where the coils barely reach; before the learned cross feed-forward patterns 2, 3 and 9
+    # gave 1.13-1.27 mm (12 s), with it 0.6-0.8 mm. Kept at 0.9 mm to leave margin visible.
     result = run_scenario("oscillate-natural", PLATFORM, duration=12.0, seed=seed)
     check_oscillation(result.metrics)
+    assert result.metrics["cross_rms"] <= 0.9e-3
 
 
 @pytest.mark.slow
