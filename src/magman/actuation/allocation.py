@@ -418,6 +418,25 @@ def _solve_screened(positions, forces, heights, consts, work, floats, ints, tabl
 
 
 @numba.njit(cache=True)
+def _solve_screened_packed(positions, forces, arena, index, ints, excluded):
+    """:func:`_solve_screened` on the Allocator's arenas: ``arena`` = consts | work | out | pairs |
+    heights | DAQP family floats (bounds in ``index[:7]``), ``index[7:]`` = family table ((K + 1) x 5)
+    and the screened set (K)."""
+    consts = arena[index[0] : index[1]]
+    coils = int(consts[_C_COILS])
+    balls = int(consts[_C_BALLS])
+    work = arena[index[1] : index[2]]
+    out = arena[index[2] : index[3]]
+    pairs = arena[index[3] : index[4]].reshape((2 * balls, 2))
+    heights = arena[index[4] : index[5]]
+    floats = arena[index[5] : index[6]]
+    table = index[7 : 7 + 5 * (coils + 1)].reshape((coils + 1, 5))
+    members = index[7 + 5 * (coils + 1) : 7 + 5 * (coils + 1) + coils]
+    return _solve_screened(positions, forces, heights, consts, work, floats, ints, table, members, out, pairs,
+                           excluded)
+
+
+@numba.njit(cache=True)
 def _finish(consts, work, x, upper, out, pairs, excluded):
     """From the scaled solution x: out = [u (K), w (K), current (K), objective (N^2), saturated (0/1),
     iterations, exit flag] (the last two are the caller's), ``pairs`` = [force (B, 2); residual
@@ -674,34 +693,49 @@ class Allocator:
             self.exclusion_radius**2, self.reach**2, self.force_limit, self.saturation_tolerance,
             self.saturation_fraction, K, B,
         )
-        self._consts = np.concatenate([
+        consts = np.concatenate([
             header, self.coil_positions.ravel(), self.scale,
             root_q * self.w_max / self.force_scale,  # A = sqrt(Q) G w_max / F_ref
             root_q / self.force_scale,  # b = sqrt(Q) F / F_ref
             self.rho_max,
         ])
         rows = 2 * B
-        # G, A, b, desired; then the screened QP's x, upper, a'b and residual (see _solve_screened).
-        self._work = np.zeros(2 * rows * K + 2 * rows + 3 * K + rows)
+        self._out_size = 3 * K + 4
+        # One float arena holds consts, work (G, A, b, desired; then the screened QP's x, upper, a'b and
+        # residual, see _solve_screened), out, pairs, the heights and the DAQP family's arrays, and one
+        # int arena their offsets, the family's table and the screened set: the hot-path kernel takes
+        # six arguments instead of twelve (numba's dispatch costs ~0.3 us per argument).
+        family_floats = DirectQPFamily.float_size(K) if K <= MAX_SCREENED_COILS else 0
+        sizes = [len(consts), 2 * rows * K + 2 * rows + 3 * K + rows, self._out_size, 4 * B, B, family_floats]
+        bounds = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self._arena = np.zeros(int(bounds[-1]))
+        views = [self._arena[bounds[i] : bounds[i + 1]] for i in range(len(sizes))]
+        self._consts, self._work, self._out, pairs, self._heights, family_buffer = views
+        self._consts[:] = consts
+        self._pairs = pairs.reshape(2 * B, 2)
+        self._heights[:] = self._default_heights
+        self._custom_heights = False
         self._G = self._work[: rows * K].reshape(rows, K)
         self._A = self._work[rows * K : 2 * rows * K].reshape(rows, K)
         self._b = self._work[2 * rows * K : 2 * rows * K + rows]
-        self._out_size = 3 * K + 4
         self._qp = DirectQP(K, use_c=use_c_interface)
         self._fused = self._qp.direct and c_interface_available()
         # The screened QP keeps a DAQP workspace per size 1..K (sum of n^2 floats): small arrays only.
-        self._family = DirectQPFamily(K) if self._fused and K <= MAX_SCREENED_COILS else None
+        self._family = DirectQPFamily(K, floats=family_buffer) if self._fused and K <= MAX_SCREENED_COILS else None
         self._screened = self._family is not None and self._family.direct
-        self._members = np.zeros(K, dtype=np.int64)
+        table_size = 5 * (K + 1)
+        self._index = np.zeros(len(bounds) + table_size + K, dtype=np.int64)
+        self._index[: len(bounds)] = bounds
+        if self._family is not None:
+            self._index[len(bounds) : len(bounds) + table_size] = self._family.table.ravel()
+        self._members = self._index[len(bounds) + table_size :]
         self._constrained: dict[tuple[int, bool], DirectQP] = {}
         self._upper = self._qp.bupper  # the bounds of the coils' weights, x = w / w_max
         self._qp.blower[:] = 0.0
         self.reuse_results = bool(reuse_results)
-        # Output buffers: u, w, current, objective, saturated, iterations, exit flag | force over
-        # residual (2B, 2) | excluded (K,). Fresh per solve unless reuse_results.
-        self._out = np.empty(self._out_size)
-        self._pairs = np.empty((2 * B, 2))
-        self._excluded = np.empty(K, dtype=np.bool_)
+        # Output buffers (u, w, current, objective, saturated, iterations, exit flag | force over residual
+        # (2B, 2) | excluded (K,)): the kernels write these; fresh copies per solve unless reuse_results.
+        self._excluded = np.zeros(K, dtype=np.bool_)
         self._result = AllocationResult(
             self._out[:K], self._out[K : 2 * K], self._out[2 * K : 3 * K], self._pairs[:B], "optimal", self._pairs[B:],
             math.nan, 0, self._excluded, _NO_SLACK,
@@ -727,19 +761,13 @@ class Allocator:
         Never raises for bad numbers: see the module docstring for the statuses.
         """
         K, B = self.coil_count, self.ball_count
-        if self.reuse_results:
-            out, pairs, excluded = self._out, self._pairs, self._excluded
-        else:
-            out = np.empty(self._out_size)
-            pairs = np.empty((2 * B, 2))  # force (B, 2) above residual (B, 2): views without reshaping
-            excluded = np.empty(K, dtype=np.bool_)
+        out, pairs, excluded = self._out, self._pairs, self._excluded  # force (B, 2) above residual (B, 2)
         if self._screened and constraints is None:
-            p, F, z = self._inputs(positions, forces, heights)
-            family = self._family
-            code = _solve_screened(
-                p, F, z, self._consts, self._work, family.floats, family.ints, family.table, self._members, out,
-                pairs, excluded,
-            )
+            p = self._as_pairs(positions, "positions")
+            F = self._as_pairs(forces, "forces")
+            if heights is not None or self._custom_heights:
+                self._set_heights(heights)
+            code = _solve_screened_packed(p, F, self._arena, self._index, self._family.ints, excluded)
             if code != _CODE_OK:
                 return self._all_off(_CODE_STATUS[code])
             slack = _NO_SLACK
@@ -780,10 +808,23 @@ class Allocator:
             result.iterations = int(out[-2])
             result.constraint_slack = slack
             return result
+        out, pairs, excluded = out.copy(), pairs.copy(), excluded.copy()
         return AllocationResult(
             out[:K], out[K : 2 * K], out[2 * K : 3 * K], pairs[:B], status, pairs[B:], float(out[-4]), int(out[-2]),
             excluded, slack,
         )
+
+    def _set_heights(self, heights) -> None:
+        """Ball-centre heights for the packed kernel: ``heights`` (B,), or back to the default for None."""
+        if heights is None:
+            self._heights[:] = self._default_heights
+            self._custom_heights = False
+            return
+        z = np.asarray(heights, dtype=np.float64).reshape(-1)
+        if z.shape != (self.ball_count,):
+            raise ValueError(f"heights: expected shape ({self.ball_count},), got {np.shape(heights)}")
+        self._heights[:] = z
+        self._custom_heights = True
 
     def _inputs(self, positions, forces, heights) -> tuple[Array, Array, Array]:
         p = self._as_pairs(positions, "positions")

@@ -278,14 +278,17 @@ class DirectQPFamily:
     ``ints``); member n's own arrays follow :func:`float_layout` (n, 0) from its offset.
     """
 
-    def __init__(self, size: int, *, use_c: bool = True):
+    def __init__(self, size: int, *, use_c: bool = True, floats: np.ndarray | None = None):
         self.size = int(size)
         float_sizes = [float_layout(n, 0)[-1] for n in range(self.size + 1)]
         # Each member's int block starts 8-byte aligned: the DAQPResult struct holds doubles.
         int_sizes = [RESULT_INTS + n + (RESULT_INTS + n) % 2 for n in range(self.size + 1)]
         float_offsets = np.concatenate([[0], np.cumsum(float_sizes)])
         int_offsets = np.concatenate([[0], np.cumsum(int_sizes)])
-        self.floats = np.zeros(int(float_offsets[-1]))
+        # ``floats`` may be handed in (a view of a caller's larger buffer; it must outlive the family).
+        self.floats = np.zeros(int(float_offsets[-1])) if floats is None else floats
+        if self.floats.shape != (int(float_offsets[-1]),) or self.floats.dtype != np.float64:
+            raise ValueError(f"floats: expected a contiguous float64 array of {int(float_offsets[-1])}")
         self.ints = np.zeros(int(int_offsets[-1]), dtype=np.int32)
         self.table = np.zeros((self.size + 1, 5), dtype=np.int64)
         self.members: list[DirectQP | None] = [None]
@@ -296,6 +299,11 @@ class DirectQPFamily:
             )
             self.members.append(member)
             self.table[n] = (*member.handles, fo, io)
+
+    @staticmethod
+    def float_size(size: int) -> int:
+        """Length of the ``floats`` buffer of a family of ``size``."""
+        return int(sum(float_layout(n, 0)[-1] for n in range(int(size) + 1)))
 
     @property
     def direct(self) -> bool:
