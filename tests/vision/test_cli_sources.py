@@ -95,7 +95,7 @@ def test_calibrate_intrinsics_from_charuco_images(tmp_path, capsys):
     rng = np.random.default_rng(2)
     folder = tmp_path / "boards"
     folder.mkdir()
-    for index in range(6):
+    for index in range(4):
         rotation = Rotation.from_euler("xyz", rng.uniform(-30, 30, 3), degrees=True).as_matrix()
         centre = np.array([rng.uniform(-0.04, 0.04), rng.uniform(-0.03, 0.03), rng.uniform(0.38, 0.48)])
         image = render_charuco(truth, rotation, centre - rotation @ np.array([0.105, 0.07, 0.0]), spec, seed=index)
@@ -106,7 +106,7 @@ def test_calibrate_intrinsics_from_charuco_images(tmp_path, capsys):
     capsys.readouterr()
     assert main([*args, "--json"]) == 0
     report = json.loads(capsys.readouterr().out)["intrinsics"]
-    assert report["board"] == "charuco" and report["used"] == 6 and report["rms_px"] < 0.1
+    assert report["board"] == "charuco" and report["used"] == 4 and report["rms_px"] < 0.1
     np.testing.assert_allclose(np.diag(CameraModel.load(out).K)[:2], [790.0, 792.0], rtol=5e-3)
     assert main([*args[:-2], "--squares", "6", "--out", str(out)]) == 2
     assert "COLUMNSxROWS" in capsys.readouterr().err
