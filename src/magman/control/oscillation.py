@@ -78,7 +78,10 @@ class AxisFrame:
 
     def split(self, vector: ArrayLike) -> tuple[float, float]:
         """(along, across) components of one 2-vector."""
-        x, y = float(vector[0]), float(vector[1])
+        return self.split_xy(float(vector[0]), float(vector[1]))
+
+    def split_xy(self, x: float, y: float) -> tuple[float, float]:
+        """(along, across) components of (x, y), plain floats."""
         return x * self._c + y * self._s, -x * self._s + y * self._c
 
     def join(self, along: float, across: float) -> Array:
@@ -253,11 +256,11 @@ class _AxisTask:
             return max(along, self.inward_ratio(s) * abs(across))
         return along
 
-    def _cross_force(self, p: Array, v: Array) -> float:
-        s, c = self.frame.split(p)
-        v_s, v_c = self.frame.split(v)
-        gravity = self.frame.split(self.surface.gravity_force(p))[1]
-        force = float(self.cross_pid.update(-c, -v_c)) + gravity
+    def _cross_force(self, s: float, c: float, v_s: float, v_c: float, rho: float, slope: float) -> float:
+        """Cross PID + the cross part of the gravity feed-forward m g z'(rho) c / rho + the learned force."""
+        force = float(self.cross_pid.update(-c, -v_c))
+        if rho > 1e-12 and slope != 0.0:
+            force += self.surface.mass * self.surface.gravity * slope * c / rho
         if self.learner is not None:
             force += self.learner.step(s, v_s, -c, -v_c)
         return force
@@ -381,17 +384,18 @@ class ReferenceOscillation(_AxisTask):
         self.pid.reset()
 
     def update(self, t: float, position: ArrayLike, velocity: ArrayLike) -> Array:
-        p = np.asarray(position, dtype=float)
-        v = np.asarray(velocity, dtype=float)
+        x, y = float(position[0]), float(position[1])
+        s, c = self.frame.split_xy(x, y)
+        v_s, v_c = self.frame.split_xy(float(velocity[0]), float(velocity[1]))
+        rho = math.hypot(x, y)
+        slope = self.surface.radial(rho)[1]
         s_ref, v_ref, a_ref = (float(x) for x in self.reference(t))
-        s, _ = self.frame.split(p)
-        v_s, _ = self.frame.split(v)
         along = float(self.pid.update(s_ref - s, v_ref - v_s))
         if self.shape == "natural":
             p_ref, w_ref = s_ref * self.frame.along, v_ref * self.frame.along
             feedforward = self.surface.force_for(p_ref, w_ref, a_ref * self.frame.along) @ self.frame.along
             along += feedforward + self.drag * v_ref
-        return self._output(s, along, self._cross_force(p, v))
+        return self._output(s, along, self._cross_force(s, c, v_s, v_c, rho, slope))
 
 
 class NaturalOscillation(_AxisTask):
@@ -517,9 +521,11 @@ class NaturalOscillation(_AxisTask):
     def energy(self, position: ArrayLike, velocity: ArrayLike) -> float:
         """E = M |rdot|^2 / 2 + m g z(p) (J), rdot the 3-D velocity (zdot = z'(rho) v . e_rho)."""
         x, y = float(position[0]), float(position[1])
-        vx, vy = float(velocity[0]), float(velocity[1])
         rho = math.hypot(x, y)
         z, slope, _ = self.surface.radial(rho)
+        return self._energy(x, y, float(velocity[0]), float(velocity[1]), rho, z, slope)
+
+    def _energy(self, x: float, y: float, vx: float, vy: float, rho: float, z: float, slope: float) -> float:
         vertical = slope * (vx * x + vy * y) / rho if rho > 1e-12 else 0.0
         kinetic = 0.5 * self.surface.inertance * (vx * vx + vy * vy + vertical * vertical)
         return kinetic + self.surface.mass * self.surface.gravity * z
@@ -532,12 +538,14 @@ class NaturalOscillation(_AxisTask):
         return -1.0 if s > 0 else 1.0
 
     def update(self, t: float, position: ArrayLike, velocity: ArrayLike) -> Array:
-        p = np.asarray(position, dtype=float)
-        v = np.asarray(velocity, dtype=float)
-        s, _ = self.frame.split(p)
-        v_s, _ = self.frame.split(v)
-        on_flat = bool(self.surface.on_flat(p))
-        speed = math.hypot(float(v[0]), float(v[1]))
+        x, y = float(position[0]), float(position[1])
+        vx, vy = float(velocity[0]), float(velocity[1])
+        s, c = self.frame.split_xy(x, y)
+        v_s, v_c = self.frame.split_xy(vx, vy)
+        rho = math.hypot(x, y)
+        z, slope, _ = self.surface.radial(rho)
+        on_flat = rho <= self.surface.flat_radius
+        speed = math.hypot(vx, vy)
         self._time_pass(t, s, v_s)
         if self.mode == "thesis":
             direction = (v_s > 0) - (v_s < 0)
@@ -545,11 +553,12 @@ class NaturalOscillation(_AxisTask):
         elif not on_flat:
             along = 0.0
         else:
-            error = (self.target_energy - self.energy(p, v)) / self.target_energy
+            target = self.target_energy
+            error = (target - self._energy(x, y, vx, vy, rho, z, slope)) / target
             if abs(v_s) >= self.start_speed:
                 self.feedforward = min(max(self.feedforward + self.integral_gain * error * self.period, 0.0), self.max_force)
             magnitude = min(max(self.feedforward + self.energy_gain * error, -self.max_force), self.max_force)
             if speed >= self.max_speed:
                 magnitude = min(magnitude, 0.0)
             along = self._direction(s, v_s, on_flat) * magnitude
-        return self._output(s, along, self._cross_force(p, v))
+        return self._output(s, along, self._cross_force(s, c, v_s, v_c, rho, slope))
