@@ -42,6 +42,9 @@ def test_phase_metric_on_synthetic_quarter_shift():
     times, errors = phase_error_samples(t, axial, np.array([0.0, np.pi / 2]))
     assert times.size > 20
     np.testing.assert_allclose(np.degrees(errors), 4.0, atol=0.2)
+    # only relative lags count: the same pattern with ball 0 in a slot of lag 30 deg
+    _, shifted = phase_error_samples(t, axial, np.array([0.0, np.pi / 2]) + np.radians(30.0))
+    np.testing.assert_allclose(shifted, errors, atol=1e-12)
     ct, cd = centre_crossings(t, axial[:, 0])
     np.testing.assert_allclose(np.diff(ct), 0.8, atol=1e-4)
     assert set(cd.tolist()) == {1, -1}

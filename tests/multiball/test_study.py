@@ -42,19 +42,20 @@ def test_merge_study_writes_table_summary_and_histograms(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("plant", [{}, {"mass_scale": 0.8}, {"mass_scale": 1.2}, {"force_scale": 0.8}, {"force_scale": 1.2}])
 def test_issue_targets_100_seeds(plant):
-    """Issue 6 targets: sync2 >= 95/100 synchronized within 15 s and held 60 s without contact;
-    swap >= 99/100 without contact; nominal and with mass / force constant +-20 % in the plant."""
+    """Issue 6 targets: sync2 and sync3 >= 95/100 synchronized within 15 s and held 60 s without
+    contact; swap >= 99/100 without contact; nominal and with mass / force constant +-20 % in the
+    plant. (About 3 CPU hours per parametrization.)"""
     from concurrent.futures import ProcessPoolExecutor
 
     from magman.cli.multiball_cmd import run_job
 
     jobs = [{"scenario": s, "preset": "filip2015-small-ball", "seed": seed, "plant": plant}
-            for s in ("sync2", "swap") for seed in range(100)]
+            for s in ("sync2", "sync3", "swap") for seed in range(100)]
     with ProcessPoolExecutor() as pool:
         results = list(pool.map(run_job, jobs))
-    sync = [r for r in results if r["scenario"] == "sync2"]
+    for scenario in ("sync2", "sync3"):
+        assert sum(r["success"] for r in results if r["scenario"] == scenario) >= 95, scenario
     swap = [r for r in results if r["scenario"] == "swap"]
-    assert sum(r["success"] for r in sync) >= 95
     assert sum(r["collisions"] == 0 for r in swap) >= 99
     assert np.all(np.isfinite([r["min_distance"] for r in results]))
     assert config.load("filip2015-small-ball").ball.mass == pytest.approx(0.039)

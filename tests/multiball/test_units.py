@@ -211,3 +211,20 @@ def test_cascade_phase_loop_slows_the_ball_ahead(small):
     assert ctrl.last_error[1] > 0 > ctrl.last_error[0]
     assert ctrl.last_speed_ref[1] < 0.24 < ctrl.last_speed_ref[0]
     assert orbit.period(ctrl.last_speed_ref[1]) > orbit.period(ctrl.last_speed_ref[0])
+
+
+def test_cascade_hands_slots_to_the_nearest_balls(small):
+    """Staged start: the slot (axis, lag, parking point) permutation of least total travel."""
+    angles, lags = [0.0, 2 * np.pi / 3, 4 * np.pi / 3], [0.0, 2 * np.pi / 3, 4 * np.pi / 3]
+    ctrl = CascadeController(small, angles, lags)
+    park = ctrl.park.copy()
+    order = [2, 0, 1]  # ball b lies next to the parking point of slot order[b]
+    positions = park[order] * 0.8
+    ctrl.update(0.0, positions, np.zeros((3, 2)))
+    assert ctrl.slot_of_ball.tolist() == order
+    np.testing.assert_allclose(ctrl.park, park[order])
+    np.testing.assert_allclose(ctrl.commanded_lags, np.array(lags)[order])
+    np.testing.assert_allclose(ctrl.axes, np.column_stack([np.cos(angles), np.sin(angles)])[order])
+    ctrl.reset()  # back to the slots as given
+    assert ctrl.slot_of_ball.tolist() == [0, 1, 2]
+    np.testing.assert_allclose(ctrl.park, park)

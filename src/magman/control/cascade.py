@@ -429,6 +429,14 @@ class CascadeController:
     park_radius, gather_timeout
         Parking distance from the centre (m); longest gather stage (s), after which the release
         starts wherever the balls are.
+    assign_slots
+        With a staged start, hand the pattern's slots (axis, lag and parking point) to the balls
+        at the first step by the assignment of least total straight-line distance from where they
+        lie to the parking points (the balls are alike; which one takes which slot is free). The
+        least-total-length matching has no crossing paths, so the balls do not all cut through the
+        centre on their way to park (observed with fixed slots: three balls converging on the
+        centre in the gather stage, a contact in 2 of 26 sync3 seeds). ``axes``, ``lags``,
+        ``park`` and ``commanded_lags`` are the assigned ones afterwards.
 
     The whole step is one numba kernel (``_cascade_step``) on preallocated buffers; the
     attributes ``last_phase``, ``last_error`` (filtered, rad), ``last_speed_ref`` are those
@@ -437,7 +445,7 @@ class CascadeController:
 
     def __init__(self, platform, axis_angles: ArrayLike, phase_lags: ArrayLike, *, gains: CascadeGains | None = None,
                  auto_sign: bool = True, staged: bool = True, park_radius: float = 0.035,
-                 gather_timeout: float = 6.0):
+                 gather_timeout: float = 6.0, assign_slots: bool = True):
         self.gains = gains or CascadeGains()
         angles = np.asarray(axis_angles, dtype=float)
         self.ball_count = B = angles.size
@@ -453,6 +461,10 @@ class CascadeController:
         self.flat_radius = self.orbit.flat_radius
         self.staged = staged
         self.park = np.ascontiguousarray(-park_radius * self.axes)
+        self.assign_slots = bool(assign_slots) and staged
+        # the pattern's slots as given; reset() restores them, the first staged step may permute
+        self._slots = (self.axes.copy(), self.cross.copy(), self.park.copy(), self.commanded_lags.copy())
+        self.slot_of_ball = np.arange(B)
         self.gather_timeout = float(gather_timeout)
         self._packed_gains = self._pack_gains()
         orbit = self.orbit
@@ -487,6 +499,10 @@ class CascadeController:
         return packed
 
     def reset(self) -> None:
+        axes, cross, park, lags = self._slots
+        self.axes[:], self.cross[:], self.park[:], self.commanded_lags[:] = axes, cross, park, lags
+        self.slot_of_ball[:] = np.arange(self.ball_count)
+        self._slots_pending = self.assign_slots
         self.lags[:] = self.commanded_lags
         self.release_times[:] = np.inf if self.staged else -np.inf
         self._launch[:] = 0.0
@@ -527,10 +543,33 @@ class CascadeController:
         _phase_error_kernel(np.ascontiguousarray(phases, dtype=float), lags, out)
         return out
 
+    def _assign_slots(self, positions: Array) -> None:
+        """Slot permutation of least total distance from ``positions`` to the parking points."""
+        from itertools import permutations
+
+        axes, cross, park, lags = self._slots
+        distance = np.linalg.norm(positions[:, None, :] - park[None, :, :], axis=-1)  # (ball, slot)
+        if self.ball_count <= 7:
+            rows = np.arange(self.ball_count)
+            order = min(permutations(range(self.ball_count)), key=lambda perm: distance[rows, list(perm)].sum())
+            order = np.array(order)
+        else:
+            from scipy.optimize import linear_sum_assignment
+
+            order = linear_sum_assignment(distance)[1]
+        self.slot_of_ball[:] = order
+        self.axes[:], self.cross[:], self.park[:] = axes[order], cross[order], park[order]
+        self.commanded_lags[:] = lags[order]
+        self.lags[:] = self.commanded_lags
+
     def update(self, t: float, positions: ArrayLike, velocities: ArrayLike) -> Array:
         """Desired force (B, 2) N for estimated positions and velocities (B, 2)."""
         p = np.ascontiguousarray(positions, dtype=np.float64)
         v = np.ascontiguousarray(velocities, dtype=np.float64)
+        if self._slots_pending:
+            self._slots_pending = False
+            if np.all(np.isfinite(p)):
+                self._assign_slots(p)
         force = np.empty((self.ball_count, 2))
         _cascade_step(float(t), p, v, self.axes, self.cross, self.park, self.inertance, self.force_limit,
                       self.commanded_lags, self.lags, self.release_times, self._launch, self.phase_integral, self.cross_integral,

@@ -40,7 +40,8 @@ def centre_crossings(t: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarr
 def phase_error_samples(t: np.ndarray, axial: np.ndarray, lags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(sample times, errors rad) of balls 1.. against ball 0, from centre crossings.
 
-    ``axial`` (N, B) positions along each ball's axis; ``lags`` (B,) commanded lags (rad).
+    ``axial`` (N, B) positions along each ball's axis; ``lags`` (B,) commanded lags (rad); only
+    the lags relative to ball 0's count (the controller may hand ball 0 any slot of the pattern).
     """
     ref_t, ref_dir = centre_crossings(t, axial[:, 0])
     times, errors = [], []
@@ -56,7 +57,7 @@ def phase_error_samples(t: np.ndarray, axial: np.ndarray, lags: np.ndarray) -> t
             k, mine = k[ok], mine[ok]
             lag = 2 * np.pi * (mine - rt[k]) / (rt[k + 1] - rt[k])
             times.append(mine)
-            errors.append(wrap_angle(lag - lags[b]))
+            errors.append(wrap_angle(lag - (lags[b] - lags[0])))
     if not times:
         return np.zeros(0), np.zeros(0)
     times = np.concatenate(times)
