@@ -76,6 +76,15 @@ def run(platform, balls: int) -> bool:
         mine = problem.objective(results[n].w / allocator.w_max)
         gaps[n] = abs(mine - reference) / max(abs(reference), 1e-12)
 
+    reusing = Allocator(platform, balls, reuse_results=True)  # the loop's allocator: no arrays per call
+    for p, F in zip(positions[:200], forces[:200]):
+        reusing.solve(p, F)
+    reused = np.empty(CASES)
+    for n, (p, F) in enumerate(zip(positions, forces)):
+        start = clock()
+        reusing.solve(p, F)
+        reused[n] = clock() - start
+
     statuses = {}
     for r in results:
         statuses[r.status] = statuses.get(r.status, 0) + 1
@@ -84,6 +93,7 @@ def run(platform, balls: int) -> bool:
     ratio = peer_median / median
     print(f"{balls} ball(s), {CASES} cases, DAQP {'C API' if allocator.direct else 'daqp.solve'}; statuses {statuses}")
     print(f"  Allocator.solve        median {median:7.1f} us   p99 {p99:8.1f} us   (target median <= {TARGET_MEDIAN_US[balls]:.0f} us)")
+    print(f"  reuse_results=True     median {np.median(reused) * 1e6:7.1f} us   p99 {np.percentile(reused, 99) * 1e6:8.1f} us")
     print(f"  lsq_linear(bvls) peer  median {peer_median:7.1f} us   p99 {peer_p99:8.1f} us")
     print(f"  speed-up (median)      {ratio:7.1f} x       (target >= {TARGET_RATIO:.0f} x)")
     print(f"  max relative objective difference {gaps.max():.2e}  (target <= {TARGET_GAP:.0e}); "

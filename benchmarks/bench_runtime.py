@@ -152,63 +152,19 @@ def log_append(rows: int, root: Path) -> dict:
     return {"binary_us": binary * 1e6, "csv_us": csv * 1e6}
 
 
-def tick_allocation(root: Path, reuse: bool = True, warm: int = 1500, measured: int = 1000, traced: int = 200) -> dict:
-    """Allocated-block growth over ``measured`` ticks and per-block transient peaks (bytes) of the tick."""
-    import tracemalloc
-
+def tick_allocation(root: Path, reuse: bool = True) -> dict:
+    """Allocated-block growth over 1000 ticks and per-block median transient peaks (bytes) of the tick."""
     from magman.actuation import Allocator
     from magman.runtime import app
+    from magman.runtime.session import measure_tick_allocation
 
     platform = config.load("filip2015")
-
-    class Clock:  # simulated: 1 us per reading, sleeps add their time
-        now = 1000.0
-
-        def __call__(self):
-            self.now += 1e-6
-            return self.now
-
-        def sleep(self, seconds):
-            self.now += max(seconds, 0.0)
-
     with RunLog.create(root, name="bench-allocation", platform=platform) as log:
         built = app.build("regulate", coils="sim", camera="sim", platform=platform, log=log, install_signals=False)
-        hw = built.loop
         if not reuse:
-            hw.control[2].allocator = Allocator(platform, 1)
-        clock = Clock()
-        hw.loop.clock, hw.loop.sleep, hw.driver.clock = clock, clock.sleep, clock
-        blocks, peaks = {}, {block.name: [] for block in hw.control}
-        tick = hw._tick
-
-        def wrap(block):
-            step = block.step
-
-            def measured_step(t, inputs):
-                tracemalloc.reset_peak()
-                start = tracemalloc.get_traced_memory()[0]
-                out = step(t, inputs)
-                peaks[block.name].append(tracemalloc.get_traced_memory()[1] - start)
-                return out
-
-            return measured_step
-
-        def counting(k, t):
-            if k == warm:
-                blocks["before"] = sys.getallocatedblocks()
-            if k == warm + measured:
-                blocks["after"] = sys.getallocatedblocks()
-                tracemalloc.start()
-                for block in hw.control:
-                    block.step = wrap(block)
-            tick(k, t)
-
-        hw._tick = counting
-        try:
-            hw.run(duration=(warm + measured + traced) * hw.period)
-        finally:
-            tracemalloc.stop()
-    return {"growth": blocks["after"] - blocks["before"], **{name: float(np.median(v)) for name, v in peaks.items()}}
+            built.loop.control[2].allocator = Allocator(platform, 1)
+        found = measure_tick_allocation(built.loop, warm_up=1500, measured=1000, traced=200)
+    return {"growth": found.growth, **{name: float(np.median(v)) for name, v in found.peaks.items()}}
 
 
 def main() -> int:

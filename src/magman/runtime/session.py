@@ -356,3 +356,86 @@ class HardwareLoop:
             self.log.write_metrics(result.metrics)
         return result
 
+
+
+class SteppingClock:
+    """A simulated monotonic clock: 1 us passes per reading, a sleep adds the time asked for.
+
+    Lets :class:`HardwareLoop` run its real schedule as fast as the machine allows (tests, benchmarks).
+    """
+
+    def __init__(self, start: float = 1000.0):
+        self.now = float(start)
+
+    def __call__(self) -> float:
+        self.now += 1e-6
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += max(seconds, 0.0)
+
+
+@dataclass
+class TickAllocation:
+    """What :func:`measure_tick_allocation` found (``peaks``: bytes per control-block step)."""
+
+    result: SessionResult
+    growth: int
+    """Change of ``sys.getallocatedblocks()`` over the measured ticks."""
+    peaks: dict[str, list[int]]
+
+
+def measure_tick_allocation(loop: HardwareLoop, *, warm_up: int = 1500, measured: int = 1000,
+                            traced: int = 150) -> TickAllocation:
+    """Run ``loop`` (built with a simulated driver) on a :class:`SteppingClock` and measure allocation.
+
+    After ``warm_up`` ticks (numpy, numba and run-log caches fill during the first ~1400), the growth of
+    the interpreter's allocated memory blocks over ``measured`` ticks (the collector is frozen and
+    disabled by the real-time loop, so anything a tick keeps counts), then for ``traced`` ticks
+    tracemalloc's transient peak of every control block's step (bytes above the memory in use when the
+    step began: the Python objects of the call, plus any array it makes).
+    """
+    import sys
+    import tracemalloc
+
+    clock = SteppingClock()
+    loop.loop.clock, loop.loop.sleep = clock, clock.sleep
+    if hasattr(loop.driver, "clock"):
+        loop.driver.clock = clock  # a simulated plant then advances one control period per tick
+    counts: dict[str, int] = {}
+    peaks: dict[str, list[int]] = {block.name: [] for block in loop.control}
+    tick = loop._tick
+    first_traced = warm_up + measured
+
+    def traced_step(block):
+        step = block.step
+
+        def measured_step(t, inputs):
+            tracemalloc.reset_peak()
+            start = tracemalloc.get_traced_memory()[0]
+            outputs = step(t, inputs)
+            peaks[block.name].append(tracemalloc.get_traced_memory()[1] - start)
+            return outputs
+
+        return measured_step
+
+    def counting_tick(k: int, t: float) -> None:
+        if k == warm_up:
+            counts["before"] = sys.getallocatedblocks()
+        if k == first_traced:
+            counts["after"] = sys.getallocatedblocks()
+            tracemalloc.start()
+            for block in loop.control:
+                block.step = traced_step(block)
+        tick(k, t)
+
+    loop._tick = counting_tick
+    try:
+        result = loop.run(duration=(first_traced + traced) * loop.period)
+    finally:
+        tracemalloc.stop()
+        del loop._tick
+        for block in loop.control:
+            block.__dict__.pop("step", None)
+    growth = counts.get("after", 0) - counts.get("before", 0)
+    return TickAllocation(result, growth, peaks)
