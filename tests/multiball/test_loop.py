@@ -33,6 +33,11 @@ def test_random_start_is_on_flat_and_apart(small):
         assert np.all(np.linalg.norm(p, axis=1) <= small.surface.flat_radius)
         d = np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(3, 1)]
         assert np.all(d >= 0.03)
+    # the 30 mm-diameter balls start out of contact, with room
+    big = config.load("filip2015").with_ball_count(2)
+    for _ in range(20):
+        p = random_start(big, 2, rng)
+        assert np.linalg.norm(p[0] - p[1]) >= 0.032
 
 
 def test_phase_metric_on_synthetic_quarter_shift():

@@ -92,9 +92,13 @@ def random_start(platform, ball_count: int, rng: np.random.Generator, *, min_sep
     """(B, 2) positions at rest on the flat, pairwise >= ``min_separation`` apart (rejection sampling).
 
     ``radius``: largest distance from the centre (default: flat radius minus the ball radius, so
-    every ball starts fully on the flat).
+    every ball starts fully on the flat). The separation is at least the contact distance of the
+    largest balls plus 2 mm: 30 mm centre to centre is contact for the 30 mm-diameter balls of
+    ``filip2015``, and a start in contact is no test of collision avoidance.
     """
-    limit = platform.surface.flat_radius - max(b.radius for b in platform.balls) if radius is None else radius
+    largest = max(b.radius for b in platform.balls)
+    min_separation = max(float(min_separation), 2 * largest + 0.002)
+    limit = platform.surface.flat_radius - largest if radius is None else radius
     positions = np.zeros((ball_count, 2))
     for _ in range(attempts):
         rho = limit * np.sqrt(rng.random(ball_count))
