@@ -179,7 +179,7 @@ class _AxisTask:
     """Shared parts: axis frame, surface model, cross-axis PID with gravity feed-forward and the learner."""
 
     def __init__(self, platform, speed, angle, cross_gains, period, force_limit, ball_index, learning,
-                 integral_share):
+                 integral_share, reachable_requests):
         if not (np.isfinite(speed) and speed > 0):
             raise MagmanError(f"speed = {speed}: must be > 0 m/s")
         self.platform = platform
@@ -191,6 +191,7 @@ class _AxisTask:
         self.frame = AxisFrame(angle)
         self.cross_gains = cross_gains or PIDGains.cross_axis(platform, ball_index)
         self.force_limit = force_limit
+        self.reachable_requests = bool(reachable_requests)
         self._coil_reach(np.asarray(platform.coil_positions, dtype=float))
         options = {} if learning is True else (dict(learning) if learning else None)
         self.learner = None
@@ -266,7 +267,9 @@ class _AxisTask:
         return force
 
     def _output(self, s: float, along: float, across: float) -> Array:
-        return limit_norm(self.frame.join(self._reachable(s, along, across), across), self.force_limit)
+        if self.reachable_requests:
+            along = self._reachable(s, along, across)
+        return limit_norm(self.frame.join(along, across), self.force_limit)
 
     def reset(self) -> None:
         self.cross_pid.reset()
@@ -306,6 +309,10 @@ class ReferenceOscillation(_AxisTask):
     integral_share : float
         With learning, the cross PID keeps this fraction of the cross gains' K_I (the table
         carries the steady cross force).
+    reachable_requests : bool
+        Shape requests beyond the outer coils to what the coils can give (see the module doc).
+        Off by default here: the inward pull it adds slows the tracked reference (measured:
+        flat speed -4.6 % instead of -3.1 %, per-pass speeds no longer within 5 %).
     """
 
     def __init__(
@@ -324,9 +331,10 @@ class ReferenceOscillation(_AxisTask):
         ball_index: int = 0,
         learning: bool | dict = True,
         integral_share: float = 0.25,
+        reachable_requests: bool = False,
     ):
         super().__init__(platform, speed, angle, cross_gains, period, force_limit, ball_index, learning,
-                         integral_share)
+                         integral_share, reachable_requests)
         if shape not in ("triangle", "natural"):
             raise MagmanError(f"shape = {shape!r}: use 'triangle' or 'natural'")
         self.shape = shape
@@ -442,6 +450,9 @@ class NaturalOscillation(_AxisTask):
     integral_share : float
         With learning, the cross PID keeps this fraction of the cross gains' K_I (the table
         carries the steady cross force).
+    reachable_requests : bool
+        Shape requests beyond the outer coils to what the coils can give (see the module doc);
+        the energy pump makes up for the inward pull.
     """
 
     def __init__(
@@ -465,9 +476,10 @@ class NaturalOscillation(_AxisTask):
         ball_index: int = 0,
         learning: bool | dict = True,
         integral_share: float = 0.25,
+        reachable_requests: bool = True,
     ):
         super().__init__(platform, speed, angle, cross_gains, period, force_limit, ball_index, learning,
-                         integral_share)
+                         integral_share, reachable_requests)
         if mode not in ("energy", "thesis"):
             raise MagmanError(f"mode = {mode!r}: use 'energy' or 'thesis'")
         self.mode = mode
