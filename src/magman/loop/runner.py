@@ -88,6 +88,26 @@ class PlantMismatch:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
+def batch_heights(simulator):
+    """A function: plant rows (N, 5) -> centre heights z (N,), in one batch; None if unavailable.
+
+    ``simulator`` is a callable returning the current ``PlantSimulator`` (a reset makes a new one).
+    The plant's own ``positions3`` (bumps included) costs more per call than the rest of a step's
+    recording; ``magman.dynamics.simulate.centre_points`` does the same for a batch of rows.
+    """
+    try:
+        from magman.dynamics.simulate import centre_points
+
+        simulator().system  # noqa: B018 (present in this version of the dynamics)
+    except (ImportError, AttributeError):
+        return None
+
+    def heights(rows: np.ndarray) -> np.ndarray:
+        return centre_points(simulator().system, np.asarray(rows, dtype=float)[:, None, :])[:, 0, 2]
+
+    return heights
+
+
 @dataclass
 class LoopRecord:
     """Everything one run produced: one dict of arrays per channel, plus events.
@@ -232,24 +252,6 @@ class ClosedLoop:
         self._heights_done = 1
         return tables
 
-    def _heights_function(self):
-        """centre heights z (N,) of plant rows (N, 5), in one batch, or None (then z is taken per tick).
-
-        The plant's own ``positions3`` (bumps included) costs more per call than the rest of the
-        recording; ``magman.dynamics.simulate.centre_points`` does the same for a batch of rows.
-        """
-        try:
-            from magman.dynamics.simulate import centre_points
-
-            self.plant_block.simulator.system  # noqa: B018 (present in this version of the dynamics)
-        except (ImportError, AttributeError):
-            return None
-
-        def heights(rows: np.ndarray) -> np.ndarray:
-            return centre_points(self.plant_block.simulator.system, rows[:, None, :])[:, 0, 2]
-
-        return heights
-
     def _fill_heights(self) -> None:
         """The z column of the plant rows recorded since the last call (batch mode)."""
         table = self.tables["plant"]
@@ -262,14 +264,14 @@ class ClosedLoop:
         self.tables = self._new_tables()
         plant_block = self.plant_block
         plant_period = float(self.control_period)
-        self._heights = self._heights_function()
-        batch_heights = self._heights is not None
+        self._heights = batch_heights(lambda: self.plant_block.simulator)
+        heights_in_batches = self._heights is not None
 
         def on_plant(t, block, outputs):
             row = self.tables["plant"].row()
             row[0] = t + plant_period
             row[1:6] = outputs["plant_state"][0]
-            if not batch_heights:
+            if not heights_in_batches:
                 row[6] = plant_block.simulator.positions3[0, 2]
 
         def on_allocator(t, block, outputs):

@@ -40,6 +40,9 @@ CONTROL_COLUMNS = ("t", "x_est", "y_est", "vx_est", "vy_est", "fx_desired", "fy_
 CAMERA_COLUMNS = ("arrival", "time", "sequence", "x", "y")
 PLANT_COLUMNS = ("t", "x", "y", "vx", "vy", "s", "z")
 TIMING_COLUMNS = ("t", "lateness", "work")
+PLANT_BATCH = 12
+"""Plant rows gathered before their heights are computed in one batch and logged (12 ticks = 44 ms at
+270 Hz, within the run log's 0.1 s crash-safety promise)."""
 
 
 class WallClockPlantBlock:
@@ -138,8 +141,9 @@ class HardwareLoop:
             "camera": np.zeros(len(CAMERA_COLUMNS)),
             "driver": np.zeros(4 + K),
             "timing": np.zeros(len(TIMING_COLUMNS)),
-            "plant": np.zeros(len(PLANT_COLUMNS)),
+            "plant": np.zeros((PLANT_BATCH, len(PLANT_COLUMNS))),
         }
+        self._plant_rows = 0
         self._channels = {}
         self._simulator = next((b.simulator for b in self.sensing if isinstance(b, WallClockPlantBlock)), None)
         if self.log is None:
@@ -153,7 +157,11 @@ class HardwareLoop:
             "timing": log.channel("timing", TIMING_COLUMNS),
         }
         if self._simulator is not None:
+            from magman.loop.runner import batch_heights
+
             self._channels["plant"] = log.channel("plant", PLANT_COLUMNS)
+            simulator = self._simulator
+            self._plant_heights = batch_heights(lambda: simulator)
 
     def _record(self, t: float, fresh: Any, reply: Any, lateness: float, work: float) -> None:
         channels, rows, board = self._channels, self._rows, self.board
@@ -193,12 +201,26 @@ class HardwareLoop:
         row[0], row[1], row[2] = t, lateness, work
         channels["timing"].append(row)
         if self._simulator is not None:
-            row = rows["plant"]
+            row = rows["plant"][self._plant_rows]
             # The plant's own time in loop time (it runs on the wall clock since the driver opened).
             row[0] = self._simulator.t - self._plant_origin + (self._opened_at - self.loop.start)
             row[1:6] = self._simulator.states[0]
-            row[6] = self._simulator.positions3[0, 2]
-            channels["plant"].append(row)
+            if self._plant_heights is None:
+                row[6] = self._simulator.positions3[0, 2]
+            self._plant_rows += 1
+            if self._plant_rows == PLANT_BATCH:
+                self._flush_plant_rows()
+
+    def _flush_plant_rows(self) -> None:
+        """Log the gathered plant rows, their heights z computed in one batch."""
+        count = self._plant_rows
+        if not count or "plant" not in self._channels:
+            return
+        batch = self._rows["plant"][:count]
+        if self._plant_heights is not None:
+            batch[:, 6] = self._plant_heights(batch[:, 1:6])
+        self._channels["plant"].extend(batch)
+        self._plant_rows = 0
 
     # -- the tick -----------------------------------------------------------------------------------------
     def _tick(self, k: int, t: float) -> None:
@@ -322,6 +344,7 @@ class HardwareLoop:
             timing = self.loop.run(self._tick, duration=duration, on_start=self._on_start)
         finally:
             off = self.driver.all_off()
+            self._flush_plant_rows()
             try:
                 self.driver.close()
             finally:
