@@ -104,3 +104,18 @@ def test_swap_short_run(small):
     assert run.metrics["collisions"] == 0
     assert run.metrics["final_error"] < 0.006
     assert SPECS["swap"].ball_count == 2
+
+
+def test_control_block_tells_the_allocation_the_rim_height(small):
+    """On the flat the centre height is d; on the rim d + z(rho) of the ball-centre profile."""
+    from magman.geometry.profiles import centre_profile
+    from magman.loop.multiball import build_loop
+
+    _, blocks, _, _, platform = build_loop("sync2", small, seed=0)
+    control = blocks["controller"]
+    profile = centre_profile(platform.surface, platform.balls[0].radius)
+    positions = np.array([[0.01, 0.0], [0.0, 0.075]])
+    z = control.heights(positions)
+    assert z[0] == pytest.approx(platform.coils.height)
+    assert z[1] == pytest.approx(platform.coils.height + float(profile.height(0.075)), abs=1e-7)
+    assert z[1] > platform.coils.height + 1e-3

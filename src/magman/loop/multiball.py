@@ -37,6 +37,7 @@ from magman.actuation import Allocator
 from magman.control.barrier import PairBarrier
 from magman.control.cascade import CascadeController, CascadeGains
 from magman.errors import MagmanError
+from magman.geometry.profiles import centre_profile
 from magman.estimation.association import DetectionAssociator
 
 from .blocks import Block, Measurement, period_from_rate
@@ -282,14 +283,30 @@ class MultiBallControlBlock(Block):
     inputs = ("estimates",)
     outputs = ("weights", "excitation", "force_applied", "force_desired", "barrier_slack")
 
-    def __init__(self, platform, task, *, barrier: PairBarrier | None, allocator: Allocator):
+    def __init__(self, platform, task, *, barrier: PairBarrier | None, allocator: Allocator,
+                 rim_heights: bool = True):
         self.period = period_from_rate(platform.rates.control)
         self.task = task
         self.barrier = barrier
         self.allocator = allocator
         self.ball_count = len(platform.balls)
         self.coil_count = len(platform.coil_positions)
+        # Ball-centre height above the coils, d + z(rho), tabulated per ball: on the rim a ball sits
+        # higher than the flat's d and every coil pulls it less. The allocation is told (its
+        # ``heights``), so the forces it aims for (and reports to the estimators) are the ones
+        # the 3-D coil law gives there, also on a rim ball that only the other balls' coils reach.
+        self.rim_heights = bool(rim_heights)
+        self._rho_table = np.linspace(0.0, 0.2, 2001)
+        self._height_tables = np.stack([
+            platform.coils.height + centre_profile(platform.surface, b.radius).height(
+                np.minimum(self._rho_table, centre_profile(platform.surface, b.radius).rho_max))
+            for b in platform.balls])
         self.reset()
+
+    def heights(self, positions: np.ndarray) -> np.ndarray:
+        """(B,) ball-centre heights above the coil plane at ``positions`` (m)."""
+        rho = np.sqrt(positions[:, 0] ** 2 + positions[:, 1] ** 2)
+        return np.array([np.interp(r, self._rho_table, table) for r, table in zip(rho, self._height_tables)])
 
     def reset(self) -> None:
         self.task.reset()
@@ -305,8 +322,9 @@ class MultiBallControlBlock(Block):
         desired = self.task.update(t, p, v)
         slack = np.zeros(0)
         barrier = self.barrier
+        z = self.heights(p) if self.rim_heights and np.all(np.isfinite(p)) else None
         if barrier is None:
-            result = self.allocator.solve(p, desired)
+            result = self.allocator.solve(p, desired, heights=z)
         else:
             # Exact shortcuts: when the unconstrained (box) optimum meets every barrier row it is
             # also the optimum of the constrained QP (zero slack costs nothing; the regularized
@@ -316,10 +334,10 @@ class MultiBallControlBlock(Block):
             barrier.update(p, v)
             constrain = barrier.violated_by(desired)
             if not constrain:
-                result = self.allocator.solve(p, desired)
+                result = self.allocator.solve(p, desired, heights=z)
                 constrain = not result.ok or barrier.violated_by(result.force)
             if constrain:
-                result = self.allocator.solve(p, desired, constraints=barrier.last_constraints())
+                result = self.allocator.solve(p, desired, constraints=barrier.last_constraints(), heights=z)
                 slack = result.constraint_slack
                 self.barrier_active += 1
         statuses = self.statuses
@@ -353,8 +371,11 @@ class MultiBallRun:
 
 def build_loop(scenario: str, platform, *, seed: int = 0, plant_overrides: Mapping[str, float] | None = None,
                noise: float = 3e-4, drop_probability: float = 0.02, barrier: bool = True,
-               gains: CascadeGains | None = None, rim_model: bool = True):
-    """The scheduler and blocks of a scenario: (scheduler, blocks dict, start positions, task)."""
+               gains: CascadeGains | None = None, rim_model: bool = True, rim_heights: bool = True):
+    """The scheduler and blocks of a scenario: (scheduler, blocks dict, start positions, task).
+
+    ``rim_heights``: give the allocation each ball's true centre height (see
+    :class:`MultiBallControlBlock`); False: the flat's d for every ball (the thesis's model)."""
     if scenario not in SPECS:
         raise MagmanError(f"scenario = {scenario!r}: must be one of {', '.join(SCENARIOS)}")
     spec = SPECS[scenario]
@@ -378,7 +399,8 @@ def build_loop(scenario: str, platform, *, seed: int = 0, plant_overrides: Mappi
     estimator = MultiBallEstimatorBlock(platform, start, rim_model=rim_model)
     allocator = Allocator(platform, ball_count=spec.ball_count)
     pair_barrier = PairBarrier(platform, spec.ball_count, rate=spec.barrier_rate) if barrier else None
-    controller = MultiBallControlBlock(platform, task, barrier=pair_barrier, allocator=allocator)
+    controller = MultiBallControlBlock(platform, task, barrier=pair_barrier, allocator=allocator,
+                                       rim_heights=rim_heights)
     from magman.dynamics import PlantSimulator
 
     initial = np.asarray(states, dtype=float)
