@@ -30,6 +30,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 
 from magman import config
@@ -272,6 +273,20 @@ class SwapController:
         """Stateless: the reference is a function of time."""
 
 
+@numba.njit(cache=True)
+def _table_heights(positions, rho_step, tables, out):
+    """out_b = tables[b](|p_b|): linear interpolation on a uniform rho grid, clamped at its end."""
+    n = tables.shape[1]
+    for b in range(positions.shape[0]):
+        f = np.sqrt(positions[b, 0] ** 2 + positions[b, 1] ** 2) / rho_step
+        if f >= n - 1:
+            out[b] = tables[b, n - 1]
+        else:
+            i = int(f)
+            w = f - i
+            out[b] = (1.0 - w) * tables[b, i] + w * tables[b, i + 1]
+
+
 class MultiBallControlBlock(Block):
     """Task controller + pair barrier + coupled allocation, at the control rate.
 
@@ -304,9 +319,11 @@ class MultiBallControlBlock(Block):
         self.reset()
 
     def heights(self, positions: np.ndarray) -> np.ndarray:
-        """(B,) ball-centre heights above the coil plane at ``positions`` (m)."""
-        rho = np.sqrt(positions[:, 0] ** 2 + positions[:, 1] ** 2)
-        return np.array([np.interp(r, self._rho_table, table) for r, table in zip(rho, self._height_tables)])
+        """(B,) ball-centre heights above the coil plane at ``positions`` (B, 2) (m)."""
+        out = np.empty(self.ball_count)
+        _table_heights(np.ascontiguousarray(positions, dtype=np.float64), float(self._rho_table[1]),
+                       self._height_tables, out)
+        return out
 
     def reset(self) -> None:
         self.task.reset()
