@@ -222,9 +222,12 @@ class _AxisTask:
         rho_max = self.surface.profile.rho_max
         grid = np.arange(-rho_max, rho_max + step, step)
         usable = across > 1e-9
-        # Coil k pulls the ball at (s, 0) along (a_k - s, n_k): inward |s - a_k| per |n_k| of cross force.
-        outward = np.where(grid[:, None] >= 0.0, grid[:, None] - along[usable], along[usable] - grid[:, None])
-        ratio = np.maximum(np.min(outward / across[usable], axis=1), 0.0)
+        if usable.any():
+            # Coil k pulls the ball at (s, 0) along (a_k - s, n_k): inward |s - a_k| per |n_k| of cross force.
+            outward = np.where(grid[:, None] >= 0.0, grid[:, None] - along[usable], along[usable] - grid[:, None])
+            ratio = np.maximum(np.min(outward / across[usable], axis=1), 0.0)
+        else:  # every coil on the axis line: no cross force anywhere, nothing to trade for it
+            ratio = np.zeros_like(grid)
         self._ratio_grid = ratio.tolist()
         self._ratio_start, self._ratio_step = float(grid[0]), step
 
