@@ -13,11 +13,18 @@ is its position along the axis, c_b = p.e_b_perp across it. Two loops:
   the frictionless orbit on the real meridian profile, so the phase advances uniformly in time and
   two balls on the same orbit a quarter period apart stay exactly 90 deg apart all along the cycle.
   With psi_b the commanded lag of ball b, r_b = wrap(phi_b + psi_b - phi_0 - psi_0) is ball b's
-  error against ball 0, and e_b = r_b - mean(r) shares the correction out; a ball ahead (e_b > 0) gets a lower flat speed, a
-  ball behind a higher one: V_ref,b = V_nom (1 - k_phi e_b - k_phi,i int e_b dt), clipped. A slower
-  ball has a longer period (the flat crossing takes 2R / V), so the error closes; the integral
-  removes the steady error left by balls whose natural periods differ (tilt, off-axis motion).
-  The cross-axis loop has an integral too (a tilted surface is a constant force).
+  error against ball 0, and e_b = r_b - mean(r) shares the correction out; e_b is low-passed
+  (the orbit phase of a driven, damped ball ripples within a cycle). A ball ahead (e_b > 0) gets
+  a lower flat speed, a ball behind a higher one: V_ref,b = V_nom (1 - k_phi e_b - I_b), clipped;
+  a slower ball has a longer period, so the error closes (gain design: :class:`CascadeGains`).
+  The integral I_b (conditional, near synchronism only) removes the steady error left by balls
+  whose natural periods differ (tilt, off-axis motion). The cross-axis loop has an integral too
+  (a tilted surface is a constant force).
+* **Staged start**: slots handed out by least travel, gather at parking points, timed release
+  toward the centre (see :class:`CascadeController`).
+
+The whole step runs in one numba kernel (``_cascade_step``) on preallocated buffers: a few
+microseconds, where the same logic on small numpy arrays cost about 130 us.
 
 Collision avoidance is not this controller's job: the pair barrier (``magman.control.barrier``)
 acts inside the allocation QP on whatever this controller asks for.
