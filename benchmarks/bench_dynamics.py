@@ -6,11 +6,16 @@ same single trajectory (DOP853 at rtol 1e-10 with the join events = the accurate
 plain RK45 at rtol 1e-8 on the same numba right-hand side, no events).
 
 Targets (issue 3): >= 20 M ball-steps/s for the 10 000 batch on 2 cores, one 10 s trajectory in
-<= 20 ms, relative energy drift <= 1e-6 over 10 s.
+<= 20 ms, relative energy drift <= 1e-6 over 10 s. The 10 000 batch is also run on one thread
+(serial ns per ball-step, and the parallel scaling).
+
+Closed loop: ``PlantSimulator.advance(1/270, weights)`` for one ball on the realistic plant (about
+4 plant steps; target <= 20 us per call, median), and the same on the ideal plant.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 import numba
@@ -18,7 +23,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from magman import config
-from magman.dynamics import simulate
+from magman.actuation.coils import CoilModel
+from magman.dynamics import PlantSimulator, simulate
 from magman.dynamics.integrate import _branches, episode_derivative_flat, run_fixed_step
 from magman.dynamics.system import PackedSystem
 
@@ -34,13 +40,30 @@ def starts(count: int, seed: int = 0) -> np.ndarray:
     return np.column_stack([rho * np.cos(angle), rho * np.sin(angle), rng.normal(0, 0.08, (count, 2)), rng.normal(0, 5, count)])
 
 
-def kernel_run(system, initial, save_every):
+def kernel_run(system, initial, save_every, parallel=None):
     count = len(initial)
     states = initial.reshape(count, 1, 5).copy()
     ball = system.ball.reshape(count, 1, -1).copy()
     return run_fixed_step(states, np.ones((count, 1), dtype=bool), np.zeros((count, 1, 1), dtype=bool), 0.0, DT, STEPS,
                           save_every, ball, system.profiles, system.effects.bumps, system.env(0.0, np.zeros(16)),
-                          system.coils, np.zeros((count, 16)), record_contact=False)
+                          system.coils, np.zeros((count, 16)), record_contact=False, parallel=parallel)
+
+
+def advance_timing(platform, plant: str, calls: int = 3000) -> tuple[float, float]:
+    """Median and minimum wall time (us) of PlantSimulator.advance(1/270, w) for one ball, coils on."""
+    simulator = PlantSimulator(platform, [[0.03, 0.0, 0.0, 0.1, 0.0]], plant=plant)
+    weights = np.zeros(platform.coil_positions.shape[0])
+    weights[5] = 0.1 * CoilModel.from_platform(platform).w_max
+    period = 1.0 / platform.rates.control
+    for _ in range(50):
+        simulator.advance(period, weights)
+    times = np.empty(calls)
+    clock = time.perf_counter
+    for n in range(calls):
+        start = clock()
+        simulator.advance(period, weights)
+        times[n] = clock() - start
+    return float(np.median(times) * 1e6), float(times.min() * 1e6)
 
 
 def best_of(repeats, function):
@@ -55,10 +78,12 @@ def best_of(repeats, function):
 
 def main() -> None:
     platform = config.load("filip2015")
-    print(f"numba threads: {numba.config.NUMBA_NUM_THREADS}, {STEPS} steps of {DT * 1e3:g} ms")
+    print(f"numba threads: {numba.config.NUMBA_NUM_THREADS}, {STEPS} steps of {DT * 1e3:g} ms, "
+          f"load average {os.getloadavg()[0]:.1f}")
     # compile / load the cached kernels first
     warm = PackedSystem.build(platform, 128, plant="ideal")
-    kernel_run(warm, starts(128), STEPS)
+    kernel_run(warm, starts(128), STEPS // 10)
+    kernel_run(warm, starts(128), STEPS // 10, parallel=False)
     kernel_run(PackedSystem.build(platform, 1, plant="ideal"), starts(1), 1)
 
     rates = {}
@@ -66,13 +91,27 @@ def main() -> None:
         system = PackedSystem.build(platform, count, plant="ideal")
         initial = starts(count, seed=count)
         save_every = 1 if count == 1 else STEPS
-        elapsed, out = best_of(3 if count < 10_000 else 1, lambda: kernel_run(system, initial, save_every))
+        elapsed, out = best_of(3 if count < 10_000 else 2, lambda: kernel_run(system, initial, save_every))
         energy = out["energy"]
         drift = np.max(np.abs(energy[-1] - energy[0]) / np.abs(energy[0]))
         escaped = int(np.count_nonzero(out["event_count"]))
         rates[count] = count * STEPS / elapsed
         print(f"batch {count:>6}: {elapsed * 1e3:9.1f} ms, {rates[count] / 1e6:7.2f} M ball-steps/s, "
               f"max relative energy drift {drift:.1e}, escaped {escaped}")
+    # the same 10 000 batch on one thread: serial cost per ball-step and the parallel scaling
+    serial_cpu = []
+    serial_wall = []
+    for _ in range(2):
+        cpu, wall = time.process_time(), time.perf_counter()
+        kernel_run(system, initial, STEPS, parallel=False)
+        serial_cpu.append(time.process_time() - cpu)
+        serial_wall.append(time.perf_counter() - wall)
+    ball_steps = 10_000 * STEPS
+    serial_rate = ball_steps / min(serial_wall)
+    print(f"batch  10000 on one thread: {min(serial_wall) * 1e9 / ball_steps:.0f} ns per ball-step wall, "
+          f"{min(serial_cpu) * 1e9 / ball_steps:.0f} ns CPU ({min(serial_cpu) * 1e9 / ball_steps / 4:.0f} ns per "
+          f"right-hand side incl. the RK4 update and the join crossings), {serial_rate / 1e6:.2f} M ball-steps/s; "
+          f"parallel / serial = {rates[10_000] / serial_rate:.2f}")
 
     # the public API end to end (one trajectory, every sample kept)
     one = starts(1, seed=1)
@@ -100,6 +139,11 @@ def main() -> None:
           f"fast engine {accurate_time / api_time:.0f}x faster, trajectories differ by {gap:.1e} m")
     print(f"peer solve_ivp RK45 rtol 1e-8 (same numba RHS, no events): {rk45_time * 1e3:.0f} ms, "
           f"fast engine {rk45_time / api_time:.0f}x faster, differ by {rk45_gap:.1e} m")
+    realistic = advance_timing(platform, "realistic")
+    ideal = advance_timing(platform, "ideal")
+    print(f"PlantSimulator.advance(1/270 s, w), one ball: realistic plant median {realistic[0]:.1f} us (min "
+          f"{realistic[1]:.1f}), ideal plant median {ideal[0]:.1f} us (min {ideal[1]:.1f}) (target <= 20 us)")
+    print(f"RESULT dynamics advance {realistic[0]:.1f} us (target 20)")
     print(f"RESULT dynamics batch10000 {rates[10_000] / 1e6:.2f} Mball-steps/s (target 20), single {api_time * 1e3:.1f} ms "
           f"(target 20), drift {drift:.1e} (target 1e-6)")
 

@@ -74,13 +74,16 @@ inline_jit = nb.njit(cache=True, error_model="numpy", inline="always")
 
 
 @inline_jit
-def _meridian(kind, par, table, p, rho, branch):
-    """z, z', z'' of meridian ``p`` at ``rho`` on the given branch (smooth extensions across the join)."""
+def _meridian(kind, par, table, p, rho, branch, general):
+    """z, z', z'' of meridian ``p`` at ``rho`` on the given branch (smooth extensions across the join).
+
+    ``general`` False (a compile-time constant of the lean kernels) promises no tabulated profile.
+    """
     z0 = par[p, PROF_Z0]
     if branch == 0 or kind[p] == KIND_FLAT:
         return z0, 0.0, 0.0
     u = rho - par[p, PROF_R]
-    if kind[p] == KIND_ARC:
+    if kind[p] == KIND_ARC or not general:
         r = par[p, PROF_ARC]
         inverse = 1.0 / math.sqrt(max(r * r - u * u, 1e-300))
         return z0 + r - 1.0 / inverse, u * inverse, r * r * inverse * inverse * inverse
@@ -124,8 +127,14 @@ def surface_kernel(kind, par, table, p, bumps, x, y, branch):
     Returns (z, fx, fy, fxx, fxy, fyy). The Hessian of a surface of revolution is
     z'' e e^T + (z'/rho)(I - e e^T) with e = (x, y)/rho; on the axis it is z''(0) I.
     """
+    return surface_point(kind, par, table, p, bumps, x, y, branch, True)
+
+
+@inline_jit
+def surface_point(kind, par, table, p, bumps, x, y, branch, general):
+    """:func:`surface_kernel`; ``general`` False (compile-time constant) promises analytic profiles, no unevenness."""
     rho = math.sqrt(x * x + y * y)
-    z, zp, zpp = _meridian(kind, par, table, p, rho, branch)
+    z, zp, zpp = _meridian(kind, par, table, p, rho, branch, general)
     if zp == 0.0 and zpp == 0.0:
         fx = 0.0
         fy = 0.0
@@ -148,7 +157,7 @@ def surface_kernel(kind, par, table, p, bumps, x, y, branch):
         fxx = zpp
         fxy = 0.0
         fyy = zpp
-    for j in range(bumps.shape[0]):
+    for j in range(bumps.shape[0] if general else 0):
         a = bumps[j, 0]
         kx = bumps[j, 1]
         ky = bumps[j, 2]
@@ -164,21 +173,62 @@ def surface_kernel(kind, par, table, p, bumps, x, y, branch):
     return z, fx, fy, fxx, fxy, fyy
 
 
-@jit
-def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coils, weights, w_row, ext_x, ext_y, ext_z, branch):
-    """Time derivative of ball ``b``'s state (x, y, vx, vy, s) and its contact diagnostics.
+@inline_jit
+def environment_scalars(env):
+    """The environment entries the right-hand side reads, as a tuple of scalars (hoisted out of step loops).
 
-    Returns (xdot, ydot, vxdot, vydot, sdot, normal load N.n, |N_t|, downward coil pull).
-    ``ext_*`` is an extra force through the centre (mutual attraction of balls); ``weights[w_row]``
-    are the coil weights. Scalars in and out, so the hot loop creates no array views.
+    (gx, gy, gz, drag, rolling, pull friction, rolling fade speed, coil mode, coil height d, simplified).
     """
-    m = ball[b, BALL_MASS]
-    rb = ball[b, BALL_RADIUS]
-    k = ball[b, BALL_K]
-    p = int(ball[b, BALL_PROFILE])
-    z, fx, fy, fxx, fxy, fyy = surface_kernel(kind, par, table, p, bumps, x, y, branch)
-    curved = fxx != 0.0 or fxy != 0.0 or fyy != 0.0
-    if fx != 0.0 or fy != 0.0:
+    return (env[ENV_GX], env[ENV_GY], env[ENV_GZ], env[ENV_DRAG], env[ENV_ROLLING], env[ENV_PULL],
+            env[ENV_ROLLING_SPEED], env[ENV_COIL_MODE], env[ENV_COIL_HEIGHT], 1.0 if env[ENV_MODEL] > 0.5 else 0.0)
+
+
+@inline_jit
+def coil_force(coils, weights, w_row, x, y, z, mode, coil_height, scale):
+    """Force of the coils on a ball centre at (x, y, z): (cx, cy, cz) N (physics.md §3).
+
+    mode 0: off; 1: planar law at the fixed height d (horizontal only, the G(p) of the allocation);
+    2: 3-D law at the true height d + z. F = scale * sum_k w_k r_k / |r_k|^6 with r_k = p - coil_k.
+    """
+    # no branch around the loop: an array used on one branch only gets reference-count updates that
+    # numba cannot prune (atomic, and shared between threads, in the hot loop)
+    count = coils.shape[0] if mode > 0.0 else 0
+    height = coil_height + z if mode > 1.5 else coil_height
+    h2 = height * height
+    cx = 0.0
+    cy = 0.0
+    cz = 0.0
+    for j in range(count):
+        wj = weights[w_row, j]
+        if wj != 0.0:
+            rx = x - coils[j, 0]
+            ry = y - coils[j, 1]
+            q = rx * rx + ry * ry + h2
+            gain = wj / (q * q * q)
+            cx += gain * rx
+            cy += gain * ry
+            cz += gain
+    cx *= scale
+    cy *= scale
+    cz = cz * scale * height if mode > 1.5 else 0.0
+    return cx, cy, cz
+
+
+@inline_jit
+def rolling_rhs(vx, vy, s, fx, fy, fxx, fxy, fyy, m, rb, k, Fx, Fy, Fz, cx, cy, cz, environment, general):
+    """The exact rolling model at one point of the centre surface, all in scalars.
+
+    ``fx .. fyy`` are the surface gradient and Hessian there, ``(Fx, Fy, Fz)`` gravity plus any extra
+    force through the centre, ``(cx, cy, cz)`` the coil force, ``environment`` the tuple of
+    :func:`environment_scalars`. Returns (vxdot, vydot, sdot, normal load N.n, |N_t|, downward coil pull).
+    ``general`` False is a compile-time promise of the lean kernels (coils off, no drag, no rolling
+    resistance): the code of those effects is then left out, the formula is the same.
+    """
+    _, _, _, drag, rolling, pull_friction, fade, mode, _, simplified_flag = environment
+    # The curved-surface formulas reduce exactly to the flat ones when the Hessian (gradient) is zero;
+    # the lean kernels always take them (no data-dependent branch), the others skip the work.
+    curved = not general or fxx != 0.0 or fxy != 0.0 or fyy != 0.0
+    if not general or fx != 0.0 or fy != 0.0:
         inv_w = 1.0 / math.sqrt(1.0 + fx * fx + fy * fy)
         nx, ny, nz = -fx * inv_w, -fy * inv_w, inv_w
     else:
@@ -201,52 +251,24 @@ def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coil
         v_ndot = 0.0
 
     # applied force through the centre (without the rolling resistance, which needs the normal load)
-    Fx = m * env[ENV_GX] + ext_x
-    Fy = m * env[ENV_GY] + ext_y
-    Fz = m * env[ENV_GZ] + ext_z
     pull = 0.0
-    mode = env[ENV_COIL_MODE]
-    if mode > 0.0:
-        d = env[ENV_COIL_HEIGHT]
-        height = d + z if mode > 1.5 else d
-        h2 = height * height
-        cx = 0.0
-        cy = 0.0
-        cz = 0.0
-        for j in range(coils.shape[0]):
-            wj = weights[w_row, j]
-            if wj != 0.0:
-                rx = x - coils[j, 0]
-                ry = y - coils[j, 1]
-                q = rx * rx + ry * ry + h2
-                gain = wj / (q * q * q)
-                cx += gain * rx
-                cy += gain * ry
-                cz += gain
-        scale = ball[b, BALL_COIL_SCALE]
-        cx *= scale
-        cy *= scale
+    if general and mode > 0.0:
         if mode > 1.5:
-            cz *= scale * height
             pull = -(cx * nx + cy * ny + cz * nz)
             if pull < 0.0:
                 pull = 0.0
-        else:
-            cz = 0.0
         Fx += cx
         Fy += cy
         Fz += cz
-    drag = env[ENV_DRAG]
-    if drag != 0.0:
+    if general and drag != 0.0:
         Fx -= drag * vx
         Fy -= drag * vy
         Fz -= drag * vz
     F_n = Fx * nx + Fy * ny + Fz * nz
     normal_load = -m * v_ndot - F_n
-    resist = env[ENV_ROLLING] * max(normal_load, 0.0) + env[ENV_PULL] * pull
+    resist = rolling * max(normal_load, 0.0) + pull_friction * pull if general else 0.0
     if resist != 0.0:
         speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        fade = env[ENV_ROLLING_SPEED]
         # Coulomb-like resistance opposing v, faded linearly below a small speed so it stays Lipschitz.
         factor = resist / speed if speed > fade else resist / fade
         Fx -= factor * vx
@@ -257,7 +279,7 @@ def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coil
     Fty = Fy - F_n * ny
     Ftz = Fz - F_n * nz
     inv_inertance = 1.0 / ((1.0 + k) * m)
-    simplified = env[ENV_MODEL] > 0.5
+    simplified = simplified_flag > 0.5
     spin = 0.0 if simplified else s
     share = k / (1.0 + k)
     if curved:
@@ -285,33 +307,74 @@ def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coil
         nty = -share * Fty
         ntz = -share * Ftz
     tangential = math.sqrt(ntx * ntx + nty * nty + ntz * ntz)
+    return ax, ay, sdot, normal_load, tangential, pull
+
+
+@inline_jit
+def point_derivative(x, y, vx, vy, s, kind, par, table, p, bumps, coils, weights, w_row, m, rb, k, scale, environment,
+                     ext_x, ext_y, ext_z, branch, general):
+    """State derivative of one ball given its properties as scalars: surface, coil force, :func:`rolling_rhs`.
+
+    Returns (vxdot, vydot, sdot, normal load, |N_t|, pull); the hot loops call this directly with
+    the ball and environment hoisted into registers. ``general``: see :func:`rolling_rhs` and
+    :func:`surface_point` (True everywhere but in the lean kernels).
+    """
+    z, fx, fy, fxx, fxy, fyy = surface_point(kind, par, table, p, bumps, x, y, branch, general)
+    gx, gy, gz, _, _, _, _, mode, coil_height, _ = environment
+    cx, cy, cz = coil_force(coils, weights, w_row, x, y, z, mode if general else 0.0, coil_height, scale)
+    return rolling_rhs(vx, vy, s, fx, fy, fxx, fxy, fyy, m, rb, k, m * gx + ext_x, m * gy + ext_y, m * gz + ext_z,
+                       cx, cy, cz, environment, general)
+
+
+@jit
+def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coils, weights, w_row, ext_x, ext_y, ext_z, branch):
+    """Time derivative of ball ``b``'s state (x, y, vx, vy, s) and its contact diagnostics.
+
+    Returns (xdot, ydot, vxdot, vydot, sdot, normal load N.n, |N_t|, downward coil pull).
+    ``ext_*`` is an extra force through the centre (mutual attraction of balls); ``weights[w_row]``
+    are the coil weights. Scalars in and out, so the hot loop creates no array views.
+    """
+    ax, ay, sdot, normal_load, tangential, pull = point_derivative(
+        x, y, vx, vy, s, kind, par, table, int(ball[b, BALL_PROFILE]), bumps, coils, weights, w_row, ball[b, BALL_MASS],
+        ball[b, BALL_RADIUS], ball[b, BALL_K], ball[b, BALL_COIL_SCALE], environment_scalars(env), ext_x, ext_y, ext_z,
+        branch, True)
     return vx, vy, ax, ay, sdot, normal_load, tangential, pull
+
+
+@inline_jit
+def point_energy(x, y, vx, vy, s, z, fx, fy, m, rb, k, environment):
+    """E = (1+k)/2 m |v|^2 + k/2 m r_b^2 s^2 - m g . r at a point (z, fx, fy) of the surface."""
+    gx, gy, gz = environment[0], environment[1], environment[2]
+    vz = fx * vx + fy * vy
+    kinetic = 0.5 * (1.0 + k) * m * (vx * vx + vy * vy + vz * vz)
+    if environment[9] < 0.5:
+        kinetic += 0.5 * k * m * rb * rb * s * s
+    return kinetic - m * (gx * x + gy * y + gz * z)
 
 
 @jit
 def ball_energy(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, branch):
     """E = (1+k)/2 m |v|^2 + k/2 m r_b^2 s^2 - m g . r (the spin term is absent in the simplified model)."""
-    m = ball[b, BALL_MASS]
-    rb = ball[b, BALL_RADIUS]
-    k = ball[b, BALL_K]
     z, fx, fy, _, _, _ = surface_kernel(kind, par, table, int(ball[b, BALL_PROFILE]), bumps, x, y, branch)
-    vz = fx * vx + fy * vy
-    kinetic = 0.5 * (1.0 + k) * m * (vx * vx + vy * vy + vz * vz)
-    if env[ENV_MODEL] < 0.5:
-        kinetic += 0.5 * k * m * rb * rb * s * s
-    return kinetic - m * (env[ENV_GX] * x + env[ENV_GY] * y + env[ENV_GZ] * z)
+    return point_energy(x, y, vx, vy, s, z, fx, fy, ball[b, BALL_MASS], ball[b, BALL_RADIUS], ball[b, BALL_K],
+                        environment_scalars(env))
+
+
+@inline_jit
+def branch_at(rho, x, y, vx, vy, kind, par, p):
+    """:func:`branch_of` for a known rho = |(x, y)| (the step loops carry rho from the previous step)."""
+    if kind[p] == KIND_FLAT:
+        return 0
+    join = par[p, PROF_R]
+    if abs(rho - join) > 1e-9 * max(join, 1e-3):
+        return 1 if rho > join else 0
+    return 1 if x * vx + y * vy > 0.0 else 0
 
 
 @jit
 def branch_of(x, y, vx, vy, kind, par, p):
     """Which formula the ball is on: 1 outside the join, 0 inside; at the join itself, where it is heading."""
-    if kind[p] == KIND_FLAT:
-        return 0
-    join = par[p, PROF_R]
-    rho = math.sqrt(x * x + y * y)
-    if abs(rho - join) > 1e-9 * max(join, 1e-3):
-        return 1 if rho > join else 0
-    return 1 if x * vx + y * vy > 0.0 else 0
+    return branch_at(math.sqrt(x * x + y * y), x, y, vx, vy, kind, par, p)
 
 
 def reference_derivative(states, platform_arrays, profiles, coil_model, weights, env, bumps):

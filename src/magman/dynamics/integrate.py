@@ -29,9 +29,10 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import exact as ex
-from .exact import ball_derivative, ball_energy, branch_of, inline_jit, jit, surface_kernel
+from .exact import (ball_derivative, ball_energy, branch_at, branch_of, environment_scalars, inline_jit, jit, point_derivative,
+                    point_energy, surface_kernel, surface_point)
 
-EVENT_ESCAPED, EVENT_COLLISION, EVENT_WALL = 1.0, 2.0, 3.0
+EVENT_ESCAPED, EVENT_COLLISION, EVENT_WALL, EVENT_SLIP = 1.0, 2.0, 3.0, 4.0
 EVENT_FIELDS = 5  # t, kind, ball, other ball (or -1), detail (impact / escape speed)
 MAX_EVENTS = 256
 LIFT_OFF_RATIO = 1e6  # slip ratio reported when the normal load is not positive
@@ -282,48 +283,144 @@ def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights,
             st[b, c] = res[b, c]
 
 
-@jit
-def _rk4_single(st, h, ball, kind, par, table, bumps, env, coils, weights, w_row, branch):
-    """One RK4 step of a lone ball in scalars (no scratch arrays): the hot path of independent batches.
+LONE_CHUNK = 32  # balls stepped in turn per time step: independent dependency chains for the out-of-order core
 
-    Returns the new state as five scalars; the caller falls back to :func:`_step_episode` when the
-    step crosses the join or the rim.
+
+def _lone_step_kernel(general: bool):
+    """The hot loop of :func:`_lone_balls_kernel`: one plain RK4 step of a chunk of lone balls."""
+
+    def lone_step(states, active, rho, crossing, first, last, dt, ball, kind, par, table, bumps, coils, weights,
+                  environment):
+        """One plain RK4 step of balls first..last-1; returns how many crossed (their indices in ``crossing``)."""
+        half = 0.5 * dt
+        sixth = dt / 6.0
+        crossings = 0
+        for e in range(first, last):
+            if not active[e, 0]:
+                continue
+            x, y, vx, vy, s = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
+            p = int(ball[e, 0, ex.BALL_PROFILE])
+            m, rb, k = ball[e, 0, ex.BALL_MASS], ball[e, 0, ex.BALL_RADIUS], ball[e, 0, ex.BALL_K]
+            scale = ball[e, 0, ex.BALL_COIL_SCALE]
+            branch = branch_at(rho[e - first], x, y, vx, vy, kind, par, p)
+            # classical RK4 (the same arithmetic as _rk4), stages written out
+            a0, a1 = vx, vy
+            a2, a3, a4, _, _, _ = point_derivative(x, y, vx, vy, s, kind, par, table, p, bumps, coils, weights, e,
+                                                   m, rb, k, scale, environment, 0.0, 0.0, 0.0, branch, general)
+            b0, b1 = vx + half * a2, vy + half * a3
+            b2, b3, b4, _, _, _ = point_derivative(x + half * a0, y + half * a1, b0, b1, s + half * a4, kind, par,
+                                                   table, p, bumps, coils, weights, e, m, rb, k, scale,
+                                                   environment, 0.0, 0.0, 0.0, branch, general)
+            c0, c1 = vx + half * b2, vy + half * b3
+            c2, c3, c4, _, _, _ = point_derivative(x + half * b0, y + half * b1, c0, c1, s + half * b4, kind, par,
+                                                   table, p, bumps, coils, weights, e, m, rb, k, scale,
+                                                   environment, 0.0, 0.0, 0.0, branch, general)
+            d0, d1 = vx + dt * c2, vy + dt * c3
+            d2, d3, d4, _, _, _ = point_derivative(x + dt * c0, y + dt * c1, d0, d1, s + dt * c4, kind, par,
+                                                   table, p, bumps, coils, weights, e, m, rb, k, scale,
+                                                   environment, 0.0, 0.0, 0.0, branch, general)
+            x = x + sixth * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+            y = y + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+            vx = vx + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+            vy = vy + sixth * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+            s = s + sixth * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+            rho1 = math.sqrt(x * x + y * y)
+            if rho1 > par[p, ex.PROF_RHO_MAX] or (kind[p] != ex.KIND_FLAT and (rho1 > par[p, ex.PROF_R]) != (branch == 1)):
+                # redone below, out of this loop, so that the hot loop makes no calls
+                crossing[crossings] = e
+                crossings += 1
+            else:
+                states[e, 0, 0] = x
+                states[e, 0, 1] = y
+                states[e, 0, 2] = vx
+                states[e, 0, 3] = vy
+                states[e, 0, 4] = s
+                rho[e - first] = rho1
+        return crossings
+
+    return jit(lone_step)
+
+
+_lone_step = (_lone_step_kernel(False), _lone_step_kernel(True))  # [general]
+_lone_step_lean, _lone_step_general = _lone_step
+
+
+def _lone_balls_kernel(general: bool, parallel: bool):
+    """The fast engine for episodes of one ball each (E, 1, 5): no attraction, no contacts.
+
+    Time is the outer loop and the balls of a chunk the inner one, so consecutive RK4 steps are
+    independent and overlap in the CPU (one ball's step is a long chain of dependent square roots
+    and divisions). The inner loop holds the ball in scalars and indexes the packed arrays directly:
+    no array views and no inlined helper that takes arrays around the whole step, whose reference
+    counts numba cannot prune (atomic updates of the SAME counters from every thread). The four
+    RK4 stages are written out for the same reason. A step that ends across the join or beyond the
+    rim is redone by the general event-handling :func:`_step_episode` after the chunk's loop.
+
+    ``general`` is a compile-time constant: False builds the lean variant for analytic profiles,
+    no unevenness, coils off, no drag and no rolling resistance (the ideal plant's free motion),
+    in which the code of those effects is left out (see :func:`exact.rolling_rhs`).
     """
-    x, y, vx, vy, s = st[0, 0], st[0, 1], st[0, 2], st[0, 3], st[0, 4]
-    a0, a1, a2, a3, a4, _, _, _ = ball_derivative(x, y, vx, vy, s, ball, 0, kind, par, table, bumps, env, coils, weights,
-                                                  w_row, 0.0, 0.0, 0.0, branch)
-    half = 0.5 * h
-    b0, b1, b2, b3, b4, _, _, _ = ball_derivative(x + half * a0, y + half * a1, vx + half * a2, vy + half * a3, s + half * a4,
-                                                  ball, 0, kind, par, table, bumps, env, coils, weights, w_row, 0.0, 0.0,
-                                                  0.0, branch)
-    c0, c1, c2, c3, c4, _, _, _ = ball_derivative(x + half * b0, y + half * b1, vx + half * b2, vy + half * b3, s + half * b4,
-                                                  ball, 0, kind, par, table, bumps, env, coils, weights, w_row, 0.0, 0.0,
-                                                  0.0, branch)
-    d0, d1, d2, d3, d4, _, _, _ = ball_derivative(x + h * c0, y + h * c1, vx + h * c2, vy + h * c3, s + h * c4, ball, 0, kind,
-                                                  par, table, bumps, env, coils, weights, w_row, 0.0, 0.0, 0.0, branch)
-    sixth = h / 6.0
-    return (x + sixth * (a0 + 2.0 * b0 + 2.0 * c0 + d0), y + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
-            vx + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2), vy + sixth * (a3 + 2.0 * b3 + 2.0 * c3 + d3),
-            s + sixth * (a4 + 2.0 * b4 + 2.0 * c4 + d4))
 
+    def run_lone_balls(states, active, t0, dt, n_steps, save_every, ball, kind, par, table, bumps, env, coils, weights,
+                       states_out, energy_out, slip_out, load_out, record_contact, events, event_count):
+        episodes = states.shape[0]
+        environment = environment_scalars(env)
+        mu_s = env[ex.ENV_MU_S]
+        chunks = (episodes + LONE_CHUNK - 1) // LONE_CHUNK
+        for chunk in nb.prange(chunks):
+            first = chunk * LONE_CHUNK
+            last = min(first + LONE_CHUNK, episodes)
+            rho = np.empty(last - first)
+            for e in range(first, last):
+                rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
+            branches = np.zeros(1, dtype=np.int64)
+            res = np.empty((1, 5))
+            k1 = np.empty((1, 5))
+            k2 = np.empty((1, 5))
+            k3 = np.empty((1, 5))
+            k4 = np.empty((1, 5))
+            tmp = np.empty((1, 5))
+            diag = np.zeros((1, ex.DIAG_SIZE))
+            ext = np.zeros((1, 3))
+            pos3 = np.zeros((1, 3))
+            crossing = np.empty(last - first, dtype=np.int64)
+            slot = 0
+            for step in range(n_steps + 1):
+                if step > 0:
+                    if general:
+                        crossings = _lone_step_general(states, active, rho, crossing, first, last, dt, ball, kind, par,
+                                                       table, bumps, coils, weights, environment)
+                    else:
+                        crossings = _lone_step_lean(states, active, rho, crossing, first, last, dt, ball, kind, par,
+                                                    table, bumps, coils, weights, environment)
+                    for i in range(crossings):
+                        e = crossing[i]
+                        _step_episode(states[e], t0 + (step - 1) * dt, dt, ball[e], kind, par, table, bumps, env, coils, weights, e,
+                                      branches, active[e], res, k1, k2, k3, k4, tmp, diag, ext, pos3, events, event_count, e)
+                        rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
+                if step % save_every == 0:
+                    for e in range(first, last):
+                        x, y, vx, vy, s = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
+                        p = int(ball[e, 0, ex.BALL_PROFILE])
+                        m, rb, k = ball[e, 0, ex.BALL_MASS], ball[e, 0, ex.BALL_RADIUS], ball[e, 0, ex.BALL_K]
+                        branch = branch_at(rho[e - first], x, y, vx, vy, kind, par, p)
+                        for c in range(5):
+                            states_out[slot, e, 0, c] = states[e, 0, c]
+                        z, fx, fy, _, _, _ = surface_point(kind, par, table, p, bumps, x, y, branch, general)
+                        energy_out[slot, e, 0] = point_energy(x, y, vx, vy, s, z, fx, fy, m, rb, k, environment)
+                        if record_contact:
+                            if active[e, 0]:
+                                _, _, _, load, tangential, _ = point_derivative(
+                                    x, y, vx, vy, s, kind, par, table, p, bumps, coils, weights, e, m, rb, k,
+                                    ball[e, 0, ex.BALL_COIL_SCALE], environment, 0.0, 0.0, 0.0, branch, general)
+                                load_out[slot, e, 0] = load
+                                slip_out[slot, e, 0] = tangential / (load * mu_s) if load > 0.0 else LIFT_OFF_RATIO
+                            else:
+                                load_out[slot, e, 0] = 0.0
+                                slip_out[slot, e, 0] = 0.0
+                    slot += 1
 
-@jit
-def _lean_step(st, dt, ball, kind, par, table, bumps, env, coils, weights, w_row):
-    """Try a plain RK4 step for a lone active ball; True if taken (no join, rim or wall crossing)."""
-    p = int(ball[0, ex.BALL_PROFILE])
-    branch = branch_of(st[0, 0], st[0, 1], st[0, 2], st[0, 3], kind, par, p)
-    x, y, vx, vy, s = _rk4_single(st, dt, ball, kind, par, table, bumps, env, coils, weights, w_row, branch)
-    rho1 = math.sqrt(x * x + y * y)
-    if rho1 > par[p, ex.PROF_RHO_MAX]:
-        return False
-    if kind[p] != ex.KIND_FLAT and (rho1 > par[p, ex.PROF_R]) != (branch == 1):
-        return False
-    st[0, 0] = x
-    st[0, 1] = y
-    st[0, 2] = vx
-    st[0, 3] = vy
-    st[0, 4] = s
-    return True
+    return nb.njit(cache=True, parallel=parallel, error_model="numpy")(run_lone_balls)
 
 
 def _run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, kind, par, table, bumps, env, coils, weights,
@@ -346,10 +443,8 @@ def _run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball,
         slot = 0
         for step in range(n_steps + 1):
             if step > 0:
-                lone = count == 1 and act[0]
-                if not (lone and _lean_step(st, dt, ball[e], kind, par, table, bumps, env, coils, weights, e)):
-                    _step_episode(st, t0 + (step - 1) * dt, dt, ball[e], kind, par, table, bumps, env, coils, weights, e,
-                                  branches, act, res, k1, k2, k3, k4, tmp, diag, ext, pos3, events, event_count, e)
+                _step_episode(st, t0 + (step - 1) * dt, dt, ball[e], kind, par, table, bumps, env, coils, weights, e,
+                              branches, act, res, k1, k2, k3, k4, tmp, diag, ext, pos3, events, event_count, e)
                 if count > 1:
                     d = _collide(st, ball[e], kind, par, table, bumps, branches, act, touching[e], env, t0 + step * dt,
                                  events, event_count, e, contact_count)
@@ -379,6 +474,15 @@ def _run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball,
 
 run_fixed_step_serial = nb.njit(cache=True, error_model="numpy")(_run_fixed_step)
 run_fixed_step_parallel = nb.njit(cache=True, parallel=True, error_model="numpy")(_run_fixed_step)
+# the lone-ball kernels, indexed [general][parallel]; numba compiles each on first use
+run_lone_balls = ((_lone_balls_kernel(False, False), _lone_balls_kernel(False, True)),
+                  (_lone_balls_kernel(True, False), _lone_balls_kernel(True, True)))
+
+
+def lean_case(profiles, bumps, env) -> bool:
+    """True when the lean lone-ball kernel applies: analytic profiles, no unevenness, coils off, no dissipation."""
+    return (not np.any(profiles.kind == ex.KIND_TABLE) and len(bumps) == 0 and env[ex.ENV_COIL_MODE] == 0
+            and env[ex.ENV_DRAG] == 0 and env[ex.ENV_ROLLING] == 0 and env[ex.ENV_PULL] == 0)
 
 
 def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, profiles, bumps, env, coils, weights,
@@ -403,11 +507,64 @@ def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, 
         "min_distance": np.full(episodes, np.inf),
     }
     use_parallel = episodes >= 64 if parallel is None else parallel
+    if count == 1:
+        kernel = run_lone_balls[not lean_case(profiles, bumps, env)][bool(use_parallel)]
+        kernel(states, active, float(t0), float(dt), int(n_steps), int(save_every), ball, profiles.kind, profiles.par,
+               profiles.table, bumps, env, coils, weights, out["states"], out["energy"], out["slip"], out["load"],
+               bool(record_contact), out["events"], out["event_count"])
+        return out
     kernel = run_fixed_step_parallel if use_parallel else run_fixed_step_serial
     kernel(states, active, touching, float(t0), float(dt), int(n_steps), int(save_every), ball, profiles.kind, profiles.par,
            profiles.table, bumps, env, coils, weights, out["states"], out["energy"], out["slip"], out["load"],
            bool(record_contact), out["events"], out["event_count"], out["contacts"], out["min_distance"])
     return out
+
+
+_lone_general_serial = run_lone_balls[1][0]
+
+
+@jit
+def advance_plant(weights, w_buffer, env_coils_on, env_coils_off, eddy_drag, states, active, touching, t0, dt, n_steps, ball,
+                  kind, par, table, bumps, coils, states_out, energy_out, slip_out, load_out, events, event_count,
+                  contacts, min_distance, slipping):
+    """One ``PlantSimulator.advance`` in one compiled call: the fast engine over n_steps under held weights.
+
+    ``weights`` (K,) as given (non-finite entries and negative ones count as coils off) are copied
+    into ``w_buffer`` (1, K); the environment is ``env_coils_on`` (its drag raised by ``eddy_drag``)
+    if any weight is non-zero, else ``env_coils_off``. States (1, B, 5) advance in place; every step
+    is saved (the slip check needs each step). A "slip" event (EVENT_SLIP, detail = ratio) is added
+    whenever a ball's friction demand rises above mu_s; ``slipping`` (B,) carries the flags from call
+    to call. Buffers are the caller's, reused: event_count, contacts and min_distance are reset here.
+    """
+    coils_on = False
+    for j in range(weights.shape[0]):
+        w = weights[j]
+        if not (w > 0.0 and w < math.inf):
+            w = 0.0
+        w_buffer[0, j] = w
+        coils_on = coils_on or w != 0.0
+    event_count[0] = 0
+    contacts[0] = 0
+    min_distance[0] = math.inf
+    env = env_coils_on if coils_on else env_coils_off
+    base_drag = env[ex.ENV_DRAG]
+    if coils_on:
+        env[ex.ENV_DRAG] = base_drag + eddy_drag
+    count = states.shape[1]
+    if count == 1:
+        _lone_general_serial(states, active, t0, dt, n_steps, 1, ball, kind, par, table, bumps, env, coils, w_buffer,
+                             states_out, energy_out, slip_out, load_out, True, events, event_count)
+    else:
+        run_fixed_step_serial(states, active, touching, t0, dt, n_steps, 1, ball, kind, par, table, bumps, env, coils,
+                              w_buffer, states_out, energy_out, slip_out, load_out, True, events, event_count, contacts,
+                              min_distance)
+    env[ex.ENV_DRAG] = base_drag
+    for n in range(1, n_steps + 1):
+        for b in range(count):
+            now = slip_out[n, 0, b] > 1.0
+            if now and not slipping[b]:
+                _record(events, event_count, 0, t0 + n * dt, EVENT_SLIP, b, -1, slip_out[n, 0, b])
+            slipping[b] = now
 
 
 # ----------------------------------------------------------------------------------------------

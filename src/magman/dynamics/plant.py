@@ -16,8 +16,8 @@ import numpy as np
 from magman.errors import MagmanError
 
 from . import exact as ex
-from .integrate import run_fixed_step
-from .simulate import PlantEvent, _events_from_buffer, _excitation_sum, centre_points, slip_events, validate_states
+from .integrate import EVENT_FIELDS, MAX_EVENTS, advance_plant
+from .simulate import PlantEvent, _events_from_buffer, _excitation_sum, centre_points, validate_states
 from .system import PackedSystem
 
 
@@ -54,14 +54,39 @@ class PlantSimulator:
         self._ball = self.system.ball.reshape(1, count, ex.BALL_SIZE).copy()
         self._active = np.ones((1, count), dtype=np.bool_)
         self._touching = np.zeros((1, count, count), dtype=np.bool_)
-        self._slipping = np.zeros(count, dtype=bool)
+        self._slipping = np.zeros(count, dtype=np.bool_)
         self._coil_count = self.system.coils.shape[0]
         self.t = 0.0
         self.contacts = 0
         self.min_distance = float("inf")
         self.events: list[PlantEvent] = []
-        self.last_slip_ratio = np.zeros(count)
-        self.last_normal_load = np.zeros(count)
+        # Everything advance() hands to the compiled kernel is built once here and reused: advance
+        # allocates nothing in the steady state (only the list of events, when there are some).
+        profiles = self.system.profiles
+        self._constant = (profiles.kind, profiles.par, profiles.table, self.system.effects.bumps, self.system.coils)
+        self._env_coils_on = self.system.env(0.0, np.ones(self._coil_count))
+        self._env_coils_off = self.system.env(0.0, np.zeros(self._coil_count))
+        self._eddy = self.system.effects.eddy_damping != 0.0
+        self._w = np.zeros((1, self._coil_count))
+        self._event_buffer = np.zeros((1, MAX_EVENTS, EVENT_FIELDS))
+        self._event_count = np.zeros(1, dtype=np.int64)
+        self._contact_count = np.zeros(1, dtype=np.int64)
+        self._min_distance = np.full(1, np.inf)
+        self._capacity = 0
+        self._reserve(max(1, int(round(1.0 / (platform.rates.control * self.dt)))))
+
+    def _reserve(self, steps: int) -> None:
+        """Per-step output buffers for ``steps`` steps (grown, never shrunk)."""
+        if steps <= self._capacity:
+            return
+        count = self._states.shape[1]
+        slots = steps + 1
+        self._states_out = np.zeros((slots, 1, count, 5))
+        self._energy_out = np.zeros((slots, 1, count))
+        self._slip_out = np.zeros((slots, 1, count))
+        self._load_out = np.zeros((slots, 1, count))
+        self._capacity = steps
+        self._last_step = 0
 
     @property
     def ball_count(self) -> int:
@@ -87,31 +112,52 @@ class PlantSimulator:
         return episode_diagnostics(self._states[0], self._ball[0], p.kind, p.par, p.table, self.system.effects.bumps,
                                    self.system.env(), self.system.coils, np.zeros(self._coil_count), self._active[0])[0]
 
+    @property
+    def last_slip_ratio(self) -> np.ndarray:
+        """(B,) friction demand / (mu_s N.n) at the end of the last advance (0 before the first)."""
+        return self._slip_out[self._last_step, 0].copy()
+
+    @property
+    def last_normal_load(self) -> np.ndarray:
+        """(B,) normal load N.n (N) at the end of the last advance (0 before the first)."""
+        return self._load_out[self._last_step, 0].copy()
+
     def advance(self, duration: float, weights) -> list[PlantEvent]:
         """Hold coil weights ``weights`` (K,) for ``duration`` s; returns the events of this interval.
 
         The duration is rounded to whole internal steps (at least one). Non-finite weights are
-        treated as coils off.
+        treated as coils off (negative ones too: a weight is f(i)^2 >= 0).
         """
-        w = np.nan_to_num(np.asarray(weights, dtype=float).reshape(-1), nan=0.0, posinf=0.0, neginf=0.0)
-        if w.shape != (self._coil_count,):
-            raise MagmanError(f"weights has shape {np.shape(weights)}: must be ({self._coil_count},)")
-        w = np.clip(w, 0.0, None)
+        w = weights
+        if not (type(w) is np.ndarray and w.dtype == np.float64 and w.shape == (self._coil_count,) and w.flags.c_contiguous
+                and w.flags.writeable):
+            # anything else (lists, (1, K), views, read-only arrays): one contiguous copy, so that the
+            # kernel sees a single array type and compiles once
+            w = np.array(weights, dtype=float).reshape(-1)
+            if w.shape != (self._coil_count,):
+                raise MagmanError(f"weights has shape {np.shape(weights)}: must be ({self._coil_count},)")
         steps = max(1, int(round(float(duration) / self.dt)))
-        env = self.system.env(_excitation_sum(self.system, w), w)
-        out = run_fixed_step(self._states, self._active, self._touching, self.t, self.dt, steps, 1, self._ball,
-                             self.system.profiles, self.system.effects.bumps, env, self.system.coils, w[None, :],
-                             parallel=False)
-        times = self.t + np.arange(steps + 1) * self.dt
-        events = _events_from_buffer(out["events"], out["event_count"], lambda e, b: b)
-        slip = out["slip"][1:, 0]
-        events += slip_events(times[1:], slip, self._slipping)
-        self._slipping = slip[-1] > 1.0
-        self.last_slip_ratio = slip[-1].copy()
-        self.last_normal_load = out["load"][-1, 0].copy()
-        events.sort(key=lambda ev: ev.t)
-        self.t = float(times[-1])
-        self.contacts += int(out["contacts"][0])
-        self.min_distance = min(self.min_distance, float(out["min_distance"][0]))
+        self._reserve(steps)
+        eddy_drag = 0.0
+        if self._eddy:
+            # eddy damping follows the excitations sum(u) (numpy; off in the presets)
+            clean = np.clip(np.nan_to_num(w, nan=0.0, posinf=0.0, neginf=0.0), 0.0, None)
+            eddy_drag = self.system.effects.eddy_damping * _excitation_sum(self.system, clean)
+        kind, par, table, bumps, coils = self._constant
+        advance_plant(w, self._w, self._env_coils_on, self._env_coils_off, eddy_drag, self._states, self._active,
+                      self._touching, self.t, self.dt, steps, self._ball, kind, par, table, bumps, coils, self._states_out,
+                      self._energy_out, self._slip_out, self._load_out, self._event_buffer, self._event_count,
+                      self._contact_count, self._min_distance, self._slipping)
+        self._last_step = steps
+        self.t = self.t + steps * self.dt
+        contacts = int(self._contact_count[0])
+        if contacts:
+            self.contacts += contacts
+        closest = float(self._min_distance[0])
+        if closest < self.min_distance:
+            self.min_distance = closest
+        if not self._event_count[0]:
+            return []
+        events = _events_from_buffer(self._event_buffer, self._event_count, lambda e, b: b)
         self.events.extend(events)
         return events

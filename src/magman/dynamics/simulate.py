@@ -16,7 +16,8 @@ import numpy as np
 from magman.errors import MagmanError
 
 from . import exact as ex
-from .integrate import EVENT_COLLISION, EVENT_ESCAPED, EVENT_WALL, diagnostics_series, integrate_accurate, run_fixed_step
+from .integrate import (EVENT_COLLISION, EVENT_ESCAPED, EVENT_SLIP, EVENT_WALL, diagnostics_series, integrate_accurate,
+                        run_fixed_step)
 from .system import MODELS, PackedSystem
 
 ENGINES = ("accurate", "fast")
@@ -203,7 +204,7 @@ def _excitation_sum(system: PackedSystem, w: np.ndarray) -> float:
 
 
 def _events_from_buffer(buffer, counts, times_offset_ball) -> list[PlantEvent]:
-    names = {EVENT_ESCAPED: "escaped", EVENT_COLLISION: "collision", EVENT_WALL: "wall"}
+    names = {EVENT_ESCAPED: "escaped", EVENT_COLLISION: "collision", EVENT_WALL: "wall", EVENT_SLIP: "slip"}
     events = []
     for e in range(buffer.shape[0]):
         for row in buffer[e, : min(int(counts[e]), buffer.shape[1])]:
@@ -213,6 +214,8 @@ def _events_from_buffer(buffer, counts, times_offset_ball) -> list[PlantEvent]:
                 detail = {"other": times_offset_ball(e, int(row[3])), "closing_speed": float(row[4])}
             elif kind == "escaped":
                 detail = {"speed": float(row[4])}
+            elif kind == "slip":
+                detail = {"ratio": float(row[4])}
             else:
                 detail = {"radial_speed": float(row[4])}
             events.append(PlantEvent(float(row[0]), kind, ball, detail))
