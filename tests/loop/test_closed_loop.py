@@ -129,6 +129,17 @@ def test_natural_oscillation_cross_axis_over_bump_patterns(seed):
 
 
 @pytest.mark.slow
+def test_learned_cross_feedforward_stays_bounded_over_minutes():
+    # Without the learner's Q filter (diffusion + leak) the harmonics above ~4 Hz, whose pass factor
+    # exceeds 1, grew: cross RMS 0.3 mm at 20 s, 0.8-1.4 mm per 6 s window after 40 s (seed 0).
+    result = run_scenario("oscillate-natural", PLATFORM, duration=90.0, seed=0)
+    plant = result.record.channels["plant"]
+    last = plant["t"] >= 60.0
+    assert not result.metrics["escaped"]
+    assert np.sqrt(np.mean(plant["y"][last] ** 2)) <= 0.6e-3
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(MISMATCHES))
 def test_robustness_matrix_circle(case):
     result = run_scenario("track-circle", PLATFORM, duration=15.0, seed=0, mismatch=MISMATCHES[case])

@@ -32,7 +32,7 @@ coils barely reach. Two things make the cross axis hold there:
 
 * :class:`CrossForceLearner`, a repetitive (iterative-learning) feed-forward of the cross force
   indexed by the place s along the axis and the direction of travel: the PD force the feedback
-  needed ``lead`` seconds after the ball passed a place is added, times a learning gain, to the
+  needed 0.1 s and 0.25 s after the ball passed a place is added, times learning gains, to the
   table at that place, so the next pass applies it early, before an error builds up.
 * Requests the coils can give: coils only pull towards themselves, so beyond the outermost coil
   on the ball's side of the axis (``_reachable``) nothing pushes outward, and a cross force comes
@@ -94,35 +94,48 @@ class CrossForceLearner:
 
     Two tables u_d[j] (d: direction of travel, + or -) of the cross force (N) on nodes
     s_j = -span + j ds along the axis; the feed-forward at (s, v_s) interpolates linearly. Each
-    control step the sample taken ``lead`` seconds earlier, at (s', d'), learns the PD force the
-    loop needs now for the current error e (= -c) and its rate:
+    control step, for each (lead delta_i, gain g_i) of ``leads``, the sample taken delta_i
+    earlier, at (s_i, d_i), learns the PD force the loop needs now for the current error e (= -c)
+    and its rate:
 
-        u_d'(s') += gain w' (K_P e + K_D de/dt),      w' = |v_s'| T / ds
+        u_{d_i}(s_i) += g_i w_i (K_P e + K_D de/dt),      w_i = |v_s(t - delta_i)| T / ds
 
-    spread over the two nodes around s' by the interpolation weights. w' is the fraction of a
-    bin the ball crossed in that step, so one pass moves each node by ``gain`` times the mean
+    spread over the two nodes around s_i by the interpolation weights. w_i is the fraction of a
+    bin the ball crossed in that step, so one pass moves each node by g_i times the mean
     correction, whatever the speed (the rim is crossed slowly and sampled often). This is
     feedback-error learning: what the feedback had to do shortly after a place is applied at that
     place the next time, early. Per harmonic of the cross loop's complementary sensitivity
-    T(jw) a pass multiplies the error by 1 - gain T(jw) e^{jw lead}; the lead offsets the loop's
-    phase lag up to about 3 Hz, so 0 < gain < 1 converges there. The table is learned on the
-    whole path, clamped per node to ``limit`` (the largest cross force the coils can give there):
-    on the rim the error cannot be removed, and an unclamped table would wind up there.
+    T(jw) a pass multiplies the error by 1 - T(jw) sum_i g_i e^{jw delta_i}. The short lead
+    (0.1 s) offsets the loop's phase lag up to about 3 Hz; the long one (0.25 s, half the gain)
+    reaches across a rim visit, so the flat before the rim learns what the error after it needs
+    (measured: bump pattern 2 with tilt 0.5 deg 0.87 -> 0.69 mm; leads of 0.35-0.45 s are worse).
+    The table is learned on the whole path, clamped per node to ``limit`` (the largest cross
+    force the coils can give there): on the rim the error cannot be removed, and an unclamped
+    table would wind up there.
 
     Plain floats, no allocation per step.
     """
 
-    def __init__(self, span: float, period: float, kp: float, kd: float, *, gain: float = 0.4,
-                 lead: float = 0.1, bin_width: float = 0.005, limit=None):
-        if not (span > 0 and period > 0 and bin_width > 0 and lead >= 0 and 0 <= gain < 2):
-            raise MagmanError(f"learner: span {span}, period {period}, bin width {bin_width}, lead {lead} "
-                              f"and gain {gain} must be > 0 (gain in [0, 2))")
+    def __init__(self, span: float, period: float, kp: float, kd: float, *,
+                 leads: tuple[tuple[float, float], ...] = ((0.1, 0.4), (0.25, 0.2)),
+                 bin_width: float = 0.005, limit=None, smoothing: float = 0.5, leak: float = 0.01):
+        leads = tuple((float(lead), float(gain)) for lead, gain in leads)
+        total_gain = sum(gain for _, gain in leads)
+        valid_leads = bool(leads) and all(lead >= 0 and gain >= 0 for lead, gain in leads) and total_gain < 2
+        if not (span > 0 and period > 0 and bin_width > 0 and valid_leads):
+            raise MagmanError(f"learner: span {span}, period {period}, bin width {bin_width} must be > 0, leads "
+                              f"{leads} (lead s, gain) >= 0 with the gains summing to < 2")
         self.span, self.period, self.kp, self.kd = float(span), float(period), float(kp), float(kd)
-        self.gain, self.lead, self.bin_width = float(gain), float(lead), float(bin_width)
+        self.leads, self.bin_width = leads, float(bin_width)
+        if not (0 <= smoothing <= 1 and 0 <= leak < 1):
+            raise MagmanError(f"learner: smoothing {smoothing} must be in [0, 1], leak {leak} in [0, 1)")
+        self.smoothing, self.leak = float(smoothing), float(leak)
         self.nodes = int(math.ceil(2.0 * self.span / self.bin_width)) + 1
         limits = np.broadcast_to(np.inf if limit is None else np.asarray(limit, dtype=float), (self.nodes,))
         self.limits = [float(x) for x in limits]
-        self.lead_steps = max(1, int(round(self.lead / self.period)))
+        self._lead_steps = [max(1, int(round(lead / self.period))) for lead, _ in leads]
+        self._gains = [gain for _, gain in leads]
+        self.ring_size = max(self._lead_steps)
         self.reset()
 
     @property
@@ -132,11 +145,12 @@ class CrossForceLearner:
 
     def reset(self) -> None:
         self.tables = ([0.0] * self.nodes, [0.0] * self.nodes)
-        # Ring of the last lead_steps samples: direction, node, interpolation fraction, weight.
-        self._ring_direction = [0] * self.lead_steps
-        self._ring_node = [0] * self.lead_steps
-        self._ring_fraction = [0.0] * self.lead_steps
-        self._ring_weight = [0.0] * self.lead_steps
+        # Ring of the last ring_size samples: direction, node, interpolation fraction, weight.
+        size = self.ring_size
+        self._ring_direction = [0] * size
+        self._ring_node = [0] * size
+        self._ring_fraction = [0.0] * size
+        self._ring_weight = [0.0] * size
         self._slot = 0
 
     def _locate(self, s: float) -> tuple[int, float]:
@@ -157,21 +171,33 @@ class CrossForceLearner:
 
     def step(self, s: float, v_s: float, error: float, error_rate: float) -> float:
         """Learn from the current error (m) and its rate (m/s), record this sample; the feed-forward here (N)."""
-        slot = self._slot
-        weight = self._ring_weight[slot]
-        if weight > 0.0:
-            correction = self.gain * weight * (self.kp * error + self.kd * error_rate)
-            table = self.tables[self._ring_direction[slot]]
-            j, f = self._ring_node[slot], self._ring_fraction[slot]
-            limit, next_limit = self.limits[j], self.limits[j + 1]
-            table[j] = min(max(table[j] + (1.0 - f) * correction, -limit), limit)
-            table[j + 1] = min(max(table[j + 1] + f * correction, -next_limit), next_limit)
+        slot, size = self._slot, self.ring_size
+        force = self.kp * error + self.kd * error_rate
+        limits = self.limits
+        for steps, gain in zip(self._lead_steps, self._gains):
+            past = slot - steps if slot >= steps else slot - steps + size  # the sample `steps` ago
+            weight = self._ring_weight[past]
+            if weight > 0.0:
+                correction = gain * weight * force
+                table = self.tables[self._ring_direction[past]]
+                j, f = self._ring_node[past], self._ring_fraction[past]
+                table[j] = min(max(table[j] + (1.0 - f) * correction, -limits[j]), limits[j])
+                table[j + 1] = min(max(table[j + 1] + f * correction, -limits[j + 1]), limits[j + 1])
         j, f = self._locate(s)
         direction = 0 if v_s >= 0.0 else 1
+        weight = min(abs(v_s) * self.period / self.bin_width, 1.0)
         self._ring_direction[slot], self._ring_node[slot], self._ring_fraction[slot] = direction, j, f
-        self._ring_weight[slot] = min(abs(v_s) * self.period / self.bin_width, 1.0)
-        self._slot = slot + 1 if slot + 1 < self.lead_steps else 0
+        self._ring_weight[slot] = weight
+        self._slot = slot + 1 if slot + 1 < size else 0
         table = self.tables[direction]
+        # Q filter at the node passed now (once per pass in total): diffusion towards the neighbours'
+        # mean and a small leak, so the harmonics the learning cannot follow (above ~4 Hz the
+        # pass factor exceeds 1) decay instead of growing over minutes.
+        n = j + 1 if f > 0.5 else j
+        if 0 < n < self.nodes - 1 and weight > 0.0:
+            value = table[n]
+            value += self.smoothing * weight * (0.5 * (table[n - 1] + table[n + 1]) - value)
+            table[n] = value * (1.0 - self.leak * weight)
         return (1.0 - f) * table[j] + f * table[j + 1]
 
 
@@ -308,7 +334,7 @@ class ReferenceOscillation(_AxisTask):
         Ball of the platform.
     learning : bool or dict
         Cross-axis repetitive feed-forward (:class:`CrossForceLearner`); a dict gives its keyword
-        arguments (gain, lead, bin_width, limit); False turns it off.
+        arguments (leads, bin_width, limit); False turns it off.
     integral_share : float
         With learning, the cross PID keeps this fraction of the cross gains' K_I (the table
         carries the steady cross force).
@@ -449,7 +475,7 @@ class NaturalOscillation(_AxisTask):
         Ball of the platform.
     learning : bool or dict
         Cross-axis repetitive feed-forward (:class:`CrossForceLearner`); a dict gives its keyword
-        arguments (gain, lead, bin_width, limit); False turns it off.
+        arguments (leads, bin_width, limit); False turns it off.
     integral_share : float
         With learning, the cross PID keeps this fraction of the cross gains' K_I (the table
         carries the steady cross force).
