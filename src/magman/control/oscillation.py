@@ -111,7 +111,10 @@ class CrossForceLearner:
     (measured: bump pattern 2 with tilt 0.5 deg 0.87 -> 0.69 mm; leads of 0.35-0.45 s are worse).
     The table is learned on the whole path, clamped per node to ``limit`` (the largest cross
     force the coils can give there): on the rim the error cannot be removed, and an unclamped
-    table would wind up there.
+    table would wind up there. Q filter: at the node being passed, u_j += smoothing w
+    ((u_{j-1} + u_{j+1}) / 2 - u_j), then u_j *= 1 - leak w (once per pass in total). Above
+    ~4 Hz the pass factor exceeds 1 (the loop's lag beats the lead), and without the filter
+    those harmonics grew over a minute (measured: 0.3 mm -> 0.8-1.4 mm after 40-90 s).
 
     Plain floats, no allocation per step.
     """
