@@ -47,6 +47,26 @@ def test_pid_acts_elementwise_on_axes_like_two_scalar_pids():
         assert out == pytest.approx([scalars[0].update(e[0]), scalars[1].update(e[1])])
 
 
+@pytest.mark.parametrize("with_rate", [False, True])
+def test_float_paths_follow_the_array_path_through_saturation(with_rate):
+    # update_scalar / update_pair are the allocation-free hot paths of the controllers.
+    array_scalar, fast_scalar = PID(period=T, **GAINS), PID(period=T, **GAINS)
+    array_pair, fast_pair = PID(period=T, **GAINS), PID(period=T, **GAINS)
+    rng = np.random.default_rng(2)
+    saturated = 0
+    for _ in range(200):
+        e = rng.normal(0, 0.3, 2)  # large enough to hit the output limit often
+        r = rng.normal(0, 1.0, 2) if with_rate else None
+        expected = array_scalar.update(e[0], None if r is None else r[0])
+        assert fast_scalar.update_scalar(float(e[0]), None if r is None else float(r[0])) == pytest.approx(expected, abs=1e-15)
+        pair = array_pair.update(e, r)
+        got = fast_pair.update_pair(float(e[0]), float(e[1]), *(() if r is None else (float(r[0]), float(r[1]))))
+        assert got == pytest.approx(tuple(pair), abs=1e-15)
+        saturated += bool(array_scalar.saturated)
+    assert saturated > 20
+    assert fast_scalar.integral == pytest.approx(array_scalar.integral)
+
+
 def test_error_rate_path_is_the_filtered_rate():
     # For e(t) = r t the derivative term settles at K_D r both ways.
     slope = 0.05

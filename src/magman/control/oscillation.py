@@ -291,7 +291,7 @@ class _AxisTask:
 
     def _cross_force(self, s: float, c: float, v_s: float, v_c: float, rho: float, slope: float) -> float:
         """Cross PID + the cross part of the gravity feed-forward m g z'(rho) c / rho + the learned force."""
-        force = float(self.cross_pid.update(-c, -v_c))
+        force = self.cross_pid.update_scalar(-c, -v_c)
         if rho > 1e-12 and slope != 0.0:
             force += self.surface.mass * self.surface.gravity * slope * c / rho
         if self.learner is not None:
@@ -430,7 +430,7 @@ class ReferenceOscillation(_AxisTask):
         rho = math.hypot(x, y)
         slope = self.surface.radial(rho)[1]
         s_ref, v_ref, a_ref = (float(x) for x in self.reference(t))
-        along = float(self.pid.update(s_ref - s, v_ref - v_s))
+        along = self.pid.update_scalar(s_ref - s, v_ref - v_s)
         if self.shape == "natural":
             p_ref, w_ref = s_ref * self.frame.along, v_ref * self.frame.along
             feedforward = self.surface.force_for(p_ref, w_ref, a_ref * self.frame.along) @ self.frame.along

@@ -155,6 +155,27 @@ class PID:
             return outputs[0]
         return np.array(outputs).reshape(shape)
 
+    def update_scalar(self, error: float, rate: float | None = None) -> float:
+        """:meth:`update` for one float error (and its known rate), returning a float (no array made).
+
+        Same state as ``update`` with a scalar error: the two calls may be mixed.
+        """
+        rated = rate is not None
+        if self._shape != ():
+            self._shape = ()
+            self._integral = [0.0]
+            self._derivative = [rate * self.kd] if rated else [0.0]
+            self._last_error = [error]
+            self._last_rate = [rate] if rated else None
+            self._saturated = [False]
+        output = self._element(0, error, rate)
+        if rated:
+            if self._last_rate is None:
+                self._last_rate = [rate]
+            else:
+                self._last_rate[0] = rate
+        return output
+
     def update_pair(self, error_x: float, error_y: float, rate_x: float | None = None,
                     rate_y: float | None = None) -> tuple[float, float]:
         """:meth:`update` for a two-axis error given as floats, returning floats (no array made).
