@@ -26,8 +26,10 @@ ray to the centre surface) instead of the Hermite average: see :class:`VisionPip
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
+import numba
 import numpy as np
 
 from .blocks import Block, Measurement, exact_period, period_from_rate
@@ -36,38 +38,77 @@ from .blocks import Block, Measurement, exact_period, period_from_rate
 TIME_EPS = 1e-9
 
 
-def hermite_integral(t0, p0, v0, t1, p1, v1, start, end):
-    """Integral over [start, end] of the cubic Hermite interpolant through (t0, p0, v0), (t1, p1, v1).
+_F8 = numba.float64
+_HERMITE_SIGNATURE = _F8(_F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8)
 
-    With h = t1 - t0, s = (tau - t0) / h and the basis H00 = 2s^3 - 3s^2 + 1, H10 = s^3 - 2s^2 + s,
-    H01 = -2s^3 + 3s^2, H11 = s^3 - s^2, p(tau) = H00 p0 + H10 h v0 + H01 p1 + H11 h v1, whose
-    antiderivatives in s are s^4/2 - s^3 + s, s^4/4 - 2s^3/3 + s^2/2, -s^4/2 + s^3, s^4/4 - s^3/3.
 
-    Parameters
-    ----------
-    t0, t1 : float
-        Sample times, t1 > t0.
-    p0, v0, p1, v1 : ndarray (..., 2)
-        Positions and velocities at the samples.
-    start, end : float
-        Sub-interval of [t0, t1] to integrate over.
-
-    Returns
-    -------
-    ndarray (..., 2)
-        The integral of position over time (m s).
-    """
+@numba.njit(cache=True)
+def _hermite_integral_scalar(t0, p0, v0, t1, p1, v1, start, end):
+    """One coordinate of :func:`hermite_integral` (the math is documented there)."""
     h = t1 - t0
     s0 = (start - t0) / h
     s1 = (end - t0) / h
-
-    def antiderivatives(s):
-        s2, s3, s4 = s * s, s * s * s, s * s * s * s
-        return (s4 / 2 - s3 + s, s4 / 4 - 2 * s3 / 3 + s2 / 2, -s4 / 2 + s3, s4 / 4 - s3 / 3)
-
-    a0, b0, c0, d0 = antiderivatives(s0)
-    a1, b1, c1, d1 = antiderivatives(s1)
+    s02, s03, s04 = s0 * s0, s0 * s0 * s0, s0 * s0 * s0 * s0
+    s12, s13, s14 = s1 * s1, s1 * s1 * s1, s1 * s1 * s1 * s1
+    a0, b0, c0, d0 = s04 / 2 - s03 + s0, s04 / 4 - 2 * s03 / 3 + s02 / 2, -s04 / 2 + s03, s04 / 4 - s03 / 3
+    a1, b1, c1, d1 = s14 / 2 - s13 + s1, s14 / 4 - 2 * s13 / 3 + s12 / 2, -s14 / 2 + s13, s14 / 4 - s13 / 3
     return h * ((a1 - a0) * p0 + (b1 - b0) * h * v0 + (c1 - c0) * p1 + (d1 - d0) * h * v1)
+
+
+@numba.vectorize([_HERMITE_SIGNATURE], cache=True)
+def hermite_integral(t0, p0, v0, t1, p1, v1, start, end):
+    # Integral over [start, end] of the cubic Hermite interpolant through (t0, p0, v0), (t1, p1, v1)
+    # (a ufunc: positions and velocities broadcast, e.g. (..., 2) arrays, times are scalars).
+    # With h = t1 - t0, s = (tau - t0) / h and the basis H00 = 2s^3 - 3s^2 + 1, H10 = s^3 - 2s^2 + s,
+    # H01 = -2s^3 + 3s^2, H11 = s^3 - s^2, p(tau) = H00 p0 + H10 h v0 + H01 p1 + H11 h v1, whose
+    # antiderivatives in s are s^4/2 - s^3 + s, s^4/4 - 2s^3/3 + s^2/2, -s^4/2 + s^3, s^4/4 - s^3/3.
+    # Returns the integral of position over time (m s); sub-interval [start, end] of [t0, t1], t1 > t0.
+    return _hermite_integral_scalar(t0, p0, v0, t1, p1, v1, start, end)
+
+
+@numba.njit(cache=True)
+def _sample_exposure(t0, previous, t1, state, start, end, integral):
+    """One camera sample: add the exposure integral over [start, end] (if non-empty), then keep the sample.
+
+    ``previous`` (B, 4) holds (x, y, vx, vy) sampled at ``t0``; ``state`` (B, >= 4) is the plant state at
+    ``t1``. The integral of the Hermite interpolant over [start, end] is added to ``integral`` (B, 2) when
+    end > start; then ``previous`` is overwritten with the new sample (the block keeps no reference to the
+    producer's array, which may be reused).
+    """
+    balls = state.shape[0]
+    if end > start:
+        for b in range(balls):
+            for axis in range(2):
+                integral[b, axis] += _hermite_integral_scalar(
+                    t0, previous[b, axis], previous[b, 2 + axis], t1, state[b, axis], state[b, 2 + axis], start, end
+                )
+    for b in range(balls):
+        for column in range(4):
+            previous[b, column] = state[b, column]
+
+
+@numba.njit(cache=True)
+def _finish_mean(mean, divisor, noise, escaped):
+    """A frame's measured centres in place: mean / divisor + noise, NaN rows for escaped balls.
+
+    ``mean`` (B, 2) holds the exposure integral (``divisor`` = the exposure time) or the positions
+    themselves (``divisor`` = 1); ``noise`` (B, 2); ``escaped`` (B,) bool. Returns True when some ball
+    has a finite centre (else the frame is lost).
+    """
+    found = False
+    for b in range(mean.shape[0]):
+        for axis in range(2):
+            value = mean[b, axis] / divisor + noise[b, axis]
+            if escaped[b]:
+                value = math.nan
+            mean[b, axis] = value
+            found = found or math.isfinite(value)
+    return found
+
+
+#: Frames of measurement noise drawn at once (when frames are never dropped; a drop draw between two
+#: frames' noise keeps one frame per draw so that the random sequence is the same either way).
+NOISE_BLOCK = 512
 
 
 class CameraBlock(Block):
@@ -152,9 +193,19 @@ class CameraBlock(Block):
 
     def reset(self) -> None:
         self._rng = np.random.default_rng(self.seed)
+        self._noise_bank = np.empty((0, self.ball_count, 2))
+        self._noise_index = 0
         self._steps = 0
-        self._previous: tuple[float, np.ndarray, np.ndarray] | None = None
-        self._exposure: dict | None = None
+        # The last sample (x, y, vx, vy) per ball and its time; NaN time = no sample yet.
+        self._previous = np.zeros((self.ball_count, 4))
+        self._previous_time = math.nan
+        # The frame being exposed: start, end, sequence and the running integral of the position.
+        self._exposing = False
+        self._exposure_start = self._exposure_end = math.nan
+        self._exposure_sequence = -1
+        self._integral = np.zeros((self.ball_count, 2))
+        self._no_noise = np.zeros((self.ball_count, 2))
+        self._no_escape = np.zeros(self.ball_count, dtype=np.bool_)
         self._pending: deque[Measurement] = deque()
         self._sequence = -1
         self.frames_taken = 0
@@ -170,64 +221,73 @@ class CameraBlock(Block):
         return Measurement(sequence=-1, time=float("nan"), arrival=float("nan"), positions=np.full((ball_count, 2), np.nan))
 
     # --- the frame pipeline -------------------------------------------------------------------------
-    def _start_frame(self, t: float, position: np.ndarray) -> None:
+    def _start_frame(self, t: float) -> None:
         self._sequence += 1
         self.frames_taken += 1
-        self._exposure = {"start": t, "end": t + self.exposure, "integral": np.zeros_like(position), "sequence": self._sequence}
+        self._exposing = True
+        self._exposure_start = t
+        self._exposure_end = t + self.exposure
+        self._exposure_sequence = self._sequence
+        self._integral[:] = 0.0
 
-    def _finish_frame(self, position_now: np.ndarray, velocity_now: np.ndarray, escaped) -> None:
-        exposure = self._exposure
-        self._exposure = None
+    def _noise(self) -> np.ndarray:
+        """The next frame's noise (B, 2), drawn in blocks of frames from the seeded generator."""
+        if self._noise_index == len(self._noise_bank):
+            frames = 1 if self.drop_probability > 0 else NOISE_BLOCK
+            self._noise_bank = self._rng.normal(0.0, self.noise, (frames, self.ball_count, 2))
+            self._noise_index = 0
+        noise = self._noise_bank[self._noise_index]
+        self._noise_index += 1
+        return noise
+
+    def _finish_frame(self, escaped) -> None:
+        self._exposing = False
+        start = self._exposure_start
         if self.exposure > 0:
-            mean = exposure["integral"] / self.exposure
+            mean, divisor = self._integral.copy(), self.exposure
         else:
-            mean = position_now.copy()
+            mean, divisor = self._previous[:, 0:2].copy(), 1.0
         if self.vision is not None:
-            mean = self.vision.measure(mean, velocity_now, exposure["start"] + self.exposure / 2)
-        if self.noise > 0:
-            mean = mean + self._rng.normal(0.0, self.noise, mean.shape)
+            mean = self.vision.measure(mean / divisor, self._previous[:, 2:4].copy(), start + self.exposure / 2)
+            divisor = 1.0
+        noise = self._noise() if self.noise > 0 else self._no_noise
         dropped = self.drop_probability > 0 and self._rng.random() < self.drop_probability
-        if escaped is not None:
-            mean = np.where(np.asarray(escaped)[:, None], np.nan, mean)
-        if dropped or not np.isfinite(mean).any():
+        found = _finish_mean(mean, divisor, noise, self._no_escape if escaped is None else escaped)
+        if dropped or not found:
             self.frames_dropped += 1
             return
-        arrival = exposure["start"] + self.latency
+        arrival = start + self.latency
         if self.timestamped:
-            stamp = exposure["start"] + self.exposure / 2
+            stamp = start + self.exposure / 2
         else:
             stamp = arrival - self.assumed_latency + self.exposure / 2
-        self._pending.append(Measurement(sequence=exposure["sequence"], time=stamp, arrival=arrival, positions=mean))
+        self._pending.append(Measurement(sequence=self._exposure_sequence, time=stamp, arrival=arrival, positions=mean))
 
     def step(self, t, inputs):
-        # One copy: the producer may reuse its array; the slices below are views of the copy.
-        state = inputs["plant_state"][:, 0:4].copy()
-        position = state[:, 0:2]
-        velocity = state[:, 2:4]
-        escaped = inputs.get("escaped")
-        exposure = self._exposure
-        previous = self._previous
-        if exposure is not None and previous is not None:
-            t0, p0, v0 = previous
-            start = max(t0, exposure["start"])
-            end = min(t, exposure["end"])
-            if end > start:
-                exposure["integral"] += hermite_integral(t0, p0, v0, t, position, velocity, start, end)
-        if exposure is not None and t >= exposure["end"] - TIME_EPS:
-            self._finish_frame(position, velocity, escaped)
+        state = inputs["plant_state"]
+        # Integrate the exposure over [previous sample, t] (the part inside the window) and keep this
+        # sample, in one compiled call; no window (or no previous sample) gives an empty interval.
+        start = end = 0.0
+        t0 = self._previous_time
+        if self._exposing and t0 == t0:
+            start = t0 if t0 > self._exposure_start else self._exposure_start
+            end = t if t < self._exposure_end else self._exposure_end
+        _sample_exposure(t0, self._previous, t, state, start, end, self._integral)
+        self._previous_time = t
+        if self._exposing and t >= self._exposure_end - TIME_EPS:
+            self._finish_frame(inputs.get("escaped"))
         if self._steps % self.steps_per_frame == 0:
-            self._start_frame(t, position)
+            self._start_frame(t)
             if self.exposure == 0:
-                self._finish_frame(position, velocity, escaped)
+                self._finish_frame(inputs.get("escaped"))
         self._steps += 1
-        self._previous = (t, position, velocity)
-        newest = None
         pending = self._pending
+        if not pending or pending[0].arrival > t + TIME_EPS:
+            return {}
+        newest = None
         while pending and pending[0].arrival <= t + TIME_EPS:
             newest = pending.popleft()
             self.frames_delivered += 1
-        if newest is None:
-            return {}
         return {"measurement": newest}
 
 
