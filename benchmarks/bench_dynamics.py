@@ -120,7 +120,8 @@ def main() -> None:
     print(f"simulate(engine='fast'), one 10 s trajectory: {api_time * 1e3:.1f} ms (target <= 20 ms), "
           f"energy drift {drift:.1e} (target <= 1e-6)")
 
-    # peers: solve_ivp on the same trajectory
+    # peers: solve_ivp on the same trajectory (compiled first, like the fast engine)
+    simulate(platform, one, 0.01, engine="accurate", dt=DT)
     accurate_time, accurate = best_of(1, lambda: simulate(platform, one, DURATION, engine="accurate", dt=DT))
     gap = float(np.max(np.abs(accurate.states[..., :2] - result.states[..., :2])))
     system = PackedSystem.build(platform, 1, plant="ideal")

@@ -286,6 +286,19 @@ def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights,
 LONE_CHUNK = 32  # balls stepped in turn per time step: independent dependency chains for the out-of-order core
 
 
+def _own_cache(function, general: bool, parallel: bool = False):
+    """Give a kernel variant its own numba cache files (name) so variants never share an index file.
+
+    Variants built from one closure would otherwise share ``<qualname>-<line>.nbi``, and processes
+    compiling different variants at the same time (parallel test runs) can map one variant's key to
+    another's code; serial and parallel variants would even share a key.
+    """
+    variant = ("general" if general else "lean") + ("_parallel" if parallel else "")
+    function.__name__ = f"{function.__name__}_{variant}"
+    function.__qualname__ = f"{function.__qualname__.split('.')[0]}.{function.__name__}"
+    return function
+
+
 def _lone_step_kernel(general: bool):
     """The hot loop of :func:`_lone_balls_kernel`: one plain RK4 step of a chunk of lone balls."""
 
@@ -338,7 +351,9 @@ def _lone_step_kernel(general: bool):
                 rho[e - first] = rho1
         return crossings
 
-    return jit(lone_step)
+    # fused multiply-adds (the only fast-math licence taken): ~15 % less time, results change in the
+    # last bits only (6e-15 m over 1000 steps)
+    return nb.njit(cache=True, error_model="numpy", fastmath={"contract"})(_own_cache(lone_step, general))
 
 
 _lone_step = (_lone_step_kernel(False), _lone_step_kernel(True))  # [general]
@@ -420,7 +435,7 @@ def _lone_balls_kernel(general: bool, parallel: bool):
                                 slip_out[slot, e, 0] = 0.0
                     slot += 1
 
-    return nb.njit(cache=True, parallel=parallel, error_model="numpy")(run_lone_balls)
+    return nb.njit(cache=True, parallel=parallel, error_model="numpy")(_own_cache(run_lone_balls, general, parallel))
 
 
 def _run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, kind, par, table, bumps, env, coils, weights,

@@ -1,0 +1,112 @@
+"""The lone-ball batch kernels (lean and general, serial and parallel) and the allocation-free plant step."""
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from magman.dynamics import PlantSimulator, simulate
+from magman.dynamics import integrate as it
+from magman.dynamics.system import PackedSystem
+
+
+def _starts(count, seed):
+    rng = np.random.default_rng(seed)
+    rho = rng.uniform(0.0, 0.085, count)
+    angle = rng.uniform(0, 2 * np.pi, count)
+    return np.column_stack([rho * np.cos(angle), rho * np.sin(angle), rng.normal(0, 0.12, (count, 2)), rng.normal(0, 5, count)])
+
+
+def _run(system, initial, steps, dt, weights, *, lone, parallel=False):
+    """The batch as independent episodes, either by the lone-ball kernels or by the general episode kernel."""
+    count = len(initial)
+    states = initial.reshape(count, 1, 5).copy()
+    ball = system.ball.reshape(count, 1, -1).copy()
+    env = system.env(0.0, weights)
+    w = np.tile(weights, (count, 1))
+    active = np.ones((count, 1), dtype=bool)
+    if lone:
+        out = it.run_fixed_step(states, active, np.zeros((count, 1, 1), dtype=bool), 0.0, dt, steps, steps, ball,
+                                system.profiles, system.effects.bumps, env, system.coils, w, parallel=parallel)
+        return states, active, out["event_count"], it.lean_case(system.profiles, system.effects.bumps, env)
+    p = system.profiles
+    out = {"states": np.empty((2, count, 1, 5)), "energy": np.empty((2, count, 1)), "slip": np.zeros((2, count, 1)),
+           "load": np.zeros((2, count, 1)), "events": np.zeros((count, it.MAX_EVENTS, it.EVENT_FIELDS)),
+           "event_count": np.zeros(count, dtype=np.int64)}
+    it.run_fixed_step_serial(states, active, np.zeros((count, 1, 1), dtype=bool), 0.0, dt, steps, steps, ball, p.kind, p.par,
+                             p.table, system.effects.bumps, env, system.coils, w, out["states"], out["energy"], out["slip"],
+                             out["load"], True, out["events"], out["event_count"], np.zeros(count, dtype=np.int64),
+                             np.full(count, np.inf))
+    return states, active, out["event_count"], None
+
+
+@pytest.mark.parametrize("plant, coils_on", [("ideal", False), ("realistic", True)])
+def test_lone_ball_kernel_equals_the_general_event_kernel(bowl, plant, coils_on):
+    # 80 balls over 1.5 s cross the join many times, some escape over the rim; the lone-ball kernel
+    # (scalar stages, crossings redone by the general step) must follow the general episode kernel
+    count, steps, dt = 80, 1500, 1e-3
+    system = PackedSystem.build(bowl, count, plant=plant)
+    weights = np.zeros(16)
+    if coils_on:
+        weights[[5, 10]] = 0.3 * system.coil_model.w_max
+    initial = _starts(count, seed=3)
+    outward = initial[:6, :2] / np.linalg.norm(initial[:6, :2], axis=1, keepdims=True)
+    initial[:6, 2:4] = 0.8 * outward  # fast enough to leave over the rim
+    lone, lone_active, lone_events, lean = _run(system, initial, steps, dt, weights, lone=True)
+    general, general_active, general_events, _ = _run(system, initial, steps, dt, weights, lone=False)
+    assert lean == (not coils_on)
+    np.testing.assert_array_equal(lone_active, general_active)
+    np.testing.assert_array_equal(lone_events, general_events)
+    assert (~lone_active).any() and lone_active.any()  # both kinds of ball are exercised
+    # the lone kernels fuse multiply-adds: the trajectories agree to rounding, amplified by the rim passes
+    np.testing.assert_allclose(lone, general, rtol=0, atol=1e-9)
+
+
+def test_parallel_lone_kernel_equals_the_serial_one(bowl):
+    count = 100
+    system = PackedSystem.build(bowl, count, plant="ideal")
+    initial = _starts(count, seed=5)
+    serial = _run(system, initial, 400, 1e-3, np.zeros(16), lone=True, parallel=False)[0]
+    parallel = _run(system, initial, 400, 1e-3, np.zeros(16), lone=True, parallel=True)[0]
+    # the same algorithm; the compiler may contract differently inside the parallel loop body
+    np.testing.assert_allclose(serial, parallel, rtol=0, atol=1e-13)
+
+
+def test_plant_advance_allocates_nothing_in_the_steady_state(bowl):
+    plant = PlantSimulator(bowl, [[0.03, 0.0, 0.0, 0.1, 0.0]], plant="realistic")
+    weights = np.zeros(16)
+    weights[5] = 0.2 * plant.system.coil_model.w_max
+    for _ in range(20):
+        plant.advance(1 / 270, weights)
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        tracemalloc.reset_peak()
+        for _ in range(200):
+            assert plant.advance(1 / 270, weights) == []
+        current, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    # nothing kept, and no per-call output arrays: the event buffer alone is 10 kB, the transient
+    # Python objects of one call (numba's argument handling) about 3 kB
+    assert current - before < 256 and peak - before < 8192
+    # and it still is the fast engine under held weights
+    reference = simulate(bowl, [[0.03, 0.0, 0.0, 0.1, 0.0]], 220 * plant.dt * 4, plant="realistic", engine="fast",
+                         dt=plant.dt, weights=weights)
+    np.testing.assert_allclose(plant.states, reference.states[-1], rtol=0, atol=1e-15)
+
+
+def test_plant_reports_slip_once_per_episode_of_slipping(bowl):
+    from magman import config
+
+    slippery = config.replace(bowl, plant={"static_friction": 0.02})
+    plant = PlantSimulator(slippery, [[0.0, 0.0, 0.0, 0.0, 0.0]], plant="ideal")
+    strong = np.zeros(16)
+    strong[5] = plant.system.coil_model.w_max
+    slips = plant.advance(1 / 270, strong)
+    assert [e.kind for e in slips] == ["slip"] and slips[0].detail["ratio"] > 1.0
+    assert slips[0].t == pytest.approx(plant.dt)
+    assert plant.advance(1 / 270, strong) == []  # still slipping: no new event
+    plant.advance(1 / 270, np.zeros(16))  # at rest, coils off: grips again
+    assert plant.last_slip_ratio[0] < 1.0
+    assert [e.kind for e in plant.advance(1 / 270, strong)] == ["slip"]
