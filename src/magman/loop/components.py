@@ -60,22 +60,36 @@ class PlantBlock(Block):
         self._duration = float(self.period)
         self._fresh = True
         self.events: list = []
+        self._published: dict = {}
+        self._read_escaped()
+
+    def _read_escaped(self) -> None:
+        # A ball escapes only with an "escaped" event (its state is frozen from then on), so the flags are
+        # read again only after a step that returned events: the same (B,) array is published otherwise.
+        self._published["escaped"] = escaped = self.simulator.escaped
+        #: True once some ball has left the surface (a plain bool: the loop's stop test reads it every tick).
+        self.any_escaped = bool(escaped.any())
 
     def reset(self) -> None:
         if not self._fresh:
             self.simulator = self._make_simulator()
             self._fresh = True
         self.events = []
+        self._read_escaped()
 
     def initial_outputs(self):
         return {"plant_state": self.simulator.states, "escaped": self.simulator.escaped}
 
     def step(self, t, inputs):
         self._fresh = False
-        events = self.simulator.advance(self._duration, inputs["weights"])
+        simulator = self.simulator
+        events = simulator.advance(self._duration, inputs["weights"])
+        published = self._published
         if events:
             self.events.extend(events)
-        return {"plant_state": self.simulator.states, "escaped": self.simulator.escaped}
+            self._read_escaped()
+        published["plant_state"] = simulator.states
+        return published
 
 
 class EstimatorBlock(Block):

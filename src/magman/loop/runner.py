@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 
 from magman import config
@@ -144,16 +145,41 @@ class _Table:
         self.count = 0
         self.flushed = 0
 
-    def row(self) -> np.ndarray:
+    def next_index(self) -> int:
+        """Index of a new row at the end (the table doubles when full)."""
         if self.count == len(self.data):
             self.data = np.concatenate([self.data, np.empty_like(self.data)])
-        row = self.data[self.count]
+        index = self.count
         self.count += 1
-        return row
+        return index
+
+    def row(self) -> np.ndarray:
+        return self.data[self.next_index()]
 
     def as_dict(self) -> dict[str, np.ndarray]:
         view = self.data[: self.count]
         return {name: view[:, i].copy() for i, name in enumerate(self.columns)}
+
+
+@numba.njit(cache=True)
+def _record_control_period(plant, plant_row, control, coils, row, t, t_end, state, position, velocity, desired,
+                           applied, status, excitation):
+    """One control period's rows of the plant, control and coils tables, written in one compiled call.
+
+    plant[plant_row]: (t_end, x, y, vx, vy, s) of ball 0 (the z column is filled later, in batches);
+    control[row]: (t, estimated position and velocity, desired and applied force, status code);
+    coils[row]: (t, u_0..u_{K-1}).
+    """
+    plant[plant_row, 0] = t_end
+    for column in range(5):
+        plant[plant_row, 1 + column] = state[0, column]
+    control[row, 0] = t
+    control[row, 1], control[row, 2], control[row, 3], control[row, 4] = position[0], position[1], velocity[0], velocity[1]
+    control[row, 5], control[row, 6], control[row, 7], control[row, 8] = desired[0], desired[1], applied[0], applied[1]
+    control[row, 9] = status
+    coils[row, 0] = t
+    for k in range(excitation.shape[0]):
+        coils[row, 1 + k] = excitation[k]
 
 
 class ClosedLoop:
@@ -266,27 +292,26 @@ class ClosedLoop:
         plant_period = float(self.control_period)
         self._heights = batch_heights(lambda: self.plant_block.simulator)
         heights_in_batches = self._heights is not None
+        scheduler = self.scheduler
+        codes: dict[str, float] = {"off": -1.0}
 
         def on_plant(t, block, outputs):
-            row = self.tables["plant"].row()
-            row[0] = t + plant_period
-            row[1:6] = outputs["plant_state"][0]
-            if not heights_in_batches:
-                row[6] = plant_block.simulator.positions3[0, 2]
-
-        def on_allocator(t, block, outputs):
-            board = self.scheduler.signals
+            # Every block of the loop steps every control period and the plant steps last, so the board
+            # now holds this period's estimate, request and allocation: one recorder writes all three rows.
+            tables, board = self.tables, scheduler.signals
+            plant, control = tables["plant"], tables["control"]
+            plant_row, row = plant.next_index(), control.next_index()
+            tables["coils"].next_index()
             estimate = board["estimate"]
-            position, velocity, desired = estimate.position, estimate.velocity, board["force_desired"]
-            applied = outputs["force_applied"]
-            status = outputs["allocation_status"]
-            self.tables["control"].row()[:] = (
-                t, position[0], position[1], velocity[0], velocity[1], desired[0], desired[1], applied[0], applied[1],
-                status_code(status) if status != "off" else -1,
-            )
-            coils = self.tables["coils"].row()
-            coils[0] = t
-            coils[1:] = outputs["excitation"]
+            status = board["allocation_status"]
+            code = codes.get(status)
+            if code is None:
+                code = codes[status] = float(status_code(status))
+            _record_control_period(plant.data, plant_row, control.data, tables["coils"].data, row, t, t + plant_period,
+                                   outputs["plant_state"], estimate.position, estimate.velocity, board["force_desired"],
+                                   board["force_applied"], code, board["excitation"])
+            if not heights_in_batches:
+                plant.data[plant_row, 6] = plant_block.simulator.positions3[0, 2]
 
         def on_camera(t, block, outputs):
             if outputs:
@@ -304,7 +329,6 @@ class ClosedLoop:
         for block in self.watched:
             self.scheduler.add_recorder(block.name, on_watched)
         self.scheduler.add_recorder("plant", on_plant)
-        self.scheduler.add_recorder("allocator", on_allocator)
         self.scheduler.add_recorder("camera", on_camera)
 
     def reset(self) -> None:
@@ -322,7 +346,8 @@ class ClosedLoop:
             channels = {name: log.channel(name, table.columns) for name, table in self.tables.items()}
         total = self.scheduler.ticks_for(duration)
         per_chunk = max(1, self.scheduler.ticks_for(chunk))
-        stop = (lambda board: board["escaped"].any()) if stop_on_escape else None
+        plant_block = self.plant_block
+        stop = (lambda board: plant_block.any_escaped) if stop_on_escape else None
         done = 0
         escaped = False
         while done < total:
@@ -338,7 +363,7 @@ class ClosedLoop:
         if log is not None:
             for event in events:
                 log.event(float(event.t), str(event.kind), str(getattr(event, "detail", "")), ball=int(event.ball))
-        escaped = escaped or bool(np.any(self.scheduler.signals["escaped"]))
+        escaped = escaped or bool(np.any(self.scheduler.signals["escaped"])) or bool(np.any(plant_block.simulator.escaped))
         return LoopRecord(
             channels={name: table.as_dict() for name, table in self.tables.items()},
             events=events,
