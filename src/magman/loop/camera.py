@@ -265,22 +265,25 @@ class CameraBlock(Block):
 
     def step(self, t, inputs):
         state = inputs["plant_state"]
-        # Integrate the exposure over [previous sample, t] (the part inside the window) and keep this
-        # sample, in one compiled call; no window (or no previous sample) gives an empty interval.
-        start = end = 0.0
-        t0 = self._previous_time
-        if self._exposing and t0 == t0:
+        if self._exposing:
+            # Integrate the exposure over [previous sample, t] (the part inside the window) and keep this
+            # sample, in one compiled call (the frame's first sample was kept when the frame started).
+            t0 = self._previous_time
             start = t0 if t0 > self._exposure_start else self._exposure_start
             end = t if t < self._exposure_end else self._exposure_end
-        _sample_exposure(t0, self._previous, t, state, start, end, self._integral)
-        self._previous_time = t
-        if self._exposing and t >= self._exposure_end - TIME_EPS:
-            self._finish_frame(inputs.get("escaped"))
-        if self._steps % self.steps_per_frame == 0:
+            _sample_exposure(t0, self._previous, t, state, start, end, self._integral)
+            self._previous_time = t
+            if t >= self._exposure_end - TIME_EPS:
+                self._finish_frame(inputs.get("escaped"))
+        steps = self._steps
+        self._steps = steps + 1
+        if steps % self.steps_per_frame == 0:
+            if self._previous_time != t:  # keep the frame's first sample (an empty interval: no integral)
+                _sample_exposure(t, self._previous, t, state, 0.0, 0.0, self._integral)
+                self._previous_time = t
             self._start_frame(t)
             if self.exposure == 0:
                 self._finish_frame(inputs.get("escaped"))
-        self._steps += 1
         pending = self._pending
         if not pending or pending[0].arrival > t + TIME_EPS:
             return {}

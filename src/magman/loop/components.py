@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from .blocks import Block, Estimate, Measurement, exact_period
@@ -266,18 +267,10 @@ class AllocatorBlock(Block):
 
     def step(self, t, inputs):
         estimate: Estimate = inputs["estimate"]
-        p, v = estimate.position, estimate.velocity
-        px, py = float(p[0]), float(p[1])
-        if not (math.isfinite(px) and math.isfinite(py)):
+        if not _allocation_inputs(estimate.position, estimate.velocity, inputs["force_desired"], self.lead_time,
+                                  self._position, self._desired):
             return self._off_outputs
-        vx, vy = float(v[0]), float(v[1])
-        lead = self.lead_time
-        position, desired = self._position, self._desired
-        position[0, 0] = px + (lead * vx if math.isfinite(vx) else 0.0)
-        position[0, 1] = py + (lead * vy if math.isfinite(vy) else 0.0)
-        wanted = inputs["force_desired"]
-        desired[0, 0], desired[0, 1] = float(wanted[0]), float(wanted[1])
-        result = self.allocator.solve(position, desired)
+        result = self.allocator.solve(self._position, self._desired)
         published = self._published
         if result is not self._result:  # a fresh result (or the first of a reused one): new views
             self._result = result
@@ -286,3 +279,19 @@ class AllocatorBlock(Block):
             published["force_applied"] = result.force[0]
         published["allocation_status"] = result.status
         return published
+
+
+@numba.njit(cache=True)
+def _allocation_inputs(p, v, wanted, lead, position, desired):
+    """The allocator's inputs in place: position (1, 2) = p + lead v (v ignored where not finite), desired (1, 2).
+
+    Returns False (inputs untouched) when the estimated position is not finite: coils off.
+    """
+    px, py = p[0], p[1]
+    if not (math.isfinite(px) and math.isfinite(py)):
+        return False
+    vx, vy = v[0], v[1]
+    position[0, 0] = px + (lead * vx if math.isfinite(vx) else 0.0)
+    position[0, 1] = py + (lead * vy if math.isfinite(vy) else 0.0)
+    desired[0, 0], desired[0, 1] = wanted[0], wanted[1]
+    return True

@@ -299,15 +299,15 @@ class ClosedLoop:
             # Every block of the loop steps every control period and the plant steps last, so the board
             # now holds this period's estimate, request and allocation: one recorder writes all three rows.
             tables, board = self.tables, scheduler.signals
-            plant, control = tables["plant"], tables["control"]
+            plant, control, coils = tables["plant"], tables["control"], tables["coils"]
             plant_row, row = plant.next_index(), control.next_index()
-            tables["coils"].next_index()
-            estimate = board["estimate"]
+            coils.next_index()
             status = board["allocation_status"]
             code = codes.get(status)
             if code is None:
                 code = codes[status] = float(status_code(status))
-            _record_control_period(plant.data, plant_row, control.data, tables["coils"].data, row, t, t + plant_period,
+            estimate = board["estimate"]
+            _record_control_period(plant.data, plant_row, control.data, coils.data, row, t, t + plant_period,
                                    outputs["plant_state"], estimate.position, estimate.velocity, board["force_desired"],
                                    board["force_applied"], code, board["excitation"])
             if not heights_in_batches:
