@@ -28,7 +28,7 @@ def _run(system, initial, steps, dt, weights, *, lone, parallel=False):
     if lone:
         out = it.run_fixed_step(states, active, np.zeros((count, 1, 1), dtype=bool), 0.0, dt, steps, steps, ball,
                                 system.profiles, system.effects.bumps, env, system.coils, w, parallel=parallel)
-        return states, active, out["event_count"], it.lean_case(system.profiles, system.effects.bumps, env)
+        return states, active, out["event_count"], it.lean_case(system.profiles, system.effects.bumps, env, ball)
     p = system.profiles
     out = {"states": np.empty((2, count, 1, 5)), "energy": np.empty((2, count, 1)), "slip": np.zeros((2, count, 1)),
            "load": np.zeros((2, count, 1)), "events": np.zeros((count, it.MAX_EVENTS, it.EVENT_FIELDS)),

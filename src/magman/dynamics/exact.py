@@ -74,6 +74,13 @@ inline_jit = nb.njit(cache=True, error_model="numpy", inline="always")
 
 
 @inline_jit
+def arc_meridian(u, r, z0):
+    """z, z', z'' of the circular-arc rim (radius r) at u = rho - R past the join."""
+    inverse = 1.0 / math.sqrt(max(r * r - u * u, 1e-300))
+    return z0 + r - 1.0 / inverse, u * inverse, r * r * inverse * inverse * inverse
+
+
+@inline_jit
 def _meridian(kind, par, table, p, rho, branch, general):
     """z, z', z'' of meridian ``p`` at ``rho`` on the given branch (smooth extensions across the join).
 
@@ -84,9 +91,7 @@ def _meridian(kind, par, table, p, rho, branch, general):
         return z0, 0.0, 0.0
     u = rho - par[p, PROF_R]
     if kind[p] == KIND_ARC or not general:
-        r = par[p, PROF_ARC]
-        inverse = 1.0 / math.sqrt(max(r * r - u * u, 1e-300))
-        return z0 + r - 1.0 / inverse, u * inverse, r * r * inverse * inverse * inverse
+        return arc_meridian(u, par[p, PROF_ARC], z0)
     # Tabulated rim: cubic Hermite of z' (nodes z', z'') so z'' is its exact derivative; z by the cubic
     # Hermite of (z, z'). Below the join and beyond the table the rim continues by its Taylor quadratic.
     step = par[p, PROF_STEP]
@@ -131,10 +136,8 @@ def surface_kernel(kind, par, table, p, bumps, x, y, branch):
 
 
 @inline_jit
-def surface_point(kind, par, table, p, bumps, x, y, branch, general):
-    """:func:`surface_kernel`; ``general`` False (compile-time constant) promises analytic profiles, no unevenness."""
-    rho = math.sqrt(x * x + y * y)
-    z, zp, zpp = _meridian(kind, par, table, p, rho, branch, general)
+def revolution_surface(x, y, rho, z, zp, zpp):
+    """(z, fx, fy, fxx, fxy, fyy) of a surface of revolution from its meridian values at rho = |(x, y)|."""
     if zp == 0.0 and zpp == 0.0:
         fx = 0.0
         fy = 0.0
@@ -157,6 +160,15 @@ def surface_point(kind, par, table, p, bumps, x, y, branch, general):
         fxx = zpp
         fxy = 0.0
         fyy = zpp
+    return z, fx, fy, fxx, fxy, fyy
+
+
+@inline_jit
+def surface_point(kind, par, table, p, bumps, x, y, branch, general):
+    """:func:`surface_kernel`; ``general`` False (compile-time constant) promises analytic profiles, no unevenness."""
+    rho = math.sqrt(x * x + y * y)
+    z, zp, zpp = _meridian(kind, par, table, p, rho, branch, general)
+    z, fx, fy, fxx, fxy, fyy = revolution_surface(x, y, rho, z, zp, zpp)
     for j in range(bumps.shape[0] if general else 0):
         a = bumps[j, 0]
         kx = bumps[j, 1]
@@ -326,6 +338,24 @@ def point_derivative(x, y, vx, vy, s, kind, par, table, p, bumps, coils, weights
                        cx, cy, cz, environment, general)
 
 
+@inline_jit
+def uniform_derivative(x, y, vx, vy, s, flat, join, arc, z0, m, rb, k, environment, branch):
+    """:func:`point_derivative` of the lean case in scalars only (analytic profile given by flat/join/arc/z0).
+
+    The same pieces (arc meridian, surface of revolution, :func:`rolling_rhs` with general False),
+    with nothing indexed: a loop over balls of this is vectorized by the compiler (SIMD).
+    """
+    rho = math.sqrt(x * x + y * y)
+    if branch == 0 or flat:
+        z, zp, zpp = z0, 0.0, 0.0
+    else:
+        z, zp, zpp = arc_meridian(rho - join, arc, z0)
+    z, fx, fy, fxx, fxy, fyy = revolution_surface(x, y, rho, z, zp, zpp)
+    gx, gy, gz = environment[0], environment[1], environment[2]
+    return rolling_rhs(vx, vy, s, fx, fy, fxx, fxy, fyy, m, rb, k, m * gx + 0.0, m * gy + 0.0, m * gz + 0.0, 0.0, 0.0, 0.0,
+                       environment, False)
+
+
 @jit
 def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coils, weights, w_row, ext_x, ext_y, ext_z, branch):
     """Time derivative of ball ``b``'s state (x, y, vx, vy, s) and its contact diagnostics.
@@ -365,7 +395,12 @@ def branch_at(rho, x, y, vx, vy, kind, par, p):
     """:func:`branch_of` for a known rho = |(x, y)| (the step loops carry rho from the previous step)."""
     if kind[p] == KIND_FLAT:
         return 0
-    join = par[p, PROF_R]
+    return join_branch(rho, x, y, vx, vy, par[p, PROF_R])
+
+
+@inline_jit
+def join_branch(rho, x, y, vx, vy, join):
+    """1 outside the join radius, 0 inside; within rounding of the join, where the ball is heading."""
     if abs(rho - join) > 1e-9 * max(join, 1e-3):
         return 1 if rho > join else 0
     return 1 if x * vx + y * vy > 0.0 else 0

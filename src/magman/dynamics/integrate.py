@@ -29,8 +29,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import exact as ex
-from .exact import (ball_derivative, ball_energy, branch_at, branch_of, environment_scalars, inline_jit, jit, point_derivative,
-                    point_energy, surface_kernel, surface_point)
+from .exact import (ball_derivative, ball_energy, branch_at, branch_of, environment_scalars, inline_jit, jit, join_branch,
+                    point_derivative, point_energy, surface_kernel, surface_point, uniform_derivative)
 
 EVENT_ESCAPED, EVENT_COLLISION, EVENT_WALL, EVENT_SLIP = 1.0, 2.0, 3.0, 4.0
 EVENT_FIELDS = 5  # t, kind, ball, other ball (or -1), detail (impact / escape speed)
@@ -284,6 +284,7 @@ def _step_episode(st, t, dt, ball, kind, par, table, bumps, env, coils, weights,
 
 
 LONE_CHUNK = 32  # balls stepped in turn per time step: independent dependency chains for the out-of-order core
+LEAN_CHUNK = 256  # balls per chunk of the lean (column, SIMD) step: its 7 columns of 2 kB stay in L1
 
 
 def _own_cache(function, general: bool, parallel: bool = False):
@@ -356,8 +357,45 @@ def _lone_step_kernel(general: bool):
     return nb.njit(cache=True, error_model="numpy", fastmath={"contract"})(_own_cache(lone_step, general))
 
 
-_lone_step = (_lone_step_kernel(False), _lone_step_kernel(True))  # [general]
-_lone_step_lean, _lone_step_general = _lone_step
+_lone_step_general = _lone_step_kernel(True)  # the lean case has its own column step (_uniform_step)
+
+
+@nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _uniform_step(X, Y, VX, VY, S, RHO, live, good, dt, flat, join, arc, z0, rim, m, rb, k, environment):
+    """One plain RK4 step of n identical lone balls held as columns (structure of arrays), in place.
+
+    The lean free motion with every ball alike (one analytic profile, one ball row): nothing in the
+    loop is indexed but the columns and nothing branches that the compiler cannot turn into
+    selects, so it runs on SIMD lanes. A ball whose step would cross the join or the rim keeps its
+    state and gets ``good`` False: the caller redoes that step with :func:`_step_episode`.
+    """
+    half = 0.5 * dt
+    sixth = dt / 6.0
+    for i in range(X.shape[0]):
+        x, y, vx, vy, s, rho0 = X[i], Y[i], VX[i], VY[i], S[i], RHO[i]
+        branch = 0 if flat else join_branch(rho0, x, y, vx, vy, join)
+        a0, a1 = vx, vy
+        a2, a3, a4, _, _, _ = uniform_derivative(x, y, vx, vy, s, flat, join, arc, z0, m, rb, k, environment, branch)
+        b0, b1 = vx + half * a2, vy + half * a3
+        b2, b3, b4, _, _, _ = uniform_derivative(x + half * a0, y + half * a1, b0, b1, s + half * a4, flat, join, arc, z0,
+                                                 m, rb, k, environment, branch)
+        c0, c1 = vx + half * b2, vy + half * b3
+        c2, c3, c4, _, _, _ = uniform_derivative(x + half * b0, y + half * b1, c0, c1, s + half * b4, flat, join, arc, z0,
+                                                 m, rb, k, environment, branch)
+        d0, d1 = vx + dt * c2, vy + dt * c3
+        d2, d3, d4, _, _, _ = uniform_derivative(x + dt * c0, y + dt * c1, d0, d1, s + dt * c4, flat, join, arc, z0, m, rb,
+                                                 k, environment, branch)
+        x1 = x + sixth * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+        y1 = y + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+        rho1 = math.sqrt(x1 * x1 + y1 * y1)
+        ok = live[i] and rho1 <= rim and (flat or ((rho1 > join) == (branch == 1)))
+        good[i] = ok
+        X[i] = x1 if ok else x
+        Y[i] = y1 if ok else y
+        VX[i] = vx + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2) if ok else vx
+        VY[i] = vy + sixth * (a3 + 2.0 * b3 + 2.0 * c3 + d3) if ok else vy
+        S[i] = s + sixth * (a4 + 2.0 * b4 + 2.0 * c4 + d4) if ok else s
+        RHO[i] = rho1 if ok else rho0
 
 
 def _lone_balls_kernel(general: bool, parallel: bool):
@@ -381,10 +419,11 @@ def _lone_balls_kernel(general: bool, parallel: bool):
         episodes = states.shape[0]
         environment = environment_scalars(env)
         mu_s = env[ex.ENV_MU_S]
-        chunks = (episodes + LONE_CHUNK - 1) // LONE_CHUNK
+        chunk_size = LONE_CHUNK if general else LEAN_CHUNK
+        chunks = (episodes + chunk_size - 1) // chunk_size
         for chunk in nb.prange(chunks):
-            first = chunk * LONE_CHUNK
-            last = min(first + LONE_CHUNK, episodes)
+            first = chunk * chunk_size
+            last = min(first + chunk_size, episodes)
             rho = np.empty(last - first)
             for e in range(first, last):
                 rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
@@ -399,15 +438,48 @@ def _lone_balls_kernel(general: bool, parallel: bool):
             ext = np.zeros((1, 3))
             pos3 = np.zeros((1, 3))
             crossing = np.empty(last - first, dtype=np.int64)
+            n = last - first
+            # lean: the chunk as columns, the (identical) ball and profile as scalars
+            X = np.empty(n)
+            Y = np.empty(n)
+            VX = np.empty(n)
+            VY = np.empty(n)
+            S = np.empty(n)
+            live = np.empty(n, dtype=np.bool_)
+            good = np.empty(n, dtype=np.bool_)
+            for i in range(n):
+                e = first + i
+                X[i], Y[i], VX[i], VY[i], S[i] = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
+                live[i] = active[e, 0]
+            p0 = int(ball[first, 0, ex.BALL_PROFILE])
+            m0, rb0, k0 = ball[first, 0, ex.BALL_MASS], ball[first, 0, ex.BALL_RADIUS], ball[first, 0, ex.BALL_K]
+            flat = kind[p0] == ex.KIND_FLAT
+            join, arc, z0, rim = par[p0, ex.PROF_R], par[p0, ex.PROF_ARC], par[p0, ex.PROF_Z0], par[p0, ex.PROF_RHO_MAX]
             slot = 0
             for step in range(n_steps + 1):
-                if step > 0:
-                    if general:
-                        crossings = _lone_step_general(states, active, rho, crossing, first, last, dt, ball, kind, par,
-                                                       table, bumps, coils, weights, environment)
-                    else:
-                        crossings = _lone_step_lean(states, active, rho, crossing, first, last, dt, ball, kind, par,
-                                                    table, bumps, coils, weights, environment)
+                if step > 0 and not general:
+                    # lean: identical balls (lean_case), columns on SIMD lanes; crossings by the general step
+                    _uniform_step(X, Y, VX, VY, S, rho, live, good, dt, flat, join, arc, z0, rim, m0, rb0, k0, environment)
+                    for i in range(n):
+                        if live[i] and not good[i]:
+                            e = first + i
+                            states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4] = (
+                                X[i], Y[i], VX[i], VY[i], S[i])
+                            _step_episode(states[e], t0 + (step - 1) * dt, dt, ball[e], kind, par, table, bumps, env,
+                                          coils, weights, e, branches, active[e], res, k1, k2, k3, k4, tmp, diag, ext,
+                                          pos3, events, event_count, e)
+                            X[i], Y[i], VX[i], VY[i], S[i] = (states[e, 0, 0], states[e, 0, 1], states[e, 0, 2],
+                                                              states[e, 0, 3], states[e, 0, 4])
+                            rho[i] = _rho(states[e], 0)
+                            live[i] = active[e, 0]
+                    if step % save_every == 0 or step == n_steps:
+                        for i in range(n):
+                            e = first + i
+                            states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4] = (
+                                X[i], Y[i], VX[i], VY[i], S[i])
+                elif step > 0:
+                    crossings = _lone_step_general(states, active, rho, crossing, first, last, dt, ball, kind, par, table,
+                                                   bumps, coils, weights, environment)
                     for i in range(crossings):
                         e = crossing[i]
                         _step_episode(states[e], t0 + (step - 1) * dt, dt, ball[e], kind, par, table, bumps, env, coils, weights, e,
@@ -494,10 +566,13 @@ run_lone_balls = ((_lone_balls_kernel(False, False), _lone_balls_kernel(False, T
                   (_lone_balls_kernel(True, False), _lone_balls_kernel(True, True)))
 
 
-def lean_case(profiles, bumps, env) -> bool:
-    """True when the lean lone-ball kernel applies: analytic profiles, no unevenness, coils off, no dissipation."""
+def lean_case(profiles, bumps, env, ball) -> bool:
+    """True when the lean lone-ball kernel applies: analytic profiles, no unevenness, coils off, no
+    dissipation, and all balls alike (every row of ``ball`` equal: one profile, one mass, ...)."""
+    rows = ball.reshape(-1, ball.shape[-1])
     return (not np.any(profiles.kind == ex.KIND_TABLE) and len(bumps) == 0 and env[ex.ENV_COIL_MODE] == 0
-            and env[ex.ENV_DRAG] == 0 and env[ex.ENV_ROLLING] == 0 and env[ex.ENV_PULL] == 0)
+            and env[ex.ENV_DRAG] == 0 and env[ex.ENV_ROLLING] == 0 and env[ex.ENV_PULL] == 0
+            and bool(np.all(rows == rows[0])))
 
 
 def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, profiles, bumps, env, coils, weights,
@@ -523,7 +598,7 @@ def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, 
     }
     use_parallel = episodes >= 64 if parallel is None else parallel
     if count == 1:
-        kernel = run_lone_balls[not lean_case(profiles, bumps, env)][bool(use_parallel)]
+        kernel = run_lone_balls[not lean_case(profiles, bumps, env, ball)][bool(use_parallel)]
         kernel(states, active, float(t0), float(dt), int(n_steps), int(save_every), ball, profiles.kind, profiles.par,
                profiles.table, bumps, env, coils, weights, out["states"], out["energy"], out["slip"], out["load"],
                bool(record_contact), out["events"], out["event_count"])
