@@ -5,7 +5,9 @@
    latency-adaptive estimator, the scenarios' default), so the states, frame arrivals and active sets are the real
    ones. Median and p99 over the steps. Target: median <= 100 us.
 2. One 30 s episode of oscillate-natural (camera, estimator, controller, allocator and the plant
-   at 1080 Hz on the exact clock, signals recorded): wall time and the real-time factor.
+   at 1080 Hz on the exact clock, signals recorded): wall and CPU time and the real-time factor
+   (the fastest of 3 episodes for the DAQP loop, 1 for the slow peer), then the CPU per control
+   period of each block, of the recorders and of the scheduler's dispatch.
    Target: >= 50x real time.
 
 Peer, in the same run: the same loop with the allocation solved by scipy.optimize.lsq_linear
@@ -84,42 +86,74 @@ def time_control_steps(platform, allocator=None, estimator: str = DEFAULT_ESTIMA
 
 
 def block_costs(platform) -> dict[str, float]:
-    """CPU time (s) per control step of each block inside the running loop (DAQP allocation)."""
+    """CPU time (s) per control period of each block, of the recorders and of the scheduler in the running loop.
+
+    "recorders" are the loop's signal recorders (scheduler hooks); "scheduler" is what remains of the run's
+    CPU time: the tick dispatch and the stop test. The process CPU clock costs about a microsecond per read
+    (a system call), so the cost of the timing itself, measured on a timed no-op, is taken off every figure.
+    """
     loop = make_loop(platform)
     loop.run(1.0)
     totals: dict[str, float] = {}
-    for block in loop.scheduler.blocks:
-        step = block.step
+    calls: dict[str, int] = {}
+    clock = time.process_time
 
-        def timed(t, inputs, step=step, name=block.name):
-            start = time.process_time()
-            out = step(t, inputs)
-            totals[name] = totals.get(name, 0.0) + time.process_time() - start
+    def timed(function, name):
+        def wrapper(*args):
+            start = clock()
+            out = function(*args)
+            totals[name] = totals.get(name, 0.0) + clock() - start
+            calls[name] = calls.get(name, 0) + 1
             return out
 
-        block.step = timed
+        return wrapper
+
+    # The timers' own cost: inside = what a timed no-op reports, outside = the rest of a timed call.
+    probe = timed(lambda: None, "probe")
+    samples = 20000
+    start = clock()
+    for _ in range(samples):
+        probe()
+    whole = (clock() - start) / samples
+    inside = totals.pop("probe") / samples
+    calls.pop("probe")
+    for block in loop.scheduler.blocks:
+        block.step = timed(block.step, block.name)
+    hooks = loop.scheduler._recorders  # the scheduler's own table of hooks (block name -> list)
+    for name in hooks:
+        hooks[name] = [timed(hook, "recorders") for hook in hooks[name]]
     steps = loop.scheduler.ticks_for(STEP_SAMPLE)
+    start = clock()
     loop.run(STEP_SAMPLE)
-    return {name: total / steps for name, total in totals.items()}
+    run = clock() - start
+    costs = {name: max(0.0, total - calls[name] * inside) for name, total in totals.items()}
+    costs["scheduler"] = max(0.0, run - sum(totals.values()) - sum(calls.values()) * (whole - inside))
+    return {name: cost / steps for name, cost in costs.items()}
 
 
-def time_episode(platform, allocator=None) -> tuple[float, dict, float]:
-    """(wall s, record, CPU s) of one episode; CPU time is what a shared machine's load inflates least."""
+def time_episode(platform, allocator=None, repeats: int = 1) -> tuple[float, dict, float]:
+    """(wall s, record, CPU s) of one episode, the fastest of ``repeats`` (a shared machine's load only adds
+    time); CPU time is what the load inflates least."""
     loop = make_loop(platform, allocator)
     loop.run(0.2)  # compile outside the timing
-    loop = make_loop(platform, allocator)
-    start, cpu = time.perf_counter(), time.process_time()
-    record = loop.run(EPISODE)
-    return time.perf_counter() - start, record, time.process_time() - cpu
+    best = None
+    for _ in range(repeats):
+        loop = make_loop(platform, allocator)
+        start, cpu = time.perf_counter(), time.process_time()
+        record = loop.run(EPISODE)
+        found = (time.perf_counter() - start, record, time.process_time() - cpu)
+        if best is None or found[2] < best[2]:
+            best = found
+    return best
 
 
 def main() -> None:
     platform = config.load("filip2015")
     rows = []
-    for label, factory in (("DAQP (magman.actuation.Allocator)", lambda: None),
-                           ("scipy lsq_linear (bvls)", lambda: LsqLinearAllocator(platform))):
+    for label, factory, repeats in (("DAQP (magman.actuation.Allocator)", lambda: None, 3),
+                                    ("scipy lsq_linear (bvls)", lambda: LsqLinearAllocator(platform), 1)):
         steps = time_control_steps(platform, factory())
-        wall, record, cpu = time_episode(platform, factory())
+        wall, record, cpu = time_episode(platform, factory(), repeats)
         rows.append((label, np.median(steps), np.percentile(steps, 99), wall, record, cpu))
     print(f"one control step (estimator + controller + allocation), {len(steps)} steps of oscillate-natural:")
     for label, median, p99, wall, _, _ in rows:
@@ -134,11 +168,12 @@ def main() -> None:
         print(f"  {label:36s} wall {wall:6.2f} s   {EPISODE / wall:6.1f}x real time   escaped {record.escaped}   "
               f"(CPU {cpu:.2f} s = {EPISODE / cpu:.1f}x, {cpu / (EPISODE * platform.rates.control) * 1e6:.0f} us "
               "per control period)")
-    print(f"  target: >= 50x real time -> {'met' if EPISODE / rows[0][3] >= 50 else 'NOT met'}; "
+    print(f"  target: >= 50x real time -> wall {'met' if EPISODE / rows[0][3] >= 50 else 'NOT met'}, "
+          f"CPU {'met' if EPISODE / rows[0][5] >= 50 else 'NOT met'}; "
           f"ratio to the lsq_linear loop {rows[1][3] / rows[0][3]:.2f}x")
     costs = block_costs(platform)
-    print("CPU per control step by block (DAQP loop): "
-          + ", ".join(f"{name} {cost * 1e6:.0f} us" for name, cost in costs.items())
+    print("CPU per control period by block (DAQP loop; 'scheduler' = tick dispatch and stop test): "
+          + ", ".join(f"{name} {cost * 1e6:.1f} us" for name, cost in costs.items())
           + f", total {sum(costs.values()) * 1e6:.0f} us")
 
 

@@ -137,3 +137,35 @@ def test_rendering_and_the_real_detector_in_the_loop():
     error = np.hypot(camera["x"] - true_x, camera["y"] - true_y)
     assert result.metrics["frames_delivered"] >= 80
     assert np.nanmedian(error) < 0.5e-3
+
+
+def test_noise_drawn_in_blocks_is_the_per_frame_sequence_of_the_seed():
+    # Without drops the camera draws the noise of many frames at once (NOISE_BLOCK): the frames must
+    # still carry the seed's draws in frame order, one (B, 2) draw per frame, across block boundaries.
+    still = lambda t: np.array([0.01, -0.02])
+    zero = lambda t: np.zeros(2)
+    noisy = run_camera(CameraBlock(PLATFORM, noise=3e-4, seed=11), still, zero, 14.0)
+    clean = run_camera(CameraBlock(PLATFORM, noise=0.0, seed=11), still, zero, 14.0)
+    assert len(noisy) == len(clean) > 600  # past the first block of 512 frames
+    errors = np.array([n.position - c.position for (_, n), (_, c) in zip(noisy, clean)])
+    rng = np.random.default_rng(11)
+    expected = np.array([rng.normal(0.0, 3e-4, (1, 2))[0] for _ in range(len(errors))])
+    np.testing.assert_allclose(errors, expected, rtol=0, atol=1e-15)
+
+
+def test_escaped_balls_are_not_measured():
+    camera = CameraBlock(PLATFORM, noise=3e-4, seed=2, ball_count=2)
+    state = np.array([[0.01, 0.0, 0.0, 0.0, 0.0], [0.02, 0.0, 0.0, 0.0, 0.0]])
+    escaped = np.array([False, True])
+    seen = []
+    for k in range(40):
+        out = camera.step(k / 270, {"plant_state": state, "escaped": escaped})
+        if out:
+            seen.append(out["measurement"].positions)
+    assert seen
+    for positions in seen:
+        assert np.all(np.isfinite(positions[0])) and np.all(np.isnan(positions[1]))
+    everyone = CameraBlock(PLATFORM, ball_count=2)
+    for k in range(40):
+        assert not everyone.step(k / 270, {"plant_state": state, "escaped": np.array([True, True])})
+    assert everyone.frames_dropped == everyone.frames_taken > 0

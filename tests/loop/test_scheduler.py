@@ -135,3 +135,35 @@ def test_irregular_rates_without_a_table():
     sched.run(1.0)
     assert sum(1 for n, *_ in log if n == "a") == 1000
     assert sum(1 for n, *_ in log if n == "b") == 270
+
+
+class _NoForce:
+    """A task controller that never pushes (the ball rolls freely)."""
+
+    def update(self, t, position, velocity):
+        return np.zeros(2)
+
+    def reset(self):
+        pass
+
+
+def test_closed_loop_stops_at_the_escape_tick():
+    # A ball sent outwards at 1.5 m/s climbs far above the rim: the plant's escape event must stop the
+    # loop at that very tick (the stop test reads the plant block's flag, refreshed on events only).
+    from magman import config
+    from magman.loop.runner import ClosedLoop
+    from magman.loop.scenarios import make_estimator
+
+    platform = config.load("filip2015")
+    loop = ClosedLoop(platform, _NoForce(), make_estimator("delay", platform), [0.0, 0.0, 1.5, 0.0, 0.0], seed=0)
+    record = loop.run(3.0)
+    assert record.escaped and loop.plant_block.any_escaped
+    escapes = [e for e in record.events if e.kind == "escaped"]
+    assert len(escapes) == 1
+    period = 1 / platform.rates.control
+    # The tick that contained the escape is the last one run.
+    assert record.duration - period <= escapes[0].t + 1e-9 <= record.duration + 1e-9
+    assert record.duration < 1.0
+    assert bool(loop.scheduler.signals["escaped"][0])
+    loop.reset()
+    assert not loop.plant_block.any_escaped and not loop.scheduler.signals["escaped"].any()
