@@ -572,7 +572,7 @@ def lean_case(profiles, bumps, env, ball) -> bool:
     rows = ball.reshape(-1, ball.shape[-1])
     return (not np.any(profiles.kind == ex.KIND_TABLE) and len(bumps) == 0 and env[ex.ENV_COIL_MODE] == 0
             and env[ex.ENV_DRAG] == 0 and env[ex.ENV_ROLLING] == 0 and env[ex.ENV_PULL] == 0
-            and bool(np.all(rows == rows[0])))
+            and (len(rows) == 0 or bool(np.all(rows == rows[0]))))
 
 
 def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, profiles, bumps, env, coils, weights,
@@ -599,9 +599,16 @@ def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, 
     use_parallel = episodes >= 64 if parallel is None else parallel
     if count == 1:
         kernel = run_lone_balls[not lean_case(profiles, bumps, env, ball)][bool(use_parallel)]
-        kernel(states, active, float(t0), float(dt), int(n_steps), int(save_every), ball, profiles.kind, profiles.par,
-               profiles.table, bumps, env, coils, weights, out["states"], out["energy"], out["slip"], out["load"],
-               bool(record_contact), out["events"], out["event_count"])
+        # chunks handed out one at a time to whichever thread is free (not split evenly in advance):
+        # on a shared machine a descheduled thread then does not hold up the whole batch
+        previous = nb.set_parallel_chunksize(1) if use_parallel else 0
+        try:
+            kernel(states, active, float(t0), float(dt), int(n_steps), int(save_every), ball, profiles.kind, profiles.par,
+                   profiles.table, bumps, env, coils, weights, out["states"], out["energy"], out["slip"], out["load"],
+                   bool(record_contact), out["events"], out["event_count"])
+        finally:
+            if use_parallel:
+                nb.set_parallel_chunksize(previous)
         return out
     kernel = run_fixed_step_parallel if use_parallel else run_fixed_step_serial
     kernel(states, active, touching, float(t0), float(dt), int(n_steps), int(save_every), ball, profiles.kind, profiles.par,
