@@ -62,6 +62,7 @@ def test_lone_ball_kernel_equals_the_general_event_kernel(bowl, plant, coils_on)
     np.testing.assert_allclose(lone, general, rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow  # compiles the parallel kernel (~30 s CPU cold) that only large batches and the benchmark use
 def test_parallel_lone_kernel_equals_the_serial_one(bowl):
     count = 100
     system = PackedSystem.build(bowl, count, plant="ideal")
