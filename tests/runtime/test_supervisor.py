@@ -206,13 +206,15 @@ def test_sigterm_and_ctrl_c(tmp_path, number):
         def signal_at(self, k):
             return number if k >= 15 else None
 
+    # A background shell starts us with SIGINT ignored: what must come back is whatever was there.
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     loop, result, trace, run = run_fault(tmp_path, SignalAt15())
     # Raised during the tick that first reaches k = 15; the next tick switches off.
     check_tripped(loop, result, trace, run, "signal", 16)
     assert run.channels["timing"]["t"][-1] >= 15 * PERIOD - 1e-9
     assert signal.Signals(number).name in result.message
     # The handlers are given back after the run.
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert {sig: signal.getsignal(sig) for sig in before} == before
 
 
 def test_a_clean_run_ends_with_the_coils_off(tmp_path):
