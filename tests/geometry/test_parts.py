@@ -181,7 +181,8 @@ def test_print_report_overhang_and_build_volume():
     # its base is on the plate and its top faces up, so neither counts.
     r_low, height = 5.0, 10.0
     r_high = r_low + height * math.tan(math.radians(60))
-    cone = to_trimesh(manifold3d.Manifold.cylinder(height, r_low, r_high, circular_segments=128))
+    # by position: manifold3d 4 renamed the segment-count keyword
+    cone = to_trimesh(manifold3d.Manifold.cylinder(height, r_low, r_high, 128))
     report = print_report(cone)
     assert report.max_overhang_deg == pytest.approx(60.0, abs=0.05)
     mantle = math.pi * (r_low + r_high) * math.hypot(height, r_high - r_low)

@@ -123,6 +123,18 @@ def _top_samples(profile, flat_radius: float, step: float) -> tuple[np.ndarray, 
     return rho, profile.height(rho), profile.slope(rho)
 
 
+# manifold3d 4 renamed the segment-count keyword (circular_segments -> quality); passed by
+# position, the same calls work with manifold3d 2.x, 3.x and 4.x.
+def _revolve(section: manifold3d.CrossSection, segments: int) -> manifold3d.Manifold:
+    """The solid swept by ``section`` (x = radius, y = height) about the z axis."""
+    return section.revolve(segments)
+
+
+def _cylinder(height: float, radius: float, segments: int) -> manifold3d.Manifold:
+    """An upright cylinder standing on z = 0, centred on the z axis."""
+    return manifold3d.Manifold.cylinder(height, radius, radius, segments)
+
+
 def _ccw(points: np.ndarray) -> np.ndarray:
     x, y = points[:, 0], points[:, 1]
     area = 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
@@ -167,7 +179,7 @@ def _under_surface(surface, spec: ShellSpec, depth_below_top: float, floor_mm: f
         rho, _, _ = _top_samples(profile, float(surface.flat_radius), spec.meridian_step)
     z = (profile.height(rho) + spec.wall) * MM - depth_below_top
     polygon = np.vstack([[[0.0, floor_mm], [rho[-1] * MM, floor_mm]], np.column_stack([rho * MM, z])[::-1]])
-    return manifold3d.CrossSection([_ccw(polygon)]).revolve(circular_segments=segments)
+    return _revolve(manifold3d.CrossSection([_ccw(polygon)]), segments)
 
 
 @dataclass(frozen=True)
@@ -203,7 +215,7 @@ def build_shell(surface, spec: ShellSpec = ShellSpec()) -> Shell:
     section = manifold3d.CrossSection()
     for polygon in shell_section(surface, spec):
         section = section + manifold3d.CrossSection([polygon])
-    solid = section.revolve(circular_segments=spec.segments)
+    solid = _revolve(section, spec.segments)
 
     # Bosses stop half a wall under the rolling surface, so they merge into the wall without
     # touching the top (no coincident faces for the kernel, the designed surface stays exact).
@@ -211,11 +223,10 @@ def build_shell(surface, spec: ShellSpec = ShellSpec()) -> Shell:
     boss_height = top_over_hole + 2 * boss_r * MM - plate_z
     holes = []
     for x, y in centres * MM:
-        boss = manifold3d.Manifold.cylinder(boss_height, boss_r * MM, circular_segments=spec.hole_segments)
+        boss = _cylinder(boss_height, boss_r * MM, spec.hole_segments)
         boss = boss.translate((x, y, plate_z)) ^ under
         solid = solid + boss
-        hole = manifold3d.Manifold.cylinder(spec.hole_depth * MM + 1.0, hole_r * MM,
-                                            circular_segments=spec.hole_segments)
+        hole = _cylinder(spec.hole_depth * MM + 1.0, hole_r * MM, spec.hole_segments)
         holes.append(hole.translate((x, y, plate_z - 1.0)))
     for hole in holes:
         solid = solid - hole
@@ -241,12 +252,12 @@ def build_link(spec: LinkSpec = LinkSpec()) -> trimesh.Trimesh:
     end = manifold3d.CrossSection.circle(half_width, n)
     outline = manifold3d.CrossSection.batch_hull([end, end.translate((length, 0.0))])
     bar = outline.extrude(thickness)
-    upper = manifold3d.Manifold.cylinder(peg_h, peg_r, circular_segments=n).translate((0.0, 0.0, thickness))
+    upper = _cylinder(peg_h, peg_r, n).translate((0.0, 0.0, thickness))
     if spec.pegs == "same":
-        lower = manifold3d.Manifold.cylinder(peg_h, peg_r, circular_segments=n).translate((length, 0.0, thickness))
+        lower = _cylinder(peg_h, peg_r, n).translate((length, 0.0, thickness))
         solid = bar + upper + lower
     else:
-        lower = manifold3d.Manifold.cylinder(peg_h, peg_r, circular_segments=n).translate((length, 0.0, -peg_h))
+        lower = _cylinder(peg_h, peg_r, n).translate((length, 0.0, -peg_h))
         solid = (bar + upper + lower).translate((0.0, 0.0, peg_h))
     return to_trimesh(solid)
 
