@@ -154,3 +154,13 @@ def test_robustness_matrix_apex(case):
     assert not result.metrics["escaped"]
     assert result.metrics["apex_count"] >= 2
     assert result.metrics["apex_error"] <= 3e-3
+
+
+def test_record_tables_grow_past_their_first_capacity():
+    from magman.loop.runner import _Table
+
+    table = _Table(("a", "b"), 16)
+    for i in range(40):  # rows past the first capacity land in the grown table, none is lost
+        table.row()[:] = (i, -i)
+    np.testing.assert_array_equal(table.as_dict()["a"], np.arange(40.0))
+    np.testing.assert_array_equal(table.as_dict()["b"], -np.arange(40.0))

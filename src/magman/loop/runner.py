@@ -154,7 +154,8 @@ class _Table:
         return index
 
     def row(self) -> np.ndarray:
-        return self.data[self.next_index()]
+        index = self.next_index()  # first: growing replaces self.data
+        return self.data[index]
 
     def as_dict(self) -> dict[str, np.ndarray]:
         view = self.data[: self.count]
