@@ -54,11 +54,12 @@ from numpy.typing import ArrayLike, NDArray
 from magman.actuation.coils import CoilModel
 from magman.errors import MagmanError
 from magman.estimation.base import control_period
+from magman.estimation.kernels import surface_parameters
 from magman.estimation.model import SurfaceModel
 
+from . import oscillation_kernels as kernels
 from .energy import radial_period, turning_radius
 from .gains import THESIS_BALL_MASS, PIDGains
-from .regulation import limit_norm
 
 Array = NDArray[np.float64]
 
@@ -116,7 +117,7 @@ class CrossForceLearner:
     ~4 Hz the pass factor exceeds 1 (the loop's lag beats the lead), and without the filter
     those harmonics grew over a minute (measured: 0.3 mm -> 0.8-1.4 mm after 40-90 s).
 
-    Plain floats, no allocation per step.
+    State in arrays, stepped by :func:`magman.control.oscillation_kernels.learner_step`.
     """
 
     def __init__(self, span: float, period: float, kp: float, kd: float, *,
@@ -134,12 +135,28 @@ class CrossForceLearner:
             raise MagmanError(f"learner: smoothing {smoothing} must be in [0, 1], leak {leak} in [0, 1)")
         self.smoothing, self.leak = float(smoothing), float(leak)
         self.nodes = int(math.ceil(2.0 * self.span / self.bin_width)) + 1
-        limits = np.broadcast_to(np.inf if limit is None else np.asarray(limit, dtype=float), (self.nodes,))
-        self.limits = [float(x) for x in limits]
-        self._lead_steps = [max(1, int(round(lead / self.period))) for lead, _ in leads]
-        self._gains = [gain for _, gain in leads]
-        self.ring_size = max(self._lead_steps)
+        self.limits = np.inf if limit is None else limit
+        lead_steps = [max(1, int(round(lead / self.period))) for lead, _ in leads]
+        self.leads_table = np.array([[steps, gain] for steps, (_, gain) in zip(lead_steps, leads)], dtype=float)
+        self.ring_size = max(lead_steps)
+        self.parameters = np.zeros(kernels.LEARNER_SIZE)
+        self.parameters[:7] = self.span, self.bin_width, self.period, self.kp, self.kd, self.smoothing, self.leak
+        self.tables = np.zeros((2, self.nodes))
+        # Ring of the last ring_size samples: direction, node, interpolation fraction, weight.
+        self.ring = np.zeros((self.ring_size, kernels.RING_COLUMNS))
         self.reset()
+
+    @property
+    def limits(self) -> Array:
+        """Per node, the largest |u| the table may hold (N)."""
+        return self._limits
+
+    @limits.setter
+    def limits(self, value: ArrayLike) -> None:
+        limits = np.array(np.broadcast_to(np.asarray(value, dtype=float), (self.nodes,)))
+        if np.any(np.isnan(limits)) or np.any(limits < 0):
+            raise MagmanError(f"learner: limits must be >= 0 N, got {value}")
+        self._limits = limits
 
     @property
     def positions(self) -> Array:
@@ -147,61 +164,25 @@ class CrossForceLearner:
         return -self.span + self.bin_width * np.arange(self.nodes)
 
     def reset(self) -> None:
-        self.tables = ([0.0] * self.nodes, [0.0] * self.nodes)
-        # Ring of the last ring_size samples: direction, node, interpolation fraction, weight.
-        size = self.ring_size
-        self._ring_direction = [0] * size
-        self._ring_node = [0] * size
-        self._ring_fraction = [0.0] * size
-        self._ring_weight = [0.0] * size
-        self._slot = 0
+        self.tables[:] = 0.0
+        self.ring[:] = 0.0
+        self.parameters[kernels._L_SLOT] = 0.0
 
     def _locate(self, s: float) -> tuple[int, float]:
-        u = (s + self.span) / self.bin_width
-        if u <= 0.0:
-            return 0, 0.0
-        last = self.nodes - 2
-        j = int(u)
-        if j > last:
-            return last, 1.0
-        return j, u - j
+        return kernels.locate(self.parameters, self.nodes, s)
 
     def feedforward(self, s: float, v_s: float) -> float:
         """u(s, direction of v_s) (N), without learning."""
-        j, f = self._locate(s)
-        table = self.tables[0 if v_s >= 0.0 else 1]
-        return (1.0 - f) * table[j] + f * table[j + 1]
+        return kernels.learner_feedforward(self.parameters, self.tables, s, v_s)
 
     def step(self, s: float, v_s: float, error: float, error_rate: float) -> float:
         """Learn from the current error (m) and its rate (m/s), record this sample; the feed-forward here (N)."""
-        slot, size = self._slot, self.ring_size
-        force = self.kp * error + self.kd * error_rate
-        limits = self.limits
-        for steps, gain in zip(self._lead_steps, self._gains):
-            past = slot - steps if slot >= steps else slot - steps + size  # the sample `steps` ago
-            weight = self._ring_weight[past]
-            if weight > 0.0:
-                correction = gain * weight * force
-                table = self.tables[self._ring_direction[past]]
-                j, f = self._ring_node[past], self._ring_fraction[past]
-                table[j] = min(max(table[j] + (1.0 - f) * correction, -limits[j]), limits[j])
-                table[j + 1] = min(max(table[j + 1] + f * correction, -limits[j + 1]), limits[j + 1])
-        j, f = self._locate(s)
-        direction = 0 if v_s >= 0.0 else 1
-        weight = min(abs(v_s) * self.period / self.bin_width, 1.0)
-        self._ring_direction[slot], self._ring_node[slot], self._ring_fraction[slot] = direction, j, f
-        self._ring_weight[slot] = weight
-        self._slot = slot + 1 if slot + 1 < size else 0
-        table = self.tables[direction]
-        # Q filter at the node passed now (once per pass in total): diffusion towards the neighbours'
-        # mean and a small leak, so the harmonics the learning cannot follow (above ~4 Hz the
-        # pass factor exceeds 1) decay instead of growing over minutes.
-        n = j + 1 if f > 0.5 else j
-        if 0 < n < self.nodes - 1 and weight > 0.0:
-            value = table[n]
-            value += self.smoothing * weight * (0.5 * (table[n - 1] + table[n + 1]) - value)
-            table[n] = value * (1.0 - self.leak * weight)
-        return (1.0 - f) * table[j] + f * table[j + 1]
+        return kernels.learner_step(self.parameters, self.tables, self._limits, self.ring, self.leads_table,
+                                    s, v_s, error, error_rate)
+
+
+# Stands in for the learner's arrays in the compiled steps of a task without learning.
+_NO_LEARNER = CrossForceLearner(1.0, 1.0, 0.0, 0.0)
 
 
 class _AxisTask:
@@ -240,14 +221,20 @@ class _AxisTask:
                 reach = self.cross_reach(self.learner.positions)
                 output_limit = self.cross_gains.output_limit
                 limit = reach if output_limit is None else np.minimum(reach, output_limit)
-            self.learner.limits = [float(x) for x in np.broadcast_to(limit, (self.learner.nodes,))]
+            self.learner.limits = limit
         self.cross_pid = pid_gains.make(self.period)
+        self._cross_parameters, self._cross_state = self.cross_pid.parameters, self.cross_pid.scalar_state()
+        learner = self.learner or _NO_LEARNER
+        self._learner_arrays = (learner.parameters, learner.tables, learner.limits, learner.ring, learner.leads_table)
+        self._weight = self.surface.mass * self.surface.gravity
+        self._limit_value = np.inf if force_limit is None else float(force_limit)
 
     def _coil_reach(self, coils: Array, step: float = 5e-4) -> None:
         """Precompute the outermost coil on each side of the axis and the inward ratio r(s) on a grid."""
         along = coils @ self.frame.along
         across = np.abs(coils @ self.frame.across)
-        self._outer = (float(along.max()), float(along.min()))
+        self._reach = np.zeros(kernels.REACH_SIZE)
+        self._reach[[kernels._REACH_PLUS, kernels._REACH_MINUS]] = along.max(), along.min()
         rho_max = self.surface.profile.rho_max
         grid = np.arange(-rho_max, rho_max + step, step)
         usable = across > 1e-9
@@ -257,8 +244,8 @@ class _AxisTask:
             ratio = np.maximum(np.min(outward / across[usable], axis=1), 0.0)
         else:  # every coil on the axis line: no cross force anywhere, nothing to trade for it
             ratio = np.zeros_like(grid)
-        self._ratio_grid = ratio.tolist()
-        self._ratio_start, self._ratio_step = float(grid[0]), step
+        self._ratios = np.ascontiguousarray(ratio, dtype=float)
+        self._reach[[kernels._REACH_START, kernels._REACH_STEP]] = grid[0], step
 
     def cross_reach(self, s: ArrayLike) -> Array:
         """Largest cross force (N) the coils can give at s along the axis (all coils pulling that way at full).
@@ -276,32 +263,21 @@ class _AxisTask:
 
     def inward_ratio(self, s: float) -> float:
         """r(s): the least inward pull (N) per newton of cross force at s along the axis (0 inside the array)."""
-        u = (s - self._ratio_start) / self._ratio_step
-        j = min(max(int(u), 0), len(self._ratio_grid) - 2)
-        f = min(max(u - j, 0.0), 1.0)
-        return (1.0 - f) * self._ratio_grid[j] + f * self._ratio_grid[j + 1]
+        return kernels.inward_ratio(self._reach, self._ratios, s)
 
     def _reachable(self, s: float, along: float, across: float) -> float:
         """The along-axis request made compatible with what the coils can give at s (see the module doc)."""
-        if s > self._outer[0]:
-            return min(along, -self.inward_ratio(s) * abs(across))
-        if s < self._outer[1]:
-            return max(along, self.inward_ratio(s) * abs(across))
-        return along
+        return kernels.reachable_along(self._reach, self._ratios, s, along, across)
 
     def _cross_force(self, s: float, c: float, v_s: float, v_c: float, rho: float, slope: float) -> float:
         """Cross PID + the cross part of the gravity feed-forward m g z'(rho) c / rho + the learned force."""
-        force = self.cross_pid.update_scalar(-c, -v_c)
-        if rho > 1e-12 and slope != 0.0:
-            force += self.surface.mass * self.surface.gravity * slope * c / rho
-        if self.learner is not None:
-            force += self.learner.step(s, v_s, -c, -v_c)
-        return force
+        return kernels.cross_force(self._cross_parameters, self._cross_state, self._weight,
+                                   self.learner is not None, *self._learner_arrays, s, c, v_s, v_c, rho, slope)
 
     def _output(self, s: float, along: float, across: float) -> Array:
-        if self.reachable_requests:
-            along = self._reachable(s, along, across)
-        return limit_norm(self.frame.join(along, across), self.force_limit)
+        frame = self.frame
+        return np.array(kernels.axis_output(frame.along[0], frame.along[1], self._limit_value, self.reachable_requests,
+                                            self._reach, self._ratios, s, along, across))
 
     def reset(self) -> None:
         self.cross_pid.reset()
@@ -528,81 +504,75 @@ class NaturalOscillation(_AxisTask):
         self.drag = platform.plant.viscous_drag if drag is None else float(drag)
         self.pass_gain = float(pass_gain)
         self.pass_radius = self.surface.flat_radius
+        self._task = self._task_parameters()
+        self._state = np.zeros(kernels.STATE_SIZE)
+        self._step_arrays = (self._task, self._state, *surface_parameters(self.surface), self._cross_parameters,
+                             self._cross_state, *self._learner_arrays, self._reach, self._ratios)
         self.reset()
+
+    def _task_parameters(self) -> Array:
+        """The ``task`` vector of :func:`~magman.control.oscillation_kernels.natural_step` (read once, here)."""
+        task = np.zeros(kernels.TASK_SIZE)
+        k = kernels
+        task[[k._T_COS, k._T_SIN]] = self.frame.along
+        task[k._T_FLAT_RADIUS] = self.surface.flat_radius
+        task[k._T_INERTANCE], task[k._T_WEIGHT] = self.surface.inertance, self._weight
+        task[k._T_FLAT_HEIGHT] = self.surface.radial(0.0)[0]
+        task[k._T_THESIS_MODE] = 1.0 if self.mode == "thesis" else 0.0
+        task[k._T_THESIS_FORCE], task[k._T_MAX_SPEED] = self.thesis_force, self.max_speed
+        task[k._T_START_SPEED], task[k._T_ENERGY_GAIN] = self.start_speed, self.energy_gain
+        task[k._T_INTEGRAL_GAIN], task[k._T_MAX_FORCE] = self.integral_gain, self.max_force
+        task[k._T_PERIOD], task[k._T_SPEED] = self.period, self.speed
+        task[k._T_PASS_GAIN], task[k._T_PASS_RADIUS] = self.pass_gain, self.pass_radius
+        task[k._T_FORCE_LIMIT] = self._limit_value
+        task[k._T_REACHABLE] = 1.0 if self.reachable_requests else 0.0
+        task[k._T_LEARNING] = 1.0 if self.learner is not None else 0.0
+        return task
 
     def reset(self) -> None:
         super().reset()
-        self.feedforward = min(self.drag * self.speed, self.max_force)
-        self.speed_correction = 1.0
+        self._state[:] = 0.0
+        self._state[kernels._X_FEEDFORWARD] = min(self.drag * self.speed, self.max_force)
+        self._state[kernels._X_SPEED_CORRECTION] = 1.0
         self.pass_speeds: list[float] = []
-        self._pass_start: tuple[float, float] | None = None
+
+    @property
+    def feedforward(self) -> float:
+        """F_0, the pump force the integral action has reached (N)."""
+        return float(self._state[kernels._X_FEEDFORWARD])
+
+    @property
+    def speed_correction(self) -> float:
+        """c, the factor on V from the timed crossings of the flat."""
+        return float(self._state[kernels._X_SPEED_CORRECTION])
 
     @property
     def target_energy(self) -> float:
         """E_ref = M (c V)^2 / 2, c the pass-speed correction (1 until a pass has been timed)."""
         return 0.5 * self.surface.inertance * (self.speed_correction * self.speed) ** 2
 
-    def _time_pass(self, t: float, s: float, v_s: float) -> None:
-        """Time the crossings of |s| < pass_radius; correct the energy target by the mean pass speed.
-
-        The mean speed of a crossing, 2 pass_radius / duration, comes from positions only, so a
-        biased velocity estimate (e.g. when the real drag differs from the model's) cannot shift
-        the flat-region speed: c <- c (1 + k_pass (V / v_pass - 1)), clipped to [0.8, 1.25].
-        """
-        inside = abs(s) < self.pass_radius
-        if inside and self._pass_start is None and abs(v_s) >= self.start_speed:
-            self._pass_start = (t, s)
-        elif not inside and self._pass_start is not None:
-            t0, s0 = self._pass_start
-            self._pass_start = None
-            if (s - s0) * v_s > 0 and abs(s - s0) > self.pass_radius and t > t0:  # a full crossing
-                measured = abs(s - s0) / (t - t0)
-                self.pass_speeds.append(measured)
-                if self.pass_gain > 0 and len(self.pass_speeds) > 1:  # the first pass starts from rest
-                    factor = 1.0 + self.pass_gain * (self.speed / measured - 1.0)
-                    self.speed_correction = min(max(self.speed_correction * factor, 0.8), 1.25)
-
     def energy(self, position: ArrayLike, velocity: ArrayLike) -> float:
         """E = M |rdot|^2 / 2 + m g z(p) (J), rdot the 3-D velocity (zdot = z'(rho) v . e_rho)."""
         x, y = float(position[0]), float(position[1])
         rho = math.hypot(x, y)
         z, slope, _ = self.surface.radial(rho)
-        return self._energy(x, y, float(velocity[0]), float(velocity[1]), rho, z, slope)
-
-    def _energy(self, x: float, y: float, vx: float, vy: float, rho: float, z: float, slope: float) -> float:
-        vertical = slope * (vx * x + vy * y) / rho if rho > 1e-12 else 0.0
-        kinetic = 0.5 * self.surface.inertance * (vx * vx + vy * vy + vertical * vertical)
-        return kinetic + self.surface.mass * self.surface.gravity * z
-
-    def _direction(self, s: float, v_s: float, on_flat: bool) -> float:
-        if abs(v_s) >= self.start_speed:
-            return 1.0 if v_s > 0 else -1.0
-        if not on_flat:
-            return 0.0
-        return -1.0 if s > 0 else 1.0
+        return kernels.ball_energy(self.surface.inertance, self._weight, x, y, float(velocity[0]),
+                                   float(velocity[1]), rho, z, slope)
 
     def update(self, t: float, position: ArrayLike, velocity: ArrayLike) -> Array:
-        x, y = float(position[0]), float(position[1])
-        vx, vy = float(velocity[0]), float(velocity[1])
-        s, c = self.frame.split_xy(x, y)
-        v_s, v_c = self.frame.split_xy(vx, vy)
-        rho = math.hypot(x, y)
-        z, slope, _ = self.surface.radial(rho)
-        on_flat = rho <= self.surface.flat_radius
-        speed = math.hypot(vx, vy)
-        self._time_pass(t, s, v_s)
-        if self.mode == "thesis":
-            direction = (v_s > 0) - (v_s < 0)
-            along = direction * self.thesis_force if speed < self.max_speed else 0.0
-        elif not on_flat:
-            along = 0.0
-        else:
-            target = self.target_energy
-            error = (target - self._energy(x, y, vx, vy, rho, z, slope)) / target
-            if abs(v_s) >= self.start_speed:
-                self.feedforward = min(max(self.feedforward + self.integral_gain * error * self.period, 0.0), self.max_force)
-            magnitude = min(max(self.feedforward + self.energy_gain * error, -self.max_force), self.max_force)
-            if speed >= self.max_speed:
-                magnitude = min(magnitude, 0.0)
-            along = self._direction(s, v_s, on_flat) * magnitude
-        return self._output(s, along, self._cross_force(s, c, v_s, v_c, rho, slope))
+        """The force (2,) N for the estimated state at t: one call of the compiled step.
+
+        The crossings of the flat are timed from positions only (|s| < pass_radius entered and left
+        on the other side): c <- c (1 + k_pass (V / v_pass - 1)), clipped to [0.8, 1.25], so a biased
+        velocity estimate cannot shift the flat-region speed.
+        """
+        return self.update_into(t, position, velocity, np.zeros(2))
+
+    def update_into(self, t: float, position: ArrayLike, velocity: ArrayLike, out: Array) -> Array:
+        """:meth:`update` writing the force into ``out`` (2,), which it returns (nothing allocated)."""
+        fx, fy, measured = kernels.natural_step(*self._step_arrays, float(t), float(position[0]), float(position[1]),
+                                                float(velocity[0]), float(velocity[1]))
+        if measured >= 0.0:
+            self.pass_speeds.append(measured)
+        out[0], out[1] = fx, fy
+        return out

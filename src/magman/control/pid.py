@@ -31,6 +31,7 @@ from __future__ import annotations
 from typing import Literal
 
 import control
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -38,6 +39,58 @@ from magman.errors import MagmanError
 
 Array = NDArray[np.float64]
 Method = Literal["backward", "tustin"]
+
+# Layout of the ``parameters`` vector of :func:`pid_step`.
+_P_KP, _P_KI, _P_KD, _P_PERIOD, _P_LIMIT, _P_NT, _P_BACKWARD, _P_D_POLE, _P_D_GAIN = range(9)
+PARAMETER_SIZE = 9
+# Layout of one element's ``state`` row.
+_S_READY, _S_INTEGRAL, _S_DERIVATIVE, _S_LAST_ERROR, _S_LAST_RATE, _S_HAS_RATE, _S_SATURATED = range(7)
+STATE_SIZE = 7
+
+
+@numba.njit(cache=True)
+def pid_step(parameters, state, e, r, rated):
+    """One step of one PID element: the output for error ``e`` (and its rate ``r`` when ``rated``).
+
+    ``state`` (STATE_SIZE,) is updated in place; a row that is not ready (all zeros) starts fresh
+    from this step's error and rate. Compiled so that the tasks' compiled steps
+    (:mod:`magman.control.oscillation_kernels`) and :class:`PID` share this one implementation.
+    """
+    kd = parameters[_P_KD]
+    if state[_S_READY] == 0.0:
+        state[_S_READY] = 1.0
+        state[_S_INTEGRAL] = 0.0
+        state[_S_DERIVATIVE] = r * kd if rated else 0.0
+        state[_S_LAST_ERROR] = e
+        state[_S_HAS_RATE] = 0.0
+        state[_S_SATURATED] = 0.0
+    kp, ki, period = parameters[_P_KP], parameters[_P_KI], parameters[_P_PERIOD]
+    limit, nt = parameters[_P_LIMIT], parameters[_P_NT]
+    backward = parameters[_P_BACKWARD] != 0.0
+    last = state[_S_LAST_ERROR]
+    increment = ki * period * e if backward else ki * period * 0.5 * (e + last)
+    integral = state[_S_INTEGRAL] + increment
+    derivative = state[_S_DERIVATIVE]
+    if not rated:
+        derivative = parameters[_P_D_POLE] * derivative + parameters[_P_D_GAIN] * (e - last)
+    else:
+        last_rate = state[_S_LAST_RATE] if state[_S_HAS_RATE] != 0.0 else r
+        if backward:
+            derivative = (derivative + nt * kd * r) / (1.0 + nt)
+        else:
+            derivative = parameters[_P_D_POLE] * derivative + nt * kd * (r + last_rate) / (2.0 + nt)
+        state[_S_LAST_RATE] = r
+        state[_S_HAS_RATE] = 1.0
+    state[_S_DERIVATIVE] = derivative
+    state[_S_LAST_ERROR] = e
+    raw = kp * e + integral + derivative
+    saturated = raw > limit or raw < -limit
+    # Clamping: keep the old integrator where it would wind the output further out.
+    if saturated and increment != 0.0 and (raw > 0) == (increment > 0):
+        integral = state[_S_INTEGRAL]
+    state[_S_INTEGRAL] = integral
+    state[_S_SATURATED] = 1.0 if saturated else 0.0
+    return min(max(kp * e + integral + derivative, -limit), limit)
 
 
 class PID:
@@ -88,37 +141,59 @@ class PID:
         else:
             self._d_pole = (2.0 - nt) / (2.0 + nt)
             self._d_gain = 2.0 * self.kd * self.derivative_filter / (2.0 + nt)
+        parameters = np.zeros(PARAMETER_SIZE)
+        parameters[[_P_KP, _P_KI, _P_KD, _P_PERIOD, _P_NT]] = self.kp, self.ki, self.kd, self.period, nt
+        parameters[_P_LIMIT] = np.inf if self.output_limit is None else self.output_limit
+        parameters[_P_BACKWARD] = 1.0 if method == "backward" else 0.0
+        parameters[_P_D_POLE], parameters[_P_D_GAIN] = self._d_pole, self._d_gain
+        self.parameters = parameters
         self.reset()
 
     def reset(self) -> None:
-        """Zero the integrator and the derivative filter; the next update starts fresh."""
-        self._shape: tuple[int, ...] | None = None
-        self._integral: list[float] = []
-        self._derivative: list[float] = []
-        self._last_error: list[float] = []
-        self._last_rate: list[float] | None = None
-        self._saturated: list[bool] = []
+        """Zero the integrator and the derivative filter; the next update starts fresh.
 
-    def _view(self, values: list, dtype=float):
+        The state rows are zeroed in place (a zero row is one that starts fresh), so a compiled
+        step holding a row (:meth:`scalar_state`) keeps working after a reset.
+        """
+        if getattr(self, "_shape", None) is None:
+            self._shape: tuple[int, ...] | None = None
+            self.state = np.zeros((0, STATE_SIZE))
+            self._rows: list[Array] = []
+        else:
+            self.state[:] = 0.0
+
+    def scalar_state(self) -> Array:
+        """The state row of this PID used on scalar errors, for compiled steps that call :func:`pid_step`."""
+        if self._shape != ():
+            self._start(())
+        return self._rows[0]
+
+    def _start(self, shape: tuple[int, ...]) -> None:
+        """Fresh state rows for errors of ``shape`` (one row per element, filled by the first step)."""
+        self._shape = shape
+        self.state = np.zeros((int(np.prod(shape, dtype=int)), STATE_SIZE))
+        self._rows = list(self.state)
+
+    def _view(self, column: int, dtype=float):
         if self._shape is None:
             return 0.0 if dtype is float else False
-        array = np.array(values, dtype=dtype).reshape(self._shape)
+        array = self.state[:, column].astype(dtype).reshape(self._shape)
         return array if self._shape else array.item()
 
     @property
     def integral(self):
         """Integrator state (output units), shaped like the error."""
-        return self._view(self._integral)
+        return self._view(_S_INTEGRAL)
 
     @property
     def derivative(self):
         """Filtered derivative term (output units), shaped like the error."""
-        return self._view(self._derivative)
+        return self._view(_S_DERIVATIVE)
 
     @property
     def saturated(self):
         """Whether the last output was clipped, shaped like the error."""
-        return self._view(self._saturated, bool)
+        return self._view(_S_SATURATED, bool)
 
     def transfer_function(self) -> control.TransferFunction:
         """The continuous PID K_P + K_I/s + K_D N s/(s + N) as a python-control transfer function."""
@@ -128,29 +203,20 @@ class PID:
     def update(self, error: ArrayLike, error_rate: ArrayLike | None = None) -> Array | float:
         """One step: the (saturated) output for ``error`` (and optionally its known rate).
 
-        Scalars give a float, arrays an array of the same shape (one PID per element). Plain
-        float arithmetic per element: for one or two axes it is several times faster than numpy.
+        Scalars give a float, arrays an array of the same shape (one PID per element).
         """
         e_array = np.asarray(error, dtype=float)
         shape = e_array.shape
         errors = e_array.ravel().tolist()
-        if error_rate is None:
-            rates = None
+        rated = error_rate is not None
+        if rated:
+            rates = np.broadcast_to(np.asarray(error_rate, dtype=float), shape).ravel().tolist()
         else:
-            rate_array = np.asarray(error_rate, dtype=float)
-            if rate_array.shape != shape:
-                rate_array = np.broadcast_to(rate_array, shape)
-            rates = rate_array.ravel().tolist()
+            rates = [0.0] * len(errors)
         if self._shape != shape:
-            self._shape = shape
-            self._integral = [0.0] * len(errors)
-            self._derivative = [kd_r * self.kd for kd_r in rates] if rates is not None else [0.0] * len(errors)
-            self._last_error = list(errors)
-            self._last_rate = None if rates is None else list(rates)
-            self._saturated = [False] * len(errors)
-        outputs = [self._element(i, e, None if rates is None else rates[i]) for i, e in enumerate(errors)]
-        if rates is not None:
-            self._last_rate = rates
+            self._start(shape)
+        parameters, rows = self.parameters, self._rows
+        outputs = [pid_step(parameters, rows[i], e, rates[i], rated) for i, e in enumerate(errors)]
         if not shape:
             return outputs[0]
         return np.array(outputs).reshape(shape)
@@ -160,21 +226,11 @@ class PID:
 
         Same state as ``update`` with a scalar error: the two calls may be mixed.
         """
-        rated = rate is not None
         if self._shape != ():
-            self._shape = ()
-            self._integral = [0.0]
-            self._derivative = [rate * self.kd] if rated else [0.0]
-            self._last_error = [error]
-            self._last_rate = [rate] if rated else None
-            self._saturated = [False]
-        output = self._element(0, error, rate)
-        if rated:
-            if self._last_rate is None:
-                self._last_rate = [rate]
-            else:
-                self._last_rate[0] = rate
-        return output
+            self._start(())
+        if rate is None:
+            return pid_step(self.parameters, self._rows[0], error, 0.0, False)
+        return pid_step(self.parameters, self._rows[0], error, rate, True)
 
     def update_pair(self, error_x: float, error_y: float, rate_x: float | None = None,
                     rate_y: float | None = None) -> tuple[float, float]:
@@ -182,53 +238,10 @@ class PID:
 
         Same state as ``update`` with a (2,) error: the two calls may be mixed.
         """
-        rated = rate_x is not None
         if self._shape != (2,):
-            self._shape = (2,)
-            self._integral = [0.0, 0.0]
-            self._derivative = [rate_x * self.kd, rate_y * self.kd] if rated else [0.0, 0.0]
-            self._last_error = [error_x, error_y]
-            self._last_rate = [rate_x, rate_y] if rated else None
-            self._saturated = [False, False]
-        fx = self._element(0, error_x, rate_x)
-        fy = self._element(1, error_y, rate_y)
-        if rated:
-            last = self._last_rate
-            if last is None:
-                self._last_rate = [rate_x, rate_y]
-            else:
-                last[0], last[1] = rate_x, rate_y
-        return fx, fy
-
-    def _element(self, i: int, e: float, r: float | None) -> float:
-        """Element i of one step (error e, known rate r or None); updates the element's state."""
-        kp, ki, period = self.kp, self.ki, self.period
-        limit = self.output_limit
-        nt = self.derivative_filter * period
-        backward = self.method == "backward"
-        last = self._last_error[i]
-        increment = ki * period * e if backward else ki * period * 0.5 * (e + last)
-        integral = self._integral[i] + increment
-        derivative = self._derivative[i]
-        if r is None:
-            derivative = self._d_pole * derivative + self._d_gain * (e - last)
-        else:
-            last_rate = r if self._last_rate is None else self._last_rate[i]
-            if backward:
-                derivative = (derivative + nt * self.kd * r) / (1.0 + nt)
-            else:
-                derivative = self._d_pole * derivative + nt * self.kd * (r + last_rate) / (2.0 + nt)
-        self._derivative[i] = derivative
-        self._last_error[i] = e
-        raw = kp * e + integral + derivative
-        if limit is None:
-            self._integral[i] = integral
-            self._saturated[i] = False
-            return raw
-        saturated = raw > limit or raw < -limit
-        # Clamping: keep the old integrator where it would wind the output further out.
-        if saturated and increment != 0.0 and (raw > 0) == (increment > 0):
-            integral = self._integral[i]
-        self._integral[i] = integral
-        self._saturated[i] = saturated
-        return min(max(kp * e + integral + derivative, -limit), limit)
+            self._start((2,))
+        parameters, rows = self.parameters, self._rows
+        if rate_x is None:
+            return pid_step(parameters, rows[0], error_x, 0.0, False), pid_step(parameters, rows[1], error_y, 0.0, False)
+        return (pid_step(parameters, rows[0], error_x, rate_x, True),
+                pid_step(parameters, rows[1], error_y, rate_y, True))

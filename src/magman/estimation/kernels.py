@@ -60,7 +60,7 @@ def zoh_coefficients(decay: float, dt: float):
 
 
 @numba.njit(cache=True)
-def _meridian(surface, table, rho):
+def meridian_slopes(surface, table, rho):
     """(z', z'') of the centre meridian at ``rho`` (closed form for the arc rim, else the table)."""
     if surface[_S_KIND] == SURFACE_ARC:
         u = rho - surface[_S_FLAT]
@@ -97,7 +97,7 @@ def rim_acceleration(surface, table, x, y, vx, vy, fx, fy):
     if surface[_S_KIND] == SURFACE_NONE or x * x + y * y <= surface[_S_JOIN2]:
         return 0.0, 0.0
     rho = math.hypot(x, y)
-    zp, zpp = _meridian(surface, table, rho)
+    zp, zpp = meridian_slopes(surface, table, rho)
     speed2 = vx * vx + vy * vy
     if rho < 1e-12:
         gx, gy, curvature = 0.0, 0.0, zpp * speed2
