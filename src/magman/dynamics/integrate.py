@@ -632,6 +632,7 @@ def advance_plant(weights, w_buffer, env_coils_on, env_coils_off, eddy_drag, sta
     is saved (the slip check needs each step). A "slip" event (EVENT_SLIP, detail = ratio) is added
     whenever a ball's friction demand rises above mu_s; ``slipping`` (B,) carries the flags from call
     to call. Buffers are the caller's, reused: event_count, contacts and min_distance are reset here.
+    Returns (event count, contacts, min distance), the same numbers as those buffers hold.
     """
     coils_on = False
     for j in range(weights.shape[0]):
@@ -662,6 +663,7 @@ def advance_plant(weights, w_buffer, env_coils_on, env_coils_off, eddy_drag, sta
             if now and not slipping[b]:
                 _record(events, event_count, 0, t0 + n * dt, EVENT_SLIP, b, -1, slip_out[n, 0, b])
             slipping[b] = now
+    return event_count[0], contacts[0], min_distance[0]
 
 
 # ----------------------------------------------------------------------------------------------

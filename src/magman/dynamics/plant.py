@@ -11,6 +11,8 @@ mu_s times the normal load; the model keeps rolling, the event only reports it).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from magman.errors import MagmanError
@@ -73,6 +75,7 @@ class PlantSimulator:
         self._contact_count = np.zeros(1, dtype=np.int64)
         self._min_distance = np.full(1, np.inf)
         self._capacity = 0
+        self._held_duration, self._held_steps = math.nan, 0
         self._reserve(max(1, int(round(1.0 / (platform.rates.control * self.dt)))))
 
     def _reserve(self, steps: int) -> None:
@@ -136,27 +139,30 @@ class PlantSimulator:
             w = np.array(weights, dtype=float).reshape(-1)
             if w.shape != (self._coil_count,):
                 raise MagmanError(f"weights has shape {np.shape(weights)}: must be ({self._coil_count},)")
-        steps = max(1, int(round(float(duration) / self.dt)))
-        self._reserve(steps)
+        if duration == self._held_duration:  # the loop advances by the same control period every time
+            steps = self._held_steps
+        else:
+            steps = max(1, int(round(float(duration) / self.dt)))
+            self._reserve(steps)
+            self._held_duration, self._held_steps = duration, steps
         eddy_drag = 0.0
         if self._eddy:
             # eddy damping follows the excitations sum(u) (numpy; off in the presets)
             clean = np.clip(np.nan_to_num(w, nan=0.0, posinf=0.0, neginf=0.0), 0.0, None)
             eddy_drag = self.system.effects.eddy_damping * _excitation_sum(self.system, clean)
         kind, par, table, bumps, coils = self._constant
-        advance_plant(w, self._w, self._env_coils_on, self._env_coils_off, eddy_drag, self._states, self._active,
-                      self._touching, self.t, self.dt, steps, self._ball, kind, par, table, bumps, coils, self._states_out,
-                      self._energy_out, self._slip_out, self._load_out, self._event_buffer, self._event_count,
-                      self._contact_count, self._min_distance, self._slipping)
+        event_count, contacts, closest = advance_plant(
+            w, self._w, self._env_coils_on, self._env_coils_off, eddy_drag, self._states, self._active, self._touching,
+            self.t, self.dt, steps, self._ball, kind, par, table, bumps, coils, self._states_out, self._energy_out,
+            self._slip_out, self._load_out, self._event_buffer, self._event_count, self._contact_count,
+            self._min_distance, self._slipping)
         self._last_step = steps
         self.t = self.t + steps * self.dt
-        contacts = int(self._contact_count[0])
         if contacts:
             self.contacts += contacts
-        closest = float(self._min_distance[0])
         if closest < self.min_distance:
             self.min_distance = closest
-        if not self._event_count[0]:
+        if not event_count:
             return []
         events = _events_from_buffer(self._event_buffer, self._event_count, lambda e, b: b)
         self.events.extend(events)
