@@ -181,8 +181,44 @@ def test_larger_arrays_reach_the_same_optimum(side):
         assert abs(ours - theirs) <= 1e-6 * max(abs(theirs), 1e-12)
 
 
+@pytest.mark.parametrize("balls", [1, 2, 3])
+def test_active_set_optimum_is_exact_and_independent_of_the_warm_start(balls):
+    # The hot path's active-set solver (warm-started from the previous optimum) against the full QP
+    # solved by DAQP through daqp.solve, and against itself started cold before every problem.
+    warm, cold = Allocator(PLATFORM, balls), Allocator(PLATFORM, balls)
+    reference = Allocator(PLATFORM, balls, use_c_interface=False)
+    rng = np.random.default_rng(30 + balls)
+    positions, forces = random_cases(rng, 300, balls)
+    worst_gap, worst_kkt = 0.0, 0.0
+    for p, F in zip(positions, forces):
+        cold.reset()
+        a, c, r = warm.solve(p, F), cold.solve(p, F), reference.solve(p, F)
+        assert a.status == r.status and a.iterations > 0
+        np.testing.assert_array_equal(a.u, c.u)
+        problem = warm.reference_problem(p, F)
+        x = a.w / warm.w_max
+        ours, theirs = problem.objective(x), problem.objective(r.w / warm.w_max)
+        worst_gap = max(worst_gap, (ours - theirs) / max(abs(theirs), 1e-12))
+        worst_kkt = max(worst_kkt, kkt_violation(problem, x))
+    assert worst_gap <= 1e-12  # never worse than DAQP's optimum beyond round-off
+    assert worst_kkt <= 1e-10
+
+
+def test_active_set_hands_a_problem_it_cannot_finish_to_daqp():
+    normal, capped = Allocator(PLATFORM, 2), Allocator(PLATFORM, 2)
+    capped._active_set_iterations = 1  # most problems need more: the screened DAQP QP takes them
+    rng = np.random.default_rng(8)
+    positions, forces = random_cases(rng, 100, 2)
+    for p, F in zip(positions, forces):
+        a, b = normal.solve(p, F), capped.solve(p, F)
+        assert a.status == b.status
+        np.testing.assert_allclose(b.w, a.w, atol=1e-6 * normal.w_max)
+        assert b.objective == pytest.approx(a.objective, rel=1e-9, abs=1e-14)
+
+
 def test_result_does_not_depend_on_the_previous_calls(one):
-    # DAQP starts every solve from the same working set, and the optimum is unique (gamma > 0).
+    # The active-set solver starts warm from the previous optimum's sets, but the optimum is unique
+    # (gamma > 0) and x is computed from its final sets alone: the path does not show in the result.
     a = ([0.011, -0.004], [0.03, 0.05])
     first = one.solve(*a)
     one.solve([0.05, 0.02], [-0.2, 0.1])
@@ -473,6 +509,7 @@ def test_reused_results_equal_fresh_ones_and_keep_their_arrays():
     fresh, reused = Allocator(PLATFORM, 1), Allocator(PLATFORM, 1, reuse_results=True)
     rng = np.random.default_rng(11)
     first = reused.solve(np.array([[0.0, 0.0]]), np.array([[0.0, 0.0]]))
+    fresh.solve(np.array([[0.0, 0.0]]), np.array([[0.0, 0.0]]))  # same history, so the same iteration counts
     arrays = (first.u, first.w, first.current, first.force, first.residual, first.excluded)
     for k in range(40):
         p = rng.uniform(-0.05, 0.05, (1, 2))

@@ -22,14 +22,14 @@ Terms and units
   e: about 0.1 mN (median over random small requests over the array; tests/actuation).
 * ``regularization`` gamma, in N^2 per fully excited coil squared. Default 1e-6 N^2. It makes the
   Hessian positive definite, so the optimum is unique (the same input always gives the same
-  currents, whatever the solver's path) and DAQP can factor it; its bias is smaller than lambda's.
+  currents, whatever the solver's path) and the solvers can factor it; its bias is smaller than lambda's.
   With gamma > 0 the linear term folds into a least-squares term exactly:
   gamma |x|^2 + lambda 1'x = gamma |x + lambda / (2 gamma) 1|^2 - const, which is what lets
   :meth:`Allocator.reference_problem` hand the same problem to ``scipy.optimize.lsq_linear``.
 
 Scaling
 -------
-The raw entries of G are of order 1e8 per metre times c; DAQP works on x = w / w_max in [0, 1]
+The raw entries of G are of order 1e8 per metre times c; the solvers work on x = w / w_max in [0, 1]
 and forces in units of F_ref, the peak force of one fully excited coil on the flat (0.71 N for
 the thesis platform), so A = sqrt(Q) G w_max / F_ref has entries <= 1 and the Hessian
 2 (A'A + gamma/F_ref^2 I) is O(1).
@@ -124,7 +124,7 @@ class AllocationResult:
     ``u`` (K,) in [0, 1], ``w`` (K,) in [0, w_max], ``current`` (K,) in [0, i_max] A, ``force`` (B, 2)
     N produced by ``w`` (the model G(p) w; zeros when the input was invalid), ``status`` (see
     :data:`STATUSES`), ``residual`` (B, 2) = force - desired (the clipped desired force),
-    ``objective`` (N^2, the physical QP objective), ``iterations`` of DAQP, ``excluded`` (K,) bool
+    ``objective`` (N^2, the physical QP objective), ``iterations`` of the solver, ``excluded`` (K,) bool
     coils held off by the exclusion radius, ``constraint_slack`` (M,) N. (A slotted, not a frozen,
     dataclass: building a frozen one costs 3 us, a third of the hot path.)
     """
@@ -184,8 +184,9 @@ class ReferenceProblem:
 
 # --------------------------------------------------------------------------- numba kernels
 #
-# The hot path is one kernel that also calls DAQP (_solve_screened; _solve_constrained_direct with
-# constraints); without DAQP's C functions it is _prepare, daqp.solve, _finish. Inputs are packed
+# The hot path is one kernel (_solve_screened_packed: the active-set solver, DAQP on a screened QP as
+# its fallback; _solve_constrained_direct with constraints); without DAQP's C functions it is
+# _prepare, daqp.solve, _finish. Inputs are packed
 # to keep numba's per-argument dispatch cost (~0.1 us each) down: ``consts`` holds the platform
 # numbers (layout _C_*), ``work`` holds G, A, b, the clipped desired forces (see _unpack) and the
 # screened QP's scratch (see _solve_screened).
@@ -309,6 +310,17 @@ def _prepare(positions, forces, heights, consts, work, H, f, upper, sense):
     return _CODE_OK
 
 
+@numba.njit(cache=True)
+def _misfit(A, b, x, out):
+    """out = A x - b (2B,)."""
+    rows, coils = A.shape
+    for r in range(rows):
+        acc = -b[r]
+        for k in range(coils):
+            acc += A[r, k] * x[k]
+        out[r] = acc
+
+
 _KKT_TOLERANCE = 1e-10
 """Scaled gradient below which a coil left out of the screened QP counts as optimal at 0."""
 
@@ -395,11 +407,7 @@ def _solve_screened(positions, forces, heights, consts, work, floats, ints, tabl
                 if members[k]:
                     x_full[k] = x[i]
                     i += 1
-        for r in range(rows):
-            acc = -b[r]
-            for k in range(coils):
-                acc += A[r, k] * x_full[k]
-            residual[r] = acc
+        _misfit(A, b, x_full, residual)
         joined = False
         for k in range(coils):
             if members[k] or upper[k] <= 0.0:
@@ -417,11 +425,191 @@ def _solve_screened(positions, forces, heights, consts, work, floats, ints, tabl
     return _CODE_OK
 
 
+_AT_LOWER, _AT_UPPER, _FREE = 0, 1, 2
+_ACTIVE_SET_ITERATIONS = 4
+"""Iterations per coil after which the active-set solver gives the problem to DAQP."""
+
+
+def active_set_scratch_size(rows: int, coils: int) -> int:
+    """Floats of scratch that :func:`_solve_box_active_set` needs for A of shape (rows, coils)."""
+    return rows * rows + 2 * rows + 3 * coils
+
+
 @numba.njit(cache=True)
-def _solve_screened_packed(positions, forces, arena, index, ints, excluded):
-    """:func:`_solve_screened` on the Allocator's arenas: ``arena`` = consts | work | out | pairs |
-    heights | DAQP family floats (bounds in ``index[:7]``), ``index[7:]`` = family table ((K + 1) x 5)
-    and the screened set (K)."""
+def _free_product(A, state, vector, out):
+    """out = A_F vector_F (2B,): the columns of the free coils only."""
+    rows, coils = A.shape
+    for r in range(rows):
+        acc = 0.0
+        for k in range(coils):
+            if state[k] == _FREE:
+                acc += A[r, k] * vector[k]
+        out[r] = acc
+
+
+@numba.njit(cache=True)
+def _woodbury_solve(A, g, state, L, y, rhs, out):
+    """out_F = (g I + A_F'A_F)^-1 rhs_F by the Woodbury identity: (rhs_F - A_F' y) / g with L L' y = A_F rhs_F.
+
+    L is the Cholesky factor of g I + A_F A_F' (2B x 2B); only the free coils (state _FREE) take part.
+    """
+    rows, coils = A.shape
+    _free_product(A, state, rhs, y)
+    for i in range(rows):
+        acc = y[i]
+        for m in range(i):
+            acc -= L[i, m] * y[m]
+        y[i] = acc / L[i, i]
+    for i in range(rows - 1, -1, -1):
+        acc = y[i]
+        for m in range(i + 1, rows):
+            acc -= L[m, i] * y[m]
+        y[i] = acc / L[i, i]
+    for k in range(coils):
+        if state[k] == _FREE:
+            acc = rhs[k]
+            for r in range(rows):
+                acc -= A[r, k] * y[r]
+            out[k] = acc / g
+
+
+@numba.njit(cache=True)
+def _free_minimizer(A, b, g, mu, upper, state, target, scratch):
+    """Minimizer over the free coils of the box QP with the others held at their bounds, in ``target``.
+
+    With F the free coils and the held ones at x_W: (g I + A_F'A_F) x_F = A_F'(b - A_W x_W) - mu / 2.
+    A has only 2B rows, so the Woodbury form needs one (2B x 2B) Cholesky factorization: O(K B^2)
+    per call instead of a K x K one. One step of iterative refinement removes the round-off of the
+    1 / g form (g is ~1e-6 in the scaled units).
+    """
+    rows, coils = A.shape
+    L = scratch[: rows * rows].reshape((rows, rows))
+    e = scratch[rows * rows : rows * rows + rows]
+    y = scratch[rows * rows + rows : rows * rows + 2 * rows]
+    rhs = scratch[rows * rows + 2 * rows : rows * rows + 2 * rows + coils]
+    residual = scratch[rows * rows + 2 * rows + coils : rows * rows + 2 * rows + 2 * coils]
+    for r in range(rows):
+        acc = b[r]
+        for k in range(coils):
+            if state[k] == _AT_UPPER:
+                acc -= A[r, k] * upper[k]
+        e[r] = acc
+    for i in range(rows):  # Cholesky of g I + A_F A_F' (positive definite: g > 0)
+        for j in range(i + 1):
+            acc = g if i == j else 0.0
+            for k in range(coils):
+                if state[k] == _FREE:
+                    acc += A[i, k] * A[j, k]
+            for m in range(j):
+                acc -= L[i, m] * L[j, m]
+            L[i, j] = math.sqrt(acc) if i == j else acc / L[j, j]
+    for k in range(coils):
+        if state[k] == _FREE:
+            acc = -0.5 * mu
+            for r in range(rows):
+                acc += A[r, k] * e[r]
+            rhs[k] = acc
+    _woodbury_solve(A, g, state, L, y, rhs, target)
+    _free_product(A, state, target, e)  # e <- A_F x (e is not needed any more)
+    for k in range(coils):
+        if state[k] == _FREE:
+            acc = rhs[k] - g * target[k]
+            for r in range(rows):
+                acc -= A[r, k] * e[r]
+            residual[k] = acc
+    _woodbury_solve(A, g, state, L, y, residual, rhs)  # the correction, in rhs
+    for k in range(coils):
+        if state[k] == _FREE:
+            target[k] += rhs[k]
+
+
+@numba.njit(cache=True)
+def _solve_box_active_set(A, b, g, mu, upper, state, x, target, scratch, max_iterations):
+    """Exact optimum of min x'(A'A + g I)x - 2 b'A x + mu 1'x over 0 <= x <= upper (primal active set).
+
+    Cold start (``state[0]`` = -1): x = 0 with the coils that pull along b (a_k'b > 0) free. Warm
+    start (any other ``state``, e.g. the previous step's final one): its free coils at 0 and its
+    coils at the upper bound there, so a loop whose optimum moves little ends in one or two
+    iterations. The optimum is unique and the returned x is computed from its sets alone, so the
+    result does not depend on the start (bar degenerate ties within the KKT tolerance). Each iteration takes the
+    minimizer over the free coils (:func:`_free_minimizer`) or, if it leaves the box, the longest
+    feasible step towards it, and holds the coil that blocked it at that bound; when the step is
+    whole, the held coil whose multiplier has the wrong sign (gradient 2 (a_k'(A x - b) + g x_k) + mu
+    below -tol at 0, above tol at its upper bound) is freed, the worst first. The objective is
+    strictly convex (g > 0), so it ends at the KKT point, the unique optimum. Coils with upper 0
+    (excluded) stay at 0. Returns the iteration count, or -1 after ``max_iterations``.
+    """
+    rows, coils = A.shape
+    warm = state[0] >= 0  # the previous optimum's sets (a cold start is marked by state[0] = -1)
+    for k in range(coils):
+        x[k] = 0.0
+        if warm and upper[k] > 0.0 and (state[k] == _FREE or state[k] == _AT_UPPER):
+            if state[k] == _AT_UPPER:
+                x[k] = upper[k]
+            continue
+        state[k] = _AT_LOWER
+        if not warm and upper[k] > 0.0:
+            acc = 0.0
+            for r in range(rows):
+                acc += A[r, k] * b[r]
+            if acc > 0.0:
+                state[k] = _FREE
+    for iteration in range(1, max_iterations + 1):
+        _free_minimizer(A, b, g, mu, upper, state, target, scratch)
+        alpha = 1.0
+        blocking = -1
+        blocking_state = _AT_LOWER
+        for k in range(coils):
+            if state[k] != _FREE:
+                continue
+            step = target[k] - x[k]
+            if target[k] < 0.0 and step < 0.0:
+                ratio = -x[k] / step
+                if ratio < alpha:
+                    alpha, blocking, blocking_state = ratio, k, _AT_LOWER
+            elif target[k] > upper[k] and step > 0.0:
+                ratio = (upper[k] - x[k]) / step
+                if ratio < alpha:
+                    alpha, blocking, blocking_state = ratio, k, _AT_UPPER
+        if blocking >= 0:
+            for k in range(coils):
+                if state[k] == _FREE:
+                    x[k] += alpha * (target[k] - x[k])
+            state[blocking] = blocking_state
+            x[blocking] = 0.0 if blocking_state == _AT_LOWER else upper[blocking]
+            continue
+        # Whole step: x is the face's minimizer itself, a function of the sets alone, so the result
+        # does not depend on the path (the start) that found them.
+        for k in range(coils):
+            if state[k] == _FREE:
+                x[k] = target[k]
+        # Whole step: optimal on this face. Check the multipliers of the held coils.
+        misfit = scratch[rows * rows : rows * rows + rows]
+        _misfit(A, b, x, misfit)
+        worst = _KKT_TOLERANCE
+        release = -1
+        for k in range(coils):
+            if state[k] == _FREE or upper[k] <= 0.0:
+                continue
+            acc = 0.0
+            for r in range(rows):
+                acc += A[r, k] * misfit[r]
+            gradient = 2.0 * (acc + g * x[k]) + mu
+            violation = -gradient if state[k] == _AT_LOWER else gradient
+            if violation > worst:
+                worst, release = violation, k
+        if release < 0:
+            return iteration
+        state[release] = _FREE
+    return -1
+
+
+@numba.njit(cache=True)
+def _solve_screened_packed(positions, forces, arena, index, ints, excluded, max_iterations):
+    """The box QP (no constraints) on the Allocator's arenas, by :func:`_solve_box_active_set` (warm
+    from the sets it left in ``members``), or by :func:`_solve_screened` (DAQP) if that does not finish
+    within ``max_iterations``. ``arena`` = consts | work | out | pairs | heights | DAQP family floats
+    (bounds in ``index[:7]``), ``index[7:]`` = family table ((K + 1) x 5) and the sets (K)."""
     consts = arena[index[0] : index[1]]
     coils = int(consts[_C_COILS])
     balls = int(consts[_C_BALLS])
@@ -432,8 +620,28 @@ def _solve_screened_packed(positions, forces, arena, index, ints, excluded):
     floats = arena[index[5] : index[6]]
     table = index[7 : 7 + 5 * (coils + 1)].reshape((coils + 1, 5))
     members = index[7 + 5 * (coils + 1) : 7 + 5 * (coils + 1) + coils]
-    return _solve_screened(positions, forces, heights, consts, work, floats, ints, table, members, out, pairs,
-                           excluded)
+    rows = 2 * balls
+    base = 2 * rows * coils + 2 * rows
+    x = work[base : base + coils]
+    upper = work[base + coils : base + 2 * coils]
+    target = work[base + 2 * coils : base + 3 * coils]
+    scratch = work[base + 3 * coils + rows : base + 3 * coils + rows + rows * rows + 2 * rows + 3 * coils]
+    code = _build(positions, forces, heights, consts, work, upper)
+    if code != _CODE_OK:
+        return code
+    A = work[rows * coils : 2 * rows * coils].reshape((rows, coils))
+    b = work[2 * rows * coils : 2 * rows * coils + rows]
+    iterations = _solve_box_active_set(A, b, consts[_C_G], consts[_C_MU], upper, members, x, target, scratch,
+                                       max_iterations)
+    if iterations < 0:  # not expected (finite for a strictly convex QP): DAQP on the screened QP instead
+        code = _solve_screened(positions, forces, heights, consts, work, floats, ints, table, members, out, pairs,
+                               excluded)
+        members[0] = -1  # DAQP used the array as scratch: the next solve starts cold
+        return code
+    out[-1] = 1.0
+    out[-2] = iterations
+    _finish(consts, work, x, upper, out, pairs, excluded)
+    return _CODE_OK
 
 
 @numba.njit(cache=True)
@@ -706,7 +914,8 @@ class Allocator:
         # int arena their offsets, the family's table and the screened set: the hot-path kernel takes
         # six arguments instead of twelve (numba's dispatch costs ~0.3 us per argument).
         family_floats = DirectQPFamily.float_size(K) if K <= MAX_SCREENED_COILS else 0
-        sizes = [len(consts), 2 * rows * K + 2 * rows + 3 * K + rows, self._out_size, 4 * B, B, family_floats]
+        work_size = 2 * rows * K + 2 * rows + 3 * K + rows + active_set_scratch_size(rows, K)
+        sizes = [len(consts), work_size, self._out_size, 4 * B, B, family_floats]
         bounds = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         self._arena = np.zeros(int(bounds[-1]))
         views = [self._arena[bounds[i] : bounds[i + 1]] for i in range(len(sizes))]
@@ -729,6 +938,8 @@ class Allocator:
         if self._family is not None:
             self._index[len(bounds) : len(bounds) + table_size] = self._family.table.ravel()
         self._members = self._index[len(bounds) + table_size :]
+        self._members[:1] = -1  # the active-set solver's sets, kept between solves (-1: start cold)
+        self._active_set_iterations = _ACTIVE_SET_ITERATIONS * K
         self._constrained: dict[tuple[int, bool], DirectQP] = {}
         self._upper = self._qp.bupper  # the bounds of the coils' weights, x = w / w_max
         self._qp.blower[:] = 0.0
@@ -740,6 +951,14 @@ class Allocator:
             self._out[:K], self._out[K : 2 * K], self._out[2 * K : 3 * K], self._pairs[:B], "optimal", self._pairs[B:],
             math.nan, 0, self._excluded, _NO_SLACK,
         )
+
+    def reset(self) -> None:
+        """Forget the previous optimum's active sets: the next solve starts cold (as a new Allocator).
+
+        Results do not depend on the start beyond round-off (the optimum is unique); a loop that is
+        reset calls this so that it repeats bit for bit.
+        """
+        self._members[:1] = -1
 
     @property
     def direct(self) -> bool:
@@ -767,7 +986,8 @@ class Allocator:
             F = self._as_pairs(forces, "forces")
             if heights is not None or self._custom_heights:
                 self._set_heights(heights)
-            code = _solve_screened_packed(p, F, self._arena, self._index, self._family.ints, excluded)
+            code = _solve_screened_packed(p, F, self._arena, self._index, self._family.ints, excluded,
+                                          self._active_set_iterations)
             if code != _CODE_OK:
                 return self._all_off(_CODE_STATUS[code])
             slack = _NO_SLACK
@@ -989,4 +1209,5 @@ def allocate(
             if len(_ALLOCATORS) > 16:
                 _ALLOCATORS.clear()
             _ALLOCATORS[key] = allocator
+    allocator.reset()  # a one-off call: no warm start from an earlier caller's problem
     return allocator.solve(positions, forces, constraints=constraints, heights=heights)

@@ -251,6 +251,9 @@ class AllocatorBlock(Block):
         self.reset()
 
     def reset(self) -> None:
+        reset_allocator = getattr(self.allocator, "reset", None)
+        if reset_allocator is not None:  # the allocator's warm start, so a reset loop repeats exactly
+            reset_allocator()
         self._off = np.zeros(self._coil_count)
         self._off_outputs = {"weights": self._off, "excitation": self._off, "force_applied": np.zeros(2),
                              "allocation_status": "off"}
