@@ -216,6 +216,53 @@ def test_active_set_hands_a_problem_it_cannot_finish_to_daqp():
         assert b.objective == pytest.approx(a.objective, rel=1e-9, abs=1e-14)
 
 
+def _constrained_objective(result, constraints):
+    """The soft-constrained QP's objective (N^2): the allocation objective plus the slack's penalty."""
+    slack = result.constraint_slack
+    return result.objective + constraints.slack_weight * slack.sum() + (slack**2).sum()
+
+
+def test_one_soft_row_solved_by_its_dual_equals_daqp():
+    # Two balls and one soft barrier-like row: the dual (a root of h(lambda) on the box solver)
+    # against the same QP handed to DAQP (the M-row path), on random rows, bounds and weights.
+    dual, reference = Allocator(PLATFORM, 2), Allocator(PLATFORM, 2)
+    reference._screened = False  # the DAQP paths only
+    rng = np.random.default_rng(12)
+    positions, forces = random_cases(rng, 400, 2, force=0.2)
+    active = 0
+    for k, (p, F) in enumerate(zip(positions, forces)):
+        row = rng.normal(size=(1, 4))
+        lower = rng.normal(0.0, 0.1, 1)
+        constraints = LinearForceConstraints(matrix=row, lower=lower, soft=True,
+                                             slack_weight=1e3 if k % 2 else 0.05)
+        a, b = dual.solve(p, F, constraints=constraints), reference.solve(p, F, constraints=constraints)
+        assert a.status == b.status
+        ours, theirs = _constrained_objective(a, constraints), _constrained_objective(b, constraints)
+        # DAQP meets the row to ~1e-10 N, which with a weight of 1e3 is worth ~1e-8 of objective
+        assert ours == pytest.approx(theirs, rel=1e-7, abs=1e-12)
+        unit = row[0] / np.linalg.norm(row[0])
+        shortfall = lower[0] / np.linalg.norm(row[0]) - unit @ a.force.ravel() - a.constraint_slack[0]
+        assert shortfall <= 1e-12
+        assert a.constraint_slack[0] == pytest.approx(b.constraint_slack[0], abs=1e-8)
+        active += a.constraint_slack[0] > 0 or abs(shortfall) < 1e-9
+    assert active > 100  # the row binds in a good share of the cases
+
+
+def test_one_soft_row_does_not_depend_on_its_warm_start():
+    warm, cold = Allocator(PLATFORM, 2), Allocator(PLATFORM, 2)
+    rng = np.random.default_rng(13)
+    p = np.array([[0.01, 0.0], [-0.012, 0.004]])
+    for k in range(200):  # a slowly moving problem, as in a loop, with the row binding
+        p = p + rng.normal(0.0, 3e-4, p.shape)
+        F = np.array([[-0.05, 0.01], [0.05, -0.01]]) + rng.normal(0.0, 0.005, (2, 2))
+        constraints = LinearForceConstraints(matrix=np.array([[1.0, 0.0, -1.0, 0.0]]), lower=np.array([0.02]),
+                                             soft=True, slack_weight=1e3)
+        cold.reset()
+        a, c = warm.solve(p, F, constraints=constraints), cold.solve(p, F, constraints=constraints)
+        np.testing.assert_allclose(a.w, c.w, rtol=0, atol=1e-9 * warm.w_max)
+        assert a.constraint_slack[0] == pytest.approx(c.constraint_slack[0], abs=1e-10)
+
+
 def test_result_does_not_depend_on_the_previous_calls(one):
     # The active-set solver starts warm from the previous optimum's sets, but the optimum is unique
     # (gamma > 0) and x is computed from its final sets alone: the path does not show in the result.

@@ -321,6 +321,16 @@ def _misfit(A, b, x, out):
         out[r] = acc
 
 
+@numba.njit(cache=True)
+def _box_views(consts, work):
+    """(coils, balls, x, upper, target) of the box solvers: the views of ``work`` after G, A, b, desired."""
+    coils = int(consts[_C_COILS])
+    balls = int(consts[_C_BALLS])
+    base = 4 * balls * coils + 4 * balls
+    return (coils, balls, work[base : base + coils], work[base + coils : base + 2 * coils],
+            work[base + 2 * coils : base + 3 * coils])
+
+
 _KKT_TOLERANCE = 1e-10
 """Scaled gradient below which a coil left out of the screened QP counts as optimal at 0."""
 
@@ -336,13 +346,9 @@ def _solve_screened(positions, forces, heights, consts, work, floats, ints, tabl
     again, until none does: x is then the optimum of the full problem (convex, KKT sufficient).
     ``members`` (K,) int64 is scratch. Returns a _CODE_*.
     """
-    coils = int(consts[_C_COILS])
-    balls = int(consts[_C_BALLS])
+    coils, balls, x_full, upper, correlation = _box_views(consts, work)
     rows = 2 * balls
     base = 2 * rows * coils + 2 * rows
-    x_full = work[base : base + coils]
-    upper = work[base + coils : base + 2 * coils]
-    correlation = work[base + 2 * coils : base + 3 * coils]
     residual = work[base + 3 * coils : base + 3 * coils + rows]
     code = _build(positions, forces, heights, consts, work, upper)
     if code != _CODE_OK:
@@ -620,12 +626,10 @@ def _solve_screened_packed(positions, forces, arena, index, ints, excluded, max_
     floats = arena[index[5] : index[6]]
     table = index[7 : 7 + 5 * (coils + 1)].reshape((coils + 1, 5))
     members = index[7 + 5 * (coils + 1) : 7 + 5 * (coils + 1) + coils]
+    _, _, x, upper, target = _box_views(consts, work)
     rows = 2 * balls
-    base = 2 * rows * coils + 2 * rows
-    x = work[base : base + coils]
-    upper = work[base + coils : base + 2 * coils]
-    target = work[base + 2 * coils : base + 3 * coils]
-    scratch = work[base + 3 * coils + rows : base + 3 * coils + rows + rows * rows + 2 * rows + 3 * coils]
+    start = 2 * rows * coils + 2 * rows + 3 * coils + rows  # after the screened QP's residual
+    scratch = work[start : start + rows * rows + 2 * rows + 3 * coils]
     code = _build(positions, forces, heights, consts, work, upper)
     if code != _CODE_OK:
         return code
@@ -792,6 +796,135 @@ def _solve_constrained_direct(
     return _CODE_OK
 
 
+_CODE_NOT_HANDLED = -1
+"""Returned by :func:`_solve_one_soft_row` when the problem goes to DAQP instead."""
+_ROOT_TOLERANCE = 1e-13
+"""|h(lambda)| (scaled force units) at which the soft row's multiplier counts as found."""
+
+
+@numba.njit(cache=True)
+def _row_value(A, b, shifted, d, c, g, mu, upper, state, x, target, scratch, max_iterations, lam, rho, bound):
+    """h(lambda) = c'x(lambda) + s(lambda) - l of one soft row, x(lambda) the box optimum for b + lambda d / 2.
+
+    Returns (h, dh/dlambda on the current piece, box iterations or -1).
+    """
+    rows, coils = A.shape
+    for r in range(rows):
+        shifted[r] = b[r] + 0.5 * lam * d[r]
+    iterations = _solve_box_active_set(A, shifted, g, mu, upper, state, x, target, scratch, max_iterations)
+    value = -bound + max(0.0, 0.5 * (lam - rho))
+    for k in range(coils):
+        value += c[k] * x[k]
+    if iterations < 0:
+        return value, 0.0, iterations
+    # Slope on this piece: dx_F/dlambda = (g I + A_F'A_F)^-1 A_F'd / 2 (L of the final sets is still in
+    # scratch), so h' = c_F'dx_F/dlambda + s'(lambda).
+    L = scratch[: rows * rows].reshape((rows, rows))
+    y = scratch[rows * rows + rows : rows * rows + 2 * rows]
+    rhs = scratch[rows * rows + 2 * rows : rows * rows + 2 * rows + coils]
+    rate = scratch[rows * rows + 2 * rows + coils : rows * rows + 2 * rows + 2 * coils]
+    for k in range(coils):
+        if state[k] == _FREE:
+            acc = 0.0
+            for r in range(rows):
+                acc += A[r, k] * d[r]
+            rhs[k] = 0.5 * acc
+    _woodbury_solve(A, g, state, L, y, rhs, rate)
+    slope = 0.5 if lam > rho else 0.0
+    for k in range(coils):
+        if state[k] == _FREE:
+            slope += c[k] * rate[k]
+    return value, slope, iterations
+
+
+@numba.njit(cache=True)
+def _solve_one_soft_row(positions, forces, heights, consts, work, row, lower, slack_weight, state, row_state,
+                        memory, scratch, max_iterations, out, pairs, excluded, slack):
+    """The QP with one soft force row (``row`` (2B,) @ F + s >= ``lower``) by its dual, on the box solver.
+
+    Same problem as :func:`_solve_constrained_direct` with M = 1: in scaled units, minimize
+    x'(A'A + g I)x - 2 b'A x + mu 1'x + s^2 + rho s subject to c'x + s >= l, s >= 0 and the box.
+    The row c = A'd lies in the row space of A (it constrains forces), so for a multiplier
+    lambda >= 0 the Lagrangian's minimum over x is the box QP with b + lambda d / 2 (the fast
+    active-set solver, warm) and over s is s = max(0, (lambda - rho) / 2). h(lambda) = c'x + s - l
+    is continuous, nondecreasing and piecewise linear; the optimum is lambda = 0 if h(0) >= 0, else
+    the root of h, bracketed by [0, rho - 2 h(0)] (s alone closes the gap there) and found by
+    Newton's method with the slope of the current piece (one more Woodbury solve), safeguarded by
+    bisection: exact in one step once on the root's piece. Warm starts: ``state`` holds the box
+    solver's sets for lambda = 0, ``row_state`` those at the last root and ``memory[0]`` that root
+    (NaN: none), the first point tried, so a loop whose problem moves little ends in one or two
+    Newton steps. Returns a
+    _CODE_*, or _CODE_NOT_HANDLED (DAQP takes the problem) if the iterations run out.
+    """
+    coils, balls, x, upper, target = _box_views(consts, work)
+    rows = 2 * balls
+    code = _build(positions, forces, heights, consts, work, upper)
+    if code != _CODE_OK:
+        return code
+    _, _, _, _, row_gain, _, _, G, A, b, _ = _unpack(consts, work)
+    fref = consts[_C_FREF]
+    gain = consts[_C_WMAX] / fref
+    norm = 0.0
+    for r in range(rows):
+        norm += row[r] * row[r]
+    norm = math.sqrt(norm)
+    if not (math.isfinite(norm) and norm > 0.0 and not math.isnan(lower)):
+        return _CODE_NOT_HANDLED  # a row to drop: DAQP's path handles it
+    for j in range(balls):
+        if not row_gain[j] > 0.0:
+            return _CODE_NOT_HANDLED
+    c = np.empty(coils)
+    d = np.empty(rows)
+    shifted = np.empty(rows)
+    for r in range(rows):
+        d[r] = row[r] / norm * gain / row_gain[r // 2]  # c = A'd, as A = G row_gain
+    for k in range(coils):
+        acc = 0.0
+        for r in range(rows):
+            acc += row[r] * G[r, k]
+        c[k] = acc * gain / norm
+    bound = min(lower / norm / fref, 10.0 * consts[_C_FLIM] / fref)
+    rho = slack_weight / fref
+    g, mu = consts[_C_G], consts[_C_MU]
+    total = 0
+    h, slope, iterations = _row_value(A, b, shifted, d, c, g, mu, upper, state, x, target, scratch,
+                                      max_iterations, 0.0, rho, bound)
+    if iterations < 0:
+        return _CODE_NOT_HANDLED
+    total += iterations
+    lam = 0.0
+    if h < -_ROOT_TOLERANCE:
+        # Safeguarded Newton on the piecewise-linear h: exact in one step once on the root's piece;
+        # a step that leaves the bracket (low, high) is replaced by bisection.
+        low, high = 0.0, rho - 2.0 * h
+        found = False
+        for attempt in range(100):
+            step = lam - h / slope if slope > 0.0 else math.nan
+            if attempt == 0 and low < memory[0] < high:
+                step = memory[0]  # the last root first
+            lam = step if low < step < high else 0.5 * (low + high)
+            h, slope, iterations = _row_value(A, b, shifted, d, c, g, mu, upper, row_state, x, target, scratch,
+                                              max_iterations, lam, rho, bound)
+            if iterations < 0:
+                return _CODE_NOT_HANDLED
+            total += iterations
+            if abs(h) <= _ROOT_TOLERANCE or high - low <= 1e-15 * high:
+                found = True
+                break
+            if h < 0.0:
+                low = lam
+            else:
+                high = lam
+        if not found:
+            return _CODE_NOT_HANDLED
+        memory[0] = lam
+    out[-1] = 1.0
+    out[-2] = total
+    _finish(consts, work, x, upper, out, pairs, excluded)
+    slack[0] = max(0.0, 0.5 * (lam - rho)) * fref
+    return _CODE_OK
+
+
 # --------------------------------------------------------------------------- the allocator
 
 
@@ -940,6 +1073,11 @@ class Allocator:
         self._members = self._index[len(bounds) + table_size :]
         self._members[:1] = -1  # the active-set solver's sets, kept between solves (-1: start cold)
         self._active_set_iterations = _ACTIVE_SET_ITERATIONS * K
+        # One soft row's warm start (see _solve_one_soft_row): the sets at the last root, and that root.
+        self._row_state = np.full(K, -1, dtype=np.int64)
+        self._row_memory = np.full(1, np.nan)
+        scratch_start = int(bounds[1]) + 2 * rows * K + 2 * rows + 3 * K + rows
+        self._active_scratch = self._arena[scratch_start : scratch_start + active_set_scratch_size(rows, K)]
         self._constrained: dict[tuple[int, bool], DirectQP] = {}
         self._upper = self._qp.bupper  # the bounds of the coils' weights, x = w / w_max
         self._qp.blower[:] = 0.0
@@ -959,6 +1097,8 @@ class Allocator:
         reset calls this so that it repeats bit for bit.
         """
         self._members[:1] = -1
+        self._row_state[:1] = -1
+        self._row_memory[0] = math.nan
 
     @property
     def direct(self) -> bool:
@@ -994,13 +1134,21 @@ class Allocator:
         elif self._fused and constraints is not None:
             p, F, z = self._inputs(positions, forces, heights)
             matrix, lower = self._constraint_arrays(constraints)
-            qp = self._constrained_qp(matrix.shape[0], bool(constraints.soft))
             slack = np.zeros(matrix.shape[0])
-            settings = np.array([1.0 if constraints.soft else 0.0, float(constraints.slack_weight)])
-            code = _solve_constrained_direct(
-                p, F, z, self._consts, self._work, matrix, lower, settings, qp.floats, qp.ints, qp.A, qp.handles,
-                out, pairs, excluded, slack,
-            )
+            code = _CODE_NOT_HANDLED
+            if self._screened and matrix.shape[0] == 1 and constraints.soft:
+                # One soft row (two balls' barrier): its dual on the box solver, DAQP if that fails.
+                code = _solve_one_soft_row(p, F, z, self._consts, self._work, matrix[0], float(lower[0]),
+                                           float(constraints.slack_weight), self._members, self._row_state,
+                                           self._row_memory, self._active_scratch, self._active_set_iterations,
+                                           out, pairs, excluded, slack)
+            if code == _CODE_NOT_HANDLED:
+                qp = self._constrained_qp(matrix.shape[0], bool(constraints.soft))
+                settings = np.array([1.0 if constraints.soft else 0.0, float(constraints.slack_weight)])
+                code = _solve_constrained_direct(
+                    p, F, z, self._consts, self._work, matrix, lower, settings, qp.floats, qp.ints, qp.A, qp.handles,
+                    out, pairs, excluded, slack,
+                )
             if code != _CODE_OK:
                 return self._all_off(_CODE_STATUS[code])
         else:

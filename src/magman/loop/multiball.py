@@ -327,6 +327,7 @@ class MultiBallControlBlock(Block):
 
     def reset(self) -> None:
         self.task.reset()
+        self.allocator.reset()  # its warm start too, so that a reset loop repeats exactly
         self.statuses = {}
         self.barrier_active = 0
 
