@@ -533,7 +533,7 @@ def _free_minimizer(A, b, g, mu, upper, state, target, scratch):
 def _solve_box_active_set(A, b, g, mu, upper, state, x, target, scratch, max_iterations):
     """Exact optimum of min x'(A'A + g I)x - 2 b'A x + mu 1'x over 0 <= x <= upper (primal active set).
 
-    Cold start (``state[0]`` = -1): x = 0 with the coils that pull along b (a_k'b > 0) free. Warm
+    Cold start (``state[0]`` = -1): x = 0, every coil held at 0 (the first iterations free the best aligned ones). Warm
     start (any other ``state``, e.g. the previous step's final one): its free coils at 0 and its
     coils at the upper bound there, so a loop whose optimum moves little ends in one or two
     iterations. The optimum is unique and the returned x is computed from its sets alone, so the
@@ -554,12 +554,6 @@ def _solve_box_active_set(A, b, g, mu, upper, state, x, target, scratch, max_ite
                 x[k] = upper[k]
             continue
         state[k] = _AT_LOWER
-        if not warm and upper[k] > 0.0:
-            acc = 0.0
-            for r in range(rows):
-                acc += A[r, k] * b[r]
-            if acc > 0.0:
-                state[k] = _FREE
     for iteration in range(1, max_iterations + 1):
         _free_minimizer(A, b, g, mu, upper, state, target, scratch)
         alpha = 1.0
