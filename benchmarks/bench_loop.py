@@ -6,7 +6,7 @@
    ones. Median and p99 over the steps. Target: median <= 100 us.
 2. One 30 s episode of oscillate-natural (camera, estimator, controller, allocator and the plant
    at 1080 Hz on the exact clock, signals recorded): wall and CPU time and the real-time factor
-   (the fastest of 3 episodes for the DAQP loop, 1 for the slow peer), then the CPU per control
+   (the fastest of 3 episodes for the magman loop, 1 for the slow peer), then the CPU per control
    period of each block, of the recorders and of the scheduler's dispatch.
    Target: >= 50x real time.
 
@@ -150,7 +150,7 @@ def time_episode(platform, allocator=None, repeats: int = 1) -> tuple[float, dic
 def main() -> None:
     platform = config.load("filip2015")
     rows = []
-    for label, factory, repeats in (("DAQP (magman.actuation.Allocator)", lambda: None, 3),
+    for label, factory, repeats in (("magman.actuation.Allocator", lambda: None, 3),
                                     ("scipy lsq_linear (bvls)", lambda: LsqLinearAllocator(platform), 1)):
         steps = time_control_steps(platform, factory())
         wall, record, cpu = time_episode(platform, factory(), repeats)
@@ -159,10 +159,10 @@ def main() -> None:
     for label, median, p99, wall, _, _ in rows:
         print(f"  {label:36s} median {median * 1e6:8.1f} us   p99 {p99 * 1e6:8.1f} us")
     single = time_control_steps(platform, None, "delay")
-    print(f"  {'DAQP, one delay-compensated estimator':36s} median {np.median(single) * 1e6:8.1f} us   "
+    print(f"  {'same, one delay-compensated estimator':36s} median {np.median(single) * 1e6:8.1f} us   "
           f"p99 {np.percentile(single, 99) * 1e6:8.1f} us   (the default is the {DEFAULT_ESTIMATOR} bank)")
     print(f"  target: median <= 100 us -> {'met' if rows[0][1] <= 100e-6 else 'NOT met'}; "
-          f"DAQP step is {rows[1][1] / rows[0][1]:.2f}x faster than with lsq_linear")
+          f"magman step is {rows[1][1] / rows[0][1]:.2f}x faster than with lsq_linear")
     print(f"closed-loop episode: oscillate-natural, {EPISODE:.0f} s simulated, plant at {platform.rates.plant:.0f} Hz:")
     for label, _, _, wall, record, cpu in rows:
         print(f"  {label:36s} wall {wall:6.2f} s   {EPISODE / wall:6.1f}x real time   escaped {record.escaped}   "
@@ -172,7 +172,7 @@ def main() -> None:
           f"CPU {'met' if EPISODE / rows[0][5] >= 50 else 'NOT met'}; "
           f"ratio to the lsq_linear loop {rows[1][3] / rows[0][3]:.2f}x")
     costs = block_costs(platform)
-    print("CPU per control period by block (DAQP loop; 'scheduler' = tick dispatch and stop test): "
+    print("CPU per control period by block (magman loop; 'scheduler' = tick dispatch and stop test): "
           + ", ".join(f"{name} {cost * 1e6:.1f} us" for name, cost in costs.items())
           + f", total {sum(costs.values()) * 1e6:.0f} us")
 
