@@ -263,6 +263,34 @@ def test_one_soft_row_does_not_depend_on_its_warm_start():
         assert a.constraint_slack[0] == pytest.approx(c.constraint_slack[0], abs=1e-10)
 
 
+def test_soft_row_with_a_huge_slack_weight_goes_to_daqp_and_meets_the_row():
+    # The dual's root sits at lambda ~ slack_weight / F_ref, where its slack loses its digits.
+    p = np.array([[0.03357385, 0.04407266], [0.01491553, 0.04643899]])
+    F = np.array([[0.12344607, -0.01670418], [0.12873002, 0.38593434]])
+    row, lower = np.array([[0.9225243, 2.33244995, 0.17744231, -0.32971772]]), np.array([0.40011132])
+    for weight in (1e3, 1e12, 1e15):
+        result = Allocator(PLATFORM, 2).solve(p, F, constraints=LinearForceConstraints(row, lower, True, weight))
+        unit = row[0] / np.linalg.norm(row[0])
+        shortfall = lower[0] / np.linalg.norm(row[0]) - unit @ result.force.ravel() - result.constraint_slack[0]
+        assert result.status == "relaxed" and shortfall <= 1e-9
+
+
+@pytest.mark.parametrize("weight", [math.inf, math.nan, -1.0])
+def test_slack_weight_must_be_finite_and_non_negative(weight):
+    with pytest.raises(ValueError, match="slack_weight"):
+        LinearForceConstraints(np.array([[1.0, 0.0, -1.0, 0.0]]), np.array([0.02]), True, weight)
+
+
+def test_a_regularization_below_round_off_falls_back_instead_of_failing():
+    # g far below A_F A_F''s precision: the active set's Cholesky loses its pivot, DAQP takes over.
+    tiny = Allocator(PLATFORM, 2, regularization=1e-18)
+    rng = np.random.default_rng(14)
+    positions, forces = random_cases(rng, 60, 2)
+    for p, F in zip(positions, forces):
+        result = tiny.solve(p, F)
+        assert np.all(np.isfinite(result.u)) and result.status in ("optimal", "saturated")
+
+
 def test_result_does_not_depend_on_the_previous_calls(one):
     # The active-set solver starts warm from the previous optimum's sets, but the optimum is unique
     # (gamma > 0) and x is computed from its final sets alone: the path does not show in the result.

@@ -5,7 +5,7 @@ coil weights w_k = f(i_k)^2 (:mod:`magman.actuation.coils`), choose w for desire
 B balls by the box-constrained quadratic program
 
     minimize    |G(p) w - F_des|^2_Q + lambda sum_k w_k / w_max + gamma sum_k (w_k / w_max)^2
-                (+ slack_weight sum_m s_m + sum_m s_m^2 / F_ref^2  with soft constraints)
+                (+ slack_weight sum_m s_m + sum_m s_m^2  (N^2)  with soft constraints)
     subject to  0 <= w_k <= w_max,   w_k = 0 for coils closer than the exclusion radius to any ball,
                 C G(p) w + s >= l,   s >= 0            (optional linear force constraints)
 
@@ -107,14 +107,20 @@ class LinearForceConstraints:
     ``F_stacked`` is the (2B,) vector of produced forces [F0x, F0y, F1x, F1y, ...] (N). ``soft``
     constraints get a non-negative slack s_m (N, per unit row norm of ``matrix``) penalised by
     ``slack_weight`` * s_m (N^2 of objective per N; an exact penalty: the slack is zero whenever the
-    constraint can be met at a marginal cost below that) plus s_m^2 / F_ref^2, so the QP is always
+    constraint can be met at a marginal cost below that) plus s_m^2 (N^2), so the QP is always
     feasible. Hard constraints (``soft=False``) that cannot be met give status ``"infeasible"``.
+    ``slack_weight`` must be finite and >= 0 (``ValueError`` otherwise: a programming error).
     """
 
     matrix: ArrayLike  # (M, 2B)
     lower: ArrayLike  # (M,)
     soft: bool = True
     slack_weight: float = DEFAULT_SLACK_WEIGHT
+
+    def __post_init__(self) -> None:
+        weight = self.slack_weight
+        if not (isinstance(weight, (int, float, np.floating, np.integer)) and math.isfinite(weight) and weight >= 0):
+            raise ValueError(f"slack_weight = {weight!r}: must be a finite number >= 0 (N^2 per N)")
 
 
 @dataclass(slots=True)
@@ -480,7 +486,7 @@ def _woodbury_solve(A, g, state, L, y, rhs, out):
 
 
 @numba.njit(cache=True)
-def _free_minimizer(A, b, g, mu, upper, state, target, scratch):
+def _free_minimizer(A, b, g, mu, upper, state, target, scratch) -> bool:
     """Minimizer over the free coils of the box QP with the others held at their bounds, in ``target``.
 
     With F the free coils and the held ones at x_W: (g I + A_F'A_F) x_F = A_F'(b - A_W x_W) - mu / 2.
@@ -508,7 +514,13 @@ def _free_minimizer(A, b, g, mu, upper, state, target, scratch):
                     acc += A[i, k] * A[j, k]
             for m in range(j):
                 acc -= L[i, m] * L[j, m]
-            L[i, j] = math.sqrt(acc) if i == j else acc / L[j, j]
+            if i == j:
+                # A pivot lost to round-off (g far below A_F A_F''s precision): let DAQP have it.
+                if not acc > 0.5 * g:
+                    return False
+                L[i, j] = math.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
     for k in range(coils):
         if state[k] == _FREE:
             acc = -0.5 * mu
@@ -527,6 +539,9 @@ def _free_minimizer(A, b, g, mu, upper, state, target, scratch):
     for k in range(coils):
         if state[k] == _FREE:
             target[k] += rhs[k]
+            if not math.isfinite(target[k]):
+                return False
+    return True
 
 
 @numba.njit(cache=True)
@@ -543,7 +558,8 @@ def _solve_box_active_set(A, b, g, mu, upper, state, x, target, scratch, max_ite
     whole, the held coil whose multiplier has the wrong sign (gradient 2 (a_k'(A x - b) + g x_k) + mu
     below -tol at 0, above tol at its upper bound) is freed, the worst first. The objective is
     strictly convex (g > 0), so it ends at the KKT point, the unique optimum. Coils with upper 0
-    (excluded) stay at 0. Returns the iteration count, or -1 after ``max_iterations``.
+    (excluded) stay at 0. Returns the iteration count, or -1 after ``max_iterations`` or when a
+    Cholesky pivot or the minimizer is lost to round-off (a regularization far below the default).
     """
     rows, coils = A.shape
     warm = state[0] >= 0  # the previous optimum's sets (a cold start is marked by state[0] = -1)
@@ -555,7 +571,8 @@ def _solve_box_active_set(A, b, g, mu, upper, state, x, target, scratch, max_ite
             continue
         state[k] = _AT_LOWER
     for iteration in range(1, max_iterations + 1):
-        _free_minimizer(A, b, g, mu, upper, state, target, scratch)
+        if not _free_minimizer(A, b, g, mu, upper, state, target, scratch):
+            return -1
         alpha = 1.0
         blocking = -1
         blocking_state = _AT_LOWER
@@ -794,6 +811,8 @@ _CODE_NOT_HANDLED = -1
 """Returned by :func:`_solve_one_soft_row` when the problem goes to DAQP instead."""
 _ROOT_TOLERANCE = 1e-13
 """|h(lambda)| (scaled force units) at which the soft row's multiplier counts as found."""
+_LARGEST_SLACK_WEIGHT = 1e6
+"""rho = slack_weight / F_ref above which the soft row goes to DAQP (see _solve_one_soft_row)."""
 
 
 @numba.njit(cache=True)
@@ -879,6 +898,10 @@ def _solve_one_soft_row(positions, forces, heights, consts, work, row, lower, sl
         c[k] = acc * gain / norm
     bound = min(lower / norm / fref, 10.0 * consts[_C_FLIM] / fref)
     rho = slack_weight / fref
+    if rho > _LARGEST_SLACK_WEIGHT:
+        # The root sits near lambda = rho, where s = (lambda - rho) / 2 and b + lambda d / 2 lose
+        # their digits: DAQP solves the primal instead.
+        return _CODE_NOT_HANDLED
     g, mu = consts[_C_G], consts[_C_MU]
     total = 0
     h, slope, iterations = _row_value(A, b, shifted, d, c, g, mu, upper, state, x, target, scratch,
@@ -893,7 +916,7 @@ def _solve_one_soft_row(positions, forces, heights, consts, work, row, lower, sl
         low, high = 0.0, rho - 2.0 * h
         found = False
         for attempt in range(100):
-            step = lam - h / slope if slope > 0.0 else math.nan
+            step = lam - h / slope if slope > 0.0 else rho  # no slope (x saturated): where s starts
             if attempt == 0 and low < memory[0] < high:
                 step = memory[0]  # the last root first
             lam = step if low < step < high else 0.5 * (low + high)
