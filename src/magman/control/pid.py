@@ -147,7 +147,9 @@ class PID:
         parameters[_P_BACKWARD] = 1.0 if method == "backward" else 0.0
         parameters[_P_D_POLE], parameters[_P_D_GAIN] = self._d_pole, self._d_gain
         self.parameters = parameters
-        self.reset()
+        self._shape: tuple[int, ...] | None = None  # of the errors the state rows belong to
+        self.state = np.zeros((0, STATE_SIZE))
+        self._rows: list[Array] = []
 
     def reset(self) -> None:
         """Zero the integrator and the derivative filter; the next update starts fresh.
@@ -155,12 +157,7 @@ class PID:
         The state rows are zeroed in place (a zero row is one that starts fresh), so a compiled
         step holding a row (:meth:`scalar_state`) keeps working after a reset.
         """
-        if getattr(self, "_shape", None) is None:
-            self._shape: tuple[int, ...] | None = None
-            self.state = np.zeros((0, STATE_SIZE))
-            self._rows: list[Array] = []
-        else:
-            self.state[:] = 0.0
+        self.state[:] = 0.0
 
     def scalar_state(self) -> Array:
         """The state row of this PID used on scalar errors, for compiled steps that call :func:`pid_step`."""
@@ -226,11 +223,10 @@ class PID:
 
         Same state as ``update`` with a scalar error: the two calls may be mixed.
         """
-        if self._shape != ():
-            self._start(())
+        row = self.scalar_state()
         if rate is None:
-            return pid_step(self.parameters, self._rows[0], error, 0.0, False)
-        return pid_step(self.parameters, self._rows[0], error, rate, True)
+            return pid_step(self.parameters, row, error, 0.0, False)
+        return pid_step(self.parameters, row, error, rate, True)
 
     def update_pair(self, error_x: float, error_y: float, rate_x: float | None = None,
                     rate_y: float | None = None) -> tuple[float, float]:
