@@ -327,16 +327,6 @@ def _misfit(A, b, x, out):
         out[r] = acc
 
 
-@numba.njit(cache=True)
-def _box_views(consts, work):
-    """(coils, balls, x, upper, target) of the box solvers: the views of ``work`` after G, A, b, desired."""
-    coils = int(consts[_C_COILS])
-    balls = int(consts[_C_BALLS])
-    base = 4 * balls * coils + 4 * balls
-    return (coils, balls, work[base : base + coils], work[base + coils : base + 2 * coils],
-            work[base + 2 * coils : base + 3 * coils])
-
-
 _KKT_TOLERANCE = 1e-10
 """Scaled gradient below which a coil left out of the screened QP counts as optimal at 0."""
 
@@ -352,7 +342,7 @@ def _solve_screened(positions, forces, heights, consts, work, floats, ints, tabl
     again, until none does: x is then the optimum of the full problem (convex, KKT sufficient).
     ``members`` (K,) int64 is scratch. Returns a _CODE_*.
     """
-    coils, balls, x_full, upper, correlation = _box_views(consts, work)
+    coils, balls, x_full, upper, correlation, _ = _box_views(consts, work)
     rows = 2 * balls
     base = 2 * rows * coils + 2 * rows
     residual = work[base + 3 * coils : base + 3 * coils + rows]
@@ -442,9 +432,23 @@ _ACTIVE_SET_ITERATIONS = 4
 """Iterations per coil after which the active-set solver gives the problem to DAQP."""
 
 
+@numba.njit(cache=True)
 def active_set_scratch_size(rows: int, coils: int) -> int:
     """Floats of scratch that :func:`_solve_box_active_set` needs for A of shape (rows, coils)."""
     return rows * rows + 2 * rows + 3 * coils
+
+
+@numba.njit(cache=True)
+def _box_views(consts, work):
+    """(coils, balls, x, upper, target, scratch) of the box solvers: the views of ``work`` after G, A,
+    b, desired; the screened QP's residual (2B) sits between target and the active set's scratch."""
+    coils = int(consts[_C_COILS])
+    balls = int(consts[_C_BALLS])
+    rows = 2 * balls
+    base = 2 * rows * coils + 2 * rows
+    start = base + 3 * coils + rows
+    return (coils, balls, work[base : base + coils], work[base + coils : base + 2 * coils],
+            work[base + 2 * coils : base + 3 * coils], work[start : start + active_set_scratch_size(rows, coils)])
 
 
 @numba.njit(cache=True)
@@ -595,12 +599,12 @@ def _solve_box_active_set(A, b, g, mu, upper, state, x, target, scratch, max_ite
             state[blocking] = blocking_state
             x[blocking] = 0.0 if blocking_state == _AT_LOWER else upper[blocking]
             continue
-        # Whole step: x is the face's minimizer itself, a function of the sets alone, so the result
-        # does not depend on the path (the start) that found them.
+        # Whole step: optimal on this face. x is the face's minimizer itself, a function of the sets
+        # alone, so the result does not depend on the path (the start) that found them. Check the
+        # multipliers of the held coils.
         for k in range(coils):
             if state[k] == _FREE:
                 x[k] = target[k]
-        # Whole step: optimal on this face. Check the multipliers of the held coils.
         misfit = scratch[rows * rows : rows * rows + rows]
         _misfit(A, b, x, misfit)
         worst = _KKT_TOLERANCE
@@ -637,10 +641,8 @@ def _solve_screened_packed(positions, forces, arena, index, ints, excluded, max_
     floats = arena[index[5] : index[6]]
     table = index[7 : 7 + 5 * (coils + 1)].reshape((coils + 1, 5))
     members = index[7 + 5 * (coils + 1) : 7 + 5 * (coils + 1) + coils]
-    _, _, x, upper, target = _box_views(consts, work)
+    _, _, x, upper, target, scratch = _box_views(consts, work)
     rows = 2 * balls
-    start = 2 * rows * coils + 2 * rows + 3 * coils + rows  # after the screened QP's residual
-    scratch = work[start : start + rows * rows + 2 * rows + 3 * coils]
     code = _build(positions, forces, heights, consts, work, upper)
     if code != _CODE_OK:
         return code
@@ -838,10 +840,7 @@ def _row_value(A, b, shifted, d, c, g, mu, upper, state, x, target, scratch, max
     rate = scratch[rows * rows + 2 * rows + coils : rows * rows + 2 * rows + 2 * coils]
     for k in range(coils):
         if state[k] == _FREE:
-            acc = 0.0
-            for r in range(rows):
-                acc += A[r, k] * d[r]
-            rhs[k] = 0.5 * acc
+            rhs[k] = 0.5 * c[k]  # A_F'd / 2, as c = A'd
     _woodbury_solve(A, g, state, L, y, rhs, rate)
     slope = 0.5 if lam > rho else 0.0
     for k in range(coils):
@@ -852,7 +851,7 @@ def _row_value(A, b, shifted, d, c, g, mu, upper, state, x, target, scratch, max
 
 @numba.njit(cache=True)
 def _solve_one_soft_row(positions, forces, heights, consts, work, row, lower, slack_weight, state, row_state,
-                        memory, scratch, max_iterations, out, pairs, excluded, slack):
+                        memory, max_iterations, out, pairs, excluded, slack):
     """The QP with one soft force row (``row`` (2B,) @ F + s >= ``lower``) by its dual, on the box solver.
 
     Same problem as :func:`_solve_constrained_direct` with M = 1: in scaled units, minimize
@@ -869,7 +868,7 @@ def _solve_one_soft_row(positions, forces, heights, consts, work, row, lower, sl
     Newton steps. Returns a
     _CODE_*, or _CODE_NOT_HANDLED (DAQP takes the problem) if the iterations run out.
     """
-    coils, balls, x, upper, target = _box_views(consts, work)
+    coils, balls, x, upper, target, scratch = _box_views(consts, work)
     rows = 2 * balls
     code = _build(positions, forces, heights, consts, work, upper)
     if code != _CODE_OK:
@@ -1093,8 +1092,6 @@ class Allocator:
         # One soft row's warm start (see _solve_one_soft_row): the sets at the last root, and that root.
         self._row_state = np.full(K, -1, dtype=np.int64)
         self._row_memory = np.full(1, np.nan)
-        scratch_start = int(bounds[1]) + 2 * rows * K + 2 * rows + 3 * K + rows
-        self._active_scratch = self._arena[scratch_start : scratch_start + active_set_scratch_size(rows, K)]
         self._constrained: dict[tuple[int, bool], DirectQP] = {}
         self._upper = self._qp.bupper  # the bounds of the coils' weights, x = w / w_max
         self._qp.blower[:] = 0.0
@@ -1157,8 +1154,8 @@ class Allocator:
                 # One soft row (two balls' barrier): its dual on the box solver, DAQP if that fails.
                 code = _solve_one_soft_row(p, F, z, self._consts, self._work, matrix[0], float(lower[0]),
                                            float(constraints.slack_weight), self._members, self._row_state,
-                                           self._row_memory, self._active_scratch, self._active_set_iterations,
-                                           out, pairs, excluded, slack)
+                                           self._row_memory, self._active_set_iterations, out, pairs, excluded,
+                                           slack)
             if code == _CODE_NOT_HANDLED:
                 qp = self._constrained_qp(matrix.shape[0], bool(constraints.soft))
                 settings = np.array([1.0 if constraints.soft else 0.0, float(constraints.slack_weight)])
