@@ -48,6 +48,40 @@ def test_kernel_matches_the_numpy_second_formulation(preset, plant):
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
 
 
+@pytest.mark.parametrize("model", ["exact", "simplified"])
+def test_lean_polar_derivative_matches_the_cartesian_kernel(bowl, model):
+    """disc_arc_derivative (polar frame, the lean batch step) == the general Cartesian kernel on both branches.
+
+    Tilted gravity, both branches on both sides of the join (the smooth extensions), and the axis.
+    """
+    system = PackedSystem.build(bowl, 1, plant="ideal")
+    env = system.env(0.0, np.zeros(16))
+    env[ex.ENV_GX], env[ex.ENV_GY], env[ex.ENV_GZ] = 0.3, -0.2, -9.8
+    env[ex.ENV_MODEL] = 1.0 if model == "simplified" else 0.0
+    par, kind = system.profiles.par, system.profiles.kind
+    assert kind[0] == ex.KIND_ARC
+    join, arc = par[0, ex.PROF_R], par[0, ex.PROF_ARC]
+    m, rb, k = system.ball[0, ex.BALL_MASS], system.ball[0, ex.BALL_RADIUS], system.ball[0, ex.BALL_K]
+    environment = ex.environment_scalars(env)
+    g = env[:3] / (1 + k)
+    rng = np.random.default_rng(11)
+    states = random_states(rng, 300, reach=par[0, ex.PROF_RHO_MAX])
+    states[0, :2] = 0.0  # the axis
+    states[1:40, :2] *= (join + rng.uniform(-2e-3, 2e-3, (39, 1))) / np.hypot(*states[1:40, :2].T)[:, None]
+    worst = 0.0
+    for branch in (0, 1):
+        for x, y, vx, vy, s in states:
+            if branch == 1 and np.hypot(x, y) < 0.5 * join:
+                continue  # the rim formula's extension is only ever used near the join (a cone point at the axis)
+            want = np.array(ex.point_derivative(x, y, vx, vy, s, kind, par, system.profiles.table, 0, system.effects.bumps,
+                                                system.coils, np.zeros((1, 16)), 0, m, rb, k, 1.0, environment,
+                                                0.0, 0.0, 0.0, branch, True)[:3])
+            got = np.array(ex.disc_arc_derivative(x, y, vx, vy, s, branch == 1, join, arc, 1 / arc, *g, k * rb / (1 + k),
+                                                  1 / rb, 0.0 if model == "simplified" else 1.0))
+            worst = max(worst, np.abs(got - want).max() / (np.abs(want).max() + 1e-3))
+    assert worst < 1e-12
+
+
 def test_tabulated_parabolic_rim_matches_its_profile(bowl):
     """The dense Hermite table of the offset parabola reproduces the OffsetProfile's z, z', z''."""
     platform = config.replace(bowl, surface={"kind": "parabolic", "parabola_coefficient": 6.0})

@@ -339,21 +339,54 @@ def point_derivative(x, y, vx, vy, s, kind, par, table, p, bumps, coils, weights
 
 
 @inline_jit
-def uniform_derivative(x, y, vx, vy, s, flat, join, arc, z0, m, rb, k, environment, branch):
-    """:func:`point_derivative` of the lean case in scalars only (analytic profile given by flat/join/arc/z0).
+def disc_arc_derivative(x, y, vx, vy, s, on_rim, join, arc, inv_arc, gx, gy, gz, beta, inv_rb, exact):
+    """(vxdot, vydot, sdot) of the lean case: a flat disc joined at rho = ``join`` to a circular-arc rim.
 
-    The same pieces (arc meridian, surface of revolution, :func:`rolling_rhs` with general False),
-    with nothing indexed: a loop over balls of this is vectorized by the compiler (SIMD).
+    The same model as :func:`rolling_rhs` (the ideal plant with coils off), written in the polar
+    frame (e, e_perp, z) of a surface of revolution so that it needs two square roots and one
+    division instead of three and four, and has no data-dependent branch (a loop over balls of it is
+    vectorized). With theta the meridian slope angle (sin = S, cos = C, tan = T), n = (-S e, C),
+    theta_dot = z'' C^2 v_r, omega = v_t / rho:
+
+        ndot      = -C theta_dot e - S omega e_perp - S theta_dot z
+        v . ndot  = -theta_dot v_r / C - S v_t omega
+        n x ndot  = C S omega e - theta_dot e_perp + S^2 omega z
+        sdot      = v_t (theta_dot - T v_r / rho) / r_b
+
+    On the arc (radius ``arc``, u = rho - join, q = sqrt(arc^2 - u^2)): S = u / arc, C = q / arc,
+    T = u / q, theta_dot = v_r / q; on the disc S = T = theta_dot = 0 and C = 1, which leaves the
+    acceleration exactly g (the horizontal acceleration is g_h plus terms along e and e_perp that
+    all carry S or theta_dot, so the undefined e at the axis never matters).
+
+    ``on_rim``: the branch (the arc's smooth extension is used for u < 0). ``gx, gy, gz``: gravity
+    divided by (1 + k); ``beta`` = k r_b / (1 + k); ``exact`` 1.0 (exact model) or 0.0 (simplified:
+    spin ignored, sdot = 0).
     """
-    rho = math.sqrt(x * x + y * y)
-    if branch == 0 or flat:
-        z, zp, zpp = z0, 0.0, 0.0
-    else:
-        z, zp, zpp = arc_meridian(rho - join, arc, z0)
-    z, fx, fy, fxx, fxy, fyy = revolution_surface(x, y, rho, z, zp, zpp)
-    gx, gy, gz = environment[0], environment[1], environment[2]
-    return rolling_rhs(vx, vy, s, fx, fy, fxx, fxy, fyy, m, rb, k, m * gx + 0.0, m * gy + 0.0, m * gz + 0.0, 0.0, 0.0, 0.0,
-                       environment, False)
+    rho = math.sqrt(max(x * x + y * y, 1e-300))
+    u = rho - join if on_rim else 0.0
+    q = math.sqrt(max(arc * arc - u * u, 1e-300))
+    # one division for both reciprocals
+    inv_product = 1.0 / (rho * q)
+    inv_rho = q * inv_product
+    inv_q = rho * inv_product
+    ex = x * inv_rho
+    ey = y * inv_rho
+    v_r = ex * vx + ey * vy
+    v_t = ex * vy - ey * vx
+    sin = u * inv_arc
+    cos = q * inv_arc if on_rim else 1.0
+    sec = arc * inv_q if on_rim else 1.0
+    tan = u * inv_q
+    theta_dot = v_r * inv_q if on_rim else 0.0
+    omega = v_t * inv_rho
+    v_ndot = -sec * theta_dot * v_r - sin * v_t * omega
+    g_normal = cos * gz - sin * (gx * ex + gy * ey)
+    spin = s * exact
+    # vdot = -(v . ndot) n + beta s (n x ndot) + g_t, horizontal part, less g_h: components along e, e_perp
+    along = sin * (v_ndot + g_normal + beta * spin * cos * omega)
+    across = -beta * spin * theta_dot
+    sdot = exact * v_t * (theta_dot - v_r * tan * inv_rho) * inv_rb
+    return gx + along * ex - across * ey, gy + along * ey + across * ex, sdot
 
 
 @jit

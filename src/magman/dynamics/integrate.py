@@ -30,7 +30,7 @@ from scipy.integrate import solve_ivp
 
 from . import exact as ex
 from .exact import (ball_derivative, ball_energy, branch_at, branch_of, environment_scalars, inline_jit, jit, join_branch,
-                    point_derivative, point_energy, surface_kernel, surface_point, uniform_derivative)
+                    point_derivative, point_energy, surface_kernel, surface_point, disc_arc_derivative)
 
 EVENT_ESCAPED, EVENT_COLLISION, EVENT_WALL, EVENT_SLIP = 1.0, 2.0, 3.0, 4.0
 EVENT_FIELDS = 5  # t, kind, ball, other ball (or -1), detail (impact / escape speed)
@@ -361,41 +361,54 @@ _lone_step_general = _lone_step_kernel(True)  # the lean case has its own column
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _uniform_step(X, Y, VX, VY, S, RHO, live, good, dt, flat, join, arc, z0, rim, m, rb, k, environment):
+def _uniform_step(X, Y, VX, VY, S, live, good, dt, flat, join, arc, rim, rb, k, environment):
     """One plain RK4 step of n identical lone balls held as columns (structure of arrays), in place.
 
-    The lean free motion with every ball alike (one analytic profile, one ball row): nothing in the
-    loop is indexed but the columns and nothing branches that the compiler cannot turn into
-    selects, so it runs on SIMD lanes. A ball whose step would cross the join or the rim keeps its
-    state and gets ``good`` False: the caller redoes that step with :func:`_step_episode`.
+    The lean free motion with every ball alike (one analytic profile, one ball row), by
+    :func:`exact.disc_arc_derivative`: nothing in the loop is indexed but the columns and every
+    condition is a select, so LLVM runs it on SIMD lanes (``live`` and ``good`` are float 0/1
+    columns because bool loads and short-circuit ``and`` keep the loop scalar). The branch test and
+    the end-of-step checks compare squared radii (no square root). A ball whose step would cross the
+    join or the rim keeps its state and gets ``good`` 0: the caller redoes that step with
+    :func:`_step_episode`.
     """
     half = 0.5 * dt
     sixth = dt / 6.0
+    inv_inertance = 1.0 / (1.0 + k)
+    gx, gy, gz = environment[0] * inv_inertance, environment[1] * inv_inertance, environment[2] * inv_inertance
+    beta = k * rb * inv_inertance
+    inv_rb = 1.0 / rb
+    inv_arc = 1.0 / arc
+    exact = 0.0 if environment[9] > 0.5 else 1.0
+    join2 = join * join
+    rim2 = rim * rim
+    # join_branch's band |rho - join| <= 1e-9 join, in squares
+    band = 2e-9 * join2
     for i in range(X.shape[0]):
-        x, y, vx, vy, s, rho0 = X[i], Y[i], VX[i], VY[i], S[i], RHO[i]
-        branch = 0 if flat else join_branch(rho0, x, y, vx, vy, join)
-        a0, a1 = vx, vy
-        a2, a3, a4, _, _, _ = uniform_derivative(x, y, vx, vy, s, flat, join, arc, z0, m, rb, k, environment, branch)
+        x, y, vx, vy, s = X[i], Y[i], VX[i], VY[i], S[i]
+        rho2 = x * x + y * y
+        outside = (rho2 > join2) if (abs(rho2 - join2) > band) else (x * vx + y * vy > 0.0)
+        on_rim = (not flat) & outside
+        a2, a3, a4 = disc_arc_derivative(x, y, vx, vy, s, on_rim, join, arc, inv_arc, gx, gy, gz, beta, inv_rb, exact)
         b0, b1 = vx + half * a2, vy + half * a3
-        b2, b3, b4, _, _, _ = uniform_derivative(x + half * a0, y + half * a1, b0, b1, s + half * a4, flat, join, arc, z0,
-                                                 m, rb, k, environment, branch)
+        b2, b3, b4 = disc_arc_derivative(x + half * vx, y + half * vy, b0, b1, s + half * a4, on_rim, join, arc, inv_arc,
+                                         gx, gy, gz, beta, inv_rb, exact)
         c0, c1 = vx + half * b2, vy + half * b3
-        c2, c3, c4, _, _, _ = uniform_derivative(x + half * b0, y + half * b1, c0, c1, s + half * b4, flat, join, arc, z0,
-                                                 m, rb, k, environment, branch)
+        c2, c3, c4 = disc_arc_derivative(x + half * b0, y + half * b1, c0, c1, s + half * b4, on_rim, join, arc, inv_arc,
+                                         gx, gy, gz, beta, inv_rb, exact)
         d0, d1 = vx + dt * c2, vy + dt * c3
-        d2, d3, d4, _, _, _ = uniform_derivative(x + dt * c0, y + dt * c1, d0, d1, s + dt * c4, flat, join, arc, z0, m, rb,
-                                                 k, environment, branch)
-        x1 = x + sixth * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
-        y1 = y + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
-        rho1 = math.sqrt(x1 * x1 + y1 * y1)
-        ok = live[i] and rho1 <= rim and (flat or ((rho1 > join) == (branch == 1)))
-        good[i] = ok
+        d2, d3, d4 = disc_arc_derivative(x + dt * c0, y + dt * c1, d0, d1, s + dt * c4, on_rim, join, arc, inv_arc,
+                                         gx, gy, gz, beta, inv_rb, exact)
+        x1 = x + sixth * (vx + 2.0 * b0 + 2.0 * c0 + d0)
+        y1 = y + sixth * (vy + 2.0 * b1 + 2.0 * c1 + d1)
+        rho2_end = x1 * x1 + y1 * y1
+        ok = (live[i] > 0.5) & (rho2_end <= rim2) & (flat | ((rho2_end > join2) == on_rim))
+        good[i] = 1.0 if ok else 0.0
         X[i] = x1 if ok else x
         Y[i] = y1 if ok else y
         VX[i] = vx + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2) if ok else vx
         VY[i] = vy + sixth * (a3 + 2.0 * b3 + 2.0 * c3 + d3) if ok else vy
         S[i] = s + sixth * (a4 + 2.0 * b4 + 2.0 * c4 + d4) if ok else s
-        RHO[i] = rho1 if ok else rho0
 
 
 def _lone_balls_kernel(general: bool, parallel: bool):
@@ -445,23 +458,23 @@ def _lone_balls_kernel(general: bool, parallel: bool):
             VX = np.empty(n)
             VY = np.empty(n)
             S = np.empty(n)
-            live = np.empty(n, dtype=np.bool_)
-            good = np.empty(n, dtype=np.bool_)
+            live = np.empty(n)
+            good = np.empty(n)
             for i in range(n):
                 e = first + i
                 X[i], Y[i], VX[i], VY[i], S[i] = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
-                live[i] = active[e, 0]
+                live[i] = 1.0 if active[e, 0] else 0.0
             p0 = int(ball[first, 0, ex.BALL_PROFILE])
-            m0, rb0, k0 = ball[first, 0, ex.BALL_MASS], ball[first, 0, ex.BALL_RADIUS], ball[first, 0, ex.BALL_K]
+            rb0, k0 = ball[first, 0, ex.BALL_RADIUS], ball[first, 0, ex.BALL_K]
             flat = kind[p0] == ex.KIND_FLAT
-            join, arc, z0, rim = par[p0, ex.PROF_R], par[p0, ex.PROF_ARC], par[p0, ex.PROF_Z0], par[p0, ex.PROF_RHO_MAX]
+            join, arc, rim = par[p0, ex.PROF_R], par[p0, ex.PROF_ARC], par[p0, ex.PROF_RHO_MAX]
             slot = 0
             for step in range(n_steps + 1):
                 if step > 0 and not general:
                     # lean: identical balls (lean_case), columns on SIMD lanes; crossings by the general step
-                    _uniform_step(X, Y, VX, VY, S, rho, live, good, dt, flat, join, arc, z0, rim, m0, rb0, k0, environment)
+                    _uniform_step(X, Y, VX, VY, S, live, good, dt, flat, join, arc, rim, rb0, k0, environment)
                     for i in range(n):
-                        if live[i] and not good[i]:
+                        if live[i] > good[i]:
                             e = first + i
                             states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4] = (
                                 X[i], Y[i], VX[i], VY[i], S[i])
@@ -470,8 +483,7 @@ def _lone_balls_kernel(general: bool, parallel: bool):
                                           pos3, events, event_count, e)
                             X[i], Y[i], VX[i], VY[i], S[i] = (states[e, 0, 0], states[e, 0, 1], states[e, 0, 2],
                                                               states[e, 0, 3], states[e, 0, 4])
-                            rho[i] = _rho(states[e], 0)
-                            live[i] = active[e, 0]
+                            live[i] = 1.0 if active[e, 0] else 0.0
                     if step % save_every == 0 or step == n_steps:
                         for i in range(n):
                             e = first + i
@@ -490,7 +502,8 @@ def _lone_balls_kernel(general: bool, parallel: bool):
                         x, y, vx, vy, s = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
                         p = int(ball[e, 0, ex.BALL_PROFILE])
                         m, rb, k = ball[e, 0, ex.BALL_MASS], ball[e, 0, ex.BALL_RADIUS], ball[e, 0, ex.BALL_K]
-                        branch = branch_at(rho[e - first], x, y, vx, vy, kind, par, p)
+                        # rho afresh: the lean step carries none
+                        branch = branch_at(math.sqrt(x * x + y * y), x, y, vx, vy, kind, par, p)
                         for c in range(5):
                             states_out[slot, e, 0, c] = states[e, 0, c]
                         z, fx, fy, _, _, _ = surface_point(kind, par, table, p, bumps, x, y, branch, general)
