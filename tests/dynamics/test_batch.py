@@ -1,6 +1,9 @@
 """The lone-ball batch kernels (lean and general, serial and parallel) and the allocation-free plant step."""
 
+import platform
 import tracemalloc
+
+import numba
 
 import numpy as np
 import pytest
@@ -60,6 +63,17 @@ def test_lone_ball_kernel_equals_the_general_event_kernel(bowl, plant, coils_on)
     assert (~lone_active).any() and lone_active.any()  # both kinds of ball are exercised
     # the lone kernels fuse multiply-adds: the trajectories agree to rounding, amplified by the rim passes
     np.testing.assert_allclose(lone, general, rtol=0, atol=1e-9)
+
+
+@pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="x86 instruction names")
+def test_lean_column_step_compiles_to_simd_code():
+    # the batch benchmark's speed rests on this loop being vectorized: packed square roots (sqrtpd,
+    # on xmm or ymm lanes), which a bool column or a short-circuit `and` in the loop silently undoes
+    fresh = numba.njit(cache=False, error_model="numpy", fastmath={"contract"})(it._uniform_step.py_func)
+    columns = [np.zeros(8) for _ in range(7)]
+    environment = (0.0, 0.0, -9.81) + (0.0,) * 7
+    fresh(*columns, 1e-3, False, 0.05, 0.09, 0.095, 0.015, 0.4, environment)
+    assert "sqrtpd" in fresh.inspect_asm(fresh.signatures[0])
 
 
 @pytest.mark.slow  # compiles the parallel kernel (~30 s CPU cold) that only large batches and the benchmark use
