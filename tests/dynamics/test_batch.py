@@ -76,6 +76,35 @@ def test_lean_column_step_compiles_to_simd_code():
     assert "sqrtpd" in fresh.inspect_asm(fresh.signatures[0])
 
 
+@pytest.mark.parametrize("preset", ["filip2015", "flat"])
+def test_lean_column_step_takes_every_step_that_crosses_nothing(preset):
+    # a step the column step refuses is redone by the slow general step: it must refuse only
+    # crossings (a NaN on the flat profile, whose arc radius is 0, once refused every step)
+    from magman import config
+    from magman.dynamics import exact as ex
+
+    system = PackedSystem.build(config.load(preset), 1, plant="ideal")
+    par = system.profiles.par[0]
+    rb, k = system.ball[0, ex.BALL_RADIUS], system.ball[0, ex.BALL_K]
+    rng = np.random.default_rng(4)
+    rho = rng.uniform(0.0, 0.9 * par[ex.PROF_RHO_MAX], 64)
+    angle = rng.uniform(0, 2 * np.pi, 64)
+    columns = [rho * np.cos(angle), rho * np.sin(angle), *rng.normal(0, 0.01, (2, 64)), rng.normal(0, 5, 64)]
+    columns[0][0] = columns[1][0] = 0.0  # one ball on the axis
+    start = [c.copy() for c in columns]
+    live, good = np.ones(64), np.zeros(64)
+    flat = system.profiles.kind[0] == ex.KIND_FLAT
+    it._uniform_step(*columns, live, good, 1e-3, flat, par[ex.PROF_R], par[ex.PROF_ARC], par[ex.PROF_RHO_MAX], rb, k,
+                     ex.environment_scalars(system.env(0.0, np.zeros(16))))
+    join = par[ex.PROF_R]
+    far = flat | (np.abs(rho - join) > 1e-3)  # 10 mm/s for 1 ms cannot reach the join from 1 mm
+    assert good[far].all()
+    assert all(np.isfinite(c).all() for c in columns)
+    disc = flat | (rho < join - 1e-3)  # on the disc the ball moves straight at its speed
+    np.testing.assert_allclose(columns[0][disc], (start[0] + 1e-3 * start[2])[disc], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(columns[1][disc], (start[1] + 1e-3 * start[3])[disc], rtol=0, atol=1e-15)
+
+
 @pytest.mark.slow  # compiles the parallel kernel (~30 s CPU cold) that only large batches and the benchmark use
 def test_parallel_lone_kernel_equals_the_serial_one(bowl):
     count = 100

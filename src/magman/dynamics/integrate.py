@@ -378,7 +378,7 @@ def _uniform_step(X, Y, VX, VY, S, live, good, dt, flat, join, arc, rim, rb, k, 
     gx, gy, gz = environment[0] * inv_inertance, environment[1] * inv_inertance, environment[2] * inv_inertance
     beta = k * rb * inv_inertance
     inv_rb = 1.0 / rb
-    inv_arc = 1.0 / arc
+    inv_arc = 0.0 if flat else 1.0 / arc  # a flat profile has no arc (0): sin = 0 * inf would be NaN
     exact = 0.0 if environment[9] > 0.5 else 1.0
     join2 = join * join
     rim2 = rim * rim
