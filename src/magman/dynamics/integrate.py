@@ -423,8 +423,9 @@ def _lone_balls_kernel(general: bool, parallel: bool):
     rim is redone by the general event-handling :func:`_step_episode` after the chunk's loop.
 
     ``general`` is a compile-time constant: False builds the lean variant for analytic profiles,
-    no unevenness, coils off, no drag and no rolling resistance (the ideal plant's free motion),
-    in which the code of those effects is left out (see :func:`exact.rolling_rhs`).
+    no unevenness, coils off, no drag and no rolling resistance (the ideal plant's free motion) and
+    alike balls (:func:`lean_case`): it steps the chunk as columns with :func:`_uniform_step`, and
+    its saved diagnostics leave the code of those effects out (see :func:`exact.rolling_rhs`).
     """
 
     def run_lone_balls(states, active, t0, dt, n_steps, save_every, ball, kind, par, table, bumps, env, coils, weights,
