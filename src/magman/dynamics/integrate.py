@@ -680,6 +680,61 @@ def advance_plant(weights, w_buffer, env_coils_on, env_coils_off, eddy_drag, sta
     return event_count[0], contacts[0], min_distance[0]
 
 
+# PlantSimulator's buffers packed into one flat arena per dtype, so that an advance is a compiled
+# call of a few arguments: numba unboxes every array argument on each call (~0.15-0.3 us apiece),
+# which for advance_plant's 20 arrays cost more than the four RK4 steps of one ball it runs.
+# ``layout`` holds, per field in the order below, its offset in its arena and up to 4 dimensions.
+PLANT_FLOAT_FIELDS = ("w", "env_coils_on", "env_coils_off", "states", "min_distance", "events", "ball", "par", "table",
+                      "bumps", "coils", "states_out", "energy_out", "slip_out", "load_out")
+PLANT_INT_FIELDS = ("event_count", "contacts", "kind")
+PLANT_FLAG_FIELDS = ("active", "touching", "slipping")
+(_P_W, _P_ENV_ON, _P_ENV_OFF, _P_STATES, _P_MIN_DISTANCE, _P_EVENTS, _P_BALL, _P_PAR, _P_TABLE, _P_BUMPS, _P_COILS,
+ _P_STATES_OUT, _P_ENERGY_OUT, _P_SLIP_OUT, _P_LOAD_OUT, _P_EVENT_COUNT, _P_CONTACTS, _P_KIND, _P_ACTIVE, _P_TOUCHING,
+ _P_SLIPPING) = range(len(PLANT_FLOAT_FIELDS) + len(PLANT_INT_FIELDS) + len(PLANT_FLAG_FIELDS))
+PLANT_LAYOUT_WIDTH = 5  # offset, then 4 dimensions (1 where unused)
+
+
+@inline_jit
+def _field1(arena, layout, f):
+    o = layout[PLANT_LAYOUT_WIDTH * f]
+    return arena[o : o + layout[PLANT_LAYOUT_WIDTH * f + 1]]
+
+
+@inline_jit
+def _field2(arena, layout, f):
+    o = PLANT_LAYOUT_WIDTH * f
+    d0, d1 = layout[o + 1], layout[o + 2]
+    return arena[layout[o] : layout[o] + d0 * d1].reshape((d0, d1))
+
+
+@inline_jit
+def _field3(arena, layout, f):
+    o = PLANT_LAYOUT_WIDTH * f
+    d0, d1, d2 = layout[o + 1], layout[o + 2], layout[o + 3]
+    return arena[layout[o] : layout[o] + d0 * d1 * d2].reshape((d0, d1, d2))
+
+
+@inline_jit
+def _field4(arena, layout, f):
+    o = PLANT_LAYOUT_WIDTH * f
+    d0, d1, d2, d3 = layout[o + 1], layout[o + 2], layout[o + 3], layout[o + 4]
+    return arena[layout[o] : layout[o] + d0 * d1 * d2 * d3].reshape((d0, d1, d2, d3))
+
+
+@jit
+def advance_plant_packed(weights, floats, ints, flags, layout, eddy_drag, t0, dt, n_steps):
+    """:func:`advance_plant` on the packed buffers of a PlantSimulator (fields ``PLANT_*_FIELDS``)."""
+    return advance_plant(
+        weights, _field2(floats, layout, _P_W), _field1(floats, layout, _P_ENV_ON), _field1(floats, layout, _P_ENV_OFF),
+        eddy_drag, _field3(floats, layout, _P_STATES), _field2(flags, layout, _P_ACTIVE),
+        _field3(flags, layout, _P_TOUCHING), t0, dt, n_steps, _field3(floats, layout, _P_BALL),
+        _field1(ints, layout, _P_KIND), _field2(floats, layout, _P_PAR), _field3(floats, layout, _P_TABLE),
+        _field2(floats, layout, _P_BUMPS), _field2(floats, layout, _P_COILS), _field4(floats, layout, _P_STATES_OUT),
+        _field3(floats, layout, _P_ENERGY_OUT), _field3(floats, layout, _P_SLIP_OUT), _field3(floats, layout, _P_LOAD_OUT),
+        _field3(floats, layout, _P_EVENTS), _field1(ints, layout, _P_EVENT_COUNT), _field1(ints, layout, _P_CONTACTS),
+        _field1(floats, layout, _P_MIN_DISTANCE), _field1(flags, layout, _P_SLIPPING))
+
+
 # ----------------------------------------------------------------------------------------------
 # accurate engine
 

@@ -18,7 +18,8 @@ import numpy as np
 from magman.errors import MagmanError
 
 from . import exact as ex
-from .integrate import EVENT_FIELDS, MAX_EVENTS, advance_plant
+from .integrate import (EVENT_FIELDS, MAX_EVENTS, PLANT_FLAG_FIELDS, PLANT_FLOAT_FIELDS, PLANT_INT_FIELDS,
+                        PLANT_LAYOUT_WIDTH, advance_plant_packed)
 from .simulate import PlantEvent, _events_from_buffer, _excitation_sum, centre_points, validate_states
 from .system import PackedSystem
 
@@ -52,44 +53,76 @@ class PlantSimulator:
         self.dt = 1.0 / platform.rates.plant if dt is None else float(dt)
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise MagmanError(f"dt = {dt}: must be a positive number of seconds")
-        self._states = states.reshape(1, count, 5).copy()
-        self._ball = self.system.ball.reshape(1, count, ex.BALL_SIZE).copy()
-        self._active = np.ones((1, count), dtype=np.bool_)
-        self._touching = np.zeros((1, count, count), dtype=np.bool_)
-        self._slipping = np.zeros(count, dtype=np.bool_)
         self._coil_count = self.system.coils.shape[0]
         self.t = 0.0
         self.contacts = 0
         self.min_distance = float("inf")
         self.events: list[PlantEvent] = []
-        # Everything advance() hands to the compiled kernel is built once here and reused: advance
-        # allocates nothing in the steady state (only the list of events, when there are some).
-        profiles = self.system.profiles
-        self._constant = (profiles.kind, profiles.par, profiles.table, self.system.effects.bumps, self.system.coils)
-        self._env_coils_on = self.system.env(0.0, np.ones(self._coil_count))
-        self._env_coils_off = self.system.env(0.0, np.zeros(self._coil_count))
         self._eddy = self.system.effects.eddy_damping != 0.0
-        self._w = np.zeros((1, self._coil_count))
-        self._event_buffer = np.zeros((1, MAX_EVENTS, EVENT_FIELDS))
-        self._event_count = np.zeros(1, dtype=np.int64)
-        self._contact_count = np.zeros(1, dtype=np.int64)
-        self._min_distance = np.full(1, np.inf)
+        # Everything advance() hands to the compiled kernel lives in three arenas (float, int, bool),
+        # built here and reused: advance allocates nothing in the steady state (only the list of
+        # events, when there are some) and passes four arrays instead of twenty.
+        profiles = self.system.profiles
+        self._fields = {
+            "w": np.zeros((1, self._coil_count)),
+            "env_coils_on": self.system.env(0.0, np.ones(self._coil_count)),
+            "env_coils_off": self.system.env(0.0, np.zeros(self._coil_count)),
+            "states": states.reshape(1, count, 5),
+            "min_distance": np.full(1, np.inf),
+            "events": np.zeros((1, MAX_EVENTS, EVENT_FIELDS)),
+            "ball": self.system.ball.reshape(1, count, ex.BALL_SIZE),
+            "par": profiles.par, "table": profiles.table, "bumps": self.system.effects.bumps, "coils": self.system.coils,
+            "event_count": np.zeros(1, dtype=np.int64), "contacts": np.zeros(1, dtype=np.int64), "kind": profiles.kind,
+            "active": np.ones((1, count), dtype=np.bool_),
+            "touching": np.zeros((1, count, count), dtype=np.bool_),
+            "slipping": np.zeros(count, dtype=np.bool_),
+        }
         self._capacity = 0
         self._held_duration, self._held_steps = math.nan, 0
         self._reserve(max(1, int(round(1.0 / (platform.rates.control * self.dt)))))
 
     def _reserve(self, steps: int) -> None:
-        """Per-step output buffers for ``steps`` steps (grown, never shrunk)."""
+        """Per-step output buffers for ``steps`` steps (grown, never shrunk); the arenas are rebuilt
+        around them, every other field keeps its contents."""
         if steps <= self._capacity:
             return
-        count = self._states.shape[1]
+        count = self._fields["states"].shape[1]
         slots = steps + 1
-        self._states_out = np.zeros((slots, 1, count, 5))
-        self._energy_out = np.zeros((slots, 1, count))
-        self._slip_out = np.zeros((slots, 1, count))
-        self._load_out = np.zeros((slots, 1, count))
+        fields = self._fields
+        fields["states_out"] = np.zeros((slots, 1, count, 5))
+        for name in ("energy_out", "slip_out", "load_out"):
+            fields[name] = np.zeros((slots, 1, count))
+        self._layout = np.ones(PLANT_LAYOUT_WIDTH * len(self._fields), dtype=np.int64)
+        first = 0
+        arenas = []
+        for names, dtype in ((PLANT_FLOAT_FIELDS, np.float64), (PLANT_INT_FIELDS, np.int64),
+                             (PLANT_FLAG_FIELDS, np.bool_)):
+            arenas.append(self._carve(names, dtype, first))
+            first += len(names)
+        self._floats, self._ints, self._flags = arenas
+        fields = self._fields
+        self._w, self._states, self._active = fields["w"], fields["states"], fields["active"]
+        self._ball, self._touching, self._slipping = fields["ball"], fields["touching"], fields["slipping"]
+        self._states_out, self._slip_out, self._load_out = fields["states_out"], fields["slip_out"], fields["load_out"]
+        self._event_buffer, self._event_count = fields["events"], fields["event_count"]
         self._capacity = steps
         self._last_step = 0
+
+    def _carve(self, names, dtype, first: int) -> np.ndarray:
+        """One arena holding the fields ``names`` (copied in), which become views of it; their offsets
+        and shapes go to the layout from row ``first`` on."""
+        arena = np.empty(sum(self._fields[name].size for name in names), dtype=dtype)
+        offset = 0
+        for row, name in enumerate(names, start=first):
+            value = self._fields[name]
+            view = arena[offset : offset + value.size].reshape(value.shape)
+            view[...] = value
+            self._fields[name] = view
+            entry = PLANT_LAYOUT_WIDTH * row
+            self._layout[entry] = offset
+            self._layout[entry + 1 : entry + 1 + value.ndim] = value.shape
+            offset += value.size
+        return arena
 
     @property
     def ball_count(self) -> int:
@@ -150,12 +183,8 @@ class PlantSimulator:
             # eddy damping follows the excitations sum(u) (numpy; off in the presets)
             clean = np.clip(np.nan_to_num(w, nan=0.0, posinf=0.0, neginf=0.0), 0.0, None)
             eddy_drag = self.system.effects.eddy_damping * _excitation_sum(self.system, clean)
-        kind, par, table, bumps, coils = self._constant
-        event_count, contacts, closest = advance_plant(
-            w, self._w, self._env_coils_on, self._env_coils_off, eddy_drag, self._states, self._active, self._touching,
-            self.t, self.dt, steps, self._ball, kind, par, table, bumps, coils, self._states_out, self._energy_out,
-            self._slip_out, self._load_out, self._event_buffer, self._event_count, self._contact_count,
-            self._min_distance, self._slipping)
+        event_count, contacts, closest = advance_plant_packed(w, self._floats, self._ints, self._flags, self._layout,
+                                                              eddy_drag, self.t, self.dt, steps)
         self._last_step = steps
         self.t = self.t + steps * self.dt
         if contacts:
