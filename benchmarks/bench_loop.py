@@ -5,7 +5,7 @@
    latency-adaptive estimator, the scenarios' default), so the states, frame arrivals and active sets are the real
    ones. Median and p99 over the steps. Target: median <= 100 us.
 2. One 30 s episode of oscillate-natural (camera, estimator, controller, allocator and the plant
-   at 1080 Hz on the exact clock, signals recorded): wall and CPU time and the real-time factor
+   at 1080 Hz on the exact clock, signals recorded): wall and thread CPU time and the real-time factor
    (the fastest of 3 episodes for the magman loop, 1 for the slow peer), then the CPU per control
    period of each block, of the recorders and of the scheduler's dispatch.
    Target: >= 50x real time.
@@ -89,14 +89,15 @@ def block_costs(platform) -> dict[str, float]:
     """CPU time (s) per control period of each block, of the recorders and of the scheduler in the running loop.
 
     "recorders" are the loop's signal recorders (scheduler hooks); "scheduler" is what remains of the run's
-    CPU time: the tick dispatch and the stop test. The process CPU clock costs about a microsecond per read
-    (a system call), so the cost of the timing itself, measured on a timed no-op, is taken off every figure.
+    CPU time: the tick dispatch and the stop test. The thread CPU clock (this thread's: see
+    :func:`time_episode`) costs about a microsecond per read (a system call), so the cost of the timing
+    itself, measured on a timed no-op, is taken off every figure.
     """
     loop = make_loop(platform)
     loop.run(1.0)
     totals: dict[str, float] = {}
     calls: dict[str, int] = {}
-    clock = time.process_time
+    clock = time.thread_time
 
     def timed(function, name):
         def wrapper(*args):
@@ -133,15 +134,17 @@ def block_costs(platform) -> dict[str, float]:
 
 def time_episode(platform, allocator=None, repeats: int = 1) -> tuple[float, dict, float]:
     """(wall s, record, CPU s) of one episode, the fastest of ``repeats`` (a shared machine's load only adds
-    time); CPU time is what the load inflates least."""
+    time); CPU time is what the load inflates least. CPU is this thread's (the loop runs in one):
+    the process clock also counts the BLAS worker threads that spin on the other core for a while
+    after the peer's numpy calls (0.13 s of a 0.55 s episode, measured)."""
     loop = make_loop(platform, allocator)
     loop.run(0.2)  # compile outside the timing
     best = None
     for _ in range(repeats):
         loop = make_loop(platform, allocator)
-        start, cpu = time.perf_counter(), time.process_time()
+        start, cpu = time.perf_counter(), time.thread_time()
         record = loop.run(EPISODE)
-        found = (time.perf_counter() - start, record, time.process_time() - cpu)
+        found = (time.perf_counter() - start, record, time.thread_time() - cpu)
         if best is None or found[2] < best[2]:
             best = found
     return best
