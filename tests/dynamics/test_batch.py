@@ -140,6 +140,32 @@ def test_plant_advance_allocates_nothing_in_the_steady_state(bowl):
     np.testing.assert_allclose(plant.states, reference.states[-1], rtol=0, atol=1e-15)
 
 
+def test_a_copied_or_pickled_plant_steps_like_the_original(bowl):
+    # its buffers are views of packed arenas: a copy must get its own arenas, views rebuilt
+    import copy
+    import pickle
+
+    plant = PlantSimulator(bowl, [[0.03, 0.0, 0.0, 0.1, 0.0]], plant="realistic")
+    weights = np.zeros(16)
+    weights[5] = 0.2 * plant.system.coil_model.w_max
+    for _ in range(5):
+        plant.advance(1 / 270, weights)
+    twins = [copy.deepcopy(plant), pickle.loads(pickle.dumps(plant))]
+    for _ in range(30):
+        plant.advance(1 / 270, weights)
+        for twin in twins:
+            twin.advance(1 / 270, weights)
+    for twin in twins:
+        np.testing.assert_array_equal(twin.states, plant.states)
+        np.testing.assert_array_equal(twin.last_slip_ratio, plant.last_slip_ratio)
+        assert twin.t == plant.t
+    # and the original was not touched by its copies' steps
+    alone = PlantSimulator(bowl, [[0.03, 0.0, 0.0, 0.1, 0.0]], plant="realistic")
+    for _ in range(35):
+        alone.advance(1 / 270, weights)
+    np.testing.assert_array_equal(alone.states, plant.states)
+
+
 def test_plant_reports_slip_once_per_episode_of_slipping(bowl):
     from magman import config
 

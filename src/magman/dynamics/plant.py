@@ -24,6 +24,12 @@ from .simulate import PlantEvent, _events_from_buffer, _excitation_sum, centre_p
 from .system import PackedSystem
 
 
+# attributes of PlantSimulator that are views of its packed fields (attribute -> field)
+_FIELD_ATTRIBUTES = {"_w": "w", "_states": "states", "_active": "active", "_ball": "ball", "_touching": "touching",
+                     "_slipping": "slipping", "_states_out": "states_out", "_slip_out": "slip_out",
+                     "_load_out": "load_out", "_event_buffer": "events", "_event_count": "event_count"}
+
+
 class PlantSimulator:
     """B balls on the platform, advanced in fixed steps under held coil weights.
 
@@ -92,6 +98,12 @@ class PlantSimulator:
         fields["states_out"] = np.zeros((slots, 1, count, 5))
         for name in ("energy_out", "slip_out", "load_out"):
             fields[name] = np.zeros((slots, 1, count))
+        self._pack()
+        self._capacity = steps
+        self._last_step = 0
+
+    def _pack(self) -> None:
+        """Copy every field into the arenas and make the fields (and the attributes) views of them."""
         self._layout = np.ones(PLANT_LAYOUT_WIDTH * len(self._fields), dtype=np.int64)
         first = 0
         arenas = []
@@ -100,13 +112,19 @@ class PlantSimulator:
             arenas.append(self._carve(names, dtype, first))
             first += len(names)
         self._floats, self._ints, self._flags = arenas
-        fields = self._fields
-        self._w, self._states, self._active = fields["w"], fields["states"], fields["active"]
-        self._ball, self._touching, self._slipping = fields["ball"], fields["touching"], fields["slipping"]
-        self._states_out, self._slip_out, self._load_out = fields["states_out"], fields["slip_out"], fields["load_out"]
-        self._event_buffer, self._event_count = fields["events"], fields["event_count"]
-        self._capacity = steps
-        self._last_step = 0
+        for attribute, name in _FIELD_ATTRIBUTES.items():
+            setattr(self, attribute, self._fields[name])
+
+    def __getstate__(self) -> dict:
+        # the views would be copied apart from their arenas: keep the fields, carve again on load
+        state = self.__dict__.copy()
+        for name in ("_floats", "_ints", "_flags", "_layout", *_FIELD_ATTRIBUTES):
+            del state[name]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._pack()
 
     def _carve(self, names, dtype, first: int) -> np.ndarray:
         """One arena holding the fields ``names`` (copied in), which become views of it; their offsets
