@@ -1,14 +1,17 @@
 """The lone-ball batch kernels (lean and general, serial and parallel) and the allocation-free plant step."""
 
+import copy
+import pickle
 import platform
 import tracemalloc
 
 import numba
-
 import numpy as np
 import pytest
 
+from magman import config
 from magman.dynamics import PlantSimulator, simulate
+from magman.dynamics import exact as ex
 from magman.dynamics import integrate as it
 from magman.dynamics.system import PackedSystem
 
@@ -71,7 +74,8 @@ def test_lean_column_step_compiles_to_simd_code():
     # on xmm or ymm lanes), which a bool column or a short-circuit `and` in the loop silently undoes
     fresh = numba.njit(cache=False, error_model="numpy", fastmath={"contract"})(it._uniform_step.py_func)
     columns = [np.zeros(8) for _ in range(7)]
-    environment = (0.0, 0.0, -9.81) + (0.0,) * 7
+    system = PackedSystem.build(config.load("filip2015"), 1, plant="ideal")
+    environment = ex.environment_scalars(system.env(0.0, np.zeros(16)))
     fresh(*columns, 1e-3, False, 0.05, 0.09, 0.095, 0.015, 0.4, environment)
     assert "sqrtpd" in fresh.inspect_asm(fresh.signatures[0])
 
@@ -80,9 +84,6 @@ def test_lean_column_step_compiles_to_simd_code():
 def test_lean_column_step_takes_every_step_that_crosses_nothing(preset):
     # a step the column step refuses is redone by the slow general step: it must refuse only
     # crossings (a NaN on the flat profile, whose arc radius is 0, once refused every step)
-    from magman import config
-    from magman.dynamics import exact as ex
-
     system = PackedSystem.build(config.load(preset), 1, plant="ideal")
     par = system.profiles.par[0]
     rb, k = system.ball[0, ex.BALL_RADIUS], system.ball[0, ex.BALL_K]
@@ -116,12 +117,18 @@ def test_parallel_lone_kernel_equals_the_serial_one(bowl):
     np.testing.assert_allclose(serial, parallel, rtol=0, atol=1e-13)
 
 
-def test_plant_advance_allocates_nothing_in_the_steady_state(bowl):
+def _driven_plant(bowl, periods):
+    """One ball on the realistic plant after ``periods`` control periods under one coil; (plant, weights)."""
     plant = PlantSimulator(bowl, [[0.03, 0.0, 0.0, 0.1, 0.0]], plant="realistic")
     weights = np.zeros(16)
     weights[5] = 0.2 * plant.system.coil_model.w_max
-    for _ in range(20):
+    for _ in range(periods):
         plant.advance(1 / 270, weights)
+    return plant, weights
+
+
+def test_plant_advance_allocates_nothing_in_the_steady_state(bowl):
+    plant, weights = _driven_plant(bowl, 20)
     tracemalloc.start()
     try:
         before = tracemalloc.get_traced_memory()[0]
@@ -142,14 +149,7 @@ def test_plant_advance_allocates_nothing_in_the_steady_state(bowl):
 
 def test_a_copied_or_pickled_plant_steps_like_the_original(bowl):
     # its buffers are views of packed arenas: a copy must get its own arenas, views rebuilt
-    import copy
-    import pickle
-
-    plant = PlantSimulator(bowl, [[0.03, 0.0, 0.0, 0.1, 0.0]], plant="realistic")
-    weights = np.zeros(16)
-    weights[5] = 0.2 * plant.system.coil_model.w_max
-    for _ in range(5):
-        plant.advance(1 / 270, weights)
+    plant, weights = _driven_plant(bowl, 5)
     twins = [copy.deepcopy(plant), pickle.loads(pickle.dumps(plant))]
     for _ in range(30):
         plant.advance(1 / 270, weights)
@@ -160,15 +160,11 @@ def test_a_copied_or_pickled_plant_steps_like_the_original(bowl):
         np.testing.assert_array_equal(twin.last_slip_ratio, plant.last_slip_ratio)
         assert twin.t == plant.t
     # and the original was not touched by its copies' steps
-    alone = PlantSimulator(bowl, [[0.03, 0.0, 0.0, 0.1, 0.0]], plant="realistic")
-    for _ in range(35):
-        alone.advance(1 / 270, weights)
+    alone, _ = _driven_plant(bowl, 35)
     np.testing.assert_array_equal(alone.states, plant.states)
 
 
 def test_plant_reports_slip_once_per_episode_of_slipping(bowl):
-    from magman import config
-
     slippery = config.replace(bowl, plant={"static_friction": 0.02})
     plant = PlantSimulator(slippery, [[0.0, 0.0, 0.0, 0.0, 0.0]], plant="ideal")
     strong = np.zeros(16)
