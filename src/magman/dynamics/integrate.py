@@ -682,7 +682,7 @@ def advance_plant(weights, w_buffer, env_coils_on, env_coils_off, eddy_drag, sta
 
 # PlantSimulator's buffers packed into one flat arena per dtype, so that an advance is a compiled
 # call of a few arguments: numba unboxes every array argument on each call (~0.15-0.3 us apiece),
-# which for advance_plant's 20 arrays cost more than the four RK4 steps of one ball it runs.
+# which for advance_plant's 22 arrays cost more than the four RK4 steps of one ball it runs.
 # ``layout`` holds, per field in the order below, its offset in its arena and up to 4 dimensions.
 PLANT_FLOAT_FIELDS = ("w", "env_coils_on", "env_coils_off", "states", "min_distance", "events", "ball", "par", "table",
                       "bumps", "coils", "states_out", "energy_out", "slip_out", "load_out")

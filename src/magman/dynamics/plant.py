@@ -67,7 +67,7 @@ class PlantSimulator:
         self._eddy = self.system.effects.eddy_damping != 0.0
         # Everything advance() hands to the compiled kernel lives in three arenas (float, int, bool),
         # built here and reused: advance allocates nothing in the steady state (only the list of
-        # events, when there are some) and passes four arrays instead of twenty.
+        # events, when there are some) and passes five arrays instead of twenty-two.
         profiles = self.system.profiles
         self._fields = {
             "w": np.zeros((1, self._coil_count)),
