@@ -30,6 +30,14 @@ METRIC_UNITS: dict[str, str] = {
     "coil_mean": "",
     "coil_max": "",
     "frames_dropped": "",
+    "success": "",
+    "sync_time": "s",
+    "phase_error_deg": "deg",
+    "held_time": "s",
+    "collisions": "",
+    "min_distance": "m",
+    "final_error": "m",
+    "estimate_rms": "m",
 }
 
 
@@ -41,50 +49,46 @@ def metrics_rows(metrics: dict[str, Any]) -> list[tuple[str, Any, str]]:
 def simulate_scenario(
     name: str,
     *,
-    preset: str = "filip2015",
+    preset: str | None = None,
     duration: float | None = None,
     seed: int = 0,
     plant: list[str] | None = None,
     out: Path | None = None,
     json_output: bool = False,
-    estimator: str = "adaptive",
+    estimator: str | None = None,
     vision: bool = False,
     save: bool = True,
 ) -> dict[str, Any]:
     """Run one scenario, write its run folder, print the metrics; returns the metrics."""
     from magman.io import RunLog
     from magman.loop.plant_options import parse_plant_options
-    from magman.loop.scenarios import ESTIMATORS, build_task, get_scenario, reference_positions, run_scenario
+    from magman.loop.runner import PlantMismatch
+    from magman.loop.scenarios import ESTIMATORS, build_task, get_scenario, run_scenario
 
     scenario = get_scenario(name)
-    if estimator not in ESTIMATORS:
+    if estimator is not None and estimator not in ESTIMATORS:
         raise MagmanError(f"--estimator = {estimator!r}: allowed {', '.join(ESTIMATORS)}")
     if seed < 0:
         raise MagmanError(f"--seed = {seed}: must be >= 0")
     if duration is not None and not duration > 0:
         raise MagmanError(f"--duration = {duration}: must be > 0 s")
+    preset = preset or scenario.preset
     platform = config.load(preset)
     # With the renderer and detector in the loop the measurement noise is the detector's own.
-    from magman.loop.runner import PlantMismatch
-
-    mismatch = parse_plant_options(plant or [], PlantMismatch(noise=0.0) if vision else None)
+    base = PlantMismatch(noise=0.0) if vision else scenario.mismatch
+    mismatch = parse_plant_options(plant or [], base)
     task = build_task(name, platform, seed)  # user errors (an unreachable path) before any run folder exists
-    meta = {"scenario": name, "seed": seed, "estimator": estimator, "plant_mismatch": mismatch.as_dict(),
+    meta = {"scenario": name, "seed": seed, "estimator": estimator or scenario.stack.estimator,
+            "plant_mismatch": mismatch.as_dict(), "preset": preset, "ball_count": scenario.ball_count,
             "duration_requested": duration if duration is not None else scenario.duration}
+    run = dict(duration=duration, seed=seed, mismatch=mismatch, estimator=estimator, vision=vision, task=task)
     if save:
-        with RunLog.create(out, name=name, platform=platform, meta=meta) as log:
-            result = run_scenario(name, platform, duration=duration, seed=seed, mismatch=mismatch,
-                                  estimator=estimator, log=log, vision=vision, task=task)
-            from magman.viz.loop_figures import plot_run_summary
-
-            t = result.record.channels["plant"]["t"]
-            figure = plot_run_summary(result.record, platform, title=f"{name} ({preset}, seed {seed})",
-                                      reference=reference_positions(result.task, t), metrics=result.metrics)
-            log.save_figure(figure, "summary")
+        with RunLog.create(out, name=name, platform=scenario.prepare(platform), meta=meta) as log:
+            result = run_scenario(name, platform, log=log, **run)
+            log.save_figure(_summary_figure(result, scenario, preset, seed), "summary")
             folder = log.folder
     else:
-        result = run_scenario(name, platform, duration=duration, seed=seed, mismatch=mismatch, estimator=estimator,
-                              vision=vision, task=task)
+        result = run_scenario(name, platform, **run)
         folder = None
     metrics = dict(result.metrics)
     if folder is not None:
@@ -98,10 +102,29 @@ def simulate_scenario(
     return metrics
 
 
-def _register(name: str, summary: str) -> None:
+def _summary_figure(result, scenario, preset: str, seed: int):
+    """The run's summary figure: the one-ball summary, or the several-ball paths, distances and phases."""
+    from magman.loop.scenarios import reference_positions
+
+    platform = scenario.prepare(config.load(preset))
+    if scenario.ball_count > 1:
+        from magman.loop.multiball_metrics import run_view
+        from magman.viz.multiball_figures import run_figure
+
+        return run_figure(run_view(scenario.name, seed, platform, result.task, result.record))
+    from magman.viz.loop_figures import plot_run_summary
+
+    t = result.record.channels["plant"]["t"]
+    return plot_run_summary(result.record, platform, title=f"{scenario.name} ({preset}, seed {seed})",
+                            reference=reference_positions(result.task, t), metrics=result.metrics)
+
+
+def _register(name: str, summary: str, default_preset: str, default_duration: float, default_estimator: str) -> None:
     def command(
-        preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
-        duration: float | None = typer.Option(None, "--duration", help="Simulated time (s); default per scenario."),
+        preset: str | None = typer.Option(None, "--preset",
+                                          help=f"Preset name or platform TOML file (default {default_preset})."),
+        duration: float | None = typer.Option(None, "--duration",
+                                              help=f"Simulated time (s); default {default_duration:g}."),
         seed: int = typer.Option(0, "--seed", help="Seed of the start, the camera noise and the plant's bumps."),
         plant: list[str] = typer.Option(
             [], "--plant",
@@ -110,9 +133,10 @@ def _register(name: str, summary: str) -> None:
         ),
         out: Path | None = typer.Option(None, "--out", help="Folder of run folders (default $MAGMAN_RUNS or ./runs)."),
         json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
-        estimator: str = typer.Option("adaptive", "--estimator",
-                                      help="adaptive (latency bank of delay-compensated estimators), delay "
-                                           "(compensated, nominal latency), observer, reset."),
+        estimator: str | None = typer.Option(None, "--estimator",
+                                             help=f"adaptive (latency bank of delay-compensated estimators), delay "
+                                                  f"(compensated, nominal latency), observer, reset (one ball); "
+                                                  f"default {default_estimator}."),
         vision: bool = typer.Option(False, "--vision",
                                     help="Render frames and run the real detector in the loop (slow; noise defaults to 0)."),
     ) -> None:
@@ -127,7 +151,7 @@ def _register_all() -> None:
     from magman.loop.scenarios import SCENARIOS
 
     for scenario in SCENARIOS.values():
-        _register(scenario.name, scenario.summary)
+        _register(scenario.name, scenario.summary, scenario.preset, scenario.duration, scenario.stack.estimator)
 
 
 _register_all()

@@ -16,7 +16,7 @@ COMMAND_MODULES = [
     "magman.cli.dynamics_cmd",
     "magman.cli.vision_cmd",
     "magman.cli.loop_cmd",
-    "magman.cli.multiball_cmd",
+    "magman.cli.study_cmd",
     "magman.cli.runtime_cmd",
     "magman.cli.demo_cmd",
 ]

@@ -35,12 +35,13 @@ def _timing_rows(metrics: dict[str, Any]) -> list[tuple[str, Any, str]]:
 @app.command("run")
 def run_command(
     task: str = typer.Option("oscillate-natural", "--task", help="Scenario task: regulate, oscillate-reference, "
-                             "oscillate-natural, track-circle, track-eight, apex."),
+                             "oscillate-natural, track-circle, track-eight, apex, sync2, sync3, swap."),
     coils: str = typer.Option("sim", "--coils", help="sim, or serial:PORT (e.g. serial:/dev/ttyACM0)."),
     camera: str = typer.Option("sim", "--camera", help="sim, a device (0, /dev/video0) or a video file."),
     duration: float | None = typer.Option(None, "--duration", help="Wall-clock seconds (default: the task's)."),
     out: Path | None = typer.Option(None, "--out", help=ROOT_HELP),
-    preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
+    preset: str | None = typer.Option(None, "--preset", help="Preset name or platform TOML file (default: the "
+                                      "task's, filip2015 or filip2015-small-ball for several balls)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the task's start and the simulated camera."),
     estimator: str | None = typer.Option(None, "--estimator", help="adaptive (latency bank), delay (compensated), "
                                          "observer, reset; default as magman simulate."),
@@ -59,14 +60,14 @@ def run_command(
     """Run a task on the wall clock: supervised (coils off on any fault), logged to a run folder."""
     from magman.io import RunLog
     from magman.loop.plant_options import parse_plant_options
-    from magman.loop.scenarios import DEFAULT_ESTIMATOR, ESTIMATORS, get_scenario
+    from magman.loop.scenarios import ESTIMATORS, get_scenario
     from magman.runtime import app as runtime_app
     from magman.runtime.driver import parse_coils_spec
     from magman.runtime.supervisor import SafetyLimits
 
     scenario = get_scenario(task)
     parse_coils_spec(coils)
-    estimator = estimator or DEFAULT_ESTIMATOR
+    estimator = estimator or scenario.stack.estimator
     if estimator not in ESTIMATORS:
         raise MagmanError(f"--estimator = {estimator!r}: allowed {', '.join(ESTIMATORS)}")
     duration = scenario.duration if duration is None else duration
@@ -78,15 +79,18 @@ def run_command(
         raise MagmanError(f"--frame-timeout = {frame_timeout}: must be > 0 frame periods")
     if not reply_timeout > 0:
         raise MagmanError(f"--reply-timeout = {reply_timeout}: must be > 0 s")
-    platform = config.load(preset)
+    preset = preset or scenario.preset
+    platform = scenario.prepare(config.load(preset))
     if rate is not None:
         platform = with_control_rate(platform, rate, serial=parse_coils_spec(coils)[0] == "serial")
-    mismatch = parse_plant_options(plant)
+    mismatch = parse_plant_options(plant, scenario.mismatch)
     limits = SafetyLimits.for_platform(platform, frame_timeout_periods=frame_timeout)
     if region is not None:
         limits = SafetyLimits(region_radius=region, frame_timeout_periods=frame_timeout)
     meta = {"scenario": task, "seed": seed, "estimator": estimator, "mode": "wall-clock", "coils": coils,
-            "camera": camera, "plant_mismatch": mismatch.as_dict(), "duration_requested": duration}
+            "camera": camera, "plant_mismatch": mismatch.as_dict(), "duration_requested": duration,
+            "preset": preset, "ball_count": scenario.ball_count,
+            "known_start": scenario.ball_count > 1 and camera == "sim"}
     with RunLog.create(out, name=f"run-{task}", platform=platform, meta=meta) as log:
         built = runtime_app.build(task, coils=coils, camera=camera, platform=platform, seed=seed,
                                   estimator=estimator, mismatch=mismatch, log=log, limits=limits, spin=spin,
@@ -130,12 +134,22 @@ def with_control_rate(platform: Any, rate: float, *, serial: bool) -> Any:
 
 def _save_summary(log: Any, built: Any, task: str) -> None:
     from magman.io import open_run
-    from magman.loop.runner import LoopRecord
+    from magman.loop.recorder import LoopRecord
     from magman.loop.scenarios import reference_positions
     from magman.viz.loop_figures import plot_run_summary
 
     run = open_run(log.folder)
-    record = LoopRecord(channels=run.channels, escaped=bool(run.metrics.get("escaped", False)))
+    record = LoopRecord(channels=run.channels, escaped=bool(run.metrics.get("escaped", False)),
+                        ball_count=built.task.ball_count, events=list(built.simulator.events))
+    if built.task.ball_count > 1:
+        from magman.loop.multiball_metrics import run_view
+        from magman.viz.multiball_figures import run_figure
+
+        record.summaries = {"plant": {"contacts": int(built.simulator.contacts),
+                                      "min_distance": float(built.simulator.min_distance)}}
+        view = run_view(task, int(run.meta.get("seed", 0)), built.platform, built.task, record)
+        log.save_figure(run_figure(view), "summary")
+        return
     t = run.channels["plant"]["t"]
     figure = plot_run_summary(record, built.platform, title=f"magman run {task} (wall clock)",
                               reference=reference_positions(built.task, t), metrics=run.metrics)
@@ -153,20 +167,22 @@ def replay_command(
 ) -> None:
     """Re-run estimator and controller on a run's logged measurements; writes a replay run folder."""
     from magman.io import RunLog, open_run, resolve_run
-    from magman.runtime.replay import REPLAY_COLUMNS, replay
+    from magman.runtime.replay import replay
 
-    source = open_run(resolve_run(run, root))
+    source = open_run(resolve_run(run, root, skip_replays=True))
     result = replay(source, estimator=estimator, scenario=scenario)
 
     meta = {"replay_of": str(source.folder), "scenario": result.metrics["scenario"], "seed": source.meta.get("seed"),
-            "estimator": result.metrics["estimator"]}
+            "estimator": result.metrics["estimator"], "ball_count": result.metrics["ball_count"]}
     target = out if out is not None else (root if root is not None else source.folder.parent)
     with RunLog.create(target, name=f"replay-{source.name}"[:80], platform=source.platform, meta=meta) as log:
         for name in ("camera", "plant"):
             if name in source.channels:
                 columns = source.channels[name]
                 log.channel(name, list(columns)).extend(np.column_stack([columns[c] for c in columns]))
-        log.channel("control", REPLAY_COLUMNS).extend(np.column_stack([result.channels[c] for c in REPLAY_COLUMNS]))
+        for name in ("control", "coils"):
+            columns = result.channels[name]
+            log.channel(name, list(columns)).extend(np.column_stack([columns[c] for c in columns]))
         log.write_metrics(result.metrics)
         folder = log.folder
     metrics = {**result.metrics, "run_folder": str(folder)}
@@ -175,7 +191,7 @@ def replay_command(
     else:
         units = {"estimate_difference_rms": "m", "force_difference_rms": "N", "logged_position_error_rms": "m",
                  "replay_position_error_rms": "m", "logged_velocity_error_rms": "m/s",
-                 "replay_velocity_error_rms": "m/s"}
+                 "replay_velocity_error_rms": "m/s", "estimate_difference_max": "m"}
         print_table(f"replay of {source.folder.name}", [(k, v, units.get(k, ""))
                                                         for k, v in metrics.items() if k != "replay_of"])
 

@@ -507,8 +507,12 @@ def list_runs(root: str | Path | None = None) -> list[RunInfo]:
     return sorted(infos, key=lambda info: (info.start_time, info.folder.name))
 
 
-def resolve_run(spec: str | Path, root: str | Path | None = None) -> Path:
-    """A run folder from a path, a folder name under ``root``, a unique substring of one, or ``latest``."""
+def resolve_run(spec: str | Path, root: str | Path | None = None, *, skip_replays: bool = False) -> Path:
+    """A run folder from a path, a folder name under ``root``, a unique substring of one, or ``latest``.
+
+    ``skip_replays``: ``latest`` means the newest run that is not itself a replay (``magman replay
+    latest`` twice replays the same run, not the first replay).
+    """
     path = Path(spec)
     if (path / "meta.json").is_file():
         return path
@@ -516,8 +520,10 @@ def resolve_run(spec: str | Path, root: str | Path | None = None) -> Path:
     if (root / str(spec) / "meta.json").is_file():
         return root / str(spec)
     runs = list_runs(root)
-    if str(spec) in ("latest", "last") and runs:
-        return runs[-1].folder
+    if str(spec) in ("latest", "last"):
+        candidates = [r for r in runs if not (skip_replays and r.name.startswith("replay-"))]
+        if candidates:
+            return candidates[-1].folder
     matches = [info.folder for info in runs if str(spec) in info.folder.name]
     if len(matches) == 1:
         return matches[0]

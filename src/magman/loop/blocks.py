@@ -12,16 +12,25 @@ tick counter gives ``t``, on hardware the runtime's wall-clock loop does. The pl
 camera are blocks like the others, so a hardware coil driver and a frame grabber replace them
 without the estimator, controller or allocator noticing.
 
-Signal names that the one-ball loop uses (the contract between the blocks of this package):
+Signal names of the control loop, for any number of balls B (the names blocks agree on):
 
-``plant_state``   (B, 5) true states (x, y, vx, vy, s), published by the plant block
-``escaped``       (B,) bool, published by the plant block
-``measurement``   :class:`Measurement`, the newest camera measurement (held between frames)
-``estimate``      :class:`Estimate`, the estimator's state of the controlled ball now
-``force_desired`` (2,) N, the task controller's request
-``weights``       (K,) coil weights w = f(i)^2 to hold until the next control step
-``excitation``    (K,) coil excitations u in [0, 1]
-``force_applied`` (2,) N, the force those weights produce at the estimated position (model)
+``plant_state``      (B, 5) true states (x, y, vx, vy, s), published by a simulated plant block
+``plant_time``       time (s) the published plant state refers to
+``escaped``          (B,) bool, published by a simulated plant block
+``measurement``      :class:`Measurement`, the newest camera measurement (held between frames); its
+                     rows are in ball order (simulated camera with identities) or an unordered set
+                     of detections (a real detector, the several-ball simulated camera)
+``estimate``         :class:`Estimate`, the estimator's state of every ball now
+``force_desired``    (B, 2) N, the task controller's request
+``weights``          (K,) coil weights w = f(i)^2 to hold until the next control step
+``excitation``       (K,) coil excitations u in [0, 1]
+``force_applied``    (B, 2) N, the force those weights produce at the estimated positions (model)
+``allocation_status`` str, one of ``magman.actuation.allocation.STATUSES`` or ``"off"``
+``barrier_active``   bool, the pair barrier's constraints shaped this step's allocation
+``driver_reply``     the coil driver's answer to this step's command (wall clock only)
+
+A block declares what it reads (``inputs``) and writes (``outputs``); a
+:class:`~magman.loop.diagram.Diagram` checks the wiring before anything runs.
 """
 
 from __future__ import annotations
@@ -95,18 +104,36 @@ class Measurement:
         return self.positions[0]
 
 
-@dataclass(slots=True)
 class Estimate:
-    """The estimator's belief about the controlled ball at the time of the control step.
+    """The estimator's belief about every ball at the time of the control step.
 
-    Mutable: :class:`~magman.loop.components.EstimatorBlock` publishes one object per block and
-    overwrites its time and arrays in place every step (no allocation in the tick), so a consumer
-    that keeps an estimate beyond the current step must copy it.
+    ``positions`` and ``velocities`` are (B, 2); ``position`` and ``velocity`` are views of the
+    first ball's row (the one-ball controllers' inputs). Mutable:
+    :class:`~magman.loop.components.EstimatorBlock` publishes one object per block and overwrites
+    its time and arrays in place every step (no allocation in the tick), so a consumer that keeps an
+    estimate beyond the current step must copy it.
     """
 
-    time: float
-    position: np.ndarray
-    velocity: np.ndarray
+    __slots__ = ("time", "positions", "velocities", "position", "velocity")
+
+    def __init__(self, time: float, positions: np.ndarray, velocities: np.ndarray):
+        self.time = time
+        self.positions = positions if positions.ndim == 2 else positions.reshape(1, 2)
+        self.velocities = velocities if velocities.ndim == 2 else velocities.reshape(1, 2)
+        self.position = self.positions[0]
+        self.velocity = self.velocities[0]
+
+    @classmethod
+    def unknown(cls, ball_count: int = 1, time: float = 0.0) -> Estimate:
+        """An estimate before the estimator has started: NaN everywhere."""
+        return cls(time, np.full((ball_count, 2), np.nan), np.full((ball_count, 2), np.nan))
+
+    @property
+    def ball_count(self) -> int:
+        return self.positions.shape[0]
+
+    def __repr__(self) -> str:
+        return f"Estimate(time={self.time!r}, positions={self.positions.tolist()}, velocities={self.velocities.tolist()})"
 
 
 class Block(ABC):

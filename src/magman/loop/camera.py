@@ -106,6 +106,10 @@ def _finish_mean(mean, divisor, noise, escaped):
     return found
 
 
+#: Offset of the seed of the detection order (``unordered``) from the noise seed: its own stream, so
+#: the noise of a frame does not depend on whether the rows are shuffled.
+DETECTION_ORDER_SEED = 7919
+
 #: Frames of measurement noise drawn at once (when frames are never dropped; a drop draw between two
 #: frames' noise keeps one frame per draw so that the random sequence is the same either way).
 NOISE_BLOCK = 512
@@ -138,6 +142,12 @@ class CameraBlock(Block):
         Seed of the noise and drop generator (reset() restarts the same sequence).
     vision : VisionPipeline, optional
         Render + detect + ray cast instead of the analytic exposure average.
+    ball_count : int, optional
+        Balls in the frame (default: the platform's).
+    unordered : bool
+        Deliver what a blob detector gives: the found centres only (N <= B rows) in a random
+        order (seeded apart from the noise), so that the estimator side has to associate them with
+        the balls. Default False: rows in ball order, NaN rows for balls not found.
 
     Inputs ``plant_state`` (B, 5) and optionally ``escaped`` (B,); output ``measurement``.
     """
@@ -161,6 +171,7 @@ class CameraBlock(Block):
         vision=None,
         ball_count: int | None = None,
         timestamped: bool = False,
+        unordered: bool = False,
     ):
         cam = platform.camera
         self.period = exact_period(period) if period is not None else period_from_rate(platform.rates.control)
@@ -189,10 +200,12 @@ class CameraBlock(Block):
         self.vision = vision
         self.timestamped = bool(timestamped)
         self.ball_count = ball_count if ball_count is not None else len(platform.balls)
+        self.unordered = bool(unordered)
         self.reset()
 
     def reset(self) -> None:
         self._rng = np.random.default_rng(self.seed)
+        self._order_rng = np.random.default_rng(self.seed + DETECTION_ORDER_SEED)
         self._noise_bank = np.empty((0, self.ball_count, 2))
         self._noise_index = 0
         self._steps = 0
@@ -214,6 +227,11 @@ class CameraBlock(Block):
 
     def initial_outputs(self):
         return {"measurement": self.no_measurement(self.ball_count)}
+
+    def summary(self) -> dict[str, int]:
+        """Frame counters of the run so far."""
+        return {"frames_taken": self.frames_taken, "frames_dropped": self.frames_dropped,
+                "frames_delivered": self.frames_delivered}
 
     @staticmethod
     def no_measurement(ball_count: int = 1) -> Measurement:
@@ -291,6 +309,10 @@ class CameraBlock(Block):
         while pending and pending[0].arrival <= t + TIME_EPS:
             newest = pending.popleft()
             self.frames_delivered += 1
+        if self.unordered:
+            found = newest.positions[np.all(np.isfinite(newest.positions), axis=1)]
+            newest = Measurement(newest.sequence, newest.time, newest.arrival,
+                                 found[self._order_rng.permutation(len(found))])
         return {"measurement": newest}
 
 

@@ -198,3 +198,11 @@ def coil_metrics(excitation) -> dict[str, float]:
     if u.size == 0:
         return {"coil_mean": NAN, "coil_max": NAN}
     return {"coil_mean": float(u.mean()), "coil_max": float(u.max())}
+
+
+def status_counts(codes) -> dict[str, int]:
+    """How many control steps ended with each allocation status (from the control channel's codes)."""
+    from .channels import status_name
+
+    values, counts = np.unique(np.asarray(codes, dtype=float), return_counts=True)
+    return {status_name(v): int(c) for v, c in zip(values, counts)}

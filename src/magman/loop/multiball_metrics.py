@@ -18,6 +18,9 @@ error is wrap(lag - psi_b), psi_b the commanded lag. Two samples per period per 
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import Any
+
 import numpy as np
 
 from magman.control.cascade import wrap_angle
@@ -96,8 +99,55 @@ def pair_distances(positions: np.ndarray) -> np.ndarray:
     return np.linalg.norm(positions[:, i] - positions[:, j], axis=-1)
 
 
-def scenario_metrics(run) -> dict:
-    """The metrics dict of a :class:`magman.loop.multiball.MultiBallRun`."""
+@dataclass
+class MultiBallRun:
+    """A several-ball run as the metrics and figures see it: traces at the control rate."""
+
+    scenario: str
+    seed: int
+    platform: Any
+    t: np.ndarray
+    states: np.ndarray  # (N, B, 5) true
+    estimates: np.ndarray  # (N, B, 2) estimated positions
+    excitation: np.ndarray  # (N, K)
+    slack: np.ndarray  # (N,) largest barrier slack per step
+    lags: np.ndarray  # (B,) phase lags the controller held (sync scenarios)
+    axes: np.ndarray  # (B, 2) oscillation axes (sync scenarios)
+    start: np.ndarray  # (B, 2)
+    metrics: dict = field(default_factory=dict)
+    events: list = field(default_factory=list)
+    contacts: int = 0
+    min_distance: float = float("nan")
+    reference: Any = None
+
+
+def run_view(name: str, seed: int, platform, task, record) -> MultiBallRun:
+    """The :class:`MultiBallRun` of a recorded run (``magman.loop.recorder.LoopRecord``) of a task."""
+    B = record.ball_count
+    plant = record.channels["plant"]
+    control = record.channels["control"]
+    rows = slice(1, None)  # the plant's first row is the initial state; the control rows follow the steps
+    t = plant["t"][rows]
+    states = record.plant_states()[rows]
+    estimates = np.stack([np.column_stack([control[f"x_est{b}"], control[f"y_est{b}"]]) for b in range(B)], axis=1)
+    barrier = record.channels.get("barrier")
+    slack = barrier["slack"] if barrier is not None else np.zeros(0)
+    plant_summary = next((s for s in record.summaries.values() if "contacts" in s), {})
+    controller = task.controller
+    is_sync = task.kind == "sync"
+    return MultiBallRun(
+        scenario=name, seed=seed, platform=platform, t=t, states=states, estimates=estimates,
+        excitation=record.excitation(), slack=slack,
+        lags=np.asarray(controller.lags if is_sync else np.zeros(B)),
+        axes=np.asarray(controller.axes if is_sync else np.zeros((B, 2))),
+        start=task.initial_states[:, :2].copy(), events=list(record.events),
+        contacts=int(plant_summary.get("contacts", 0)), min_distance=float(plant_summary.get("min_distance", np.nan)),
+        reference=None if is_sync else controller,
+    )
+
+
+def scenario_metrics(run: MultiBallRun) -> dict:
+    """The metrics dict of a :class:`MultiBallRun`."""
     t = run.t
     positions = run.states[:, :, :2]
     contact_times = [e.t for e in run.events if getattr(e, "kind", "") == "collision"]

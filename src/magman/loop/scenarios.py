@@ -1,4 +1,4 @@
-"""Closed-loop scenarios for one ball: what to do, from where, and how it is scored.
+"""The scenario registry: every closed-loop task, for one ball or several, what it asks and how it is scored.
 
 =====================  ===========================================================================
 ``regulate``           hold the ball at the centre, from rest at a random point of the flat
@@ -7,12 +7,22 @@
 ``track-circle``       follow a circle of 30 mm radius (period 3 s), checked for reachability first
 ``track-eight``        follow a figure eight (35 mm half-width, period 5 s)
 ``apex``               launch the ball along x up the rim to a commanded apex height (3 shots)
+``sync2``              two balls on perpendicular axes, a quarter period apart (thesis §5.7)
+``sync3``              three balls on axes 60 deg apart, a third of a period apart
+``swap``               two balls exchange their positions without touching
 =====================  ===========================================================================
 
-Every scenario uses the latency-adaptive bank of delay-compensated estimators unless told otherwise, the
-nominal platform on the controller side and a :class:`~magman.loop.runner.PlantMismatch` on the
-plant side. Starts are seeded: a ball at rest at a random point (oscillation, regulation) or
-near the start of the path (tracking).
+A :class:`Scenario` builds a :class:`Task` (the controller and the start) from the nominal
+platform and a seeded generator, and says how its control stack is made
+(:class:`~magman.loop.stack.StackOptions`), what the plant side differs by default
+(:class:`~magman.loop.runner.PlantMismatch`) and how a run is scored. :func:`run_scenario` runs
+any of them on the exact clock; ``magman run`` runs the same tasks on the wall clock
+(``magman.runtime.app``) and ``magman replay`` replays them.
+
+Several balls use the multi-ball rates (camera 35 Hz as in thesis §5.7, control 210 Hz, plant
+1050 Hz), the latency-compensated estimator per ball with association of unordered detections,
+the allocation told each ball's centre height, and the pair barrier. Their starts: balls at rest
+on the flat, at least 30 mm apart.
 """
 
 from __future__ import annotations
@@ -23,10 +33,13 @@ from typing import Any
 
 import numpy as np
 
+from magman import config
 from magman.errors import MagmanError
 
 from . import metrics as m
-from .runner import ClosedLoop, LoopRecord, PlantMismatch
+from .recorder import LoopRecord
+from .runner import PlantMismatch, simulated_loop
+from .stack import DEFAULT_ESTIMATOR, ESTIMATORS, StackOptions, make_estimator
 
 #: Flat-region speed of the oscillation tasks (thesis §5.5.2: 24 cm/s).
 TARGET_SPEED = 0.24
@@ -38,12 +51,10 @@ APEX_SHOTS = 3
 CIRCLE_RADIUS, CIRCLE_PERIOD = 0.03, 3.0
 #: Half-width and period of ``track-eight``.
 EIGHT_SIZE, EIGHT_PERIOD = 0.035, 5.0
-ESTIMATORS = ("adaptive", "delay", "observer", "reset")
-#: The scenarios' estimator: the latency bank (delay-compensated members for 0 to 1.5 extra frames).
-#: An unknown extra frame of camera delay otherwise lags the along-axis estimate by v x 22 ms and
-#: the allocation computes the coil forces for a ball 5 mm away (cross RMS 1.4-2.0 mm instead of
-#: 0.7); the bank costs about twice one delay-compensated estimator (~55 vs ~26 us per step).
-DEFAULT_ESTIMATOR = "adaptive"
+#: Multi-ball rates (thesis §5.7: camera 35 Hz with two balls), integer multiples of each other.
+MULTIBALL_CAMERA_RATE = 35.0
+MULTIBALL_CONTROL_RATE = 210.0
+MULTIBALL_PLANT_RATE = 1050.0
 #: Bandwidth (rad/s) of the cross-axis loop of the oscillation tasks (thesis gains: about 4 rad/s).
 CROSS_BANDWIDTH = 10.0
 #: Bandwidth (rad/s) of the along-axis loop of ``oscillate-reference`` (thesis gains: about 4 rad/s).
@@ -56,7 +67,8 @@ class Task:
 
     controller: Any
     initial_state: np.ndarray
-    kind: str  # "oscillation" | "tracking" | "regulation" | "apex"
+    """(5,) for one ball, (B, 5) for several: x, y, vx, vy, s."""
+    kind: str  # "oscillation" | "tracking" | "regulation" | "apex" | "sync" | "swap"
     axis_angle: float = 0.0
     target_speed: float | None = None
     target: np.ndarray | None = None
@@ -65,15 +77,39 @@ class Task:
     settle_time: float = 0.0
     notes: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def initial_states(self) -> np.ndarray:
+        """(B, 5) initial states."""
+        return np.atleast_2d(np.asarray(self.initial_state, dtype=float))
+
+    @property
+    def ball_count(self) -> int:
+        return self.initial_states.shape[0]
+
+
+def _one_ball_platform(platform):
+    return platform if len(platform.balls) == 1 else platform.with_ball_count(1)
+
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named closed-loop task with its default duration."""
+    """A named closed-loop task: how to build it, run it and score it.
+
+    ``prepare`` turns the nominal platform into the one the run uses (ball count, rates);
+    ``build`` makes the task from it and a seeded generator; ``stack`` and ``mismatch`` are the
+    defaults of the control stack and the plant side; ``score`` computes the metrics of a run.
+    """
 
     name: str
     summary: str
     duration: float
     build: Callable[[Any, np.random.Generator], Task]
+    ball_count: int = 1
+    preset: str = "filip2015"
+    prepare: Callable[[Any], Any] = _one_ball_platform
+    stack: StackOptions = StackOptions()
+    mismatch: PlantMismatch = PlantMismatch()
+    score: Callable[..., dict] | None = None
 
 
 @dataclass
@@ -174,6 +210,85 @@ def _apex(platform, rng) -> Task:
                 settle_time=0.0)
 
 
+# --------------------------------------------------------------------------- several balls
+def multiball_platform(platform, ball_count: int):
+    """``platform`` with ``ball_count`` balls and the multi-ball rates (35 / 210 / 1050 Hz)."""
+    platform = platform.with_ball_count(ball_count)
+    return config.replace(platform, camera={"rate": MULTIBALL_CAMERA_RATE},
+                          rates={"control": MULTIBALL_CONTROL_RATE, "plant": MULTIBALL_PLANT_RATE})
+
+
+def random_start(platform, ball_count: int, rng: np.random.Generator, *, min_separation: float = 0.03,
+                 radius: float | None = None, attempts: int = 10_000) -> np.ndarray:
+    """(B, 2) positions at rest on the flat, pairwise >= ``min_separation`` apart (rejection sampling).
+
+    ``radius``: largest distance from the centre (default: flat radius minus the ball radius, so
+    every ball starts fully on the flat). The separation is at least the contact distance of the
+    largest balls plus 2 mm: 30 mm centre to centre is contact for the 30 mm-diameter balls of
+    ``filip2015``, and a start in contact is no test of collision avoidance.
+    """
+    largest = max(b.radius for b in platform.balls)
+    min_separation = max(float(min_separation), 2 * largest + 0.002)
+    limit = platform.surface.flat_radius - largest if radius is None else radius
+    positions = np.zeros((ball_count, 2))
+    for _ in range(attempts):
+        rho = limit * np.sqrt(rng.random(ball_count))
+        angle = rng.uniform(0, 2 * np.pi, ball_count)
+        positions = np.column_stack([rho * np.cos(angle), rho * np.sin(angle)])
+        d = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+        if np.all(d[np.triu_indices(ball_count, 1)] >= min_separation):
+            return positions
+    raise MagmanError(f"no start with {ball_count} balls {min_separation} m apart within {limit} m")
+
+
+def _at_rest_all(positions) -> np.ndarray:
+    states = np.zeros((len(positions), 5))
+    states[:, :2] = positions
+    return states
+
+
+def _sync(axis_angles, phase_lags):
+    def build(platform, rng) -> Task:
+        from magman.control.cascade import CascadeController
+
+        start = random_start(platform, len(axis_angles), rng)
+        controller = CascadeController(platform, axis_angles, phase_lags)
+        return Task(controller, _at_rest_all(start), "sync")
+
+    return build
+
+
+def _swap(platform, rng) -> Task:
+    from magman.control.swap import SwapController
+
+    start = random_start(platform, 2, rng)
+    return Task(SwapController(platform, start), _at_rest_all(start), "swap")
+
+
+def _prepare_for(ball_count: int):
+    return lambda platform: multiball_platform(platform, ball_count)
+
+
+def score_several(task: Task, record: LoopRecord, platform, *, name: str = "", seed: int = 0) -> dict[str, Any]:
+    """The metrics of a several-ball run (:mod:`magman.loop.multiball_metrics`)."""
+    from .multiball_metrics import run_view, scenario_metrics
+
+    view = run_view(name, seed, platform, task, record)
+    metrics = scenario_metrics(view)
+    metrics["allocation_statuses"] = m.status_counts(record.channels["control"]["status"])
+    barrier = record.channels.get("barrier")
+    metrics["barrier_active_fraction"] = float(np.mean(barrier["active"])) if barrier and len(barrier["t"]) else 0.0
+    metrics["association_misses"] = int(record.summaries.get("estimator", {}).get("association_misses", 0))
+    return metrics
+
+
+#: The several-ball scenarios' stack: one delay-compensated estimator per ball (the latency bank's
+#: cost times B would not fit the 210 Hz step), the allocation evaluated where the balls are (no
+#: lead) and told their centre heights, the pair barrier.
+MULTIBALL_STACK = StackOptions(estimator="delay", lead=0.0, rim_heights=True, barrier_rate=12.0)
+#: The several-ball plant side: the realistic camera's noise and 2 % dropped frames.
+MULTIBALL_MISMATCH = PlantMismatch(drop=0.02)
+
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in (
@@ -186,34 +301,32 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("track-eight", "follow a figure eight (35 mm, period 5 s)", 20.0, _track(_eight)),
         Scenario("apex", f"launch the ball up the rim to a {1e3 * APEX_HEIGHT:.0f} mm apex, {APEX_SHOTS} shots", 30.0,
                  _apex),
+        # The sync patterns' fly-bys (pairs >= 50 mm apart at up to 0.3-0.4 m/s relative speed, both balls
+        # pulled toward the centre on the rim) meet the exponential barrier condition unaided for lam >= 8, so
+        # at 12 the barrier stays idle on the pattern and acts only on real conflicts.
+        Scenario("sync2", "two balls on perpendicular axes, a quarter period apart", 75.0,
+                 _sync((0.0, np.pi / 2), (0.0, np.pi / 2)), ball_count=2, preset="filip2015-small-ball",
+                 prepare=_prepare_for(2), stack=MULTIBALL_STACK, mismatch=MULTIBALL_MISMATCH, score=score_several),
+        # Directions 0, 120, 240 deg are the lines 0, 60, 120 deg (60 deg apart). With the lag of each ball
+        # equal to its direction angle, the pairs never come closer than 56 mm on the nominal orbit; the
+        # same lags on directions 0, 60, 120 deg would pass two pairs at 32 mm.
+        Scenario("sync3", "three balls on axes 60 deg apart, a third of a period apart", 75.0,
+                 _sync((0.0, 2 * np.pi / 3, 4 * np.pi / 3), (0.0, 2 * np.pi / 3, 4 * np.pi / 3)), ball_count=3,
+                 preset="filip2015-small-ball", prepare=_prepare_for(3), stack=MULTIBALL_STACK,
+                 mismatch=MULTIBALL_MISMATCH, score=score_several),
+        # swap passes the balls deliberately close: the early, gentle braking of lam = 5 keeps them apart.
+        Scenario("swap", "two balls exchange their positions without touching", 8.0, _swap, ball_count=2,
+                 preset="filip2015-small-ball", prepare=_prepare_for(2),
+                 stack=StackOptions(estimator="delay", lead=0.0, rim_heights=True, barrier_rate=5.0),
+                 mismatch=MULTIBALL_MISMATCH, score=score_several),
     )
 }
 
 
-def make_estimator(name: str, platform):
-    """The estimator called ``name`` for the nominal platform.
-
-    ``adaptive``: :class:`~magman.estimation.LatencyAdaptiveEstimator` (the default); ``delay``:
-    :class:`~magman.estimation.DelayCompensatedEstimator` with the nominal latency; ``observer``,
-    ``reset``: the thesis's estimators.
-    """
-    from magman import estimation
-
-    if name == "adaptive":
-        return estimation.LatencyAdaptiveEstimator(platform)
-    if name == "delay":
-        return estimation.DelayCompensatedEstimator(platform)
-    if name == "observer":
-        return estimation.PredictionObserver(platform)
-    if name == "reset":
-        return estimation.ResetModelEstimator(platform)
-    raise MagmanError(f"estimator = {name!r}: allowed {', '.join(ESTIMATORS)}")
-
-
 def build_task(name: str, platform, seed: int = 0) -> Task:
-    """The :class:`Task` of scenario ``name`` for the nominal platform and a seed."""
+    """The :class:`Task` of scenario ``name`` for the nominal platform (prepared by the scenario) and a seed."""
     scenario = get_scenario(name)
-    return scenario.build(platform, np.random.default_rng(seed))
+    return scenario.build(scenario.prepare(platform), np.random.default_rng(seed))
 
 
 def get_scenario(name: str) -> Scenario:
@@ -239,7 +352,7 @@ def reference_positions(task: Task, t: np.ndarray) -> np.ndarray | None:
 
 
 def score(task: Task, record: LoopRecord, platform) -> dict[str, Any]:
-    """The metrics of a run (see :mod:`magman.loop.metrics` for the definitions)."""
+    """The metrics of a one-ball run (see :mod:`magman.loop.metrics` for the definitions)."""
     plant = record.channels["plant"]
     t = plant["t"]
     p = record.plant_positions()
@@ -270,6 +383,13 @@ def score(task: Task, record: LoopRecord, platform) -> dict[str, Any]:
     return result
 
 
+def score_run(scenario: Scenario, task: Task, record: LoopRecord, platform, *, seed: int = 0) -> dict[str, Any]:
+    """The scenario's metrics of a run on ``platform`` (the prepared one)."""
+    if scenario.score is None:
+        return score(task, record, platform)
+    return scenario.score(task, record, platform, name=scenario.name, seed=seed)
+
+
 def run_scenario(
     name: str,
     platform,
@@ -277,32 +397,42 @@ def run_scenario(
     duration: float | None = None,
     seed: int = 0,
     mismatch: PlantMismatch | None = None,
-    estimator: str = DEFAULT_ESTIMATOR,
+    estimator: str | None = None,
     log=None,
     vision: bool = False,
     task: Task | None = None,
+    stack: StackOptions | None = None,
+    progress=None,
 ) -> ScenarioResult:
     """Run one scenario on the nominal ``platform`` against a (mismatched) simulated plant.
 
-    ``log``: a :class:`magman.io.RunLog` to stream every signal into (plus metrics.json).
-    ``task``: the scenario's task if already built (:func:`build_task` with the same seed).
+    ``mismatch`` defaults to the scenario's; ``estimator`` (and ``stack``) override the scenario's
+    control stack. ``log``: a :class:`magman.io.RunLog` to stream every signal into (plus
+    metrics.json). ``task``: the scenario's task if already built (:func:`build_task` with the
+    same seed). ``progress(fraction)`` after each simulated second.
     """
     scenario = get_scenario(name)
     duration = scenario.duration if duration is None else float(duration)
     if not (np.isfinite(duration) and duration > 0):
         raise MagmanError(f"duration = {duration}: must be a positive number of seconds")
-    mismatch = mismatch or PlantMismatch()
+    mismatch = mismatch or scenario.mismatch
     if mismatch.latency is not None and mismatch.latency < platform.camera.exposure:
         raise MagmanError(
             f"--plant latency = {mismatch.latency}: must be >= the exposure {platform.camera.exposure} s "
             "(the frame ends before it can be delivered)"
         )
+    stack = stack or scenario.stack
+    if estimator is not None:
+        from dataclasses import replace
+
+        stack = replace(stack, estimator=estimator)
+    platform = scenario.prepare(platform)
     if task is None:
         task = scenario.build(platform, np.random.default_rng(seed))
-    loop = ClosedLoop(platform, task.controller, make_estimator(estimator, platform), task.initial_state,
-                      mismatch=mismatch, seed=seed, vision=vision)
-    record = loop.run(duration, log=log)
-    metrics = score(task, record, platform)
+    loop = simulated_loop(platform, task.controller, task.initial_states, mismatch=mismatch, seed=seed, options=stack,
+                          vision=vision, capacity_seconds=min(duration, 120.0))
+    record = loop.run(duration, log=log, progress=progress)
+    metrics = score_run(scenario, task, record, platform, seed=seed)
     if log is not None:
         t = record.channels["plant"]["t"]
         reference = reference_positions(task, t)

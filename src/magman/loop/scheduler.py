@@ -11,8 +11,9 @@ signals from later blocks are those of their previous step (a one-step delay tha
 the loop, e.g. the force applied over the last control period reaching the estimator). For
 the simulated loop the order is camera, estimator, controller, allocator, plant: the plant
 block steps last and publishes the state at the end of its period, which the camera samples at
-the next tick. Nothing here knows about wall-clock time: the runtime engineer's real-time loop
-steps the same blocks against hardware.
+the next tick. This is the exact-clock executor of a :class:`~magman.loop.diagram.Diagram`; the
+wall-clock executor (``magman.runtime.session``) and the replay executor (``magman.runtime.replay``)
+step the same diagrams against hardware or a logged run.
 """
 
 from __future__ import annotations
@@ -22,18 +23,10 @@ from collections.abc import Callable, Iterable, Mapping
 from fractions import Fraction
 from typing import Any
 
-from .blocks import Block, exact_period
-
-#: Hyperperiods (in ticks) up to this size get a precomputed firing table; beyond it every block's
-#: due test is a modulo per tick (same result, a little slower).
-MAX_TABLE_TICKS = 100_000
+from .blocks import Block
+from .diagram import Diagram
 
 Recorder = Callable[[float, Block, Mapping[str, Any]], None]
-
-
-def _gcd(a: Fraction, b: Fraction) -> Fraction:
-    """Greatest common divisor of two positive fractions: gcd(p/q, r/s) = gcd(ps, rq) / (qs)."""
-    return Fraction(math.gcd(a.numerator * b.denominator, b.numerator * a.denominator), a.denominator * b.denominator)
 
 
 class Scheduler:
@@ -41,14 +34,9 @@ class Scheduler:
 
     Parameters
     ----------
-    blocks : sequence of Block
-        In execution order for ticks where several are due. Names must be unique.
-    initial_signals : mapping, optional
-        Extra signals put on the board before the first tick (besides each block's
-        ``initial_outputs()``).
-    base_period : Fraction or float, optional
-        The tick length; default the gcd of the block periods. Every block period must be an
-        integer multiple of it.
+    blocks : Diagram, or a sequence of Block
+        The diagram to run (a sequence is made into one, with ``initial_signals`` and
+        ``base_period`` passed on: see :class:`~magman.loop.diagram.Diagram`).
 
     Attributes
     ----------
@@ -58,66 +46,22 @@ class Scheduler:
         The signal board (last published value of every signal).
     """
 
-    def __init__(self, blocks: Iterable[Block], initial_signals: Mapping[str, Any] | None = None, base_period=None):
-        self.blocks: tuple[Block, ...] = tuple(blocks)
-        if not self.blocks:
-            raise ValueError("blocks: need at least one block")
-        names = [b.name for b in self.blocks]
-        if len(set(names)) != len(names):
-            raise ValueError(f"blocks: names must be unique, got {names}")
-        periods = [exact_period(b.period) for b in self.blocks]
-        if base_period is None:
-            base = periods[0]
-            for p in periods[1:]:
-                base = _gcd(base, p)
+    def __init__(self, blocks: Diagram | Iterable[Block], initial_signals: Mapping[str, Any] | None = None,
+                 base_period=None):
+        if isinstance(blocks, Diagram):
+            if initial_signals is not None or base_period is not None:
+                raise ValueError("initial_signals and base_period belong to the Diagram")
+            diagram = blocks
         else:
-            base = exact_period(base_period)
-        self.base_period: Fraction = base
-        self.ticks_per_step: dict[str, int] = {}
-        for block, period in zip(self.blocks, periods):
-            ratio = period / base
-            if ratio.denominator != 1:
-                raise ValueError(f"{block.name}.period = {period}: not an integer multiple of the base period {base}")
-            self.ticks_per_step[block.name] = int(ratio)
-        self._initial_signals = dict(initial_signals or {})
+            diagram = Diagram(blocks, initial_signals, base_period)
+        self.diagram = diagram
+        self.blocks: tuple[Block, ...] = diagram.blocks
+        self.base_period: Fraction = diagram.base_period
+        self.ticks_per_step = diagram.ticks_per_step
+        self.hyperperiod = diagram.hyperperiod
+        self._table = diagram.table
         self._recorders: dict[str, list[Recorder]] = {}
-        self._build_table()
-        self._check_wiring()
         self.reset()
-
-    # --- construction helpers -------------------------------------------------------------------
-    def _build_table(self) -> None:
-        counts = list(self.ticks_per_step.values())
-        hyper = 1
-        for n in counts:
-            hyper = hyper * n // math.gcd(hyper, n)
-        self.hyperperiod = hyper
-        if hyper <= MAX_TABLE_TICKS:
-            self._table: list[tuple[Block, ...]] | None = [
-                tuple(b for b in self.blocks if phase % self.ticks_per_step[b.name] == 0) for phase in range(hyper)
-            ]
-        else:
-            self._table = None
-
-    def _check_wiring(self) -> None:
-        available = set(self._initial_signals)
-        for block in self.blocks:
-            available |= set(block.initial_outputs())
-        produced_anywhere = set(available)
-        for block in self.blocks:
-            produced_anywhere |= set(block.outputs)
-        # At tick 0 every block is due, in order: inputs must be on the board by then.
-        for block in self.blocks:
-            missing = [name for name in block.inputs if name not in available]
-            if missing:
-                never = [m for m in missing if m not in produced_anywhere]
-                if never:
-                    raise ValueError(f"{block.name}: inputs {never} are produced by no block")
-                raise ValueError(
-                    f"{block.name}: inputs {missing} come from later blocks and have no initial value "
-                    "(give the producing block initial_outputs() or pass initial_signals)"
-                )
-            available |= set(block.outputs)
 
     # --- clock --------------------------------------------------------------------------------------
     @property
@@ -154,17 +98,12 @@ class Scheduler:
     def reset(self) -> None:
         """Clock to zero, every block reset, the board refilled with the initial signals."""
         self.tick = 0
-        for block in self.blocks:
-            block.reset()
-        self.signals: dict[str, Any] = dict(self._initial_signals)
-        for block in self.blocks:
-            self.signals.update(block.initial_outputs())
+        self.diagram.reset()
+        self.signals: dict[str, Any] = self.diagram.initial_board()
 
     def due(self, tick: int) -> tuple[Block, ...]:
         """The blocks that step at a tick, in execution order."""
-        if self._table is not None:
-            return self._table[tick % self.hyperperiod]
-        return tuple(b for b in self.blocks if tick % self.ticks_per_step[b.name] == 0)
+        return self.diagram.due(tick)
 
     def run_ticks(self, count: int, stop: Callable[[Mapping[str, Any]], bool] | None = None) -> int:
         """Execute ``count`` ticks (or until ``stop(signals)`` is true after a tick); returns ticks done."""

@@ -22,7 +22,7 @@ import numpy as np
 from magman.errors import MagmanError
 
 from .driver import CoilDriver, DriverReply, SerialCoilDriver, SimulatedCoilDriver, parse_coils_spec
-from .session import HardwareLoop, SessionResult, WallClockPlantBlock
+from .session import SessionResult, WallClockExecutor, WallClockPlantBlock
 from .supervisor import SafetyLimits
 
 
@@ -65,11 +65,12 @@ class MeasuredCurrentPlantDriver(SimulatedCoilDriver):
 
 @dataclass
 class Built:
-    """A ready-to-run hardware loop and what it was made of."""
+    """A ready-to-run wall-clock loop and what it was made of."""
 
-    loop: HardwareLoop
+    loop: WallClockExecutor
     task: Any
     platform: Any
+    scenario: Any = None
     camera_block: Any = None
     simulator: Any = None
 
@@ -77,38 +78,38 @@ class Built:
 def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int = 0, estimator: str | None = None,
           mismatch: Any = None, log: Any = None, limits: SafetyLimits | None = None, spin: float | None = None,
           reply_timeout: float = 0.0025, install_signals: bool = True, realtime_priority: bool = False) -> Built:
-    """Assemble the wall-clock loop of ``magman run`` (see the module docstring)."""
-    from magman.actuation import Allocator
-    from magman.loop import AllocatorBlock, CameraBlock, ControllerBlock, EstimatorBlock, PlantMismatch
-    from magman.loop.blocks import period_from_rate
-    from magman.loop.scenarios import DEFAULT_ESTIMATOR, build_task, make_estimator
+    """Assemble the wall-clock loop of ``magman run`` (see the module docstring), for any scenario."""
+    from dataclasses import replace
 
-    estimator = estimator or DEFAULT_ESTIMATOR
+    from magman.loop.blocks import period_from_rate
+    from magman.loop.runner import simulated_camera
+    from magman.loop.scenarios import get_scenario
+    from magman.loop.stack import control_blocks, initial_positions_of
+
+    scenario = get_scenario(task_name)
+    platform = scenario.prepare(platform)
     kind, port = parse_coils_spec(coils)
-    task = build_task(task_name, platform, seed)
-    mismatch = mismatch or PlantMismatch()
+    task = scenario.build(platform, np.random.default_rng(seed))
+    B = task.ball_count
+    mismatch = mismatch or scenario.mismatch
+    options = scenario.stack if estimator is None else replace(scenario.stack, estimator=estimator)
     period = period_from_rate(platform.rates.control)
-    control = [
-        EstimatorBlock(make_estimator(estimator, platform), period),
-        ControllerBlock(task.controller, period),
-        AllocatorBlock(Allocator(platform, 1, reuse_results=True), period),
-    ]
     simulator = None
     camera_block = None
     if camera == "sim":
         from magman.dynamics import PlantSimulator
 
         plant_platform = mismatch.plant_platform(platform)
-        simulator = PlantSimulator(plant_platform, np.asarray(task.initial_state, dtype=float).reshape(1, 5),
-                                   plant=mismatch.plant, seed=seed)
+        simulator = PlantSimulator(plant_platform, task.initial_states, plant=mismatch.plant, seed=seed)
         if kind == "sim":
             driver: CoilDriver = SimulatedCoilDriver(platform, simulator)
         else:
             driver = MeasuredCurrentPlantDriver(SerialCoilDriver(port, len(platform.coil_positions),
                                                                  reply_timeout=reply_timeout), platform, simulator)
-        camera_block = CameraBlock(platform, period, latency=mismatch.latency, assumed_latency=platform.camera.latency,
-                                   noise=mismatch.noise, drop_probability=mismatch.drop, seed=seed)
+        camera_block = simulated_camera(platform, mismatch, seed=seed, ball_count=B, unordered=B > 1)
         sensing = [WallClockPlantBlock(driver, period), camera_block]
+        # the simulator placed the balls: several-ball estimators start there, as in magman simulate
+        start = initial_positions_of(task.initial_states) if B > 1 else None
     else:
         if kind == "sim":
             raise MagmanError("--coils sim needs --camera sim (a real camera cannot see the simulated ball)")
@@ -118,21 +119,23 @@ def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int =
         pace = None if stamps_on_the_wall_clock(source) else platform.camera.rate  # files play at the camera rate
         capture = FrameCapture(source, VisionLocator(platform), latency=platform.camera.latency,
                                exposure=platform.camera.exposure, pace=pace)
-        sensing = [CaptureBlock(capture, period, ball_count=1)]
+        sensing = [CaptureBlock(capture, period, ball_count=B)]
         driver = SerialCoilDriver(port, len(platform.coil_positions), reply_timeout=reply_timeout)
+        start = None  # real balls: the estimators start at the first frame that shows them all
+    control = control_blocks(platform, task.controller, ball_count=B, options=options, initial_positions=start)
     if limits is None:
         limits = SafetyLimits.for_platform(platform)
-    options = {} if spin is None else {"spin": spin}
-    loop = HardwareLoop(platform, driver, sensing, control, limits=limits, log=log, install_signals=install_signals,
-                        realtime_priority=realtime_priority, **options)
-    return Built(loop, task, platform, camera_block, simulator)
+    options_ = {} if spin is None else {"spin": spin}
+    loop = WallClockExecutor(platform, driver, [*sensing, *control], limits=limits, log=log,
+                             install_signals=install_signals, realtime_priority=realtime_priority, **options_)
+    return Built(loop, task, platform, scenario, camera_block, simulator)
 
 
 def task_metrics(built: Built, folder: Path, result: SessionResult) -> dict[str, Any]:
-    """The scenario's own metrics (``magman.loop.scenarios.score``) for a run against the simulated plant."""
+    """The scenario's own metrics (``magman.loop.scenarios.score_run``) for a run against the simulated plant."""
     from magman.io import open_run
-    from magman.loop.runner import LoopRecord
-    from magman.loop.scenarios import score
+    from magman.loop.recorder import LoopRecord
+    from magman.loop.scenarios import score_run
 
     if built.simulator is None:
         return {}
@@ -141,11 +144,14 @@ def task_metrics(built: Built, folder: Path, result: SessionResult) -> dict[str,
     if "plant" not in channels or len(channels["plant"]["t"]) < 2:
         return {}
     camera = built.camera_block
+    plant_summary = {"contacts": int(built.simulator.contacts), "min_distance": float(built.simulator.min_distance)}
     record = LoopRecord(
         channels=channels,
         escaped=bool(np.any(built.simulator.escaped)),
         duration=float(channels["plant"]["t"][-1]),
-        camera_stats={"frames_taken": camera.frames_taken, "frames_dropped": camera.frames_dropped,
-                      "frames_delivered": camera.frames_delivered},
+        camera_stats=camera.summary(),
+        summaries={"plant": plant_summary, "camera": camera.summary()},
+        ball_count=built.task.ball_count,
+        events=list(built.simulator.events),
     )
-    return score(built.task, record, built.platform)
+    return score_run(built.scenario, built.task, record, built.platform, seed=int(run.meta.get("seed", 0)))

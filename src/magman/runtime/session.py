@@ -1,24 +1,26 @@
-"""The closed loop against hardware (or the simulator) on the wall clock, supervised and logged.
+"""The wall-clock executor: a diagram against hardware (or the simulator) in real time, supervised and logged.
 
-Every control tick (absolute schedule of :class:`~magman.runtime.realtime.RealtimeLoop`)::
+Every control tick (absolute schedule of :class:`~magman.runtime.realtime.RealtimeLoop`), the
+diagram's due blocks step in order, exactly as the exact-clock :class:`~magman.loop.scheduler.Scheduler`
+steps them, with the supervisor checking the signals as they appear::
 
     signals?  -> sensing blocks (camera; for --coils sim also the plant, caught up to now)
-              -> supervisor: camera timeout, ball lost, region
-              -> control blocks (estimator -> task controller -> allocator: ``magman.loop`` blocks)
-              -> supervisor: estimate vs measurement
-              -> driver.send(excitation) -> supervisor: link / device status
-              -> run-log rows
+              -> supervisor: camera timeout, balls lost, region     (after the ``measurement`` producer)
+              -> estimator -> supervisor: estimate vs measurement    (after the ``estimate`` producer)
+              -> task controller -> allocator
+              -> driver block: send(excitation) -> supervisor: link / device status (``driver_reply``)
+              -> run-log rows (:class:`~magman.loop.recorder.LoopRecorder`, plus ``driver`` and ``timing``)
 
-The blocks are the very ones the simulated loop (``magman.loop``) runs on its exact fake clock; here
-``t`` is the tick's scheduled time on the wall clock. Any exception trips the supervisor (coils off)
-and ends the run; so do its other causes. Whatever happens, the driver is told ``all_off`` and closed
-in a ``finally`` before :meth:`HardwareLoop.run` returns or raises.
+The blocks are the very ones the simulated loop runs on its exact clock (``magman.loop.stack``
+builds the controller side for both); here ``t`` is the tick's scheduled time on the wall clock.
+The diagram's wiring is checked and every block period must be a whole number of ticks (the tick
+is the control period). Any exception trips the supervisor (coils off) and ends the run; so do its
+other causes. Whatever happens, the driver is told ``all_off`` and closed in a ``finally`` before
+:meth:`WallClockExecutor.run` returns or raises.
 
-Channels written to the run log (same names and columns as ``magman.loop.runner`` where they overlap):
-``control`` (t, x_est, y_est, vx_est, vy_est, fx_desired, fy_desired, fx_applied, fy_applied, status),
-``coils`` (t, u0..u{K-1}), ``camera`` (arrival, time, sequence, x, y), ``driver`` (t, ok, status,
-round_trip, i0..i{K-1}), ``timing`` (t, lateness, work), and with a simulated plant ``plant``
-(t, x, y, vx, vy, s, z).
+Channels: those of :mod:`magman.loop.channels` (``control``, ``coils``, ``camera``, and ``plant``
+with a simulated plant), plus ``driver`` (t, ok, status, round_trip, i0..i{K-1}) and ``timing``
+(t, lateness, work).
 """
 
 from __future__ import annotations
@@ -26,19 +28,16 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
-from magman.loop.components import status_code
+from magman.loop.diagram import Diagram
+from magman.loop.recorder import LoopRecorder
 
 from .realtime import DEFAULT_SPIN, LatenessSummary, RealtimeLoop
 from .supervisor import SafetyLimits, Supervisor
 
-CONTROL_COLUMNS = ("t", "x_est", "y_est", "vx_est", "vy_est", "fx_desired", "fy_desired", "fx_applied", "fy_applied",
-                   "status")
-CAMERA_COLUMNS = ("arrival", "time", "sequence", "x", "y")
-PLANT_COLUMNS = ("t", "x", "y", "vx", "vy", "s", "z")
 TIMING_COLUMNS = ("t", "lateness", "work")
 PLANT_BATCH = 12
 """Plant rows gathered before their heights are computed in one batch and logged (12 ticks = 44 ms at
@@ -49,12 +48,14 @@ class WallClockPlantBlock:
     """The simulated plant seen through a :class:`~magman.runtime.driver.SimulatedCoilDriver`.
 
     Each step first advances the plant to the present wall-clock moment with the weights the driver
-    holds (``driver.sync()``), then publishes ``plant_state`` and ``escaped`` for the camera block.
+    holds (``driver.sync()``), then publishes ``plant_state``, ``plant_time`` (in loop time) and
+    ``escaped`` for the camera block and the recorder.
     """
 
     name = "plant"
     inputs: tuple[str, ...] = ()
-    outputs = ("plant_state", "escaped")
+    outputs = ("plant_state", "plant_time", "escaped")
+    hardware = True
 
     def __init__(self, driver: Any, period: float):
         from magman.loop.blocks import exact_period
@@ -62,21 +63,62 @@ class WallClockPlantBlock:
         self.driver = driver
         self.simulator = driver.plant
         self.period = exact_period(period)
+        self._offset = 0.0
 
     def reset(self) -> None:
         """The plant runs on the wall clock: it is not rewound."""
 
+    def start(self, loop_start: float) -> None:
+        """The loop's clock starts at monotonic ``loop_start``: plant time maps to loop time from now."""
+        self._offset = (time.monotonic() - loop_start) - self.simulator.t
+
     def initial_outputs(self) -> dict[str, Any]:
-        return {"plant_state": self.simulator.states, "escaped": self.simulator.escaped}
+        return {"plant_state": self.simulator.states, "plant_time": 0.0, "escaped": self.simulator.escaped}
 
     def step(self, t: float, inputs: Any) -> dict[str, Any]:
         self.driver.sync()
-        return {"plant_state": self.simulator.states, "escaped": self.simulator.escaped}
+        simulator = self.simulator
+        return {"plant_state": simulator.states, "plant_time": simulator.t + self._offset, "escaped": simulator.escaped}
+
+    def centre_heights(self, states: np.ndarray) -> np.ndarray:
+        from magman.dynamics.simulate import centre_points
+
+        return centre_points(self.simulator.system, np.asarray(states, dtype=float))[..., 2]
+
+    def summary(self) -> dict:
+        return {"contacts": int(self.simulator.contacts), "min_distance": float(self.simulator.min_distance),
+                "escaped": self.simulator.escaped.copy()}
+
+
+class DriverBlock:
+    """The coil driver as the diagram's last block: sends the excitations, publishes the reply."""
+
+    name = "driver"
+    inputs = ("excitation",)
+    outputs = ("driver_reply",)
+    hardware = True
+
+    def __init__(self, driver: Any, period: float):
+        from magman.loop.blocks import exact_period
+
+        self.driver = driver
+        self.period = exact_period(period)
+        self._published: dict[str, Any] = {}
+
+    def reset(self) -> None:
+        """A driver has no state to rewind."""
+
+    def initial_outputs(self) -> dict[str, Any]:
+        return {}
+
+    def step(self, t: float, inputs: Any) -> dict[str, Any]:
+        self._published["driver_reply"] = self.driver.send(inputs["excitation"])
+        return self._published
 
 
 @dataclass
 class SessionResult:
-    """What a hardware run ended with."""
+    """What a wall-clock run ended with."""
 
     timing: LatenessSummary
     ticks: int
@@ -89,16 +131,20 @@ class SessionResult:
     metrics: dict[str, Any] = field(default_factory=dict)
 
 
-class HardwareLoop:
-    """Sensing and control blocks, a coil driver and a supervisor on the wall clock.
+def _is_hardware(block: Any) -> bool:
+    return bool(getattr(block, "hardware", False)) or hasattr(block, "capture")
+
+
+class WallClockExecutor:
+    """A diagram, a coil driver and a supervisor on the wall clock.
 
     Parameters
     ----------
     platform : the nominal platform.
     driver : a :class:`~magman.runtime.driver.CoilDriver` (opened by ``run``).
-    sensing : blocks that produce ``measurement`` (and, for a simulated plant, ``plant_state``).
-    control : blocks from ``measurement`` to ``excitation`` (estimator, controller, allocator).
-    rate : control rate (Hz), default ``platform.rates.control``.
+    blocks : Diagram or sequence of blocks
+        Sensing, control and, last, a :class:`DriverBlock` of ``driver`` (added when missing).
+    rate : control rate (Hz): the tick; default ``platform.rates.control``.
     limits : :class:`SafetyLimits` (default :meth:`SafetyLimits.for_platform`).
     log : a :class:`magman.io.RunLog` (optional; channels are created here).
     spin : busy-wait before each deadline (s).
@@ -107,27 +153,35 @@ class HardwareLoop:
     realtime_priority : ask for SCHED_FIFO and locked memory (best effort, reported in the metrics).
     """
 
-    def __init__(self, platform: Any, driver: Any, sensing: Sequence[Any], control: Sequence[Any], *,
-                 rate: float | None = None, limits: SafetyLimits | None = None, log: Any = None,
-                 spin: float = DEFAULT_SPIN, frame_rate: float | None = None, install_signals: bool = True,
-                 realtime_priority: bool = False):
+    def __init__(self, platform: Any, driver: Any, blocks, *, rate: float | None = None,
+                 limits: SafetyLimits | None = None, log: Any = None, spin: float = DEFAULT_SPIN,
+                 frame_rate: float | None = None, install_signals: bool = True, realtime_priority: bool = False):
+        from magman.loop.blocks import period_from_rate
+
         self.platform = platform
         self.driver = driver
-        self.sensing = list(sensing)
-        self.control = list(control)
         self.rate = float(rate if rate is not None else platform.rates.control)
         self.period = 1.0 / self.rate
+        blocks = list(blocks.blocks if isinstance(blocks, Diagram) else blocks)
+        if not any(isinstance(b, DriverBlock) for b in blocks):
+            blocks.append(DriverBlock(driver, period_from_rate(self.rate)))
+        self.diagram = Diagram(blocks, base_period=period_from_rate(self.rate))
+        self.blocks = self.diagram.blocks
+        self.control = [b for b in self.blocks if not _is_hardware(b)]
         self.log = log
         self.loop = RealtimeLoop(self.period, spin=spin, realtime_priority=realtime_priority)
         self.frame_period = 1.0 / float(frame_rate if frame_rate is not None else platform.camera.rate)
+        self.recorder = LoopRecorder.for_diagram(self.diagram, capacity=64)
+        self.ball_count = self.recorder.ball_count
         self.limits = limits if limits is not None else SafetyLimits.for_platform(platform)
         self.supervisor = Supervisor(driver, frame_period=self.frame_period, limits=self.limits, log=log,
-                                     on_trip=self.loop.stop)
+                                     on_trip=self.loop.stop, ball_count=self.ball_count)
         self.install_signals = install_signals
-        self.board: dict[str, Any] = {}
-        for block in self.sensing + self.control:
-            self.board.update(block.initial_outputs())
+        self.board: dict[str, Any] = self.diagram.initial_board()
         self.coil_count = int(driver.coil_count)
+        self._camera = self.diagram.producer("measurement")
+        self._estimator = self.diagram.producer("estimate")
+        self._simulator = next((b.simulator for b in self.blocks if isinstance(b, WallClockPlantBlock)), None)
         self.ticks = 0
         self.tick_started = math.nan
         """Wall-clock (monotonic) start of the latest tick, for tests of the reaction time."""
@@ -135,60 +189,28 @@ class HardwareLoop:
     # -- logging ------------------------------------------------------------------------------------------
     def _open_channels(self) -> None:
         K = self.coil_count
-        self._rows = {
-            "control": np.zeros(len(CONTROL_COLUMNS)),
-            "coils": np.zeros(1 + K),
-            "camera": np.zeros(len(CAMERA_COLUMNS)),
-            "driver": np.zeros(4 + K),
-            "timing": np.zeros(len(TIMING_COLUMNS)),
-            "plant": np.zeros((PLANT_BATCH, len(PLANT_COLUMNS))),
-        }
-        self._plant_rows = 0
-        self._channels = {}
-        self._simulator = next((b.simulator for b in self.sensing if isinstance(b, WallClockPlantBlock)), None)
+        self._rows = {"driver": np.zeros(4 + K), "timing": np.zeros(len(TIMING_COLUMNS))}
+        self.recorder.reset(self.board, 0.0)
+        self._plant_table = self.recorder.tables.get("plant")
+        self._channels: dict[str, Any] = {}
         if self.log is None:
             return
         log = self.log
-        self._channels = {
-            "control": log.channel("control", CONTROL_COLUMNS),
-            "coils": log.channel("coils", ("t", *(f"u{k}" for k in range(K)))),
-            "camera": log.channel("camera", CAMERA_COLUMNS),
-            "driver": log.channel("driver", ("t", "ok", "status", "round_trip", *(f"i{k}" for k in range(K)))),
-            "timing": log.channel("timing", TIMING_COLUMNS),
-        }
-        if self._simulator is not None:
-            from magman.loop.runner import batch_heights
+        self._channels = self.recorder.open_channels(log)
+        self._channels["driver"] = log.channel("driver", ("t", "ok", "status", "round_trip",
+                                                          *(f"i{k}" for k in range(K))))
+        self._channels["timing"] = log.channel("timing", TIMING_COLUMNS)
 
-            self._channels["plant"] = log.channel("plant", PLANT_COLUMNS)
-            simulator = self._simulator
-            self._plant_heights = batch_heights(lambda: simulator)
-
-    def _record(self, t: float, fresh: Any, reply: Any, lateness: float, work: float) -> None:
-        channels, rows, board = self._channels, self._rows, self.board
+    def _record(self, t: float, reply: Any, lateness: float, work: float) -> None:
+        channels, rows = self._channels, self._rows
         if not channels:
             return
-        estimate = board.get("estimate")
-        row = rows["control"]
-        row[0] = t
-        if estimate is not None:
-            row[1:3] = estimate.position
-            row[3:5] = estimate.velocity
-        row[5:7] = board.get("force_desired", (math.nan, math.nan))
-        row[7:9] = board.get("force_applied", (math.nan, math.nan))
-        status = board.get("allocation_status", "off")
-        row[9] = -1 if status == "off" else status_code(status)
-        channels["control"].append(row)
-        row = rows["coils"]
-        row[0] = t
-        row[1:] = board.get("excitation", 0.0)
-        channels["coils"].append(row)
-        if fresh is not None:
-            row = rows["camera"]
-            row[0] = fresh.arrival
-            row[1] = fresh.time
-            row[2] = fresh.sequence
-            row[3:5] = fresh.positions[0]
-            channels["camera"].append(row)
+        recorder = self.recorder
+        recorder.record(t, self.board)
+        plant = self._plant_table
+        # the plant rows wait for a batch (their heights are computed together), the others go now
+        recorder.flush(channels, keep=False, hold=("plant",) if plant is not None and
+                       plant.count - plant.flushed < PLANT_BATCH else ())
         if reply is not None:
             row = rows["driver"]
             row[0] = t
@@ -200,27 +222,6 @@ class HardwareLoop:
         row = rows["timing"]
         row[0], row[1], row[2] = t, lateness, work
         channels["timing"].append(row)
-        if self._simulator is not None:
-            row = rows["plant"][self._plant_rows]
-            # The plant's own time in loop time (it runs on the wall clock since the driver opened).
-            row[0] = self._simulator.t - self._plant_origin + (self._opened_at - self.loop.start)
-            row[1:6] = self._simulator.states[0]
-            if self._plant_heights is None:
-                row[6] = self._simulator.positions3[0, 2]
-            self._plant_rows += 1
-            if self._plant_rows == PLANT_BATCH:
-                self._flush_plant_rows()
-
-    def _flush_plant_rows(self) -> None:
-        """Log the gathered plant rows, their heights z computed in one batch."""
-        count = self._plant_rows
-        if not count or "plant" not in self._channels:
-            return
-        batch = self._rows["plant"][:count]
-        if self._plant_heights is not None:
-            batch[:, 6] = self._plant_heights(batch[:, 1:6])
-        self._channels["plant"].extend(batch)
-        self._plant_rows = 0
 
     # -- the tick -----------------------------------------------------------------------------------------
     def _tick(self, k: int, t: float) -> None:
@@ -232,40 +233,48 @@ class HardwareLoop:
         if supervisor.check_signals(t):
             return
         fresh = None
+        reply = None
         where = "sensing"
+        camera, estimator = self._camera, self._estimator
         try:
-            for block in self.sensing:
+            for block in self.diagram.due(k):
                 where = block.name
                 outputs = block.step(t, board)
                 if outputs:
                     board.update(outputs)
-            measurement = board.get("measurement")
-            if measurement is not None and measurement.sequence > self._last_sequence:
-                fresh = measurement
-                self._last_sequence = measurement.sequence
-            if supervisor.check_camera(t, fresh):
-                return
-            for block in self.control:
-                where = block.name
-                outputs = block.step(t, board)
-                if outputs:
-                    board.update(outputs)
-            if "estimate" in board and supervisor.check_estimate(t, board["estimate"], fresh):
-                return
-            where = "driver"
-            reply = self.driver.send(board["excitation"])
+                if block is camera:
+                    measurement = board["measurement"]
+                    if measurement.sequence > self._last_sequence:
+                        fresh = measurement
+                        self._last_sequence = measurement.sequence
+                    if supervisor.check_camera(t, fresh):
+                        return
+                elif block is estimator:
+                    if supervisor.check_estimate(t, board["estimate"], fresh):
+                        return
+                elif isinstance(block, DriverBlock):
+                    reply = board["driver_reply"]
+                    if supervisor.check_reply(t, reply):
+                        break
         except Exception as error:
             supervisor.check_exception(t, where, error)
             return
-        supervisor.check_reply(t, reply)
-        self._record(t, fresh, reply, lateness, time.monotonic() - began)
+        self._record(t, reply, lateness, time.monotonic() - began)
         if self.log is not None:
             self.log.flush()  # every row of this tick is in the kernel (kill -9 safe) before the next one
 
     # -- running ------------------------------------------------------------------------------------------
+    def _synthetic_measurement(self, i: int, t: float):
+        from magman.loop.blocks import Measurement
+
+        B = self.ball_count
+        spread = np.column_stack([0.01 + 0.03 * np.cos(2 * np.pi * np.arange(B) / B) * (B > 1),
+                                  0.005 + 0.03 * np.sin(2 * np.pi * np.arange(B) / B) * (B > 1)])
+        return Measurement(i, t - 0.02, t, spread + 1e-4 * i)
+
     def warm_up(self, ticks: int = 5) -> float:
-        """Step the control blocks (and a copy of a simulated plant, a first camera frame) before the clock
-        starts; returns the seconds it took.
+        """Step the control blocks (and a copy of a simulated plant or camera) before the clock starts;
+        returns the seconds it took.
 
         Just-in-time compilation (numba), cache loading and first-call costs otherwise land in the first
         ticks (seconds, not microseconds) and the supervisor rightly stops a loop that stalls. The blocks
@@ -273,23 +282,24 @@ class HardwareLoop:
         """
         import copy
 
-        from magman.loop.blocks import Measurement
-
         started = time.monotonic()
-        board: dict[str, Any] = {}
-        for block in self.sensing + self.control:
-            board.update(block.initial_outputs())
-        position = np.array([[0.01, 0.005]])
+        board = self.diagram.initial_board()
+        steppers = [b for b in self.control if "plant_state" not in b.inputs]
         for i in range(ticks):
             t = i * self.period
-            board["measurement"] = Measurement(i, t - 0.02, t, position + 1e-4 * i)
-            for block in self.control:
+            board["measurement"] = self._synthetic_measurement(i, t)
+            for block in steppers:
                 outputs = block.step(t, board)
                 if outputs:
                     board.update(outputs)
-        for block in self.control:
+        scratch = LoopRecorder.for_diagram(self.diagram, capacity=16)  # the recorder's kernels compile here
+        scratch.reset(board, 0.0)
+        for i in range(2):
+            scratch.record(i * self.period, board)
+        scratch.fill_heights()
+        for block in steppers:
             block.reset()
-        for block in self.sensing:
+        for block in self.blocks:
             capture = getattr(block, "capture", None)
             if capture is not None and hasattr(capture, "prime"):
                 capture.prime()
@@ -298,18 +308,18 @@ class HardwareLoop:
                     simulator = copy.deepcopy(block.simulator)
                     simulator.advance(self.period, np.zeros(self.coil_count))
                     board["plant_state"], board["escaped"] = simulator.states, simulator.escaped
-                    simulator.positions3  # noqa: B018 (logged every tick; its first call compiles)
+                    block.centre_heights(simulator.states[None])  # logged in batches; its first call compiles
                 except Exception:  # a plant that cannot be copied simply compiles in its first tick
                     pass
-            elif capture is None and "plant_state" in board:
+            elif not _is_hardware(block) and "plant_state" in block.inputs and "plant_state" in board:
                 try:  # e.g. the simulated camera block: a copy steps over a few ticks
                     twin = copy.deepcopy(block)
                     for i in range(2 * ticks):
                         twin.step(i * self.period, board)
                 except Exception:
                     pass
-        for block in self.sensing + self.control:
-            self.board.update(block.initial_outputs())
+        self.board.clear()
+        self.board.update(self.diagram.initial_board())
         return time.monotonic() - started
 
     def _on_start(self, start: float) -> None:
@@ -317,9 +327,9 @@ class HardwareLoop:
         restart = getattr(self.driver, "restart_clock", None)
         if restart is not None:
             restart()
-        self._opened_at = time.monotonic()
-        self._plant_origin = self._simulator.t if self._simulator is not None else 0.0
-        for block in self.sensing:
+        for block in self.blocks:
+            if isinstance(block, WallClockPlantBlock):
+                block.start(start)
             capture = getattr(block, "capture", None)
             if capture is not None and hasattr(capture, "start"):
                 capture.realtime_priority = self.loop.realtime_priority
@@ -340,15 +350,17 @@ class HardwareLoop:
                 self.log.stop_background_flush()
             supervisor.start(0.0)
             if self.log is not None:
-                self.log.event(0.0, "start", f"real-time loop at {self.rate:g} Hz", rate=self.rate)
+                self.log.event(0.0, "start", f"real-time loop at {self.rate:g} Hz", rate=self.rate,
+                               balls=self.ball_count)
             timing = self.loop.run(self._tick, duration=duration, on_start=self._on_start)
         finally:
             off = self.driver.all_off()
-            self._flush_plant_rows()
+            if self._channels:
+                self.recorder.flush(self._channels, keep=False)
             try:
                 self.driver.close()
             finally:
-                for block in self.sensing:
+                for block in self.blocks:
                     capture = getattr(block, "capture", None)
                     if capture is not None and hasattr(capture, "stop"):
                         capture.stop()
@@ -363,6 +375,7 @@ class HardwareLoop:
             off_latency=supervisor.off_latency,
             metrics={
                 "ticks": self.ticks,
+                "ball_count": self.ball_count,
                 "fail_safe": supervisor.cause,
                 "fail_safe_message": supervisor.message,
                 "fail_safe_time": supervisor.trip_time,
@@ -380,11 +393,10 @@ class HardwareLoop:
         return result
 
 
-
 class SteppingClock:
     """A simulated monotonic clock: 1 us passes per reading, a sleep adds the time asked for.
 
-    Lets :class:`HardwareLoop` run its real schedule as fast as the machine allows (tests, benchmarks).
+    Lets :class:`WallClockExecutor` run its real schedule as fast as the machine allows (tests, benchmarks).
     """
 
     def __init__(self, start: float = 1000.0):
@@ -408,7 +420,7 @@ class TickAllocation:
     peaks: dict[str, list[int]]
 
 
-def measure_tick_allocation(loop: HardwareLoop, *, warm_up: int = 1500, measured: int = 1000,
+def measure_tick_allocation(loop: WallClockExecutor, *, warm_up: int = 1500, measured: int = 1000,
                             traced: int = 150) -> TickAllocation:
     """Run ``loop`` (built with a simulated driver) on a :class:`SteppingClock` and measure allocation.
 

@@ -85,13 +85,14 @@ class Supervisor:
     """
 
     def __init__(self, driver: Any, *, frame_period: float, limits: SafetyLimits | None = None, log: Any = None,
-                 on_trip: Callable[[], None] | None = None, ball: int = 0):
+                 on_trip: Callable[[], None] | None = None, ball: int = 0, ball_count: int = 1):
         self.driver = driver
         self.frame_period = float(frame_period)
         self.limits = limits or SafetyLimits()
         self.log = log
         self.on_trip = on_trip
         self.ball = int(ball)
+        self.ball_count = int(ball_count)
         self.tripped = False
         self.cause: str | None = None
         self.message = ""
@@ -155,7 +156,12 @@ class Supervisor:
         return self.tripped
 
     def check_camera(self, t: float, measurement: Any) -> bool:
-        """``measurement``: the frame that arrived at this tick (``.positions`` (B, 2)), or None."""
+        """``measurement``: the frame that arrived at this tick (``.positions`` (N, 2)), or None.
+
+        With one ball its row is the ball; with several the rows are detections in any order: a frame
+        that shows fewer than ``ball_count`` balls counts as a lost frame, and every detection must be
+        inside the region.
+        """
         if self.tripped:
             return True
         limits = self.limits
@@ -166,43 +172,64 @@ class Supervisor:
                           f"({silence / self.frame_period:.1f} frame periods)")
             return self.tripped
         self._last_frame = t
-        x, y = _point(measurement.positions, self.ball)  # floats: no array made in the tick
-        if not (math.isfinite(x) and math.isfinite(y)):
+        positions = measurement.positions
+        rows = (self.ball,) if self.ball_count == 1 else range(len(positions))
+        found, farthest = 0, 0.0
+        for row in rows:
+            if row >= len(positions):
+                continue
+            x, y = _point(positions, row)  # floats: no array made in the tick
+            if math.isfinite(x) and math.isfinite(y):
+                found += 1
+                farthest = max(farthest, math.hypot(x, y))
+        if found < self.ball_count:
             self._lost += 1
             if self._lost >= limits.lost_frames:
-                self.trip(t, "ball-lost", f"ball {self.ball} not found in {self._lost} frame(s)")
+                what = f"ball {self.ball}" if self.ball_count == 1 else f"{self.ball_count - found} of {self.ball_count} balls"
+                self.trip(t, "ball-lost", f"{what} not found in {self._lost} frame(s)")
             return self.tripped
         self._lost = 0
-        radius = math.hypot(x, y)
-        if limits.region_radius is not None and radius > limits.region_radius:
-            self.trip(t, "out-of-region", f"ball {self.ball} at {radius * 1e3:.1f} mm from the axis "
+        if limits.region_radius is not None and farthest > limits.region_radius:
+            which = f"ball {self.ball}" if self.ball_count == 1 else "a ball"
+            self.trip(t, "out-of-region", f"{which} at {farthest * 1e3:.1f} mm from the axis "
                       f"(allowed {limits.region_radius * 1e3:.1f} mm)")
         return self.tripped
 
     def check_estimate(self, t: float, estimate: Any, measurement: Any) -> bool:
-        """Compare the estimate (``.position``, ``.velocity`` at ``t``) with a fresh measurement.
+        """Compare the estimate (``.positions``, ``.velocities`` at ``t``) with a fresh measurement.
 
-        The estimate is taken back to the frame's time, p - v (t - t_frame), before comparing: the
-        camera is ~26 ms late, a moving ball is legitimately that far ahead of its picture.
+        Each ball's estimate is taken back to the frame's time, p - v (t - t_frame), before comparing: the
+        camera is ~26 ms late, a moving ball is legitimately that far ahead of its picture. With several
+        balls a ball is compared with the nearest detection.
         """
         if self.tripped or measurement is None:
             return self.tripped
-        mx, my = _point(measurement.positions, self.ball)
-        if not (math.isfinite(mx) and math.isfinite(my)):
-            return False
-        px, py = float(estimate.position[0]), float(estimate.position[1])
-        vx, vy = float(estimate.velocity[0]), float(estimate.velocity[1])
-        if not all(math.isfinite(value) for value in (px, py, vx, vy)):
-            if self._estimate_started:
-                self.trip(t, "divergence", "estimate is not finite")
-            return self.tripped
-        self._estimate_started = True
+        positions = measurement.positions
         age = t - float(measurement.time) if math.isfinite(float(measurement.time)) else 0.0
-        error = math.hypot(px - vx * age - mx, py - vy * age - my)
-        if error > self.limits.divergence:
+        worst = 0.0
+        for ball in range(estimate.positions.shape[0]):
+            px, py = float(estimate.positions[ball, 0]), float(estimate.positions[ball, 1])
+            vx, vy = float(estimate.velocities[ball, 0]), float(estimate.velocities[ball, 1])
+            if not all(math.isfinite(value) for value in (px, py, vx, vy)):
+                if self._estimate_started:
+                    self.trip(t, "divergence", "estimate is not finite")
+                return self.tripped
+            nearest = math.inf
+            rows = (self.ball,) if self.ball_count == 1 else range(len(positions))
+            for row in rows:
+                if row >= len(positions):
+                    continue
+                mx, my = _point(positions, row)
+                if math.isfinite(mx) and math.isfinite(my):
+                    nearest = min(nearest, math.hypot(px - vx * age - mx, py - vy * age - my))
+            if not math.isfinite(nearest):
+                return False
+            worst = max(worst, nearest)
+        self._estimate_started = True
+        if worst > self.limits.divergence:
             self._diverged += 1
             if self._diverged >= self.limits.divergence_frames:
-                self.trip(t, "divergence", f"estimate {error * 1e3:.1f} mm from the measurement for "
+                self.trip(t, "divergence", f"estimate {worst * 1e3:.1f} mm from the measurement for "
                           f"{self._diverged} frames (allowed {self.limits.divergence * 1e3:.1f} mm)")
         else:
             self._diverged = 0

@@ -16,7 +16,7 @@ def plot_run_summary(record, platform, *, title: str = "", reference=None, metri
 
     Parameters
     ----------
-    record : magman.loop.runner.LoopRecord
+    record : magman.loop.recorder.LoopRecord
     platform : Platform (for the flat radius and the rim)
     reference : (N, 2) array, optional
         Reference positions at the plant sample times (tracking scenarios).
@@ -118,12 +118,14 @@ def estimation_run(platform, *, duration: float = 12.0, seed: int = 0, mismatch=
     Returns (record, task); channels ``control`` (delay), ``estimate_observer``, ``estimate_reset``.
     """
     from magman.estimation import PredictionObserver, ResetModelEstimator
-    from magman.loop.runner import ClosedLoop
-    from magman.loop.scenarios import build_task, make_estimator
+    from magman.loop.runner import simulated_loop
+    from magman.loop.scenarios import build_task
+    from magman.loop.stack import StackOptions
 
     task = build_task("oscillate-natural", platform, seed)
-    loop = ClosedLoop(
-        platform, task.controller, make_estimator("delay", platform), task.initial_state, mismatch=mismatch, seed=seed,
+    loop = simulated_loop(
+        platform, task.controller, task.initial_state, mismatch=mismatch, seed=seed,
+        options=StackOptions(estimator="delay"),
         watched_estimators={"observer": PredictionObserver(platform), "reset": ResetModelEstimator(platform)},
     )
     return loop.run(duration), task

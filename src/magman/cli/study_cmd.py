@@ -1,4 +1,4 @@
-"""Multi-ball commands: ``magman simulate sync2|sync3|swap`` and ``magman study sync2|sync3|swap``.
+"""Seeded studies of the several-ball scenarios: ``magman study sync2|sync3|swap``.
 
 A study is a set of independent seeded jobs. Each job's inputs are its command-line arguments
 and its output is one JSON file ``<out>/seeds/<scenario>-<seed>.json``; finished seeds are
@@ -20,44 +20,30 @@ import typer
 
 from magman.errors import MagmanError
 
-from .groups import simulate_app, study_app
+from .groups import study_app
 from .output import console, print_json, print_table, to_json
 
 DEFAULT_PRESET = "filip2015-small-ball"
 
-_PLANT_KEYS = ("mass_scale", "force_scale", "viscous_drag", "tilt_deg", "attraction", "restitution", "unevenness")
 
+def _mismatch(scenario: str, items: list[str] | None):
+    """The plant side of a study's runs: the scenario's default changed by ``--plant key=value`` items."""
+    from magman.loop.plant_options import parse_plant_options
+    from magman.loop.scenarios import get_scenario
 
-def parse_plant(items: list[str] | None) -> dict[str, float]:
-    """``key=value`` pairs for the simulated plant only (controller keeps the nominal platform)."""
-    out: dict[str, float] = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        key = {"b": "viscous_drag"}.get(key.strip(), key.strip())
-        if not sep or key not in _PLANT_KEYS:
-            raise MagmanError(f"--plant {item!r}: expected key=value with key in {', '.join(_PLANT_KEYS + ('b',))}")
-        try:
-            out[key] = float(value)
-        except ValueError:
-            raise MagmanError(f"--plant {item!r}: value must be a number") from None
-    return out
-
-
-def _load(preset: str):
-    from magman import config
-
-    return config.load(preset)
+    return parse_plant_options(items or [], get_scenario(scenario).mismatch)
 
 
 def run_job(job: dict) -> dict:
     """One seeded run (a study's unit of work, picklable in and out): returns the metrics."""
-    from magman.loop.multiball import run_scenario
+    from magman import config
+    from magman.loop.scenarios import run_scenario
 
-    run = run_scenario(job["scenario"], _load(job["preset"]), seed=job["seed"], duration=job.get("duration"),
-                       plant_overrides=job.get("plant") or None)
-    metrics = dict(run.metrics)
+    result = run_scenario(job["scenario"], config.load(job["preset"]), seed=job["seed"], duration=job.get("duration"),
+                          mismatch=_mismatch(job["scenario"], job.get("plant")))
+    metrics = dict(result.metrics)
     metrics["preset"] = job["preset"]
-    metrics["plant"] = job.get("plant") or {}
+    metrics["plant"] = list(job.get("plant") or [])
     out = job.get("out")
     if out:
         path = Path(out) / "seeds" / f"{job['scenario']}-{job['seed']:05d}.json"
@@ -66,48 +52,6 @@ def run_job(job: dict) -> dict:
         tmp.write_text(to_json(metrics))
         tmp.replace(path)  # a killed job never leaves a half-written seed file
     return metrics
-
-
-def _simulate(scenario: str, preset: str, seed: int, duration: float | None, as_json: bool, out: Path | None,
-              plant: list[str] | None) -> None:
-    from magman.loop.multiball import run_scenario
-
-    overrides = parse_plant(plant)
-    platform = _load(preset)
-    run = run_scenario(scenario, platform, seed=seed, duration=duration, plant_overrides=overrides)
-    metrics = dict(run.metrics)
-    if out is not None:
-        metrics["run_folder"] = str(_write_run(run, out, preset, overrides))
-    if as_json:
-        print_json(metrics)
-        return
-    rows = [(k, v if not isinstance(v, list) else ", ".join(f"{x:.4g}" if isinstance(x, float) else str(x) for x in v), "")
-            for k, v in metrics.items() if not isinstance(v, dict)]
-    print_table(f"simulate {scenario} ({preset}, seed {seed})", rows)
-
-
-def _write_run(run, out: Path, preset: str, overrides: dict) -> Path:
-    from magman.io import RunLog
-    from magman.viz.multiball_figures import run_figure
-
-    B = run.states.shape[1]
-    with RunLog.create(out, name=run.scenario, platform=run.platform,
-                       meta={"scenario": run.scenario, "seed": run.seed, "preset": preset, "plant": overrides}) as log:
-        cols = ["t"] + [f"{q}{b}" for b in range(B) for q in ("x", "y", "vx", "vy", "s")]
-        log.channel("plant", cols).extend(np.column_stack([run.t, run.states.reshape(len(run.t), -1)]))
-        cols = ["t"] + [f"{q}{b}" for b in range(B) for q in ("x", "y")]
-        log.channel("estimate", cols).extend(np.column_stack([run.t, run.estimates.reshape(len(run.t), -1)]))
-        K = run.excitation.shape[1]
-        log.channel("coils", ["t"] + [f"u{k}" for k in range(K)]).extend(np.column_stack([run.t, run.excitation]))
-        for e in run.events:
-            log.event(float(e.t), str(e.kind), str(getattr(e, "detail", "")), ball=int(e.ball))
-        log.write_metrics(run.metrics)
-        import matplotlib.pyplot as plt
-
-        fig = run_figure(run)
-        log.save_figure(fig, "summary")
-        plt.close(fig)
-        return log.folder
 
 
 def _parse_shard(shard: str | None) -> tuple[int, int]:
@@ -168,7 +112,7 @@ def _study(scenario: str, seeds: int, first_seed: int, workers: int, out: Path, 
            preset: str, duration: float | None, plant: list[str] | None, as_json: bool) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
 
-    overrides = parse_plant(plant)
+    _mismatch(scenario, plant)  # a bad --plant item is refused before anything runs
     out.mkdir(parents=True, exist_ok=True)
     if not merge_only:
         if seeds < 1:
@@ -176,7 +120,7 @@ def _study(scenario: str, seeds: int, first_seed: int, workers: int, out: Path, 
         index, count = _parse_shard(shard)
         todo = [s for s in range(first_seed, first_seed + seeds) if s % count == index
                 and not (out / "seeds" / f"{scenario}-{s:05d}.json").exists()]
-        jobs = [{"scenario": scenario, "preset": preset, "seed": s, "duration": duration, "plant": overrides,
+        jobs = [{"scenario": scenario, "preset": preset, "seed": s, "duration": duration, "plant": list(plant or []),
                  "out": str(out)} for s in todo]
         columns = ("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
                    TimeElapsedColumn(), TimeRemainingColumn())
@@ -216,23 +160,6 @@ def _print_seed_table(scenario: str, rows: list[dict]) -> None:
 
 
 def _register(scenario: str) -> None:
-    doc = {
-        "sync2": "Two balls on perpendicular axes, a quarter period apart, from a random start.",
-        "sync3": "Three balls on axes 60 deg apart, a third of a period apart, from a random start.",
-        "swap": "Two balls exchange positions without touching.",
-    }[scenario]
-
-    @simulate_app.command(scenario, help=doc)
-    def simulate_command(
-        preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Platform preset."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the start, plant and camera noise."),
-        duration: float = typer.Option(None, "--duration", help="Simulated time (s); default 75 (swap: 8)."),
-        as_json: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
-        out: Path = typer.Option(None, "--out", help="Write a run folder (logs, metrics.json, summary.png) here."),
-        plant: list[str] = typer.Option(None, "--plant", help="Plant-only change key=value (mass_scale, force_scale, b, tilt_deg, ...)."),
-    ) -> None:
-        _simulate(scenario, preset, seed, duration, as_json, out, plant)
-
     @study_app.command(scenario, help=f"Seeded study of {scenario}: table, summary, histograms.")
     def study_command(
         seeds: int = typer.Option(100, "--seeds", help="Number of seeds."),
@@ -243,7 +170,7 @@ def _register(scenario: str) -> None:
         merge_only: bool = typer.Option(False, "--merge-only", help="Only merge the seed files in --out."),
         preset: str = typer.Option(DEFAULT_PRESET, "--preset", help="Platform preset."),
         duration: float = typer.Option(None, "--duration", help="Simulated time per seed (s)."),
-        plant: list[str] = typer.Option(None, "--plant", help="Plant-only change key=value."),
+        plant: list[str] = typer.Option(None, "--plant", help="Plant-only change key=value (as for magman simulate)."),
         as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     ) -> None:
         _study(scenario, seeds, first_seed, workers, out, shard, merge_only, preset, duration, plant, as_json)
