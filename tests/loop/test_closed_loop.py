@@ -17,7 +17,8 @@ import pytest
 from magman import config
 from magman.loop.runner import PlantMismatch
 from magman.loop.scenarios import TARGET_SPEED, build_task, make_estimator, run_scenario
-from magman.loop.runner import ClosedLoop
+from magman.loop.runner import simulated_loop
+from magman.loop.stack import StackOptions
 
 PLATFORM = config.load("filip2015")
 FRAME = 1.0 / PLATFORM.camera.rate
@@ -92,7 +93,7 @@ def test_delay_compensation_beats_the_thesis_estimators():
 
 def test_a_reset_loop_repeats_exactly():
     task = build_task("oscillate-natural", PLATFORM, seed=3)
-    loop = ClosedLoop(PLATFORM, task.controller, make_estimator("delay", PLATFORM), task.initial_state, seed=3)
+    loop = simulated_loop(PLATFORM, task.controller, task.initial_state, seed=3, options=StackOptions(estimator="delay"))
     first = loop.run(1.0)
     loop.reset()
     second = loop.run(1.0)
@@ -157,9 +158,9 @@ def test_robustness_matrix_apex(case):
 
 
 def test_record_tables_grow_past_their_first_capacity():
-    from magman.loop.runner import _Table
+    from magman.loop.recorder import Table
 
-    table = _Table(("a", "b"), 16)
+    table = Table(("a", "b"), 16)
     for i in range(40):  # rows past the first capacity land in the grown table, none is lost
         table.row()[:] = (i, -i)
     np.testing.assert_array_equal(table.as_dict()["a"], np.arange(40.0))

@@ -151,13 +151,13 @@ def test_closed_loop_stops_at_the_escape_tick():
     # A ball sent outwards at 1.5 m/s climbs far above the rim: the plant's escape event must stop the
     # loop at that very tick (the stop test reads the plant block's flag, refreshed on events only).
     from magman import config
-    from magman.loop.runner import ClosedLoop
-    from magman.loop.scenarios import make_estimator
+    from magman.loop.runner import simulated_loop
+    from magman.loop.stack import StackOptions
 
     platform = config.load("filip2015")
-    loop = ClosedLoop(platform, _NoForce(), make_estimator("delay", platform), [0.0, 0.0, 1.5, 0.0, 0.0], seed=0)
+    loop = simulated_loop(platform, _NoForce(), [0.0, 0.0, 1.5, 0.0, 0.0], seed=0, options=StackOptions(estimator="delay"))
     record = loop.run(3.0)
-    assert record.escaped and loop.plant_block.any_escaped
+    assert record.escaped and loop.block("plant").any_escaped
     escapes = [e for e in record.events if e.kind == "escaped"]
     assert len(escapes) == 1
     period = 1 / platform.rates.control
@@ -166,4 +166,4 @@ def test_closed_loop_stops_at_the_escape_tick():
     assert record.duration < 1.0
     assert bool(loop.scheduler.signals["escaped"][0])
     loop.reset()
-    assert not loop.plant_block.any_escaped and not loop.scheduler.signals["escaped"].any()
+    assert not loop.block("plant").any_escaped and not loop.scheduler.signals["escaped"].any()

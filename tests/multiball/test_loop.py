@@ -7,8 +7,9 @@ import pytest
 
 import magman.config as config
 from magman.control.cascade import wrap_angle
-from magman.loop.multiball import SPECS, multiball_platform, random_start, run_scenario
-from magman.loop.multiball_metrics import centre_crossings, phase_error_samples, sync_time
+from magman.loop.multiball_metrics import centre_crossings, phase_error_samples, run_view, sync_time
+from magman.loop.scenarios import SCENARIOS, build_task, multiball_platform, random_start, run_scenario
+from magman.loop.stack import StackOptions
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +61,9 @@ def test_phase_metric_on_synthetic_quarter_shift():
 
 
 def test_sync2_short_run_synchronizes_without_contact(small):
-    run = run_scenario("sync2", small, seed=0, duration=9.0)
-    m = run.metrics
+    result = run_scenario("sync2", small, seed=0, duration=9.0)
+    m = result.metrics
+    run = run_view("sync2", 0, multiball_platform(small, 2), result.task, result.record)
     assert m["collisions"] == 0
     assert m["min_distance"] > 0.021
     assert not m["escaped"]
@@ -79,21 +81,25 @@ def test_sync2_short_run_synchronizes_without_contact(small):
 
 def test_barrier_off_lets_balls_collide_where_on_keeps_them_apart(small):
     """The same adversarial-ish swap without the barrier: straight paths through each other."""
-    from magman.loop import multiball
+    from dataclasses import replace
 
-    class Straight(multiball.SwapController):
+    from magman.control.swap import SwapController
+
+    class Straight(SwapController):
         def position(self, t):
             tau = min(max((t - self.t_start) / self.duration, 0.0), 1.0)
             shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
             return self.start + shape * (self.start[::-1] - self.start)
 
-    original = multiball.SwapController
-    try:
-        multiball.SwapController = Straight
-        off = run_scenario("swap", small, seed=4, duration=3.5, barrier=False)
-        on = run_scenario("swap", small, seed=4, duration=3.5, barrier=True)
-    finally:
-        multiball.SwapController = original
+    def straight_task():
+        task = build_task("swap", small, seed=4)
+        task.controller = Straight(multiball_platform(small, 2), task.initial_states[:, :2])
+        return task
+
+    with_barrier = SCENARIOS["swap"].stack
+    off = run_scenario("swap", small, seed=4, duration=3.5, task=straight_task(),
+                       stack=replace(with_barrier, barrier_rate=None))
+    on = run_scenario("swap", small, seed=4, duration=3.5, task=straight_task(), stack=with_barrier)
     assert off.metrics["collisions"] > 0 or off.metrics["min_distance"] < 0.0205
     assert on.metrics["collisions"] == 0
     assert on.metrics["min_distance"] > 0.021
@@ -103,19 +109,21 @@ def test_swap_short_run(small):
     run = run_scenario("swap", small, seed=1, duration=6.0)
     assert run.metrics["collisions"] == 0
     assert run.metrics["final_error"] < 0.006
-    assert SPECS["swap"].ball_count == 2
+    assert SCENARIOS["swap"].ball_count == 2
 
 
-def test_control_block_tells_the_allocation_the_rim_height(small):
+def test_allocator_block_tells_the_allocation_the_rim_height(small):
     """On the flat the centre height is d; on the rim d + z(rho) of the ball-centre profile."""
     from magman.geometry.profiles import centre_profile
-    from magman.loop.multiball import build_loop
+    from magman.loop.components import CentreHeights
+    from magman.loop.stack import control_blocks
 
-    _, blocks, _, _, platform = build_loop("sync2", small, seed=0)
-    control = blocks["controller"]
+    platform = multiball_platform(small, 2)
+    allocator = control_blocks(platform, build_task("sync2", small).controller, options=SCENARIOS["sync2"].stack)[-1]
+    assert isinstance(allocator.heights, CentreHeights) and allocator.barrier is not None
     profile = centre_profile(platform.surface, platform.balls[0].radius)
     positions = np.array([[0.01, 0.0], [0.0, 0.075]])
-    z = control.heights(positions)
+    z = allocator.heights(positions)
     assert z[0] == pytest.approx(platform.coils.height)
     assert z[1] == pytest.approx(platform.coils.height + float(profile.height(0.075)), abs=1e-7)
     assert z[1] > platform.coils.height + 1e-3

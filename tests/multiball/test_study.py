@@ -6,16 +6,18 @@ import numpy as np
 import pytest
 
 import magman.config as config
-from magman.cli.multiball_cmd import _parse_shard, merge_study, parse_plant
+from magman.cli.study_cmd import _mismatch, _parse_shard, merge_study
 from magman.errors import MagmanError
 
 
 def test_parse_plant_and_shard():
-    assert parse_plant(["mass_scale=0.8", "b=0.12"]) == {"mass_scale": 0.8, "viscous_drag": 0.12}
+    mismatch = _mismatch("sync2", ["mass_scale=0.8", "b=0.12"])
+    assert mismatch.mass_scale == 0.8 and mismatch.b == 0.12
+    assert mismatch.drop == 0.02  # the several-ball scenarios' camera drops frames unless told otherwise
     with pytest.raises(MagmanError):
-        parse_plant(["colour=3"])
+        _mismatch("sync2", ["colour=3"])
     with pytest.raises(MagmanError):
-        parse_plant(["mass_scale=heavy"])
+        _mismatch("sync2", ["mass_scale=heavy"])
     assert _parse_shard("1/4") == (1, 4)
     for bad in ("4/4", "x", "1/0"):
         with pytest.raises(MagmanError):
@@ -40,14 +42,14 @@ def test_merge_study_writes_table_summary_and_histograms(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("plant", [{}, {"mass_scale": 0.8}, {"mass_scale": 1.2}, {"force_scale": 0.8}, {"force_scale": 1.2}])
-def test_issue_targets_100_seeds(plant):
-    """Issue 6 targets: sync2 and sync3 >= 95/100 synchronized within 15 s and held 60 s without
-    contact; swap >= 99/100 without contact; nominal and with mass / force constant +-20 % in the
-    plant. (About 3 CPU hours per parametrization.)"""
+@pytest.mark.parametrize("plant", [[], ["mass_scale=0.8"], ["mass_scale=1.2"], ["force_scale=0.8"], ["force_scale=1.2"]])
+def test_several_ball_targets_100_seeds(plant):
+    """The several-ball targets: sync2 and sync3 >= 95/100 synchronized within 15 s and held 60 s
+    without contact; swap >= 99/100 without contact; nominal and with mass / force constant +-20 %
+    in the plant."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from magman.cli.multiball_cmd import run_job
+    from magman.cli.study_cmd import run_job
 
     jobs = [{"scenario": s, "preset": "filip2015-small-ball", "seed": seed, "plant": plant}
             for s in ("sync2", "sync3", "swap") for seed in range(100)]

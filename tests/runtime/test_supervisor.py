@@ -1,6 +1,6 @@
 """Fault injection for every supervisor cause: the real serial driver against the emulated board.
 
-Each case runs the wall-clock HardwareLoop at 270 Hz with a scripted camera (a frame every 6 ticks =
+Each case runs the wall-clock executor at 270 Hz with a scripted camera (a frame every 6 ticks =
 45 Hz) and a scripted controller holding the coils at u = 0.3, injects one fault, and checks that
 the supervisor trips in the tick where the condition first holds, that the board confirms the coils
 off within one control period of that decision, and that the reason is in the run log.
@@ -18,7 +18,7 @@ from magman.io import RunLog, open_run
 from magman.loop.blocks import Estimate, FunctionBlock, Measurement
 from magman.runtime import SerialCoilDriver
 from magman.runtime.emulator import EmulatedDevice
-from magman.runtime.session import HardwareLoop
+from magman.runtime.session import WallClockExecutor
 from magman.runtime.supervisor import SafetyLimits
 
 RATE = 270.0
@@ -83,7 +83,7 @@ def make_loop(script, device, log, link_failures, frame_timeout):
     # not the fault under test.
     driver = SerialCoilDriver(device.port, COILS, reply_timeout=0.1)
     limits = SafetyLimits.for_platform(platform, link_failures=link_failures, frame_timeout_periods=frame_timeout)
-    return HardwareLoop(platform, driver, sensing, control, rate=RATE, frame_rate=45.0, limits=limits, log=log)
+    return WallClockExecutor(platform, driver, [*sensing, *control], rate=RATE, frame_rate=45.0, limits=limits, log=log)
 
 
 def run_fault(tmp_path, script, duration=0.35, link_failures=10**6, frame_timeout=1e6, **emulator_options):

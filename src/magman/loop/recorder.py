@@ -94,10 +94,14 @@ class LoopRecord:
 
 @numba.njit(cache=True)
 def _write_control(control, row, t, positions, velocities, desired, applied, status, frame, coils, excitation):
-    """One control step's rows of the control and coils tables, in one compiled call."""
+    """One control step's rows of the control and coils tables, in one compiled call.
+
+    The widths come from the tables (a signal with more balls or coils than the recorder was made for
+    is cut to the table, never written past it)."""
     control[row, 0] = t
     column = 1
-    for b in range(positions.shape[0]):
+    balls = min(positions.shape[0], desired.shape[0], applied.shape[0], (control.shape[1] - 3) // 8)
+    for b in range(balls):
         control[row, column], control[row, column + 1] = positions[b, 0], positions[b, 1]
         control[row, column + 2], control[row, column + 3] = velocities[b, 0], velocities[b, 1]
         control[row, column + 4], control[row, column + 5] = desired[b, 0], desired[b, 1]
@@ -106,7 +110,7 @@ def _write_control(control, row, t, positions, velocities, desired, applied, sta
     control[row, column] = status
     control[row, column + 1] = frame
     coils[row, 0] = t
-    for k in range(excitation.shape[0]):
+    for k in range(min(excitation.shape[0], coils.shape[1] - 1)):
         coils[row, 1 + k] = excitation[k]
 
 
@@ -115,7 +119,7 @@ def _write_plant(plant, row, t, state):
     """A plant row: t, then (x, y, vx, vy, s, z) per ball (z filled later, in batches)."""
     plant[row, 0] = t
     column = 1
-    for b in range(state.shape[0]):
+    for b in range(min(state.shape[0], (plant.shape[1] - 1) // 6)):
         for q in range(5):
             plant[row, column + q] = state[b, q]
         plant[row, column + 5] = np.nan
@@ -149,12 +153,13 @@ class LoopRecorder:
         self.reset()
 
     @classmethod
-    def for_diagram(cls, diagram, capacity: int = 8192) -> LoopRecorder:
+    def for_diagram(cls, diagram, capacity: int = 8192, coil_count: int | None = None) -> LoopRecorder:
         """A recorder for what ``diagram`` declares (ball and coil counts from its initial signals)."""
         board = diagram.initial_board()
         estimate = board.get("estimate")
         ball_count = estimate.ball_count if estimate is not None else 1
-        coil_count = len(board["excitation"]) if "excitation" in board else 0
+        if coil_count is None:
+            coil_count = len(board["excitation"]) if "excitation" in board else 0
         plant = diagram.producer("plant_state")
         watched = [s[len("estimate_"):] for b in diagram.blocks for s in b.outputs if s.startswith("estimate_")]
         allocator = diagram.producer("barrier_active")
@@ -179,6 +184,12 @@ class LoopRecorder:
         self.tables = tables
         self._codes: dict[str, float] = {}
         self._last_sequence = -1
+        from .blocks import Estimate, Measurement
+
+        self._no_measurement = Measurement(-1, np.nan, np.nan, np.full((B, 2), np.nan))
+        self._no_estimate = Estimate.unknown(B)
+        self._nan_forces = np.full((B, 2), np.nan)
+        self._no_excitation = np.full(self.coil_count, np.nan)
         self._heights_done = 0
         if self.plant is not None and initial_board is not None and "plant_state" in initial_board:
             plant = tables["plant"]
@@ -192,15 +203,18 @@ class LoopRecorder:
         control, coils = tables["control"], tables["coils"]
         row = control.next_index()
         coils.next_index()
-        status = board["allocation_status"]
+        # a diagram of one's own need not produce every signal: what is missing is logged as NaN / off
+        status = board.get("allocation_status", "off")
         code = self._codes.get(status)
         if code is None:
             code = self._codes[status] = float(status_code(status))
-        measurement = board["measurement"]
+        measurement = board.get("measurement") or self._no_measurement
         sequence = measurement.sequence
-        estimate = board["estimate"]
-        _write_control(control.data, row, t, estimate.positions, estimate.velocities, board["force_desired"],
-                       board["force_applied"], code, float(sequence), coils.data, board["excitation"])
+        estimate = board.get("estimate") or self._no_estimate
+        nan = self._nan_forces
+        _write_control(control.data, row, t, estimate.positions, estimate.velocities, board.get("force_desired", nan),
+                       board.get("force_applied", nan), code, float(sequence), coils.data,
+                       board.get("excitation", self._no_excitation))
         if sequence > self._last_sequence:
             self._last_sequence = sequence
             self.record_frame(measurement)

@@ -167,11 +167,14 @@ class WallClockExecutor:
             blocks.append(DriverBlock(driver, period_from_rate(self.rate)))
         self.diagram = Diagram(blocks, base_period=period_from_rate(self.rate))
         self.blocks = self.diagram.blocks
-        self.control = [b for b in self.blocks if not _is_hardware(b)]
+        # the controller side: what follows the camera (the measurement's producer), the driver excepted
+        camera = self.diagram.producer("measurement")
+        after = self.blocks[self.blocks.index(camera) + 1:] if camera in self.blocks else self.blocks
+        self.control = [b for b in after if not _is_hardware(b)]
         self.log = log
         self.loop = RealtimeLoop(self.period, spin=spin, realtime_priority=realtime_priority)
         self.frame_period = 1.0 / float(frame_rate if frame_rate is not None else platform.camera.rate)
-        self.recorder = LoopRecorder.for_diagram(self.diagram, capacity=64)
+        self.recorder = LoopRecorder.for_diagram(self.diagram, capacity=64, coil_count=int(driver.coil_count))
         self.ball_count = self.recorder.ball_count
         self.limits = limits if limits is not None else SafetyLimits.for_platform(platform)
         self.supervisor = Supervisor(driver, frame_period=self.frame_period, limits=self.limits, log=log,
@@ -284,7 +287,7 @@ class WallClockExecutor:
 
         started = time.monotonic()
         board = self.diagram.initial_board()
-        steppers = [b for b in self.control if "plant_state" not in b.inputs]
+        steppers = self.control
         for i in range(ticks):
             t = i * self.period
             board["measurement"] = self._synthetic_measurement(i, t)
@@ -292,7 +295,7 @@ class WallClockExecutor:
                 outputs = block.step(t, board)
                 if outputs:
                     board.update(outputs)
-        scratch = LoopRecorder.for_diagram(self.diagram, capacity=16)  # the recorder's kernels compile here
+        scratch = LoopRecorder.for_diagram(self.diagram, capacity=16, coil_count=self.coil_count)  # the recorder's kernels compile here
         scratch.reset(board, 0.0)
         for i in range(2):
             scratch.record(i * self.period, board)
