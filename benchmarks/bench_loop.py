@@ -25,8 +25,9 @@ from magman import config
 from magman.actuation import Allocator
 from magman.actuation import current_for_weight
 from magman.actuation.allocation import AllocationResult
-from magman.loop.runner import ClosedLoop
-from magman.loop.scenarios import DEFAULT_ESTIMATOR, build_task, make_estimator
+from magman.loop.runner import ClosedLoop, simulated_loop
+from magman.loop.scenarios import DEFAULT_ESTIMATOR, build_task
+from magman.loop.stack import StackOptions
 
 EPISODE = 30.0
 STEP_SAMPLE = 10.0  # simulated seconds over which control steps are timed
@@ -39,7 +40,7 @@ class LsqLinearAllocator:
         self.inner = Allocator(platform, 1)
         self.coil_count = self.inner.coil_count
 
-    def solve(self, positions, forces):
+    def solve(self, positions, forces, heights=None):
         problem = self.inner.reference_problem(positions, forces)
         k = self.coil_count
         if problem is None:
@@ -57,8 +58,11 @@ class LsqLinearAllocator:
 
 def make_loop(platform, allocator=None, estimator: str = DEFAULT_ESTIMATOR) -> ClosedLoop:
     task = build_task("oscillate-natural", platform, seed=0)
-    return ClosedLoop(platform, task.controller, make_estimator(estimator, platform), task.initial_state,
-                      seed=0, allocator=allocator)
+    loop = simulated_loop(platform, task.controller, task.initial_state, seed=0,
+                          options=StackOptions(estimator=estimator))
+    if allocator is not None:
+        loop.block("allocator").allocator = allocator
+    return loop
 
 
 def time_control_steps(platform, allocator=None, estimator: str = DEFAULT_ESTIMATOR) -> np.ndarray:
@@ -66,7 +70,7 @@ def time_control_steps(platform, allocator=None, estimator: str = DEFAULT_ESTIMA
     loop = make_loop(platform, allocator, estimator)
     loop.run(1.0)  # warm-up: numba compilation, caches, first frames
     durations = []
-    blocks = [loop.estimator_block, loop.controller_block, loop.allocator_block]
+    blocks = [loop.block("estimator"), loop.block("controller"), loop.block("allocator")]
     originals = [b.step for b in blocks]
     clock = time.perf_counter
     state = {"start": 0.0}

@@ -1,7 +1,7 @@
 """One multi-ball control step: association + estimators + cascade + barrier + coupled allocation.
 
 Measured for two and three balls (sync2 / sync3 controllers, small balls, 210 Hz control), on
-the blocks the loop runs (``magman.loop.multiball``), with a camera frame arriving at every
+the blocks every executor runs (``magman.loop.stack``), with a camera frame arriving at every
 step (the worst case: association and estimator correction every step, not every 6th). Two
 barrier situations: balls apart (the barrier rows are checked, the box QP suffices) and balls
 close (the constrained QP with slack is solved). Peer, in the same run: the same step with the
@@ -19,16 +19,16 @@ from scipy.optimize import lsq_linear
 from magman import config
 from magman.actuation import CoilModel
 from magman.loop.blocks import Measurement
-from magman.loop.multiball import SPECS, build_loop
+from magman.loop.scenarios import SCENARIOS, build_task, multiball_platform
+from magman.loop.stack import control_blocks, initial_positions_of
 
 REPEATS = 2000
 
 
-def _states(spec, close: bool) -> tuple[np.ndarray, np.ndarray]:
+def _states(controller, close: bool) -> tuple[np.ndarray, np.ndarray]:
     """Positions and velocities of balls oscillating in phase pattern (or two of them close)."""
-    angles = np.asarray(spec.axis_angles)
-    axes = np.column_stack([np.cos(angles), np.sin(angles)])
-    phase = 0.7 + np.asarray(spec.phase_lags)
+    axes = np.asarray(controller.axes)
+    phase = 0.7 + np.asarray(controller.lags)
     s = 0.05 * np.sin(phase)
     v = 0.24 * np.cos(phase)
     p = s[:, None] * axes
@@ -55,20 +55,27 @@ class LsqLinearPeer:
         return result.x
 
 
+class _Spec:
+    def __init__(self, scenario: str):
+        self.ball_count = SCENARIOS[scenario].ball_count
+
+
 def _prepared_loop(scenario: str, close: bool):
-    """The scenario's loop with its estimators started at the benchmark's ball states."""
-    platform = config.load("filip2015-small-ball")
-    scheduler, blocks, start, task, platform = build_loop(scenario, platform, seed=0)
-    spec = SPECS[scenario]
-    estimator, controller = blocks["estimator"], blocks["controller"]
-    p, v = _states(spec, close)
+    """The scenario's control stack (the blocks every executor runs) with its estimators at the benchmark's states."""
+    nominal = config.load("filip2015-small-ball")
+    spec = _Spec(scenario)
+    platform = multiball_platform(nominal, spec.ball_count)
+    task = build_task(scenario, nominal, seed=0)
+    estimator, controller, allocator = control_blocks(platform, task.controller, options=SCENARIOS[scenario].stack,
+                                                      initial_positions=initial_positions_of(task.initial_states))
+    p, v = _states(task.controller, close)
     for est, pos, vel in zip(estimator.estimators, p, v):
         est.reset(pos, vel, 0.0)
-    return platform, spec, task, estimator, controller, p, v
+    return platform, spec, task.controller, estimator, (controller, allocator), p, v
 
 
 def measure(scenario: str, close: bool, peer: bool) -> np.ndarray:
-    platform, spec, task, estimator, controller, p, v = _prepared_loop(scenario, close)
+    platform, spec, task, estimator, (controller, allocator), p, v = _prepared_loop(scenario, close)
     estimator.associator.reset(0.0)
     lsq = LsqLinearPeer(platform, spec.ball_count) if peer else None
     rng = np.random.default_rng(0)
@@ -80,14 +87,15 @@ def measure(scenario: str, close: bool, peer: bool) -> np.ndarray:
         detections = p + rng.normal(0, 3e-4, p.shape)
         frame = Measurement(sequence=k, time=t - 0.02, arrival=t, positions=detections[rng.permutation(len(p))])
         t0 = time.perf_counter()
-        estimates = estimator.step(t, {"detections": frame, "force_applied": force})["estimates"]
+        estimate = estimator.step(t, {"measurement": frame, "force_applied": force})["estimate"]
         if lsq is None:
-            out = controller.step(t, {"estimates": estimates})
-            force = out["force_applied"]
+            board = {"estimate": estimate}
+            board.update(controller.step(t, board))
+            force = allocator.step(t, board)["force_applied"]
         else:
-            desired = task.update(t, estimates["position"], estimates["velocity"])
-            w = lsq.solve(estimates["position"], desired)
-            force = lsq.model.force(estimates["position"], w)
+            desired = task.update(t, estimate.positions, estimate.velocities)
+            w = lsq.solve(estimate.positions, desired)
+            force = lsq.model.force(estimate.positions, w)
         times[k] = time.perf_counter() - t0
         # keep the estimators where the states are (the benchmark measures a step, not a drift)
         for est, pos, vel in zip(estimator.estimators, p, v):
@@ -97,7 +105,7 @@ def measure(scenario: str, close: bool, peer: bool) -> np.ndarray:
 
 def breakdown(scenario: str, close: bool) -> dict[str, float]:
     """Median time (us) of each part of the step, measured separately on the same inputs."""
-    platform, spec, task, estimator, controller, p, v = _prepared_loop(scenario, close)
+    platform, spec, task, estimator, (controller, allocator), p, v = _prepared_loop(scenario, close)
     assoc = estimator.associator
     assoc.reset(0.0)
     rng = np.random.default_rng(1)
@@ -115,9 +123,13 @@ def breakdown(scenario: str, close: bool) -> dict[str, float]:
         t2 = time.perf_counter()
         desired = task.update(t, p, v)
         t3 = time.perf_counter()
-        matrix, lower, _ = controller.barrier.rows(p, v)
+        matrix, lower, _ = allocator.barrier.rows(p, v)
         t4 = time.perf_counter()
-        out = controller.step(t, {"estimates": {"position": p, "velocity": v, "matched": result.matched}})
+        from magman.loop.blocks import Estimate
+
+        board = {"estimate": Estimate(t, p, v)}
+        board.update(controller.step(t, board))
+        out = allocator.step(t, board)
         t5 = time.perf_counter()
         force = out["force_applied"]
         for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, (t5 - t4) - (t4 - t2))):
@@ -134,7 +146,7 @@ def main() -> None:
         peer = measure(scenario, close=False, peer=True)
         for close in (False, True):
             ours = measure(scenario, close=close, peer=False)
-            label = f"{scenario} ({SPECS[scenario].ball_count} balls), barrier {'active' if close else 'idle'}"
+            label = f"{scenario} ({SCENARIOS[scenario].ball_count} balls), barrier {'active' if close else 'idle'}"
             med, p99 = np.median(ours), np.percentile(ours, 99)
             pmed, pp99 = np.median(peer), np.percentile(peer, 99)
             verdict = "ok" if med <= target else "MISSED"

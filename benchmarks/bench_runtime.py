@@ -1,8 +1,9 @@
 """Runtime benchmark: real-time loop lateness, serial round trip, run-log append cost.
 
 1. The whole wall-clock loop of ``magman run`` (simulated coils and camera, task ``regulate``: estimator,
-   controller, allocator, plant catch-up, camera block, run log) at 270 Hz and at 1 kHz: lateness
-   (median, p99, max), work per tick, missed slots, CPU share. Peer in the same run: the same loop
+   controller, allocator, plant catch-up, camera block, run log) at 270 Hz and at 1 kHz, and the
+   several-ball loop (``sync2``: two balls, association, barrier) at 210 Hz: lateness (median, p99,
+   max), work per tick, missed slots, CPU share. Peer in the same run: the same loop
    with sleep-only waiting (no spin), ratio of p99 lateness; and with SCHED_FIFO + mlockall
    (``--realtime``) where the OS allows it.
 2. Serial round trip of the real ``SerialCoilDriver`` against the emulator process on a pty (16 coils,
@@ -35,18 +36,23 @@ from magman import config  # noqa: E402
 from magman.io import RunLog  # noqa: E402
 
 
-def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path, realtime: bool = False) -> dict:
+def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path, realtime: bool = False,
+                  task: str = "regulate") -> dict:
+    from magman.loop.scenarios import get_scenario
     from magman.runtime import app
 
-    platform = config.load("filip2015")
-    if rate != platform.rates.control:
+    scenario = get_scenario(task)
+    platform = config.load(scenario.preset)
+    if scenario.ball_count > 1:
+        platform = scenario.prepare(platform)
+    elif rate != platform.rates.control:
         platform = config.replace(platform, camera={"rate": 50.0}, rates={"control": rate, "plant": 2 * rate})
     from magman.runtime.supervisor import SafetyLimits
 
     # The benchmark measures timing: neither a stall nor a ball the stalls let escape may end the run early.
     limits = SafetyLimits(frame_timeout_periods=1e9, region_radius=None, divergence=1e9)
     with RunLog.create(root, name=f"bench-{rate:.0f}", platform=platform) as log:
-        built = app.build("regulate", coils="sim", camera="sim", platform=platform, seed=0, log=log, limits=limits,
+        built = app.build(task, coils="sim", camera="sim", platform=platform, seed=0, log=log, limits=limits,
                           spin=spin, install_signals=False, realtime_priority=realtime)
         result = built.loop.run(seconds)
         raised = built.loop.loop.priority_raised
@@ -105,7 +111,7 @@ def fail_safe_reaction(trips: int, root: Path) -> dict:
     from magman.loop.blocks import Estimate, FunctionBlock, Measurement
     from magman.runtime import SerialCoilDriver
     from magman.runtime.emulator import EmulatedDevice
-    from magman.runtime.session import HardwareLoop
+    from magman.runtime.session import WallClockExecutor
     from magman.runtime.supervisor import SafetyLimits
 
     platform = config.load("filip2015")
@@ -120,10 +126,10 @@ def fail_safe_reaction(trips: int, root: Path) -> dict:
                 return {"estimate": Estimate(t, np.array([0.01, 0.0]), np.zeros(2)), "excitation": np.full(16, 0.3)}
 
             no_frame = Measurement(-1, math.nan, math.nan, np.full((1, 2), np.nan))
-            loop = HardwareLoop(
+            loop = WallClockExecutor(
                 platform, SerialCoilDriver(device.port, 16, reply_timeout=0.1),
-                [FunctionBlock("camera", period, camera, outputs=("measurement",), initial={"measurement": no_frame})],
-                [FunctionBlock("controller", period, controller, inputs=("measurement",),
+                [FunctionBlock("camera", period, camera, outputs=("measurement",), initial={"measurement": no_frame}),
+                 FunctionBlock("controller", period, controller, inputs=("measurement",),
                                outputs=("estimate", "excitation"))],
                 limits=SafetyLimits(frame_timeout_periods=1e9, link_failures=10**6), install_signals=False)
             loop.run(1.0)
@@ -160,7 +166,7 @@ def tick_allocation(root: Path, reuse: bool = True) -> dict:
 
     platform = config.load("filip2015")
     with RunLog.create(root, name="bench-allocation", platform=platform) as log:
-        built = app.build("regulate", coils="sim", camera="sim", platform=platform, log=log, install_signals=False)
+        built = app.build(task, coils="sim", camera="sim", platform=platform, log=log, install_signals=False)
         if not reuse:
             built.loop.control[2].allocator = Allocator(platform, 1)
         found = measure_tick_allocation(built.loop, warm_up=1500, measured=1000, traced=200)
@@ -191,11 +197,19 @@ def main() -> int:
                       f"{r['max_us']:9.0f} {r['work_median_us']:9.0f} {r['work_p99_us']:9.0f} {r['missed']:7d} "
                       f"{r['overruns']:7d} {100 * r['cpu']:4.0f}%" + (f"  stopped: {r['cause']}" if r["cause"] else ""),
                       flush=True)
-        for rate in (270.0, 1000.0):
+        for label, spin in (("sleep+spin", None), ("sleep only", 0.0)):
+            r = loop_lateness(210.0, args.seconds, spin, root, task="sync2")
+            figures[("sync2", label)] = r
+            print(f"{'sync2':>6} {label:>12} {r['ticks']:6d} {r['median_us']:10.1f} {r['p99_us']:9.0f} "
+                  f"{r['max_us']:9.0f} {r['work_median_us']:9.0f} {r['work_p99_us']:9.0f} {r['missed']:7d} "
+                  f"{r['overruns']:7d} {100 * r['cpu']:4.0f}%  (two balls, 210 Hz)"
+                  + (f"  stopped: {r['cause']}" if r["cause"] else ""), flush=True)
+        for rate in (270.0, 1000.0, "sync2"):
             ours, peer = figures[(rate, "sleep+spin")], figures[(rate, "sleep only")]
             median_ratio = peer["median_us"] / max(ours["median_us"], 1e-3)
             p99_ratio = peer["p99_us"] / ours["p99_us"] if ours["p99_us"] > 0 else float("nan")
-            print(f"{rate:.0f} Hz: lateness sleep-only / sleep+spin: median {median_ratio:.1f}x, p99 {p99_ratio:.2f}x")
+            name = "sync2 at 210 Hz" if rate == "sync2" else f"{rate:.0f} Hz"
+            print(f"{name}: lateness sleep-only / sleep+spin: median {median_ratio:.1f}x, p99 {p99_ratio:.2f}x")
 
         s = serial_round_trip(2000)
         print(f"\nserial round trip (SerialCoilDriver <-> emulator process on a pty, 16 coils, 2000 commands): "

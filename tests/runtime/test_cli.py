@@ -125,3 +125,24 @@ def test_rate_option_is_checked(tmp_path, capsys):
     assert main(["run", "--rate", "100", "--out", str(tmp_path)]) == 2  # not a multiple of the 45 Hz camera
     errors = capsys.readouterr().err
     assert "max_rate" in errors and "camera.rate" in errors
+
+
+def test_several_balls_run_on_the_wall_clock_and_replay_exactly(tmp_path, capsys):
+    # Two balls at 210 Hz against the simulator, supervised and logged; the replay of the logged frames
+    # through the same control stack gives the logged estimates and forces again.
+    assert main(["run", "--task", "sync2", "--duration", "2", "--frame-timeout", "1000", "--out", str(tmp_path),
+                 "--json"]) == 0
+    run = json.loads(capsys.readouterr().out)
+    assert run["ball_count"] == 2 and run["fail_safe"] is None and run["final_all_off_ok"]
+    assert run["collisions"] == 0 and "phase_error_deg" in run
+    logged = open_run(run["run_folder"])
+    assert {"x_est0", "x_est1", "frame", "status"} <= set(logged.channels["control"])
+    assert {"x0", "y1"} <= set(logged.channels["camera"]) and {"x1", "z1"} <= set(logged.channels["plant"])
+    assert main(["replay", run["run_folder"], "--json"]) == 0
+    replayed = json.loads(capsys.readouterr().out)
+    assert replayed["ball_count"] == 2 and replayed["ticks"] == len(logged.channels["control"]["t"])
+    assert replayed["estimate_difference_max"] <= 1e-9
+    assert replayed["force_difference_rms"] <= 1e-9
+    # 'latest' is the run itself again, not the replay just written
+    assert main(["replay", "latest", "--root", str(tmp_path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["replay_of"] == run["run_folder"]

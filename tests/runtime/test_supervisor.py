@@ -224,3 +224,31 @@ def test_a_clean_run_ends_with_the_coils_off(tmp_path):
     assert len(run.channels["timing"]["t"]) == result.ticks
     np.testing.assert_allclose(run.channels["coils"]["u0"], 0.3, atol=1e-12)
     np.testing.assert_allclose(run.channels["driver"]["i0"][-5:], 0.3 * 0.42, atol=2e-4)
+
+
+def test_several_balls_a_missing_or_stray_detection_trips():
+    from magman.runtime.driver import SimulatedCoilDriver
+    from magman.runtime.supervisor import Supervisor
+
+    platform = config.load("filip2015-small-ball")
+    limits = SafetyLimits.for_platform(platform)
+
+    def supervisor():
+        driver = SimulatedCoilDriver(platform).open()
+        return Supervisor(driver, frame_period=1 / 35, limits=limits, ball_count=2)
+
+    both = Measurement(0, 0.0, 0.02, np.array([[0.01, 0.0], [-0.02, 0.01]]))
+    one = Measurement(1, 0.0, 0.02, np.array([[0.01, 0.0]]))
+    stray = Measurement(2, 0.0, 0.02, np.array([[0.01, 0.0], [0.5, 0.0]]))
+    ok = supervisor()
+    assert not ok.check_camera(0.02, both)
+    lost = supervisor()
+    assert lost.check_camera(0.02, one) and lost.cause == "ball-lost" and "1 of 2 balls" in lost.message
+    out = supervisor()
+    assert out.check_camera(0.02, stray) and out.cause == "out-of-region"
+    # estimates compared with the nearest detection, whatever the detection order
+    from magman.loop.blocks import Estimate
+
+    near = supervisor()
+    swapped = Estimate(0.02, np.array([[-0.02, 0.01], [0.01, 0.0]]), np.zeros((2, 2)))
+    assert not near.check_estimate(0.02, swapped, both)
