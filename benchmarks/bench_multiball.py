@@ -18,7 +18,7 @@ from scipy.optimize import lsq_linear
 
 from magman import config
 from magman.actuation import CoilModel
-from magman.loop.blocks import Measurement
+from magman.loop.blocks import Estimate, Measurement
 from magman.loop.scenarios import SCENARIOS, build_task, multiball_platform
 from magman.loop.stack import control_blocks, initial_positions_of
 
@@ -121,12 +121,10 @@ def breakdown(scenario: str, close: bool) -> dict[str, float]:
             est.correct(result.measured[b], t - 0.02)
             est.predict(force[b])
         t2 = time.perf_counter()
-        desired = task.update(t, p, v)
+        task.update(t, p, v)
         t3 = time.perf_counter()
         matrix, lower, _ = allocator.barrier.rows(p, v)
         t4 = time.perf_counter()
-        from magman.loop.blocks import Estimate
-
         board = {"estimate": Estimate(t, p, v)}
         board.update(controller.step(t, board))
         out = allocator.step(t, board)

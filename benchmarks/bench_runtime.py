@@ -166,7 +166,7 @@ def tick_allocation(root: Path, reuse: bool = True) -> dict:
 
     platform = config.load("filip2015")
     with RunLog.create(root, name="bench-allocation", platform=platform) as log:
-        built = app.build(task, coils="sim", camera="sim", platform=platform, log=log, install_signals=False)
+        built = app.build("regulate", coils="sim", camera="sim", platform=platform, log=log, install_signals=False)
         if not reuse:
             built.loop.control[2].allocator = Allocator(platform, 1)
         found = measure_tick_allocation(built.loop, warm_up=1500, measured=1000, traced=200)

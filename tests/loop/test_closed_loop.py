@@ -16,7 +16,7 @@ import pytest
 
 from magman import config
 from magman.loop.runner import PlantMismatch
-from magman.loop.scenarios import TARGET_SPEED, build_task, make_estimator, run_scenario
+from magman.loop.scenarios import TARGET_SPEED, build_task, run_scenario
 from magman.loop.runner import simulated_loop
 from magman.loop.stack import StackOptions
 

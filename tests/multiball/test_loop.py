@@ -9,7 +9,6 @@ import magman.config as config
 from magman.control.cascade import wrap_angle
 from magman.loop.multiball_metrics import centre_crossings, phase_error_samples, run_view, sync_time
 from magman.loop.scenarios import SCENARIOS, build_task, multiball_platform, random_start, run_scenario
-from magman.loop.stack import StackOptions
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ more drag, tilt, later or noisier camera. That is how robustness to model error 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np

@@ -39,7 +39,7 @@ from magman.errors import MagmanError
 from . import metrics as m
 from .recorder import LoopRecord
 from .runner import PlantMismatch, simulated_loop
-from .stack import DEFAULT_ESTIMATOR, ESTIMATORS, StackOptions, make_estimator
+from .stack import DEFAULT_ESTIMATOR, ESTIMATORS, StackOptions, make_estimator  # noqa: F401 (the scenarios' names)
 
 #: Flat-region speed of the oscillation tasks (thesis §5.5.2: 24 cm/s).
 TARGET_SPEED = 0.24

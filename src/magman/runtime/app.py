@@ -8,13 +8,15 @@
 ``--coils serial:PORT --camera sim``  a test bench: the real driver and board (or its emulator); the
                               simulated plant is driven by the currents the board *measures*.
 
-The controller side is built exactly as ``magman simulate`` builds it (``magman.loop.scenarios``):
-the same task, estimator, controller and allocator blocks, on the nominal platform.
+Any scenario of the registry (``magman.loop.scenarios``), one ball or several: the controller side is
+built exactly as ``magman simulate`` builds it (``magman.loop.stack.control_blocks``), on the nominal
+platform, and the diagram runs on the wall-clock executor (``magman.runtime.session``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -125,9 +127,9 @@ def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int =
     control = control_blocks(platform, task.controller, ball_count=B, options=options, initial_positions=start)
     if limits is None:
         limits = SafetyLimits.for_platform(platform)
-    options_ = {} if spin is None else {"spin": spin}
+    spin_option = {} if spin is None else {"spin": spin}
     loop = WallClockExecutor(platform, driver, [*sensing, *control], limits=limits, log=log,
-                             install_signals=install_signals, realtime_priority=realtime_priority, **options_)
+                             install_signals=install_signals, realtime_priority=realtime_priority, **spin_option)
     return Built(loop, task, platform, scenario, camera_block, simulator)
 
 
