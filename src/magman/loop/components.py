@@ -123,17 +123,30 @@ class EstimatorBlock(Block):
     measured, velocity zero; several balls get their identities in the frame's order). Before the
     start the estimate is NaN and the controller and allocator blocks command nothing.
 
+    ``order``: ``"predict-correct"`` (the default, above) or ``"correct-predict"``: fuse the frame
+    into the estimate of now, publish it, then predict to the next step with the force on the
+    board, which is the one applied over the *last* period (the controller of this step has not run
+    yet), so the model's input lags one period. The several-ball scenarios keep that order: their
+    phase loop was tuned with it, and with predict-correct the three-ball synchronization with the
+    plant's balls 20 % lighter than the model succeeded on 86 of 100 seeds instead of 97 (the
+    estimates themselves are closer to the truth: 0.81 against 1.06 mm RMS on those seeds).
+
     The published :class:`Estimate` is one object per block, updated in place every step: for one
-    ball its arrays are the estimator's own live views when it offers them (``estimate_views``),
-    else rows written by ``write_estimate``: nothing is allocated per step.
+    ball in the predict-correct order its arrays are the estimator's own live views when it offers
+    them (``estimate_views``), else rows written by ``write_estimate``: nothing is allocated per step.
     """
+
+    ORDERS = ("predict-correct", "correct-predict")
 
     name = "estimator"
     inputs = ("measurement", "force_applied")
     outputs = ("estimate",)
 
     def __init__(self, estimators, period, *, associator=None, initial_positions=None, name: str = "estimator",
-                 output: str = "estimate"):
+                 output: str = "estimate", order: str = "predict-correct"):
+        if order not in self.ORDERS:
+            raise ValueError(f"{name}: order = {order!r}: allowed {', '.join(self.ORDERS)}")
+        self.predict_first = order == "predict-correct"
         self.estimators = list(estimators) if isinstance(estimators, (list, tuple)) else [estimators]
         self.ball_count = len(self.estimators)
         if self.ball_count > 1 and associator is None:
@@ -161,7 +174,8 @@ class EstimatorBlock(Block):
         self._last_sequence = -1
         self.misses = 0
         self._waiting = {self.output: Estimate.unknown(self.ball_count)}  # before the start
-        views = getattr(self.estimators[0], "estimate_views", None) if self.ball_count == 1 else None
+        one_live = self.ball_count == 1 and self.predict_first
+        views = getattr(self.estimators[0], "estimate_views", None) if one_live else None
         self._live = views is not None
         if views is not None:
             position, velocity = views()
@@ -229,8 +243,10 @@ class EstimatorBlock(Block):
                 return self._publish(t)
             self._waiting[self.output].time = t
             return self._waiting
-        for estimator, force in zip(self.estimators, self._rows(inputs["force_applied"])):
-            estimator.predict(force)
+        forces = self._rows(inputs["force_applied"])
+        if self.predict_first:
+            for estimator, force in zip(self.estimators, forces):
+                estimator.predict(force)
         estimate = self._publish(t)[self.output]
         detections = measurement.positions
         if fresh and not np.isfinite(detections).all():  # a detector's padding rows: no detection
@@ -244,9 +260,12 @@ class EstimatorBlock(Block):
                     estimator.correct(result.measured[b], measurement.time)
                 else:
                     self.misses += 1
-            return self._publish(t)
-        if fresh:
+            self._publish(t)
+        elif fresh:
             self.misses += self.ball_count
+        if not self.predict_first:  # the published rows keep this step's estimate; the estimators move on
+            for estimator, force in zip(self.estimators, forces):
+                estimator.predict(force)
         return self._published
 
     def _step_one(self, t, inputs, measurement: Measurement, fresh: bool):
@@ -263,12 +282,17 @@ class EstimatorBlock(Block):
             waiting = self._waiting
             waiting[self.output].time = t
             return waiting
-        estimator.predict(self._rows(inputs["force_applied"])[0])
+        force = self._rows(inputs["force_applied"])[0]
+        if self.predict_first:
+            estimator.predict(force)
         if valid:
             estimator.correct(position, measurement.time)
         elif fresh:
             self.misses += 1
-        return self._publish(t)
+        published = self._publish(t)
+        if not self.predict_first:
+            estimator.predict(force)
+        return published
 
 
 class ControllerBlock(Block):

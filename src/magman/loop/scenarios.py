@@ -28,7 +28,7 @@ on the flat, at least 30 mm apart.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -283,9 +283,11 @@ def score_several(task: Task, record: LoopRecord, platform, *, name: str = "", s
 
 
 #: The several-ball scenarios' stack: one delay-compensated estimator per ball (the latency bank's
-#: cost times B would not fit the 210 Hz step), the allocation evaluated where the balls are (no
-#: lead) and told their centre heights, the pair barrier.
-MULTIBALL_STACK = StackOptions(estimator="delay", lead=0.0, rim_heights=True, barrier_rate=12.0)
+#: cost times B would not fit the 210 Hz step), corrected then predicted (the order the phase loop
+#: was tuned with; see EstimatorBlock), the allocation evaluated where the balls are (no lead) and
+#: told their centre heights, the pair barrier.
+MULTIBALL_STACK = StackOptions(estimator="delay", lead=0.0, rim_heights=True, barrier_rate=12.0,
+                               estimator_order="correct-predict")
 #: The several-ball plant side: the realistic camera's noise and 2 % dropped frames.
 MULTIBALL_MISMATCH = PlantMismatch(drop=0.02)
 
@@ -317,7 +319,7 @@ SCENARIOS: dict[str, Scenario] = {
         # swap passes the balls deliberately close: the early, gentle braking of lam = 5 keeps them apart.
         Scenario("swap", "two balls exchange their positions without touching", 8.0, _swap, ball_count=2,
                  preset="filip2015-small-ball", prepare=_prepare_for(2),
-                 stack=StackOptions(estimator="delay", lead=0.0, rim_heights=True, barrier_rate=5.0),
+                 stack=replace(MULTIBALL_STACK, barrier_rate=5.0),
                  mismatch=MULTIBALL_MISMATCH, score=score_several),
     )
 }
@@ -423,8 +425,6 @@ def run_scenario(
         )
     stack = stack or scenario.stack
     if estimator is not None:
-        from dataclasses import replace
-
         stack = replace(stack, estimator=estimator)
     platform = scenario.prepare(platform)
     if task is None:

@@ -49,6 +49,8 @@ class StackOptions:
         lam (1/s) of the pair barrier between balls (several balls only); None: no barrier.
     association_gate : float
         Gate (m) of the detection association (several balls only).
+    estimator_order : str
+        ``predict-correct`` or ``correct-predict`` (see :class:`~magman.loop.components.EstimatorBlock`).
     """
 
     estimator: str = DEFAULT_ESTIMATOR
@@ -56,6 +58,7 @@ class StackOptions:
     rim_heights: bool = False
     barrier_rate: float | None = None
     association_gate: float = 0.02
+    estimator_order: str = "predict-correct"
 
 
 def make_estimator(name: str, platform, ball: int = 0, period: float | None = None):
@@ -111,7 +114,8 @@ def control_blocks(platform, controller, *, ball_count: int | None = None, optio
         barrier = PairBarrier(platform, B, rate=options.barrier_rate)
     heights = CentreHeights(platform) if options.rim_heights else None
     blocks = [
-        EstimatorBlock(estimators, period, associator=associator, initial_positions=initial_positions),
+        EstimatorBlock(estimators, period, associator=associator, initial_positions=initial_positions,
+                       order=options.estimator_order),
         ControllerBlock(controller, period, ball_count=B),
         AllocatorBlock(Allocator(platform, B, reuse_results=True), period, lead=options.lead, heights=heights,
                        barrier=barrier),
