@@ -87,3 +87,26 @@ def test_every_scenario_of_the_registry_is_a_simulate_command(capsys):
     for name in SCENARIOS:
         assert name in listed
     assert {"sync2", "sync3", "swap", "regulate", "apex"} <= set(SCENARIOS)
+
+
+def test_the_estimator_block_orders_predict_and_correct_as_told():
+    from magman.estimation import DelayCompensatedEstimator
+    from magman.loop import EstimatorBlock, Measurement
+
+    platform = config.load("filip2015")
+    period = period_from_rate(platform.rates.control)
+    push = {"force_applied": np.array([[0.05, 0.0]])}
+    frame = Measurement(0, -0.02, 0.0, np.array([[0.01, 0.0]]))
+    blocks = {order: EstimatorBlock(DelayCompensatedEstimator(platform), period, order=order)
+              for order in EstimatorBlock.ORDERS}
+    published = {}
+    for order, block in blocks.items():
+        block.step(0.0, {"measurement": frame, **push})  # starts at the frame, at rest
+        published[order] = block.step(float(period), {"measurement": frame, **push})["estimate"].velocity.copy()
+    # predict-correct has pushed the ball over the period it reports; correct-predict reports the estimate
+    # before that push (the estimators move on after publishing)
+    assert published["predict-correct"][0] > 0.0
+    assert published["correct-predict"][0] == 0.0
+    assert blocks["correct-predict"].estimator.velocity[0] > 0.0
+    with pytest.raises(ValueError, match="order"):
+        EstimatorBlock(DelayCompensatedEstimator(platform), period, order="sideways")
