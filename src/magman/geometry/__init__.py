@@ -20,7 +20,7 @@ __all__ = [
     "support_profile",
 ]
 
-# Design relations and printable parts (geometry engineer).
+# Design relations and printable parts.
 from .design import (  # noqa: E402
     Design,
     angle_from_rim_radius,

@@ -1,4 +1,4 @@
-"""Run logs (contract D): crash-safe run folders, reading them back, listing, CSV and MATLAB export."""
+"""Run logs: crash-safe run folders, reading them back, listing, CSV and MATLAB export."""
 
 from .export import export_csv, export_mat, matlab_name
 from .runlog import (

@@ -196,7 +196,7 @@ class Channel:
 
 
 class RunLog:
-    """Writer of one run folder (contract D). Use :meth:`create`; it is a context manager.
+    """Writer of one run folder. Use :meth:`create`; it is a context manager.
 
     >>> with RunLog.create("runs", name="demo", platform=platform) as log:   # doctest: +SKIP
     ...     ch = log.channel("plant", ["t", "x", "y"])
@@ -399,7 +399,7 @@ def read_channel(folder: Path, name: str) -> dict[str, np.ndarray]:
 
 @dataclass
 class Run:
-    """A run folder read back (contract D): every channel, the events, metrics, platform and meta."""
+    """A run folder read back: every channel, the events, metrics, platform and meta."""
 
     folder: Path
     meta: dict[str, Any]
