@@ -170,7 +170,9 @@ class Rates(_Frozen):
 class Plant(_Frozen):
     """Effects of the realistic plant (the ideal plant has all of them off).
 
-    Values are those the thesis names or estimates; see ``magman.dynamics`` for the models.
+    The thesis names these effects; of the values only the viscous drag b = 0.1 kg/s is its
+    (rough) estimate, the others are plausible assumptions until identified on the platform
+    (docs/physics.md §6b). See ``magman.dynamics`` for the models.
     """
 
     viscous_drag: NonNegativeFloat = 0.1
