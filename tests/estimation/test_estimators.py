@@ -88,7 +88,7 @@ def run(estimator, motion, duration=3.0, latency_steps=0, frame=FRAME, noise=0.0
     their true time. Returns the position errors (N, 2) after each step.
     """
     rng = np.random.default_rng(seed)
-    steps = int(round(duration / T))
+    steps = round(duration / T)
     fine = 16
     p0, v0, _ = motion(np.array(0.0))
     estimator.reset(p0, v0, 0.0)
@@ -303,7 +303,7 @@ def test_latency_bank_finds_an_extra_frame_of_delay():
 
     def run_late(estimator, extra_steps):
         # Frames stamped as if the delay were 6 steps, delivered 6 + extra_steps steps late.
-        steps = int(round(4.0 / T))
+        steps = round(4.0 / T)
         p0, v0, _ = sinusoid(np.array(0.0))
         estimator.reset(p0, v0, 0.0)
         queue, errors = [], []
@@ -320,7 +320,7 @@ def test_latency_bank_finds_an_extra_frame_of_delay():
             errors.append(estimator.position - sinusoid(np.array(t + T))[0])
         return np.sqrt(np.mean(np.square(errors[len(errors) // 2 :])))
 
-    options = dict(drag=0.0, rim_model=False, latency=6 * T)
+    options = {"drag": 0.0, "rim_model": False, "latency": 6 * T}
     bank = LatencyAdaptiveEstimator(PLATFORM, extra_latencies=(0.0, 3 * T, 6 * T, 9 * T), memory=1.0, **options)
     plain = DelayCompensatedEstimator(PLATFORM, **options)
     error_bank = run_late(bank, 6)

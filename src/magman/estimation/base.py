@@ -16,9 +16,8 @@ rows [position, velocity(, bias acceleration)], columns [x, y].
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-
 import math
+from abc import ABC, abstractmethod
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray

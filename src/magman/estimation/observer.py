@@ -17,7 +17,8 @@ L_thesis = [0.005, 0.0844]: the first entry is the thesis's 0.005 exactly; the t
 
 from __future__ import annotations
 
-from typing import Literal, Sequence
+from collections.abc import Sequence
+from typing import Literal
 
 import control
 import numpy as np

@@ -10,7 +10,7 @@ than differencing the measurements):
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from numpy.typing import ArrayLike
 
