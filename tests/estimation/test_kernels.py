@@ -121,3 +121,16 @@ def test_bank_steps_allocate_nothing_that_stays():
     growth = sum(stat.size_diff for stat in after.compare_to(before, "filename"))
     assert growth < 2000  # bytes over 600 steps: no array per step is kept
     assert np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))
+
+
+def test_bank_arrays_are_named_fields_of_its_one_arena():
+    estimator = LatencyAdaptiveEstimator(PLATFORM)
+    bank = estimator._bank
+    layout = bank.layout
+    members, size = len(estimator.extra_latencies), estimator.template.model.size
+    assert layout.shape("states") == (members, size, 2)
+    assert layout.shape("stored") == (estimator.template.history_length, members, size, 2)
+    for name, array in [("states", bank.states), ("scores", bank.scores), ("extra", bank.extra)]:
+        assert np.shares_memory(array, bank.arena[layout.slice(name)])
+    estimator.reset((0.01, 0.02), (0.3, -0.1))
+    assert bank.arena[layout.slice("output")].tolist() == [0.01, 0.02, 0.3, -0.1]  # the winner's p, v

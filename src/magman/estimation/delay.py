@@ -25,7 +25,7 @@ axis (tilt, force-constant error, unmodelled drag) is estimated; :attr:`bias_for
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import scipy.linalg
@@ -33,9 +33,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from magman.errors import MagmanError
 
-from . import kernels
 from .base import Estimator, as_force, valid_measurement
-from .kernels import bank_correct, bank_layout, bank_predict, model_parameters, surface_parameters
+from .kernels import BANK_SCALARS, bank_correct, bank_layout, bank_predict, model_parameters, surface_parameters
 from .model import AxisModel
 from .observer import observer_gain
 
@@ -186,47 +185,44 @@ class DelayBank:
 
     Member i fuses a frame stamped t_m at t_m - ``extra[i]``; every member has the model, gain and
     history length of ``estimator`` (a :class:`DelayCompensatedEstimator`). All arrays are views of
-    one buffer made here once; :meth:`predict` and :meth:`correct` work on it in place (no
-    allocation): ``states`` (K, n, 2), ``innovations`` and ``scores`` (K,), ``best``, and
-    ``position`` / ``velocity`` (2,) of the winner. ``memory`` is the scores' time constant (s).
+    one arena made here once (``layout``, :func:`~magman.estimation.kernels.bank_layout`);
+    :meth:`predict` and :meth:`correct` hand it and the layout's table to the kernels, which work on
+    it in place (no allocation): ``states`` (K, n, 2), ``innovations`` and ``scores`` (K,), ``best``,
+    and ``position`` / ``velocity`` (2,) of the winner. ``memory`` is the scores' time constant (s).
     """
 
     def __init__(self, estimator: DelayCompensatedEstimator, extra: Sequence[float], memory: float = math.inf):
         n, count, length = estimator.model.size, len(extra), estimator.history_length
-        surface, table = surface_parameters(estimator.surface)
-        self.layout, size = bank_layout(count, n, length, len(table))
-        self.buffer = np.zeros(size)
-
-        def view(slot, length, shape=None):
-            start = int(self.layout[slot])
-            block = self.buffer[start : start + length]
-            return block if shape is None else block.reshape(shape)
-
-        view(kernels.L_MODEL, kernels.MODEL_SIZE)[:] = model_parameters(estimator.model, estimator.period,
-                                                                        estimator.gain)
-        view(kernels.L_SURFACE, kernels.SURFACE_SIZE)[:] = surface
-        view(kernels.L_TABLE, table.size)[:] = table.ravel()
-        self.extra = view(kernels.L_EXTRA, count)
+        surface, slopes = surface_parameters(estimator.surface)
+        self.layout = bank_layout(count, n, length, len(slopes))
+        self.arena, views = self.layout.new()
+        # The kernels get a writable copy of the layout's (read-only) table: numba's dispatcher
+        # checks a read-only array argument more slowly, about 60 ns a call.
+        self._table = np.array(self.layout.table)
+        views.model[:] = model_parameters(estimator.model, estimator.period, estimator.gain)
+        views.surface[:] = surface
+        views.slopes[:] = slopes
+        self.extra = views.extra
         self.extra[:] = extra
-        self.states = view(kernels.L_STATES, count * n * 2, (count, n, 2))
-        self.innovations = view(kernels.L_INNOVATIONS, count)
-        self.scores = view(kernels.L_SCORES, count)
-        output = view(kernels.L_OUTPUT, 4, (2, 2))
-        self.position, self.velocity = output[0], output[1]
-        self._scalars = view(kernels.L_SCALARS, kernels.SCALARS)
-        self._scalars[1] = float(memory)
+        self.states = views.states
+        self.innovations = views.innovations
+        self.scores = views.scores
+        self.position, self.velocity = views.output[0], views.output[1]
+        self._scalars = BANK_SCALARS.views(views.scalars)
+        self._scalars.memory[()] = float(memory)
         self.default_frame = float(estimator.frame_period)
 
     @property
     def best(self) -> int:
-        return int(self.layout[kernels.L_BEST])
+        return int(self._scalars.best)
 
     def reset(self, state: Array) -> None:
         """Every member at ``state`` (n, 2), history empty, scores zero, no frame yet."""
         self.states[:] = state
         self.scores[:] = 0.0
-        self.layout[[kernels.L_START, kernels.L_COUNT, kernels.L_BEST]] = 0
-        self._scalars[0] = math.nan
+        scalars = self._scalars
+        scalars.start[()] = scalars.count[()] = scalars.best[()] = 0.0
+        scalars.last_time[()] = math.nan
         self.position[:] = state[0]
         self.velocity[:] = state[1]
 
@@ -234,7 +230,7 @@ class DelayBank:
         """Store the step starting at ``t`` and advance every member with the force held (NaN: 0)."""
         if not (type(force_applied) is np.ndarray and force_applied.shape == (2,) and force_applied.dtype == np.float64):
             force_applied = as_force(force_applied)
-        bank_predict(self.buffer, self.layout, t, force_applied)
+        bank_predict(self.arena, self._table, t, force_applied)
 
     def correct(self, t: float, measured_position: ArrayLike, t_m: float, direct: bool = False) -> float:
         """Fuse a measured position (2,) stamped ``t_m`` in every member; the winner's |nu|^2 (NaN: ignored)."""
@@ -243,7 +239,7 @@ class DelayBank:
             measured_position = valid_measurement(measured_position)  # checks the shape (raises)
             if measured_position is None:
                 return math.nan
-        return bank_correct(self.buffer, self.layout, t, measured_position, t_m, direct, self.default_frame)
+        return bank_correct(self.arena, self._table, t, measured_position, t_m, direct, self.default_frame)
 
 
 class LatencyAdaptiveEstimator:

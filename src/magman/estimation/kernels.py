@@ -17,8 +17,11 @@ u is the acceleration held over the step: F / M plus, off the flat, what the sur
 the state at the start of the step.
 
 The history is a ring buffer: ``times`` (H,), ``stored`` (H, K, n, 2) (each member's state at the
-start of the step), ``forces`` (H, 2) (the force held over it). A bank's arrays are views of one
-float buffer described by an int ``layout`` (:func:`bank_layout`), so a call passes two arrays.
+start of the step), ``forces`` (H, 2) (the force held over it). All of a bank's arrays are fields
+of one float arena laid out by :func:`bank_layout` (a :class:`~magman.packing.PackedLayout`), and a
+kernel finds them through the layout's table: numba unboxes every array argument of every call
+(a fraction of a microsecond each, more than the model steps of a frame), so a call passes the
+arena, the table and its inputs.
 """
 
 from __future__ import annotations
@@ -29,17 +32,27 @@ import numba
 import numpy as np
 
 from magman.geometry.profiles import ArcRimProfile, FlatProfile
+from magman.packing import PackedLayout, field1, field2, field3, field4
 
-# Layout of the ``surface`` parameter vector.
+#: Kinds of centre surface: flat (no rim term), arc rim (closed form), any other rim (a table).
 SURFACE_NONE, SURFACE_ARC, SURFACE_TABLE = 0.0, 1.0, 2.0
-_S_KIND, _S_JOIN2, _S_FLAT, _S_ARC, _S_WEIGHT, _S_INERTANCE, _S_RHO0, _S_STEP = range(8)
-SURFACE_SIZE = 8
+#: The ``surface`` vector: the kind, the flat's radius squared (no rim term inside it), the arc's
+#: flat radius and radius, the ball's weight m g and inertance M, and the start and step of the
+#: (z', z'') table of a rim without a closed form.
+SURFACE = PackedLayout("surface parameters", kind=(), join2=(), flat=(), arc=(), weight=(), inertance=(), rho0=(),
+                       step=())
+_S_KIND, _S_JOIN2, _S_FLAT, _S_ARC = map(SURFACE.offset, ("kind", "join2", "flat", "arc"))
+_S_WEIGHT, _S_INERTANCE, _S_RHO0, _S_STEP = map(SURFACE.offset, ("weight", "inertance", "rho0", "step"))
 TABLE_SAMPLES = 4097
 """Samples of (z', z'') over the rim for profiles without a closed form (cubic Hermite in z')."""
 
-# Layout of the ``model`` parameter vector.
-_M_PHI01, _M_PHI11, _M_G0, _M_G1, _M_DECAY, _M_PERIOD, _M_BIAS, _M_INVERSE_INERTANCE, _M_GAIN = range(9)
-MODEL_SIZE = _M_GAIN + 3
+#: The ``model`` vector: the zero-order hold over one control period, the drag rate a = b / M, the
+#: period, whether a bias state follows position and velocity, 1 / M, and the fusion gain per state.
+MODEL = PackedLayout("estimator model", phi01=(), phi11=(), g0=(), g1=(), decay=(), period=(), bias=(),
+                     inverse_inertance=(), gain=3)
+_M_PHI01, _M_PHI11, _M_G0, _M_G1 = map(MODEL.offset, ("phi01", "phi11", "g0", "g1"))
+_M_DECAY, _M_PERIOD, _M_BIAS = map(MODEL.offset, ("decay", "period", "bias"))
+_M_INVERSE_INERTANCE, _M_GAIN = MODEL.offset("inverse_inertance"), MODEL.offset("gain")
 
 
 @numba.njit(cache=True)
@@ -115,8 +128,12 @@ def rim_acceleration(surface, table, x, y, vx, vy, fx, fy):
 
 
 @numba.njit(cache=True)
-def _step(src, dst, phi01, phi11, g0, g1, model, fx, fy, surface, table):
-    """One model step of one (n, 2) state from ``src`` into ``dst`` (they may be the same array)."""
+def _step(src, dst, zoh, fx, fy, model, surface, table):
+    """One model step of one (n, 2) state from ``src`` into ``dst`` (they may be the same array).
+
+    ``zoh`` = (phi01, phi11, g0, g1) over the step (:func:`zoh_coefficients`), (fx, fy) the force held.
+    """
+    phi01, phi11, g0, g1 = zoh
     inverse = model[_M_INVERSE_INERTANCE]
     ax, ay = rim_acceleration(surface, table, src[0, 0], src[0, 1], src[1, 0], src[1, 1], fx, fy)
     ux = fx * inverse + ax
@@ -151,69 +168,67 @@ def _fuse(state, model, yx, yy):
     return nx * nx + ny * ny
 
 
-# Layout of a bank's ``layout`` vector (int64): sizes, the ring buffer, the winner, then the offsets of
-# the arrays in its one float ``buffer`` (one array argument per call: numba's dispatch costs ~0.3 us
-# per argument, more than the model steps of a frame).
-(L_MEMBERS, L_SIZE, L_HISTORY, L_START, L_COUNT, L_BEST, L_MODEL, L_SURFACE, L_TABLE, L_TABLE_ROWS, L_STATES,
- L_STORED, L_TIMES, L_FORCES, L_INNOVATIONS, L_SCRATCH, L_SCORES, L_OUTPUT, L_EXTRA, L_SCALARS) = range(20)
-LAYOUT_SIZE = 20
-_LAST_TIME, _MEMORY = 0, 1  # scalars: time of the last fused frame (NaN: none yet), score memory (s)
-SCALARS = 2
+#: A bank's scalars: the history ring's start and length and the winning member (small integers,
+#: held as floats so that the whole bank is one float arena), the time of the last fused frame
+#: (NaN: none yet) and the scores' memory (s).
+BANK_SCALARS = PackedLayout("delay bank scalars", start=(), count=(), best=(), last_time=(), memory=())
+_START, _COUNT, _BEST = map(BANK_SCALARS.offset, ("start", "count", "best"))
+_LAST_TIME, _MEMORY = BANK_SCALARS.offset("last_time"), BANK_SCALARS.offset("memory")
 
 
-def bank_layout(members: int, size: int, history: int, table_rows: int) -> tuple[np.ndarray, int]:
-    """(layout (LAYOUT_SIZE,) int64, buffer length) of a bank of ``members`` (n = ``size``) states."""
-    layout = np.zeros(LAYOUT_SIZE, dtype=np.int64)
-    layout[[L_MEMBERS, L_SIZE, L_HISTORY, L_TABLE_ROWS]] = members, size, history, table_rows
-    lengths = [
-        (L_MODEL, MODEL_SIZE), (L_SURFACE, SURFACE_SIZE), (L_TABLE, 2 * table_rows), (L_STATES, members * size * 2),
-        (L_STORED, history * members * size * 2), (L_TIMES, history), (L_FORCES, 2 * history),
-        (L_INNOVATIONS, members), (L_SCRATCH, size * 2), (L_SCORES, members), (L_OUTPUT, 4), (L_EXTRA, members),
-        (L_SCALARS, SCALARS),
-    ]
-    offset = 0
-    for slot, length in lengths:
-        layout[slot] = offset
-        offset += length
-    return layout, offset
+def bank_layout(members: int, size: int, history: int, table_rows: int) -> PackedLayout:
+    """The arena of a bank of ``members`` states of ``size`` rows, ``history`` stored steps and a surface table.
+
+    Fields: the ``model`` and ``surface`` vectors and the surface's (z', z'') table ``slopes`` (rows,
+    2, :func:`surface_parameters`); the members' ``states`` (K, n, 2); the history ``stored`` (H, K, n, 2), ``times`` (H,), ``forces`` (H, 2);
+    per member its last ``innovations``, ``scores`` and ``extra`` delay; a ``scratch`` state; the
+    winner's position and velocity ``output`` (2, 2); the ``scalars`` (:data:`BANK_SCALARS`).
+    """
+    return PackedLayout(
+        "delay bank", model=MODEL.size, surface=SURFACE.size, slopes=(table_rows, 2), states=(members, size, 2),
+        stored=(history, members, size, 2), times=history, forces=(history, 2), innovations=members,
+        scratch=(size, 2), scores=members, output=(2, 2), extra=members, scalars=BANK_SCALARS.size,
+    )
 
 
-@numba.njit(cache=True)
-def _views(buffer, layout):
-    k, n, h = layout[L_MEMBERS], layout[L_SIZE], layout[L_HISTORY]
-    o = layout
-    model = buffer[o[L_MODEL] : o[L_MODEL] + MODEL_SIZE]
-    surface = buffer[o[L_SURFACE] : o[L_SURFACE] + SURFACE_SIZE]
-    table = buffer[o[L_TABLE] : o[L_TABLE] + 2 * o[L_TABLE_ROWS]].reshape((o[L_TABLE_ROWS], 2))
-    states = buffer[o[L_STATES] : o[L_STATES] + k * n * 2].reshape((k, n, 2))
-    stored = buffer[o[L_STORED] : o[L_STORED] + h * k * n * 2].reshape((h, k, n, 2))
-    times = buffer[o[L_TIMES] : o[L_TIMES] + h]
-    forces = buffer[o[L_FORCES] : o[L_FORCES] + 2 * h].reshape((h, 2))
-    return model, surface, table, states, stored, times, forces
+# Field numbers (rows of a bank layout's table): the same in every bank, whatever its sizes.
+_BANK = bank_layout(1, 2, 1, 2)
+_F_MODEL, _F_SURFACE, _F_SLOPES, _F_STATES = map(_BANK.index, ("model", "surface", "slopes", "states"))
+_F_STORED, _F_TIMES, _F_FORCES = map(_BANK.index, ("stored", "times", "forces"))
+_F_INNOVATIONS, _F_SCRATCH, _F_SCORES = map(_BANK.index, ("innovations", "scratch", "scores"))
+_F_OUTPUT, _F_EXTRA, _F_SCALARS = map(_BANK.index, ("output", "extra", "scalars"))
 
 
-@numba.njit(cache=True)
-def _publish(buffer, layout, states):
+@numba.njit(cache=True, inline="always")
+def _views(arena, table):
+    """The fields every bank step works on: model, surface, slopes, states, stored, times, forces, scalars."""
+    return (field1(arena, table, _F_MODEL), field1(arena, table, _F_SURFACE), field2(arena, table, _F_SLOPES),
+            field3(arena, table, _F_STATES), field4(arena, table, _F_STORED), field1(arena, table, _F_TIMES),
+            field2(arena, table, _F_FORCES), field1(arena, table, _F_SCALARS))
+
+
+@numba.njit(cache=True, inline="always")
+def _publish(arena, table, states, best):
     """Position and velocity of the winning member into the output block (rows p, v)."""
-    best = layout[L_BEST]
-    out = layout[L_OUTPUT]
-    buffer[out] = states[best, 0, 0]
-    buffer[out + 1] = states[best, 0, 1]
-    buffer[out + 2] = states[best, 1, 0]
-    buffer[out + 3] = states[best, 1, 1]
+    output = field2(arena, table, _F_OUTPUT)
+    output[0, 0] = states[best, 0, 0]
+    output[0, 1] = states[best, 0, 1]
+    output[1, 0] = states[best, 1, 0]
+    output[1, 1] = states[best, 1, 1]
 
 
 @numba.njit(cache=True)
-def bank_predict(buffer, layout, t, force):
+def bank_predict(arena, table, t, force):
     """Store (t, states, F) as the newest history entry and advance every member one period.
 
-    ``force`` (2,) N is held over the step; NaN/inf components (a failed allocation) count as 0.
+    ``arena`` and ``table`` are a bank's arena and its layout's table (:func:`bank_layout`);
+    ``force`` (2,) N is held over the step, NaN/inf components (a failed allocation) count as 0.
     """
-    model, surface, table, states, stored, times, forces = _views(buffer, layout)
+    model, surface, slopes, states, stored, times, forces, scalars = _views(arena, table)
     fx = force[0] if math.isfinite(force[0]) else 0.0
     fy = force[1] if math.isfinite(force[1]) else 0.0
     capacity = times.shape[0]
-    start, count = layout[L_START], layout[L_COUNT]
+    start, count = int(scalars[_START]), int(scalars[_COUNT])
     if count == capacity:  # drop the oldest entry
         start = (start + 1) % capacity
         count -= 1
@@ -221,17 +236,17 @@ def bank_predict(buffer, layout, t, force):
     times[e] = t
     forces[e, 0] = fx
     forces[e, 1] = fy
-    phi01, phi11, g0, g1 = model[_M_PHI01], model[_M_PHI11], model[_M_G0], model[_M_G1]
+    zoh = (model[_M_PHI01], model[_M_PHI11], model[_M_G0], model[_M_G1])
     for i in range(states.shape[0]):
         _copy_state(states[i], stored[e, i])
-        _step(states[i], states[i], phi01, phi11, g0, g1, model, fx, fy, surface, table)
-    layout[L_START] = start
-    layout[L_COUNT] = count + 1
-    _publish(buffer, layout, states)
+        _step(states[i], states[i], zoh, fx, fy, model, surface, slopes)
+    scalars[_START] = start
+    scalars[_COUNT] = count + 1
+    _publish(arena, table, states, int(scalars[_BEST]))
 
 
 @numba.njit(cache=True)
-def bank_correct(buffer, layout, t, measured, t_m, direct, default_frame):
+def bank_correct(arena, table, t, measured, t_m, direct, default_frame):
     """Fuse a frame describing ``t_m`` in every member (member i at t_m - extra[i]) and re-run to now.
 
     Member i: the last stored step j with t_j <= its fusion time (the oldest if none), the stored
@@ -246,17 +261,16 @@ def bank_correct(buffer, layout, t, measured, t_m, direct, default_frame):
     yx, yy = measured[0], measured[1]
     if not (math.isfinite(yx) and math.isfinite(yy)):
         return math.nan
-    model, surface, table, states, stored, times, forces = _views(buffer, layout)
-    innovations = buffer[layout[L_INNOVATIONS] : layout[L_INNOVATIONS] + states.shape[0]]
-    scores = buffer[layout[L_SCORES] : layout[L_SCORES] + states.shape[0]]
-    extra = buffer[layout[L_EXTRA] : layout[L_EXTRA] + states.shape[0]]
-    scratch = buffer[layout[L_SCRATCH] : layout[L_SCRATCH] + 2 * states.shape[1]].reshape((states.shape[1], 2))
-    scalars = layout[L_SCALARS]
+    model, surface, slopes, states, stored, times, forces, scalars = _views(arena, table)
+    innovations = field1(arena, table, _F_INNOVATIONS)
+    scores = field1(arena, table, _F_SCORES)
+    extra = field1(arena, table, _F_EXTRA)
+    scratch = field2(arena, table, _F_SCRATCH)
     capacity = times.shape[0]
-    start, count = layout[L_START], layout[L_COUNT]
+    start, count = int(scalars[_START]), int(scalars[_COUNT])
     period = model[_M_PERIOD]
     decay = model[_M_DECAY]
-    phi01, phi11, g0, g1 = model[_M_PHI01], model[_M_PHI11], model[_M_G0], model[_M_G1]
+    zoh = (model[_M_PHI01], model[_M_PHI11], model[_M_G0], model[_M_G1])
     for i in range(states.shape[0]):
         if direct or count == 0:
             innovations[i] = _fuse(states[i], model, yx, yy)
@@ -268,50 +282,47 @@ def bank_correct(buffer, layout, t, measured, t_m, direct, default_frame):
         entry = (start + j) % capacity
         offset = min(max(fusion_time - times[entry], 0.0), period)
         fx, fy = forces[entry, 0], forces[entry, 1]
-        a01, a11, a0, a1 = zoh_coefficients(decay, offset)
-        _step(stored[entry, i], scratch, a01, a11, a0, a1, model, fx, fy, surface, table)
+        _step(stored[entry, i], scratch, zoh_coefficients(decay, offset), fx, fy, model, surface, slopes)
         innovations[i] = _fuse(scratch, model, yx, yy)
-        a01, a11, a0, a1 = zoh_coefficients(decay, period - offset)
-        _step(scratch, scratch, a01, a11, a0, a1, model, fx, fy, surface, table)
+        _step(scratch, scratch, zoh_coefficients(decay, period - offset), fx, fy, model, surface, slopes)
         for later in range(j + 1, count):
             e = (start + later) % capacity
             _copy_state(scratch, stored[e, i])
-            _step(scratch, scratch, phi01, phi11, g0, g1, model, forces[e, 0], forces[e, 1], surface, table)
+            _step(scratch, scratch, zoh, forces[e, 0], forces[e, 1], model, surface, slopes)
         _copy_state(scratch, states[i])
-    last = buffer[scalars + _LAST_TIME]
+    last = scalars[_LAST_TIME]
     dt = default_frame if math.isnan(last) else max(t_m - last, 0.0)
-    buffer[scalars + _LAST_TIME] = t_m
-    forget = math.exp(-dt / buffer[scalars + _MEMORY])
+    scalars[_LAST_TIME] = t_m
+    forget = math.exp(-dt / scalars[_MEMORY])
     best = 0
     for i in range(scores.shape[0]):
         scores[i] = forget * scores[i] + (1.0 - forget) * innovations[i]
         if scores[i] < scores[best]:
             best = i
-    layout[L_BEST] = best
-    _publish(buffer, layout, states)
+    scalars[_BEST] = best
+    _publish(arena, table, states, best)
     return innovations[best]
 
 
 def model_parameters(model, period: float, gain) -> np.ndarray:
-    """The ``model`` vector of the kernels for an :class:`AxisModel`, a control period and a gain (n,)."""
+    """The ``model`` vector (:data:`MODEL`) for an :class:`AxisModel`, a control period and a gain (n,)."""
     phi01, phi11, g0, g1 = zoh_coefficients(model.decay, float(period))
-    values = np.zeros(MODEL_SIZE)
-    values[[_M_PHI01, _M_PHI11, _M_G0, _M_G1]] = phi01, phi11, g0, g1
-    values[_M_DECAY] = model.decay
-    values[_M_PERIOD] = float(period)
-    values[_M_BIAS] = 1.0 if model.bias else 0.0
-    values[_M_INVERSE_INERTANCE] = 1.0 / model.inertance
-    values[_M_GAIN : _M_GAIN + model.size] = gain
+    gains = np.zeros(MODEL.shape("gain"))
+    gains[: model.size] = gain
+    values, _ = MODEL.pack({
+        "phi01": phi01, "phi11": phi11, "g0": g0, "g1": g1, "decay": model.decay, "period": float(period),
+        "bias": 1.0 if model.bias else 0.0, "inverse_inertance": 1.0 / model.inertance, "gain": gains,
+    })
     return values
 
 
 def surface_parameters(surface) -> tuple[np.ndarray, np.ndarray]:
-    """(``surface`` vector, ``table`` (N, 2)) of the kernels for a :class:`SurfaceModel` or None.
+    """(``surface`` vector (:data:`SURFACE`), ``table`` (N, 2)) of the kernels for a :class:`SurfaceModel` or None.
 
     Arc rims use the closed form; other profiles (the offset of a parabolic rim, ...) a table of
     (z', z'') from the flat's edge to rho_max; flat profiles and None add nothing.
     """
-    values = np.zeros(SURFACE_SIZE)
+    values = np.zeros(SURFACE.size)
     table = np.zeros((2, 2))
     if surface is None or isinstance(surface.profile, FlatProfile):
         values[_S_KIND] = SURFACE_NONE
