@@ -1,4 +1,4 @@
-"""Force allocation (contract A): optimality against an independent solver, exclusion, several balls,
+"""Force allocation: optimality against an independent solver, exclusion, several balls,
 constraints, saturation, invalid input, and bounds for any input (hypothesis)."""
 
 import math
@@ -206,7 +206,7 @@ def test_active_set_optimum_is_exact_and_independent_of_the_warm_start(balls):
 
 def test_active_set_hands_a_problem_it_cannot_finish_to_daqp():
     normal, capped = Allocator(PLATFORM, 2), Allocator(PLATFORM, 2)
-    capped._active_set_iterations = 1  # most problems need more: the screened DAQP QP takes them
+    capped.active_set_iterations = 1  # most problems need more: the screened DAQP QP takes them
     rng = np.random.default_rng(8)
     positions, forces = random_cases(rng, 100, 2)
     for p, F in zip(positions, forces):
@@ -428,7 +428,7 @@ def test_wrong_shapes_are_programming_errors(one):
         one.solve(np.zeros((1, 2)), np.zeros((1, 3)))
 
 
-def test_allocate_function_follows_contract_a():
+def test_allocate_function_returns_the_documented_shapes():
     result = allocate(PLATFORM, np.array([[0.01, 0.0]]), np.array([[0.03, 0.0]]))
     K = PLATFORM.coil_positions.shape[0]
     assert result.u.shape == result.w.shape == result.current.shape == (K,)

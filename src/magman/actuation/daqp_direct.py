@@ -9,8 +9,13 @@ and starting working set) followed by ``daqp_solve``: two C calls, no allocation
 
 The struct layouts are those of DAQP 0.11 (``csrc/include/types.h`` and ``api.h``). They are used
 only for a DAQP version in :data:`C_LAYOUT_VERSIONS` and only after a self-check that solves a small
-QP through both paths and compares; otherwise :class:`DirectQP` falls back to ``daqp.Model``, which
+QP through both paths and compares; otherwise :class:`DirectQP` falls back to ``daqp.solve``, which
 gives the same answers, slower.
+
+Compiled kernels drive a DirectQP through its three arrays: ``floats`` (:func:`float_layout`),
+``ints`` (:func:`int_layout`) and ``index`` (:data:`QP_INDEX`: the struct addresses and the float
+table), with :func:`qp_arrays`, :func:`qp_sense` and :func:`qp_solve`. numba calls the two C
+functions as external symbols (:data:`numba_update_ldp`, :data:`numba_solve`).
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ from importlib import metadata
 import daqp
 import numba
 import numpy as np
+
+from magman.packing import TABLE_WIDTH, PackedLayout, field1, field2
 
 C_LAYOUT_VERSIONS = ("0.11",)
 """DAQP major.minor versions whose DAQPProblem/DAQPResult layout matches the structs below."""
@@ -176,11 +183,76 @@ RESULT_EXITFLAG = _Result.exitflag.offset // 4
 RESULT_ITERATIONS = _Result.iter.offset // 4
 
 
-def float_layout(n: int, general: int) -> tuple[int, int, int, int, int, int, int]:
-    """Offsets in :attr:`DirectQP.floats` of H (n*n), f (n), bupper (m), blower (m), x (n), lam (m); total."""
+QP_FIELDS = ("H", "f", "bupper", "blower", "x", "lam", "A")
+"""The float fields of one QP, in memory order (see :func:`float_layout`)."""
+
+
+def float_layout(n: int, general: int) -> PackedLayout:
+    """The float arena of a QP with ``n`` variables and ``general`` rows: H (n, n), f (n), bupper (m),
+    blower (m), x (n), lam (m), A (general, n), with m = n + general."""
     m = n + general
-    offsets = np.cumsum([0, n * n, n, m, m, n, m])
-    return tuple(int(o) for o in offsets)
+    shapes = ((n, n), n, m, m, n, m, (general, n))
+    return PackedLayout.from_fields("DAQP problem", dict(zip(QP_FIELDS, shapes)))
+
+
+QP_H, QP_F, QP_BUPPER, QP_BLOWER, QP_X, QP_LAM, QP_A = (QP_FIELDS.index(name) for name in QP_FIELDS)
+"""Field numbers of :func:`float_layout` (rows of its table)."""
+
+
+def int_layout(m: int) -> PackedLayout:
+    """The int32 arena of a QP with m = n + general bounds and rows: the DAQPResult struct, then the
+    working set ``sense`` (one flag per bound and row)."""
+    return PackedLayout("DAQP result and working set", np.int32, result=RESULT_INTS, sense=m)
+
+
+INT_SENSE = int_layout(0).offset("sense")
+"""Where ``sense`` starts in a QP's ints (the same for every size: the struct comes first)."""
+
+QP_INDEX = PackedLayout(
+    "DAQP handles", np.int64, workspace=(), problem=(), result=(), ints=(), table=(len(QP_FIELDS), TABLE_WIDTH)
+)
+"""What a kernel needs to drive one QP (:attr:`DirectQP.index`, one row of :attr:`DirectQPFamily.directory`):
+the addresses of the DAQP workspace, problem and result structs, where the QP's ints start in the
+int32 array handed with it, and the table of its floats (:func:`float_layout`, offsets into the float
+array handed with it)."""
+_WORKSPACE, _PROBLEM, _RESULT, _INTS = (QP_INDEX.offset(name) for name in ("workspace", "problem", "result", "ints"))
+_TABLE_START, _TABLE_STOP = QP_INDEX.slice("table").start, QP_INDEX.slice("table").stop
+
+
+@numba.njit(cache=True, inline="always")
+def qp_table(qp):
+    """The float table of the QP described by ``qp`` (a :data:`QP_INDEX` arena)."""
+    return qp[_TABLE_START:_TABLE_STOP].reshape((len(QP_FIELDS), TABLE_WIDTH))
+
+
+@numba.njit(cache=True)
+def qp_arrays(floats, qp):
+    """(H, f, bupper, blower, x, A) of the QP described by ``qp``, views of ``floats``."""
+    table = qp_table(qp)
+    return (field2(floats, table, QP_H), field1(floats, table, QP_F), field1(floats, table, QP_BUPPER),
+            field1(floats, table, QP_BLOWER), field1(floats, table, QP_X), field2(floats, table, QP_A))
+
+
+@numba.njit(cache=True)
+def qp_sense(ints, qp):
+    """The working set (int32, one flag per bound and row) of the QP described by ``qp``, a view of ``ints``."""
+    start = qp[_INTS] + INT_SENSE
+    return ints[start : start + qp_table(qp)[QP_BUPPER, 1]]
+
+
+@numba.njit(cache=True)
+def qp_solve(ints, qp):
+    """Solve the QP described by ``qp`` in place (new H, f, bounds and working set): (exit flag, iterations).
+
+    A failed update (the flag of ``daqp_update_ldp``, < 0: e.g. -1 infeasible bounds) comes back as
+    the exit flag with 0 iterations. Only after :func:`c_interface_available` returned True.
+    """
+    flag = numba_update_ldp(UPDATE_ALL, qp[_WORKSPACE], qp[_PROBLEM])
+    if flag < 0:
+        return flag, 0
+    numba_solve(qp[_RESULT], qp[_WORKSPACE])
+    start = qp[_INTS]
+    return ints[start + RESULT_EXITFLAG], ints[start + RESULT_ITERATIONS]
 
 
 class DirectQP:
@@ -190,10 +262,10 @@ class DirectQP:
     ``general`` rows ``A`` (general, n); ``use_c=False`` forces the ``daqp.solve`` path. Fill
     ``H`` (n, n), ``f``, ``A``, ``bupper``, ``blower``, ``sense`` (int32) in place, call
     :meth:`solve`, read ``x`` (and ``lam``). The arrays must not be rebound (their addresses are in
-    the C struct). All float arrays are views of one buffer
-    ``floats`` (layout :func:`float_layout`), ``sense`` is a view of ``ints``, which starts with the
-    DAQPResult struct, and ``handles`` holds the addresses (workspace, problem, result): numba
-    kernels can then drive the solver with a few arguments (see :mod:`magman.actuation.allocation`).
+    the C struct). All float arrays are views of one arena ``floats`` (:func:`float_layout`),
+    ``sense`` is a view of ``ints`` (:func:`int_layout`: the DAQPResult struct, then the working set),
+    and ``index`` (:data:`QP_INDEX`) holds the struct addresses and the float table, so that a numba
+    kernel drives the solver with three arguments: :func:`qp_arrays`, :func:`qp_sense`, :func:`qp_solve`.
     """
 
     def __init__(
@@ -203,30 +275,34 @@ class DirectQP:
         self.n = int(n)
         self.general = int(general)
         m = self.n + self.general
-        o = float_layout(self.n, self.general)
+        self.layout = float_layout(self.n, self.general)
         # Buffers may be handed in (views of larger ones that a kernel indexes, see DirectQPFamily).
-        self.floats = np.zeros(o[-1]) if floats is None else floats
-        if self.floats.shape != (o[-1],) or self.floats.dtype != np.float64 or not self.floats.flags.c_contiguous:
-            raise ValueError(f"floats: expected a contiguous float64 array of {o[-1]}")
-        self.H = self.floats[o[0] : o[1]].reshape(self.n, self.n)
-        self.f = self.floats[o[1] : o[2]]
-        self.bupper = self.floats[o[2] : o[3]]
-        self.blower = self.floats[o[3] : o[4]]
-        self.x = self.floats[o[4] : o[5]]
-        self.lam = self.floats[o[5] : o[6]]
+        if floats is None:
+            floats = np.zeros(self.layout.size)
+        if not (isinstance(floats, np.ndarray) and floats.shape == (self.layout.size,)
+                and floats.dtype == np.float64 and floats.flags.c_contiguous):
+            raise ValueError(f"floats: expected a contiguous float64 array of {self.layout.size}")
+        self.floats = floats
+        views = self.layout.views(self.floats)
+        self.H, self.f, self.A = views.H, views.f, views.A
+        self.bupper, self.blower, self.x, self.lam = views.bupper, views.blower, views.x, views.lam
         self.H[:] = np.eye(self.n)
         self.bupper[:] = 1.0
-        self.A = np.zeros((max(self.general, 1), self.n))
-        self.ints = np.zeros(RESULT_INTS + m, dtype=np.int32) if ints is None else ints
-        if (self.ints.shape != (RESULT_INTS + m,) or self.ints.dtype != np.int32
+        ints_layout = int_layout(m)
+        self.ints = np.zeros(ints_layout.size, dtype=np.int32) if ints is None else ints
+        if (self.ints.shape != (ints_layout.size,) or self.ints.dtype != np.int32
                 or self.ints.ctypes.data % 8 or not self.ints.flags.c_contiguous):
-            raise ValueError(f"ints: expected a contiguous, 8-byte aligned int32 array of {RESULT_INTS + m}")
-        self.sense = self.ints[RESULT_INTS:]
-        self.handles = np.zeros(3, dtype=np.int64)
+            raise ValueError(f"ints: expected a contiguous, 8-byte aligned int32 array of {ints_layout.size}")
+        self.sense = self.ints[ints_layout.slice("sense")]
+        self.index, index_views = QP_INDEX.new()
+        index_views.table[:] = self.layout.table
+        self.handles: tuple[int, int, int] = (0, 0, 0)
+        """The addresses of the DAQP workspace, problem and result structs (0 when not live)."""
         self._library = (_library() if library is None else library) if use_c else None
         self._live = False
         if self._library is None:
             return
+        # With no general rows A is empty; DAQP reads it only for rows beyond the simple bounds.
         self._problem = _Problem(
             self.n, m, self.n, self.H.ctypes.data, self.f.ctypes.data, self.A.ctypes.data,
             self.bupper.ctypes.data, self.blower.ctypes.data, self.sense.ctypes.data, None, 0, 0,
@@ -235,8 +311,9 @@ class DirectQP:
         self._result.x = self.x.ctypes.data
         self._result.lam = self.lam.ctypes.data
         self._workspace = np.zeros(_WORKSPACE_BYTES, dtype=np.uint8)
-        self.handles[:] = (self._workspace.ctypes.data, ctypes.addressof(self._problem), self.ints.ctypes.data)
-        if self._library.setup(int(self.handles[1]), int(self.handles[0]), None) < 0:
+        self.handles = (self._workspace.ctypes.data, ctypes.addressof(self._problem), self.ints.ctypes.data)
+        index_views.workspace[()], index_views.problem[()], index_views.result[()] = self.handles
+        if self._library.setup(self.handles[1], self.handles[0], None) < 0:
             self._library = None
             return
         self._live = True
@@ -252,58 +329,63 @@ class DirectQP:
         ``x`` holds the solution (meaningful when the exit flag is >= 1).
         """
         if self._live:
-            workspace, problem, result = (int(h) for h in self.handles)
+            workspace, problem, result = self.handles
             flag = self._library.update(UPDATE_ALL, workspace, problem)
             if flag < 0:
                 return flag, 0
             self._library.solve(result, workspace)
             return int(self.ints[RESULT_EXITFLAG]), int(self.ints[RESULT_ITERATIONS])
-        A = self.A[: self.general]
-        x, _, exitflag, info = daqp.solve(self.H, self.f, A, self.bupper, self.blower, self.sense.copy())
+        x, _, exitflag, info = daqp.solve(self.H, self.f, self.A, self.bupper, self.blower, self.sense.copy())
         self.x[:] = x
         return int(exitflag), int(info.get("iterations", 0))
 
     def __del__(self):
         if getattr(self, "_live", False):
             self._live = False
-            self._library.free_workspace(int(self.handles[0]))
-            self._library.free_ldp(int(self.handles[0]))
+            workspace = self.handles[0]
+            self._library.free_workspace(workspace)
+            self._library.free_ldp(workspace)
 
 
 class DirectQPFamily:
     """Live DAQP workspaces for every size n = 1..size (simple bounds only), in shared buffers.
 
-    A kernel that picks the problem size at run time (the allocation's screened QP) reads member n
-    through ``table[n]`` = (workspace, problem, result addresses, offset in ``floats``, offset in
-    ``ints``); member n's own arrays follow :func:`float_layout` (n, 0) from its offset.
+    A kernel that picks the problem size at run time (the allocation's screened QP) finds member n
+    through ``directory[n]``, a :data:`QP_INDEX` arena whose offsets point into the family's
+    ``floats`` and ``ints``: ``qp_arrays(floats, directory[n])``, ``qp_solve(ints, directory[n])``.
     """
 
     def __init__(self, size: int, *, use_c: bool = True, floats: np.ndarray | None = None):
         self.size = int(size)
-        float_sizes = [float_layout(n, 0)[-1] for n in range(self.size + 1)]
+        float_sizes = [float_layout(n, 0).size for n in range(self.size + 1)]
         # Each member's int block starts 8-byte aligned: the DAQPResult struct holds doubles.
-        int_sizes = [RESULT_INTS + n + (RESULT_INTS + n) % 2 for n in range(self.size + 1)]
-        float_offsets = np.concatenate([[0], np.cumsum(float_sizes)])
-        int_offsets = np.concatenate([[0], np.cumsum(int_sizes)])
-        # ``floats`` may be handed in (a view of a caller's larger buffer; it must outlive the family).
+        int_sizes = [int_layout(n).size + int_layout(n).size % 2 for n in range(self.size + 1)]
+        float_offsets = np.concatenate([[0], np.cumsum(float_sizes)]).astype(np.int64)
+        int_offsets = np.concatenate([[0], np.cumsum(int_sizes)]).astype(np.int64)
+        # ``floats`` may be handed in (a view of a caller's larger arena; it must outlive the family).
         self.floats = np.zeros(int(float_offsets[-1])) if floats is None else floats
         if self.floats.shape != (int(float_offsets[-1]),) or self.floats.dtype != np.float64:
             raise ValueError(f"floats: expected a contiguous float64 array of {int(float_offsets[-1])}")
         self.ints = np.zeros(int(int_offsets[-1]), dtype=np.int32)
-        self.table = np.zeros((self.size + 1, 5), dtype=np.int64)
+        self.directory = np.zeros((self.size + 1, QP_INDEX.size), dtype=np.int64)
         self.members: list[DirectQP | None] = [None]
         for n in range(1, self.size + 1):
             fo, io = int(float_offsets[n]), int(int_offsets[n])
             member = DirectQP(
-                n, use_c=use_c, floats=self.floats[fo : fo + float_sizes[n]], ints=self.ints[io : io + RESULT_INTS + n],
+                n, use_c=use_c, floats=self.floats[fo : fo + float_sizes[n]],
+                ints=self.ints[io : io + int_layout(n).size],
             )
             self.members.append(member)
-            self.table[n] = (*member.handles, fo, io)
+            entry = QP_INDEX.views(self.directory[n])
+            entry.workspace[()], entry.problem[()], entry.result[()] = member.handles
+            entry.ints[()] = io
+            entry.table[:] = member.layout.table
+            entry.table[:, 0] += fo  # offsets into the family's floats
 
     @staticmethod
     def float_size(size: int) -> int:
         """Length of the ``floats`` buffer of a family of ``size``."""
-        return int(sum(float_layout(n, 0)[-1] for n in range(int(size) + 1)))
+        return int(sum(float_layout(n, 0).size for n in range(int(size) + 1)))
 
     @property
     def direct(self) -> bool:
