@@ -18,7 +18,7 @@ def passes():
 
 
 def test_exit_speed_over_one_row_is_in_the_expected_range(passes):
-    best, by_path = passes
+    best, _ = passes
     # physics.md §3: 0.65-0.75 m/s over one pass of an optimally excited row (thesis eq. 2.4: 0.75).
     assert best.path == "row"
     assert 0.65 <= best.exit_speed <= 0.75
