@@ -8,6 +8,7 @@ import pytest
 
 from magman import config
 from magman.control import PID, PIDGains
+from magman.control.pid import PID_PARAMETERS, PID_STATE, pid_step
 from magman.errors import MagmanError
 
 T = 1 / 270
@@ -132,3 +133,18 @@ def test_bandwidth_gains_place_the_closed_loop_poles():
     poles = np.roots([m, gains.kd, gains.kp])
     assert np.abs(poles) == pytest.approx([6.0, 6.0])
     assert -poles[0].real / 6.0 == pytest.approx(0.8)
+
+
+def test_placed_scalar_state_is_shared_with_the_given_arrays():
+    # A compiled task step keeps the PID's parameters and scalar state in its own arena.
+    placed, free = PID(period=T, **GAINS), PID(period=T, **GAINS)
+    arena = np.zeros(PID_PARAMETERS.size + PID_STATE.size)
+    parameters, state = arena[: PID_PARAMETERS.size], arena[PID_PARAMETERS.size :]
+    placed.place_scalar(parameters, state)
+    assert parameters[PID_PARAMETERS.offset("kd")] == GAINS["kd"]
+    for e in (0.1, 0.05, -0.02):
+        assert placed.update_scalar(e, 0.3) == free.update_scalar(e, 0.3)
+    assert state[PID_STATE.offset("integral")] == placed.integral == free.integral
+    assert pid_step(parameters, state, 0.01, 0.0, True) == free.update_scalar(0.01, 0.0)  # the kernel's step
+    placed.reset()
+    assert not state.any() and placed.integral == 0.0

@@ -344,3 +344,21 @@ def test_timed_flat_crossings_remove_a_velocity_estimate_bias():
         results[gain] = flat_speed(times, ps, vs, 8.0)[0]
     assert results[0.0] == pytest.approx(0.24 / 1.06, rel=0.02)  # the energy loop alone trusts the estimate
     assert results[0.5] == pytest.approx(0.24, rel=0.02)
+
+
+def test_task_arena_begins_with_its_learner_and_extends_the_axis_layout():
+    # The kernels find every field by its row in the layout's table: a longer layout keeps the rows
+    # of the one it extends, so the learner's and the axis task's kernels read a task's arena as is.
+    controller = NaturalOscillation(PLATFORM, 0.24, 0.0)
+    learner, layout = controller.learner, controller.layout
+    rows = len(learner.layout.names)
+    assert np.array_equal(layout.table[:rows], learner.layout.table)
+    assert np.shares_memory(learner.tables, controller.arena[layout.slice("tables")])
+    reference = ReferenceOscillation(PLATFORM, 0.24, 0.0, learning=False)
+    assert layout.names[: len(reference.layout.names)] == reference.layout.names
+    # The cross PID's state is the arena's: a step moves it, a reset clears it.
+    controller.update(0.0, np.array([0.01, 0.002]), np.array([0.1, 0.0]))
+    assert controller.arena[layout.slice("pid_state")].any()
+    assert controller.cross_pid.integral != 0.0 or controller.cross_pid.derivative != 0.0
+    controller.reset()
+    assert not controller.arena[layout.slice("pid_state")].any() and not learner.tables.any()

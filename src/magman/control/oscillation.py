@@ -56,6 +56,7 @@ from magman.errors import MagmanError
 from magman.estimation.base import control_period
 from magman.estimation.kernels import surface_parameters
 from magman.estimation.model import SurfaceModel
+from magman.packing import PackedLayout
 
 from . import oscillation_kernels as kernels
 from .energy import radial_period, turning_radius
@@ -117,7 +118,8 @@ class CrossForceLearner:
     ~4 Hz the pass factor exceeds 1 (the loop's lag beats the lead), and without the filter
     those harmonics grew over a minute (measured: 0.3 mm -> 0.8-1.4 mm after 40-90 s).
 
-    State in arrays, stepped by :func:`magman.control.oscillation_kernels.learner_step`.
+    State in one arena (:attr:`layout`), stepped by :func:`magman.control.oscillation_kernels.learner_step`;
+    a task moves it into its own arena (:meth:`move_into`).
     """
 
     def __init__(self, span: float, period: float, kp: float, kd: float, *,
@@ -134,17 +136,44 @@ class CrossForceLearner:
         if not (0 <= smoothing <= 1 and 0 <= leak < 1):
             raise MagmanError(f"learner: smoothing {smoothing} must be in [0, 1], leak {leak} in [0, 1)")
         self.smoothing, self.leak = float(smoothing), float(leak)
-        self.nodes = int(math.ceil(2.0 * self.span / self.bin_width)) + 1
-        self.limits = np.inf if limit is None else limit
-        lead_steps = [max(1, int(round(lead / self.period))) for lead, _ in leads]
-        self.leads_table = np.array([[steps, gain] for steps, (_, gain) in zip(lead_steps, leads)], dtype=float)
-        self.ring_size = max(lead_steps)
-        self.parameters = np.zeros(kernels.LEARNER_SIZE)
-        self.parameters[:7] = self.span, self.bin_width, self.period, self.kp, self.kd, self.smoothing, self.leak
-        self.tables = np.zeros((2, self.nodes))
+        self.nodes = math.ceil(2.0 * self.span / self.bin_width) + 1
+        lead_steps = [max(1, round(lead / self.period)) for lead, _ in leads]
         # Ring of the last ring_size samples: direction, node, interpolation fraction, weight.
-        self.ring = np.zeros((self.ring_size, kernels.RING_COLUMNS))
+        self.ring_size = max(lead_steps)
+        self.layout = kernels.learner_layout(self.nodes, self.ring_size, len(leads))
+        """Fields of the learner's arena (:func:`~magman.control.oscillation_kernels.learner_layout`)."""
+        arena, views = self.layout.new()
+        views.learner[:] = kernels.LEARNER.pack({
+            "span": self.span, "bin": self.bin_width, "period": self.period, "kp": self.kp, "kd": self.kd,
+            "smoothing": self.smoothing, "leak": self.leak, "slot": 0.0,
+        })[0]
+        views.leads[:, kernels.LEAD.offset("steps")] = lead_steps
+        views.leads[:, kernels.LEAD.offset("gain")] = [gain for _, gain in leads]
+        # The kernels get a writable copy of the layout's (read-only) table: numba's dispatcher
+        # checks a read-only array argument more slowly, about 60 ns a call.
+        self._kernel_table = np.array(self.layout.table)
+        self._place(arena)
+        self.limits = np.inf if limit is None else limit
         self.reset()
+
+    def _place(self, arena: Array) -> None:
+        """Work on ``arena`` (laid out by :attr:`layout`): the arrays below become its fields' views."""
+        self.arena = arena
+        views = self.layout.views(arena)
+        self.parameters, self.tables, self._limits = views.learner, views.tables, views.limits
+        self.ring, self.leads_table = views.ring, views.leads
+        self._slot = kernels.LEARNER.views(self.parameters).slot
+
+    def move_into(self, arena: Array) -> None:
+        """Keep the learner's fields in ``arena`` from now on (``layout.size`` elements, values copied).
+
+        A task puts them at the start of its own arena, whose layout begins with this learner's
+        (:func:`~magman.control.oscillation_kernels.axis_layout`), so that its compiled step learns
+        in the same tables that :meth:`step`, :attr:`tables` and :meth:`reset` use.
+        """
+        arena = self.layout.check(arena)
+        arena[:] = self.arena
+        self._place(arena)
 
     @property
     def limits(self) -> Array:
@@ -153,10 +182,10 @@ class CrossForceLearner:
 
     @limits.setter
     def limits(self, value: ArrayLike) -> None:
-        limits = np.array(np.broadcast_to(np.asarray(value, dtype=float), (self.nodes,)))
+        limits = np.broadcast_to(np.asarray(value, dtype=float), (self.nodes,))
         if np.any(np.isnan(limits)) or np.any(limits < 0):
             raise MagmanError(f"learner: limits must be >= 0 N, got {value}")
-        self._limits = limits
+        self._limits[:] = limits
 
     @property
     def positions(self) -> Array:
@@ -166,23 +195,22 @@ class CrossForceLearner:
     def reset(self) -> None:
         self.tables[:] = 0.0
         self.ring[:] = 0.0
-        self.parameters[kernels._L_SLOT] = 0.0
+        self._slot[()] = 0.0
 
     def _locate(self, s: float) -> tuple[int, float]:
         return kernels.locate(self.parameters, self.nodes, s)
 
     def feedforward(self, s: float, v_s: float) -> float:
         """u(s, direction of v_s) (N), without learning."""
-        return kernels.learner_feedforward(self.parameters, self.tables, s, v_s)
+        return kernels.learner_feedforward(self.arena, self._kernel_table, s, v_s)
 
     def step(self, s: float, v_s: float, error: float, error_rate: float) -> float:
         """Learn from the current error (m) and its rate (m/s), record this sample; the feed-forward here (N)."""
-        return kernels.learner_step(self.parameters, self.tables, self._limits, self.ring, self.leads_table,
-                                    s, v_s, error, error_rate)
+        return kernels.learner_step(self.arena, self._kernel_table, s, v_s, error, error_rate)
 
 
-# Stands in for the learner's arrays in the compiled steps of a task without learning.
-_NO_LEARNER = CrossForceLearner(1.0, 1.0, 0.0, 0.0)
+# The learner fields of a task without learning: never read (the axis's ``learning`` flag is 0).
+_NO_LEARNER = kernels.learner_layout(2, 1, 1)
 
 
 class _AxisTask:
@@ -202,7 +230,7 @@ class _AxisTask:
         self.cross_gains = cross_gains or PIDGains.cross_axis(platform, ball_index)
         self.force_limit = force_limit
         self.reachable_requests = bool(reachable_requests)
-        self._coil_reach(np.asarray(platform.coil_positions, dtype=float))
+        reach, ratios = self._coil_reach(np.asarray(platform.coil_positions, dtype=float))
         options = {} if learning is True else (dict(learning) if learning else None)
         self.learner = None
         pid_gains = self.cross_gains
@@ -218,23 +246,42 @@ class _AxisTask:
                 self.surface.profile.rho_max, self.period, self.cross_gains.kp, self.cross_gains.kd, **options
             )
             if limit is None:
-                reach = self.cross_reach(self.learner.positions)
+                reach_limit = self.cross_reach(self.learner.positions)
                 output_limit = self.cross_gains.output_limit
-                limit = reach if output_limit is None else np.minimum(reach, output_limit)
+                limit = reach_limit if output_limit is None else np.minimum(reach_limit, output_limit)
             self.learner.limits = limit
         self.cross_pid = pid_gains.make(self.period)
-        self._cross_parameters, self._cross_state = self.cross_pid.parameters, self.cross_pid.scalar_state()
-        learner = self.learner or _NO_LEARNER
-        self._learner_arrays = (learner.parameters, learner.tables, learner.limits, learner.ring, learner.leads_table)
         self._weight = self.surface.mass * self.surface.gravity
         self._limit_value = np.inf if force_limit is None else float(force_limit)
+        # One arena for everything the compiled steps read and write (oscillation_kernels): the
+        # learner's fields first, then the axis, the cross PID, the surface and the coil reach.
+        surface, slopes = surface_parameters(self.surface)
+        learner_fields = _NO_LEARNER if self.learner is None else self.learner.layout
+        self.layout = self._arena_layout(kernels.axis_layout(learner_fields, len(slopes), ratios.size))
+        """Fields of the task's arena (:mod:`magman.control.oscillation_kernels`)."""
+        self.arena, self._views = self.layout.new()
+        self._kernel_table = np.array(self.layout.table)  # writable: read-only arrays dispatch more slowly
+        if self.learner is not None:
+            self.learner.move_into(self.arena[: learner_fields.size])
+        self._views.axis[:] = kernels.AXIS.pack({
+            "cos": self.frame.along[0], "sin": self.frame.along[1], "weight": self._weight,
+            "force_limit": self._limit_value, "reachable": 1.0 if self.reachable_requests else 0.0,
+            "learning": 0.0 if self.learner is None else 1.0,
+        })[0]
+        self.cross_pid.place_scalar(self._views.pid_parameters, self._views.pid_state)
+        self._views.surface[:] = surface
+        self._views.slopes[:] = slopes
+        self._views.reach[:] = reach
+        self._views.ratios[:] = ratios
 
-    def _coil_reach(self, coils: Array, step: float = 5e-4) -> None:
-        """Precompute the outermost coil on each side of the axis and the inward ratio r(s) on a grid."""
+    def _arena_layout(self, axis: PackedLayout) -> PackedLayout:
+        """The layout of this task's arena, given the axis task's (a task with fields of its own extends it)."""
+        return axis
+
+    def _coil_reach(self, coils: Array, step: float = 5e-4) -> tuple[Array, Array]:
+        """The ``reach`` vector (outermost coil on each side of the axis, ratio grid) and the inward ratios r(s)."""
         along = coils @ self.frame.along
         across = np.abs(coils @ self.frame.across)
-        self._reach = np.zeros(kernels.REACH_SIZE)
-        self._reach[[kernels._REACH_PLUS, kernels._REACH_MINUS]] = along.max(), along.min()
         rho_max = self.surface.profile.rho_max
         grid = np.arange(-rho_max, rho_max + step, step)
         usable = across > 1e-9
@@ -244,8 +291,8 @@ class _AxisTask:
             ratio = np.maximum(np.min(outward / across[usable], axis=1), 0.0)
         else:  # every coil on the axis line: no cross force anywhere, nothing to trade for it
             ratio = np.zeros_like(grid)
-        self._ratios = np.ascontiguousarray(ratio, dtype=float)
-        self._reach[[kernels._REACH_START, kernels._REACH_STEP]] = grid[0], step
+        reach, _ = kernels.REACH.pack({"plus": along.max(), "minus": along.min(), "start": grid[0], "step": step})
+        return reach, np.ascontiguousarray(ratio, dtype=float)
 
     def cross_reach(self, s: ArrayLike) -> Array:
         """Largest cross force (N) the coils can give at s along the axis (all coils pulling that way at full).
@@ -263,21 +310,18 @@ class _AxisTask:
 
     def inward_ratio(self, s: float) -> float:
         """r(s): the least inward pull (N) per newton of cross force at s along the axis (0 inside the array)."""
-        return kernels.inward_ratio(self._reach, self._ratios, s)
+        return kernels.inward_ratio(self.arena, self._kernel_table, s)
 
     def _reachable(self, s: float, along: float, across: float) -> float:
         """The along-axis request made compatible with what the coils can give at s (see the module doc)."""
-        return kernels.reachable_along(self._reach, self._ratios, s, along, across)
+        return kernels.reachable_along(self.arena, self._kernel_table, s, along, across)
 
     def _cross_force(self, s: float, c: float, v_s: float, v_c: float, rho: float, slope: float) -> float:
         """Cross PID + the cross part of the gravity feed-forward m g z'(rho) c / rho + the learned force."""
-        return kernels.cross_force(self._cross_parameters, self._cross_state, self._weight,
-                                   self.learner is not None, *self._learner_arrays, s, c, v_s, v_c, rho, slope)
+        return kernels.cross_force(self.arena, self._kernel_table, s, c, v_s, v_c, rho, slope)
 
     def _output(self, s: float, along: float, across: float) -> Array:
-        frame = self.frame
-        return np.array(kernels.axis_output(frame.along[0], frame.along[1], self._limit_value, self.reachable_requests,
-                                            self._reach, self._ratios, s, along, across))
+        return np.array(kernels.axis_output(self.arena, self._kernel_table, s, along, across))
 
     def reset(self) -> None:
         self.cross_pid.reset()
@@ -504,47 +548,40 @@ class NaturalOscillation(_AxisTask):
         self.drag = platform.plant.viscous_drag if drag is None else float(drag)
         self.pass_gain = float(pass_gain)
         self.pass_radius = self.surface.flat_radius
-        self._task = self._task_parameters()
-        self._state = np.zeros(kernels.STATE_SIZE)
-        self._step_arrays = (self._task, self._state, *surface_parameters(self.surface), self._cross_parameters,
-                             self._cross_state, *self._learner_arrays, self._reach, self._ratios)
+        self._views.pump[:] = self._pump_parameters()
+        self._state = kernels.PUMP_STATE.views(self._views.pump_state)
         self.reset()
 
-    def _task_parameters(self) -> Array:
-        """The ``task`` vector of :func:`~magman.control.oscillation_kernels.natural_step` (read once, here)."""
-        task = np.zeros(kernels.TASK_SIZE)
-        k = kernels
-        task[[k._T_COS, k._T_SIN]] = self.frame.along
-        task[k._T_FLAT_RADIUS] = self.surface.flat_radius
-        task[k._T_INERTANCE], task[k._T_WEIGHT] = self.surface.inertance, self._weight
-        task[k._T_FLAT_HEIGHT] = self.surface.radial(0.0)[0]
-        task[k._T_THESIS_MODE] = 1.0 if self.mode == "thesis" else 0.0
-        task[k._T_THESIS_FORCE], task[k._T_MAX_SPEED] = self.thesis_force, self.max_speed
-        task[k._T_START_SPEED], task[k._T_ENERGY_GAIN] = self.start_speed, self.energy_gain
-        task[k._T_INTEGRAL_GAIN], task[k._T_MAX_FORCE] = self.integral_gain, self.max_force
-        task[k._T_PERIOD], task[k._T_SPEED] = self.period, self.speed
-        task[k._T_PASS_GAIN], task[k._T_PASS_RADIUS] = self.pass_gain, self.pass_radius
-        task[k._T_FORCE_LIMIT] = self._limit_value
-        task[k._T_REACHABLE] = 1.0 if self.reachable_requests else 0.0
-        task[k._T_LEARNING] = 1.0 if self.learner is not None else 0.0
-        return task
+    def _arena_layout(self, axis: PackedLayout) -> PackedLayout:
+        return kernels.natural_layout(axis)
+
+    def _pump_parameters(self) -> Array:
+        """The ``pump`` field of :func:`~magman.control.oscillation_kernels.natural_step` (read once, here)."""
+        pump, _ = kernels.PUMP.pack({
+            "flat_radius": self.surface.flat_radius, "inertance": self.surface.inertance,
+            "flat_height": self.surface.radial(0.0)[0], "thesis_mode": 1.0 if self.mode == "thesis" else 0.0,
+            "thesis_force": self.thesis_force, "max_speed": self.max_speed, "start_speed": self.start_speed,
+            "energy_gain": self.energy_gain, "integral_gain": self.integral_gain, "max_force": self.max_force,
+            "period": self.period, "speed": self.speed, "pass_gain": self.pass_gain, "pass_radius": self.pass_radius,
+        })
+        return pump
 
     def reset(self) -> None:
         super().reset()
-        self._state[:] = 0.0
-        self._state[kernels._X_FEEDFORWARD] = min(self.drag * self.speed, self.max_force)
-        self._state[kernels._X_SPEED_CORRECTION] = 1.0
+        self._views.pump_state[:] = 0.0
+        self._state.feedforward[()] = min(self.drag * self.speed, self.max_force)
+        self._state.speed_correction[()] = 1.0
         self.pass_speeds: list[float] = []
 
     @property
     def feedforward(self) -> float:
         """F_0, the pump force the integral action has reached (N)."""
-        return float(self._state[kernels._X_FEEDFORWARD])
+        return float(self._state.feedforward)
 
     @property
     def speed_correction(self) -> float:
         """c, the factor on V from the timed crossings of the flat."""
-        return float(self._state[kernels._X_SPEED_CORRECTION])
+        return float(self._state.speed_correction)
 
     @property
     def target_energy(self) -> float:
@@ -554,10 +591,9 @@ class NaturalOscillation(_AxisTask):
     def energy(self, position: ArrayLike, velocity: ArrayLike) -> float:
         """E = M |rdot|^2 / 2 + m g z(p) (J), rdot the 3-D velocity (zdot = z'(rho) v . e_rho)."""
         x, y = float(position[0]), float(position[1])
-        rho = math.hypot(x, y)
-        z, slope, _ = self.surface.radial(rho)
+        z, slope, _ = self.surface.radial(math.hypot(x, y))
         return kernels.ball_energy(self.surface.inertance, self._weight, x, y, float(velocity[0]),
-                                   float(velocity[1]), rho, z, slope)
+                                   float(velocity[1]), z, slope)
 
     def update(self, t: float, position: ArrayLike, velocity: ArrayLike) -> Array:
         """The force (2,) N for the estimated state at t: one call of the compiled step.
@@ -570,8 +606,8 @@ class NaturalOscillation(_AxisTask):
 
     def update_into(self, t: float, position: ArrayLike, velocity: ArrayLike, out: Array) -> Array:
         """:meth:`update` writing the force into ``out`` (2,), which it returns (nothing allocated)."""
-        fx, fy, measured = kernels.natural_step(*self._step_arrays, float(t), float(position[0]), float(position[1]),
-                                                float(velocity[0]), float(velocity[1]))
+        fx, fy, measured = kernels.natural_step(self.arena, self._kernel_table, float(t), float(position[0]),
+                                                float(position[1]), float(velocity[0]), float(velocity[1]))
         if measured >= 0.0:
             self.pass_speeds.append(measured)
         out[0], out[1] = fx, fy

@@ -36,60 +36,70 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from magman.errors import MagmanError
+from magman.packing import PackedLayout
 
 Array = NDArray[np.float64]
 Method = Literal["backward", "tustin"]
 
-# Layout of the ``parameters`` vector of :func:`pid_step`.
-_P_KP, _P_KI, _P_KD, _P_PERIOD, _P_LIMIT, _P_NT, _P_BACKWARD, _P_D_POLE, _P_D_GAIN = range(9)
-PARAMETER_SIZE = 9
-# Layout of one element's ``state`` row.
-_S_READY, _S_INTEGRAL, _S_DERIVATIVE, _S_LAST_ERROR, _S_LAST_RATE, _S_HAS_RATE, _S_SATURATED = range(7)
-STATE_SIZE = 7
+#: What :func:`pid_step` reads: the gains, the period, the output limit (inf: none), N T, the
+#: discretization (1 backward Euler, 0 Tustin) and the derivative filter's pole and gain.
+PID_PARAMETERS = PackedLayout("PID parameters", kp=(), ki=(), kd=(), period=(), limit=(), nt=(), backward=(),
+                              d_pole=(), d_gain=())
+#: One element's state: 0 in ``ready`` means "start fresh at the next step" (a zeroed row is a reset
+#: one), then the integrator, the filtered derivative, the last error and rate, and flags.
+PID_STATE = PackedLayout("PID state", ready=(), integral=(), derivative=(), last_error=(), last_rate=(),
+                         has_rate=(), saturated=())
+_KP, _KI, _KD = PID_PARAMETERS.offset("kp"), PID_PARAMETERS.offset("ki"), PID_PARAMETERS.offset("kd")
+_PERIOD, _LIMIT, _NT = PID_PARAMETERS.offset("period"), PID_PARAMETERS.offset("limit"), PID_PARAMETERS.offset("nt")
+_BACKWARD = PID_PARAMETERS.offset("backward")
+_D_POLE, _D_GAIN = PID_PARAMETERS.offset("d_pole"), PID_PARAMETERS.offset("d_gain")
+_READY, _INTEGRAL, _DERIVATIVE = PID_STATE.offset("ready"), PID_STATE.offset("integral"), PID_STATE.offset("derivative")
+_LAST_ERROR, _LAST_RATE = PID_STATE.offset("last_error"), PID_STATE.offset("last_rate")
+_HAS_RATE, _SATURATED = PID_STATE.offset("has_rate"), PID_STATE.offset("saturated")
 
 
 @numba.njit(cache=True)
 def pid_step(parameters, state, e, r, rated):
     """One step of one PID element: the output for error ``e`` (and its rate ``r`` when ``rated``).
 
-    ``state`` (STATE_SIZE,) is updated in place; a row that is not ready (all zeros) starts fresh
-    from this step's error and rate. Compiled so that the tasks' compiled steps
+    ``parameters`` is laid out by :data:`PID_PARAMETERS`, ``state`` by :data:`PID_STATE`; the state is
+    updated in place, and a row that is not ready (all zeros) starts fresh from this step's error and rate. Compiled so that the tasks' compiled steps
     (:mod:`magman.control.oscillation_kernels`) and :class:`PID` share this one implementation.
     """
-    kd = parameters[_P_KD]
-    if state[_S_READY] == 0.0:
-        state[_S_READY] = 1.0
-        state[_S_INTEGRAL] = 0.0
-        state[_S_DERIVATIVE] = r * kd if rated else 0.0
-        state[_S_LAST_ERROR] = e
-        state[_S_HAS_RATE] = 0.0
-        state[_S_SATURATED] = 0.0
-    kp, ki, period = parameters[_P_KP], parameters[_P_KI], parameters[_P_PERIOD]
-    limit, nt = parameters[_P_LIMIT], parameters[_P_NT]
-    backward = parameters[_P_BACKWARD] != 0.0
-    last = state[_S_LAST_ERROR]
+    kd = parameters[_KD]
+    if state[_READY] == 0.0:
+        state[_READY] = 1.0
+        state[_INTEGRAL] = 0.0
+        state[_DERIVATIVE] = r * kd if rated else 0.0
+        state[_LAST_ERROR] = e
+        state[_HAS_RATE] = 0.0
+        state[_SATURATED] = 0.0
+    kp, ki, period = parameters[_KP], parameters[_KI], parameters[_PERIOD]
+    limit, nt = parameters[_LIMIT], parameters[_NT]
+    backward = parameters[_BACKWARD] != 0.0
+    last = state[_LAST_ERROR]
     increment = ki * period * e if backward else ki * period * 0.5 * (e + last)
-    integral = state[_S_INTEGRAL] + increment
-    derivative = state[_S_DERIVATIVE]
+    integral = state[_INTEGRAL] + increment
+    derivative = state[_DERIVATIVE]
     if not rated:
-        derivative = parameters[_P_D_POLE] * derivative + parameters[_P_D_GAIN] * (e - last)
+        derivative = parameters[_D_POLE] * derivative + parameters[_D_GAIN] * (e - last)
     else:
-        last_rate = state[_S_LAST_RATE] if state[_S_HAS_RATE] != 0.0 else r
+        last_rate = state[_LAST_RATE] if state[_HAS_RATE] != 0.0 else r
         if backward:
             derivative = (derivative + nt * kd * r) / (1.0 + nt)
         else:
-            derivative = parameters[_P_D_POLE] * derivative + nt * kd * (r + last_rate) / (2.0 + nt)
-        state[_S_LAST_RATE] = r
-        state[_S_HAS_RATE] = 1.0
-    state[_S_DERIVATIVE] = derivative
-    state[_S_LAST_ERROR] = e
+            derivative = parameters[_D_POLE] * derivative + nt * kd * (r + last_rate) / (2.0 + nt)
+        state[_LAST_RATE] = r
+        state[_HAS_RATE] = 1.0
+    state[_DERIVATIVE] = derivative
+    state[_LAST_ERROR] = e
     raw = kp * e + integral + derivative
     saturated = raw > limit or raw < -limit
     # Clamping: keep the old integrator where it would wind the output further out.
     if saturated and increment != 0.0 and (raw > 0) == (increment > 0):
-        integral = state[_S_INTEGRAL]
-    state[_S_INTEGRAL] = integral
-    state[_S_SATURATED] = 1.0 if saturated else 0.0
+        integral = state[_INTEGRAL]
+    state[_INTEGRAL] = integral
+    state[_SATURATED] = 1.0 if saturated else 0.0
     return min(max(kp * e + integral + derivative, -limit), limit)
 
 
@@ -141,26 +151,40 @@ class PID:
         else:
             self._d_pole = (2.0 - nt) / (2.0 + nt)
             self._d_gain = 2.0 * self.kd * self.derivative_filter / (2.0 + nt)
-        parameters = np.zeros(PARAMETER_SIZE)
-        parameters[[_P_KP, _P_KI, _P_KD, _P_PERIOD, _P_NT]] = self.kp, self.ki, self.kd, self.period, nt
-        parameters[_P_LIMIT] = np.inf if self.output_limit is None else self.output_limit
-        parameters[_P_BACKWARD] = 1.0 if method == "backward" else 0.0
-        parameters[_P_D_POLE], parameters[_P_D_GAIN] = self._d_pole, self._d_gain
-        self.parameters = parameters
+        self.parameters, _ = PID_PARAMETERS.pack({
+            "kp": self.kp, "ki": self.ki, "kd": self.kd, "period": self.period,
+            "limit": np.inf if self.output_limit is None else self.output_limit, "nt": nt,
+            "backward": 1.0 if method == "backward" else 0.0, "d_pole": self._d_pole, "d_gain": self._d_gain,
+        })
         self._shape: tuple[int, ...] | None = None  # of the errors the state rows belong to
-        self.state = np.zeros((0, STATE_SIZE))
+        self.state = np.zeros((0, PID_STATE.size))
         self._rows: list[Array] = []
 
     def reset(self) -> None:
         """Zero the integrator and the derivative filter; the next update starts fresh.
 
         The state rows are zeroed in place (a zero row is one that starts fresh), so a compiled
-        step holding a row (:meth:`scalar_state`) keeps working after a reset.
+        step holding a row (:meth:`place_scalar`) keeps working after a reset.
         """
         self.state[:] = 0.0
 
-    def scalar_state(self) -> Array:
-        """The state row of this PID used on scalar errors, for compiled steps that call :func:`pid_step`."""
+    def place_scalar(self, parameters: Array, state: Array) -> None:
+        """Keep the parameters and the scalar-error state in the given arrays from now on.
+
+        ``parameters`` (``PID_PARAMETERS.size``,) and ``state`` (``PID_STATE.size``,) are typically
+        views of a compiled task step's arena, whose kernel calls :func:`pid_step` on them: the
+        parameters are copied there, the state starts fresh, and this object's methods and
+        properties (:meth:`reset`, :meth:`update_scalar`, :attr:`integral`, ...) then work on the
+        same memory as the kernel. Errors of another shape start rows of their own again.
+        """
+        parameters[:] = self.parameters
+        state[:] = 0.0
+        self.parameters = parameters
+        self._shape = ()
+        self.state = state[np.newaxis, :]  # a view: reset() zeroes the kernel's row
+        self._rows = [state]
+
+    def _scalar_row(self) -> Array:
         if self._shape != ():
             self._start(())
         return self._rows[0]
@@ -168,7 +192,7 @@ class PID:
     def _start(self, shape: tuple[int, ...]) -> None:
         """Fresh state rows for errors of ``shape`` (one row per element, filled by the first step)."""
         self._shape = shape
-        self.state = np.zeros((int(np.prod(shape, dtype=int)), STATE_SIZE))
+        self.state = np.zeros((int(np.prod(shape, dtype=int)), PID_STATE.size))
         self._rows = list(self.state)
 
     def _view(self, column: int, dtype=float):
@@ -180,17 +204,17 @@ class PID:
     @property
     def integral(self):
         """Integrator state (output units), shaped like the error."""
-        return self._view(_S_INTEGRAL)
+        return self._view(_INTEGRAL)
 
     @property
     def derivative(self):
         """Filtered derivative term (output units), shaped like the error."""
-        return self._view(_S_DERIVATIVE)
+        return self._view(_DERIVATIVE)
 
     @property
     def saturated(self):
         """Whether the last output was clipped, shaped like the error."""
-        return self._view(_S_SATURATED, bool)
+        return self._view(_SATURATED, bool)
 
     def transfer_function(self) -> control.TransferFunction:
         """The continuous PID K_P + K_I/s + K_D N s/(s + N) as a python-control transfer function."""
@@ -223,7 +247,7 @@ class PID:
 
         Same state as ``update`` with a scalar error: the two calls may be mixed.
         """
-        row = self.scalar_state()
+        row = self._scalar_row()
         if rate is None:
             return pid_step(self.parameters, row, error, 0.0, False)
         return pid_step(self.parameters, row, error, rate, True)
