@@ -23,8 +23,11 @@ is its position along the axis, c_b = p.e_b_perp across it. Two loops:
 * **Staged start**: slots handed out by least travel, gather at parking points, timed release
   toward the centre (see :class:`CascadeController`).
 
-The whole step runs in one numba kernel (``_cascade_step``) on preallocated buffers: a few
-microseconds, where the same logic on small numpy arrays cost about 130 us.
+The whole step runs in one numba kernel (``_cascade_step``): a few microseconds, where the same
+logic on small numpy arrays takes about 130 us. numba unboxes every array argument of every call,
+so the controller keeps its gains, state, per-ball arrays and the orbit map's tables in one float
+arena (:func:`cascade_layout`, a :class:`~magman.packing.PackedLayout`) and the kernel takes that
+arena, its layout's table, the estimates and the output.
 
 Collision avoidance is not this controller's job: the pair barrier (``magman.control.barrier``)
 acts inside the allocation QP on whatever this controller asks for.
@@ -40,6 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from magman.errors import ConfigError
 from magman.geometry.profiles import FlatProfile, centre_profile
+from magman.packing import PackedLayout, concatenate_layouts, field1, field2
 
 Array = NDArray[np.float64]
 
@@ -78,10 +82,86 @@ def _uniform_interp(x, x0, step, table):
     return (1.0 - w) * table[i] + w * table[i + 1]
 
 
+#: The orbit map's scalars: the steps of its z(rho) table (from rho = 0) and of its speed grid (from
+#: ``speed0``), the flat's radius R and the energy gain 2 g / (1 + k).
+ORBIT = PackedLayout("orbit phase scalars", rho_step=(), speed0=(), speed_step=(), flat_radius=(), energy_gain=())
+#: The cascade's gains (:class:`CascadeGains`; the error filter's time constant >= 0) and the
+#: controller's constants: the drag b, the longest gather stage, the release period T(V_nom), and
+#: how near its parking point (m) and how slow (m/s) a ball counts as parked.
+CASCADE_GAINS = PackedLayout(
+    "cascade gains", speed=(), kv=(), kc=(), dc=(), kphi=(), kphi_i=(), window=(), kc_i=(), ci_limit=(), authority=(),
+    active=(), filter=(), drag=(), gather_timeout=(), release_period=(), park_tol=(), park_speed=(),
+)
+#: The cascade's state: the time of the first step and of the last (NaN: none yet), the stage
+#: (:data:`GATHER`, :data:`RELEASE`, :data:`RUN`) and three flags (1 or 0): the sign of the lags
+#: chosen, the error filter started, every ball oscillating (the phase loop acts).
+CASCADE_STATE = PackedLayout("cascade state", t0=(), last_t=(), stage=(), sign_chosen=(), filter_ready=(),
+                             oscillating=())
+_O_RHO_STEP, _O_SPEED0, _O_SPEED_STEP = map(ORBIT.offset, ("rho_step", "speed0", "speed_step"))
+_O_FLAT_RADIUS, _O_ENERGY_GAIN = ORBIT.offset("flat_radius"), ORBIT.offset("energy_gain")
+_G_SPEED, _G_KV, _G_KC, _G_DC = map(CASCADE_GAINS.offset, ("speed", "kv", "kc", "dc"))
+_G_KPHI, _G_KPHI_I, _G_WINDOW, _G_KC_I = map(CASCADE_GAINS.offset, ("kphi", "kphi_i", "window", "kc_i"))
+_G_CI_LIMIT, _G_AUTHORITY, _G_ACTIVE = map(CASCADE_GAINS.offset, ("ci_limit", "authority", "active"))
+_G_FILTER, _G_DRAG, _G_GATHER_TIMEOUT = map(CASCADE_GAINS.offset, ("filter", "drag", "gather_timeout"))
+_G_RELEASE_PERIOD, _G_PARK_TOL, _G_PARK_SPEED = map(CASCADE_GAINS.offset, ("release_period", "park_tol",
+                                                                             "park_speed"))
+_T0, _LAST_T, _STAGE = map(CASCADE_STATE.offset, ("t0", "last_t", "stage"))
+_SIGN_CHOSEN, _FILTER_READY, _OSCILLATING = map(CASCADE_STATE.offset, ("sign_chosen", "filter_ready", "oscillating"))
+GATHER, RELEASE, RUN = 0, 1, 2
+STAGE_NAMES = ("gather", "release", "run")
+
+
+def orbit_layout(rho_samples: int, speeds: int, sigma_samples: int) -> PackedLayout:
+    """The arena of an :class:`OrbitPhase`: its scalars, the z and z' tables over rho, and per speed
+    the apex, the rim time from the flat's edge over the sigma grid, and the rim time to the apex."""
+    return PackedLayout("orbit phase", orbit=ORBIT.size, z_table=rho_samples, zp_table=rho_samples, apex=speeds,
+                        rim_time=(speeds, sigma_samples), rim_apex=speeds)
+
+
+def cascade_layout(orbit: PackedLayout, balls: int) -> PackedLayout:
+    """The arena of a :class:`CascadeController` of ``balls`` balls: its orbit map's fields first, then
+    the gains and state, per ball its slot (axis, cross direction, parking point, commanded and
+    used lag), inertance, force limit and loop state, and the step's work rows: ``axial`` (4, B)
+    = s, v_s, c, v_c and ``orbit_out`` (3, B) = phase, energy speed, amplitude.
+
+    The orbit's fields keep their rows of its table, so :func:`_orbit_phase_kernel` reads a
+    cascade's arena as it reads an orbit's own.
+    """
+    b = int(balls)
+    return concatenate_layouts("cascade", orbit, PackedLayout(
+        "cascade fields", gains=CASCADE_GAINS.size, state=CASCADE_STATE.size, axes=(b, 2), cross=(b, 2), park=(b, 2),
+        commanded_lags=b, lags=b, inertance=b, force_limit=b, release_times=b, launch=b, phase_integral=b,
+        cross_integral=b, filtered_error=b, raw_error=b, speed_ref=b, axial=(4, b), orbit_out=(3, b),
+    ))
+
+
+# Field numbers (rows of a layout's table), the same in every cascade and orbit arena.
+_CASCADE = cascade_layout(orbit_layout(2, 2, 2), 1)
+_F_ORBIT, _F_Z_TABLE, _F_ZP_TABLE = map(_CASCADE.index, ("orbit", "z_table", "zp_table"))
+_F_APEX, _F_RIM_TIME, _F_RIM_APEX = map(_CASCADE.index, ("apex", "rim_time", "rim_apex"))
+_F_GAINS, _F_STATE, _F_AXES, _F_CROSS, _F_PARK = map(_CASCADE.index, ("gains", "state", "axes", "cross", "park"))
+_F_COMMANDED_LAGS, _F_LAGS, _F_INERTANCE = map(_CASCADE.index, ("commanded_lags", "lags", "inertance"))
+_F_FORCE_LIMIT, _F_RELEASE_TIMES, _F_LAUNCH = map(_CASCADE.index, ("force_limit", "release_times", "launch"))
+_F_PHASE_INTEGRAL, _F_CROSS_INTEGRAL = _CASCADE.index("phase_integral"), _CASCADE.index("cross_integral")
+_F_FILTERED_ERROR, _F_RAW_ERROR, _F_SPEED_REF = map(_CASCADE.index, ("filtered_error", "raw_error", "speed_ref"))
+_F_AXIAL, _F_ORBIT_OUT = _CASCADE.index("axial"), _CASCADE.index("orbit_out")
+
+
 @numba.njit(cache=True)
-def _orbit_phase_kernel(s, v, rho_step, z_table, zp_table, speed0, speed_step, apex, rim_time, rim_apex,
-                        flat_radius, energy_gain, phase, speed, amplitude):
-    """Scalar loop of :meth:`OrbitPhase.estimate` (same math, no temporaries)."""
+def _orbit_phase_kernel(arena, table, s, v, out):
+    """Scalar loop of :meth:`OrbitPhase.estimate` (same math, no temporaries).
+
+    ``arena`` begins with an :func:`orbit_layout` (an orbit's own arena or a cascade's); for the
+    axial positions ``s`` and chart velocities ``v`` (n,) it writes the phase, the energy speed and
+    the amplitude into the rows of ``out`` (3, n).
+    """
+    orbit = field1(arena, table, _F_ORBIT)
+    rho_step, speed0, speed_step = orbit[_O_RHO_STEP], orbit[_O_SPEED0], orbit[_O_SPEED_STEP]
+    flat_radius, energy_gain = orbit[_O_FLAT_RADIUS], orbit[_O_ENERGY_GAIN]
+    z_table, zp_table = field1(arena, table, _F_Z_TABLE), field1(arena, table, _F_ZP_TABLE)
+    apex, rim_apex = field1(arena, table, _F_APEX), field1(arena, table, _F_RIM_APEX)
+    rim_time = field2(arena, table, _F_RIM_TIME)
+    phase, speed, amplitude = out[0], out[1], out[2]
     n_speed = apex.shape[0]
     n_sigma = rim_time.shape[1]
     for b in range(s.shape[0]):
@@ -158,7 +238,6 @@ class OrbitPhase:
         self.speeds = grid
         self.escape_speed = escape
         apex = np.interp(grid**2 / self.energy_gain, z, rho)  # z is increasing on the rim
-        self.apex = apex
         # sigma in [0, 1]: 1 at the flat edge, 0 at the apex; midpoint rule removes the 0/0 there.
         sigma = np.linspace(0.0, 1.0, samples + 1)
         mid = 0.5 * (sigma[1:] + sigma[:-1])
@@ -172,14 +251,25 @@ class OrbitPhase:
         # time from the flat edge (sigma = 1) to sigma: cumulative from the top of the sigma grid
         from_edge = np.concatenate([np.cumsum(dt[:, ::-1], axis=1)[:, ::-1], np.zeros((grid.size, 1))], axis=1)
         self._sigma = sigma
-        self._rim_time = from_edge  # (V, sigma): time from the flat edge to the point sigma
-        self.rim_time_to_apex = from_edge[:, 0]
         # Fine tables of z and z' for the hot path (np.interp is several times faster than the
         # profile's exact formulas with their clipping; the error is below 1e-8 m).
         self._rho_table = np.linspace(0.0, profile.rho_max, 4001)
-        self._z_table = profile.height(self._rho_table)
-        self._zp_table = profile.slope(self._rho_table)
-        self._rho_step = float(self._rho_table[1] - self._rho_table[0])
+        # The compiled map reads everything from one arena; the arrays below are its fields' views.
+        self.layout = orbit_layout(self._rho_table.size, grid.size, from_edge.shape[1])
+        """Fields of the orbit map's arena (:func:`orbit_layout`); its tables do not change after construction."""
+        self.arena, views = self.layout.pack({
+            "orbit": ORBIT.pack({
+                "rho_step": float(self._rho_table[1] - self._rho_table[0]), "speed0": grid[0],
+                "speed_step": grid[1] - grid[0], "flat_radius": self.flat_radius, "energy_gain": self.energy_gain,
+            })[0],
+            "z_table": profile.height(self._rho_table), "zp_table": profile.slope(self._rho_table), "apex": apex,
+            "rim_time": from_edge, "rim_apex": from_edge[:, 0],
+        })
+        self._kernel_table = np.array(self.layout.table)  # writable: read-only arrays dispatch more slowly
+        self.apex = views.apex
+        self._rim_time = views.rim_time  # (V, sigma): time from the flat edge to the point sigma
+        self.rim_time_to_apex = views.rim_apex
+        self._z_table, self._zp_table = views.z_table, views.zp_table
 
     def quarter_period(self, speed: ArrayLike) -> Array:
         """Q(V): time from the centre crossing to the apex (s) for energy speed V."""
@@ -207,12 +297,9 @@ class OrbitPhase:
         v = np.broadcast_to(np.asarray(velocity, dtype=float), s.shape)
         flat_s = np.ascontiguousarray(s.reshape(-1))
         flat_v = np.ascontiguousarray(v.reshape(-1))
-        phase = np.empty_like(flat_s)
-        speed = np.empty_like(flat_s)
-        amplitude = np.empty_like(flat_s)
-        _orbit_phase_kernel(flat_s, flat_v, self._rho_step, self._z_table, self._zp_table, self.speeds[0],
-                            self.speeds[1] - self.speeds[0], self.apex, self._rim_time, self.rim_time_to_apex,
-                            self.flat_radius, self.energy_gain, phase, speed, amplitude)
+        out = np.empty((3, flat_s.size))
+        _orbit_phase_kernel(self.arena, self._kernel_table, flat_s, flat_v, out)
+        phase, speed, amplitude = out
         return phase.reshape(s.shape), speed.reshape(s.shape), amplitude.reshape(s.shape)
 
 
@@ -236,35 +323,32 @@ def _phase_error_kernel(phases, lags, out):
         out[b] -= mean
 
 
-# Controller state vector (floats, so the whole step is one kernel call) and stages.
-_T0, _LAST_T, _STAGE, _SIGN_CHOSEN, _FILTER_READY, _OSCILLATING = range(6)
-_STATE_SIZE = 6
-GATHER, RELEASE, RUN = 0, 1, 2
-STAGE_NAMES = ("gather", "release", "run")
-# Layout of the packed gains (see CascadeController._pack_gains).
-(_G_SPEED, _G_KV, _G_KC, _G_DC, _G_KPHI, _G_KPHI_I, _G_WINDOW, _G_KC_I, _G_CI_LIMIT, _G_AUTHORITY, _G_ACTIVE,
- _G_FILTER, _G_DRAG, _G_FLAT, _G_GATHER_TIMEOUT, _G_RELEASE_PERIOD, _G_PARK_TOL, _G_PARK_SPEED) = range(18)
-_GAIN_COUNT = 18
-
-
 @numba.njit(cache=True)
-def _cascade_step(t, p, v, axes, cross, park, inertance, force_limit, commanded_lags, lags, release_times,
-                  launch, phase_integral, cross_integral, filtered_error, state, gains,
-                  rho_step, z_table, zp_table, speed0, speed_step, apex, rim_time, rim_apex, energy_gain,
-                  axial, phase, energy, amplitude, raw_error, speed_ref, force):
+def _cascade_step(arena, table, t, p, v, force):
     """One control step of :class:`CascadeController` (stage logic, outer phase loop, inner loops).
 
-    Everything the Python method did with small numpy arrays, as scalar loops: no temporaries.
+    ``arena`` is the controller's (:func:`cascade_layout`, ``table`` its layout's table); ``p`` and
+    ``v`` (B, 2) the estimated positions and velocities; the desired forces go into ``force`` (B, 2).
+    Scalar loops on the arena's fields: no temporaries.
     """
+    gains, state = field1(arena, table, _F_GAINS), field1(arena, table, _F_STATE)
+    axes, cross, park = field2(arena, table, _F_AXES), field2(arena, table, _F_CROSS), field2(arena, table, _F_PARK)
+    commanded_lags, lags = field1(arena, table, _F_COMMANDED_LAGS), field1(arena, table, _F_LAGS)
+    inertance, force_limit = field1(arena, table, _F_INERTANCE), field1(arena, table, _F_FORCE_LIMIT)
+    release_times, launch = field1(arena, table, _F_RELEASE_TIMES), field1(arena, table, _F_LAUNCH)
+    phase_integral, cross_integral = field1(arena, table, _F_PHASE_INTEGRAL), field1(arena, table, _F_CROSS_INTEGRAL)
+    filtered_error, raw_error = field1(arena, table, _F_FILTERED_ERROR), field1(arena, table, _F_RAW_ERROR)
+    speed_ref = field1(arena, table, _F_SPEED_REF)
+    axial, orbit_out = field2(arena, table, _F_AXIAL), field2(arena, table, _F_ORBIT_OUT)
+    phase, energy = orbit_out[0], orbit_out[1]
+    flat = field1(arena, table, _F_ORBIT)[_O_FLAT_RADIUS]
     B = p.shape[0]
-    flat = gains[_G_FLAT]
     for b in range(B):
         axial[0, b] = p[b, 0] * axes[b, 0] + p[b, 1] * axes[b, 1]
         axial[1, b] = v[b, 0] * axes[b, 0] + v[b, 1] * axes[b, 1]
         axial[2, b] = p[b, 0] * cross[b, 0] + p[b, 1] * cross[b, 1]
         axial[3, b] = v[b, 0] * cross[b, 0] + v[b, 1] * cross[b, 1]
-    _orbit_phase_kernel(axial[0], axial[1], rho_step, z_table, zp_table, speed0, speed_step, apex, rim_time,
-                        rim_apex, flat, energy_gain, phase, energy, amplitude)
+    _orbit_phase_kernel(arena, table, axial[0], axial[1], orbit_out)
     dt = 0.0 if np.isnan(state[_LAST_T]) else max(t - state[_LAST_T], 0.0)
     state[_LAST_T] = t
     limit = gains[_G_CI_LIMIT]
@@ -445,9 +529,9 @@ class CascadeController:
         centre in the gather stage, a contact in 2 of 26 sync3 seeds). ``axes``, ``lags``,
         ``park`` and ``commanded_lags`` are the assigned ones afterwards.
 
-    The whole step is one numba kernel (``_cascade_step``) on preallocated buffers; the
-    attributes ``last_phase``, ``last_error`` (filtered, rad), ``last_speed_ref`` are those
-    buffers (read them, do not keep them across steps).
+    The whole step is one numba kernel (``_cascade_step``) on the controller's arena; ``axes``,
+    ``lags``, ``phase_integral`` and the attributes ``last_phase``, ``last_error`` (filtered, rad),
+    ``last_speed_ref`` are views of it (read them, do not keep them across steps).
     """
 
     def __init__(self, platform, axis_angles: ArrayLike, phase_lags: ArrayLike, *, gains: CascadeGains | None = None,
@@ -457,52 +541,56 @@ class CascadeController:
         angles = np.asarray(axis_angles, dtype=float)
         self.ball_count = B = angles.size
         platform = platform.with_ball_count(self.ball_count)
-        self.axes = np.ascontiguousarray(np.column_stack([np.cos(angles), np.sin(angles)]))
-        self.cross = np.ascontiguousarray(np.column_stack([-np.sin(angles), np.cos(angles)]))
-        self.commanded_lags = np.ascontiguousarray(phase_lags, dtype=float)
         self.auto_sign = auto_sign
-        self.inertance = np.array([(1.0 + b.inertia_factor) * b.mass for b in platform.balls])
-        self.force_limit = self.gains.force_limit * np.array([b.mass for b in platform.balls]) / 0.110
         self.drag = platform.plant.viscous_drag
         self.orbit = OrbitPhase(platform, 0)
         self.flat_radius = self.orbit.flat_radius
         self.staged = staged
-        self.park = np.ascontiguousarray(-park_radius * self.axes)
         self.assign_slots = bool(assign_slots) and staged
+        self.gather_timeout = float(gather_timeout)
+        # Everything the compiled step reads and writes lives in one arena (cascade_layout): the
+        # orbit map's tables first (copied: they never change), then the controller's fields. The
+        # arrays below are views of it.
+        self.layout = cascade_layout(self.orbit.layout, B)
+        """Fields of the controller's arena (:func:`cascade_layout`)."""
+        self.arena, views = self.layout.new()
+        self.arena[: self.orbit.layout.size] = self.orbit.arena
+        self._kernel_table = np.array(self.layout.table)  # writable: read-only arrays dispatch more slowly
+        self.axes, self.cross, self.park = views.axes, views.cross, views.park
+        self.axes[:] = np.column_stack([np.cos(angles), np.sin(angles)])
+        self.cross[:] = np.column_stack([-np.sin(angles), np.cos(angles)])
+        self.park[:] = -park_radius * self.axes
+        self.commanded_lags, self.lags = views.commanded_lags, views.lags
+        self.commanded_lags[:] = np.asarray(phase_lags, dtype=float)
+        self.inertance, self.force_limit = views.inertance, views.force_limit
+        self.inertance[:] = [(1.0 + b.inertia_factor) * b.mass for b in platform.balls]
+        self.force_limit[:] = self.gains.force_limit * np.array([b.mass for b in platform.balls]) / 0.110
+        views.gains[:] = self._pack_gains()
+        self.release_times = views.release_times
+        self._launch = views.launch  # 0 not launched, +-1 launch direction, 2 free (see _cascade_step)
+        self.phase_integral = views.phase_integral  # k_phi,i * int e dt, relative speed
+        self.cross_integral = views.cross_integral  # k_c,i * int c dt, m/s^2
+        self.last_phase = views.orbit_out[0]
+        self.last_error = views.filtered_error  # the filtered error the loop acts on
+        self.last_speed_ref = views.speed_ref
+        self._state_vector = views.state
+        self._state = CASCADE_STATE.views(views.state)
         # the pattern's slots as given; reset() restores them, the first staged step may permute
         self._slots = (self.axes.copy(), self.cross.copy(), self.park.copy(), self.commanded_lags.copy())
         self.slot_of_ball = np.arange(B)
-        self.gather_timeout = float(gather_timeout)
-        self._packed_gains = self._pack_gains()
-        orbit = self.orbit
-        self._orbit_tables = (orbit._rho_step, orbit._z_table, orbit._zp_table, float(orbit.speeds[0]),
-                              float(orbit.speeds[1] - orbit.speeds[0]), orbit.apex, orbit._rim_time,
-                              orbit.rim_time_to_apex, orbit.energy_gain)
-        self._axial = np.zeros((4, B))
-        self._energy = np.zeros(B)
-        self._amplitude = np.zeros(B)
-        self._raw_error = np.zeros(B)
-        self.lags = self.commanded_lags.copy()
-        self.release_times = np.zeros(B)
-        self._launch = np.zeros(B)  # 0 not launched, +-1 launch direction, 2 free (see _cascade_step)
-        self.phase_integral = np.zeros(B)  # k_phi,i * int e dt, relative speed
-        self.cross_integral = np.zeros(B)  # k_c,i * int c dt, m/s^2
-        self.last_phase = np.zeros(B)
-        self.last_error = np.zeros(B)  # the filtered error the loop acts on
-        self.last_speed_ref = np.zeros(B)
-        self._state = np.zeros(_STATE_SIZE)
         self.reset()
 
-    def _pack_gains(self):
+    def _pack_gains(self) -> Array:
+        """The ``gains`` field (:data:`CASCADE_GAINS`)."""
         g = self.gains
-        packed = np.zeros(_GAIN_COUNT)
-        packed[[_G_SPEED, _G_KV, _G_KC, _G_DC, _G_KPHI, _G_KPHI_I, _G_WINDOW, _G_KC_I, _G_CI_LIMIT, _G_AUTHORITY,
-                _G_ACTIVE, _G_FILTER]] = (
-            g.speed, g.velocity_gain, g.cross_stiffness, g.cross_damping, g.phase_gain, g.phase_integral_gain,
-            g.integral_window, g.cross_integral_gain, g.cross_integral_limit, g.speed_authority, g.active_speed,
-            max(g.error_filter, 0.0))
-        packed[[_G_DRAG, _G_FLAT, _G_GATHER_TIMEOUT, _G_RELEASE_PERIOD, _G_PARK_TOL, _G_PARK_SPEED]] = (
-            self.drag, self.flat_radius, self.gather_timeout, float(self.orbit.period(g.speed)), 0.004, 0.02)
+        packed, _ = CASCADE_GAINS.pack({
+            "speed": g.speed, "kv": g.velocity_gain, "kc": g.cross_stiffness, "dc": g.cross_damping,
+            "kphi": g.phase_gain, "kphi_i": g.phase_integral_gain, "window": g.integral_window,
+            "kc_i": g.cross_integral_gain, "ci_limit": g.cross_integral_limit, "authority": g.speed_authority,
+            "active": g.active_speed, "filter": max(g.error_filter, 0.0), "drag": self.drag,
+            "gather_timeout": self.gather_timeout, "release_period": float(self.orbit.period(g.speed)),
+            "park_tol": 0.004, "park_speed": 0.02,
+        })
         return packed
 
     def reset(self) -> None:
@@ -518,22 +606,25 @@ class CascadeController:
         self.last_phase[:] = 0.0
         self.last_error[:] = 0.0
         self.last_speed_ref[:] = self.gains.speed
-        self._state[:] = (np.nan, np.nan, GATHER if self.staged else RUN,
-                          0.0 if self.auto_sign and not self.staged else 1.0, 0.0, 0.0)
+        self._state_vector[:] = CASCADE_STATE.pack({
+            "t0": np.nan, "last_t": np.nan, "stage": GATHER if self.staged else RUN,
+            "sign_chosen": 0.0 if self.auto_sign and not self.staged else 1.0, "filter_ready": 0.0,
+            "oscillating": 0.0,
+        })[0]
 
     @property
     def stage(self) -> str:
         """"gather", "release" or "run"."""
-        return STAGE_NAMES[int(self._state[_STAGE])]
+        return STAGE_NAMES[int(self._state.stage)]
 
     @property
     def sign_chosen(self) -> bool:
-        return bool(self._state[_SIGN_CHOSEN])
+        return bool(self._state.sign_chosen)
 
     @property
     def synchronizing(self) -> bool:
         """True while the phase loop acts (every ball released and oscillating)."""
-        return bool(self._state[_OSCILLATING])
+        return bool(self._state.oscillating)
 
     def phases(self, positions: ArrayLike, velocities: ArrayLike) -> tuple[Array, Array, Array]:
         """(phase, energy speed, amplitude) of every ball, each (B,)."""
@@ -578,8 +669,5 @@ class CascadeController:
             if np.all(np.isfinite(p)):
                 self._assign_slots(p)
         force = np.empty((self.ball_count, 2))
-        _cascade_step(float(t), p, v, self.axes, self.cross, self.park, self.inertance, self.force_limit,
-                      self.commanded_lags, self.lags, self.release_times, self._launch, self.phase_integral, self.cross_integral,
-                      self.last_error, self._state, self._packed_gains, *self._orbit_tables, self._axial,
-                      self.last_phase, self._energy, self._amplitude, self._raw_error, self.last_speed_ref, force)
+        _cascade_step(self.arena, self._kernel_table, float(t), p, v, force)
         return force
