@@ -65,7 +65,7 @@ from . import problem as P
 from .box_qp import COLD, ITERATIONS_PER_VARIABLE, solve_active_set
 from .coils import CoilModel
 from .daqp_direct import QP_INDEX, DirectQP, DirectQPFamily, c_interface_available, qp_arrays
-from .daqp_paths import solve_constrained, solve_constrained_numpy, solve_screened
+from .daqp_paths import solve_constrained, solve_full_qp, solve_screened
 from .problem import (
     CODE_OK,
     CODE_STATUS,
@@ -343,7 +343,7 @@ class Allocator:
         views.box_linear_penalty[()] = views.screened_linear_penalty[()] = self._mu
         views.box_max_iterations[()] = ITERATIONS_PER_VARIABLE * K
         views.box_last_root[()] = math.nan
-        self._box_views = views
+        self._views = views
         self._heights = views.problem_heights
         self._custom_heights = False
         self._G, self._A, self._b = views.problem_G, views.problem_A, views.problem_b
@@ -391,7 +391,7 @@ class Allocator:
         reset calls this so that it repeats bit for bit.
         """
         self._states[:, 0] = COLD
-        self._box_views.box_last_root[()] = math.nan
+        self._views.box_last_root[()] = math.nan
 
     @property
     def direct(self) -> bool:
@@ -401,11 +401,11 @@ class Allocator:
     @property
     def active_set_iterations(self) -> int:
         """Iterations after which the active-set solver hands a problem to DAQP (default 4 per coil)."""
-        return int(self._box_views.box_max_iterations)
+        return int(self._views.box_max_iterations)
 
     @active_set_iterations.setter
     def active_set_iterations(self, value: int) -> None:
-        self._box_views.box_max_iterations[()] = int(value)
+        self._views.box_max_iterations[()] = int(value)
 
     # ------------------------------------------------------------------ the hot path
 
@@ -461,29 +461,16 @@ class Allocator:
         )
 
     def _solve_with_daqp(self, p, F, constraints) -> tuple[int, Array]:
-        """The full QP by DAQP driven from Python: more than MAX_SCREENED_COILS coils, or DAQP's C
-        functions not usable (then ``daqp.solve``, also with constraints). Returns (CODE_*, slack)."""
+        """The full QP by DAQP driven from Python (more than MAX_SCREENED_COILS coils, or DAQP's C
+        functions not usable): (CODE_*, slack)."""
         code = build(p, F, self._arena, self._problem_table)
         if code != CODE_OK:
             return code, _NO_SLACK
-        qp = self._qp
-        daqp_paths.fill_box_qp(self._arena, self._problem_table, qp.H, qp.f, qp.bupper, qp.sense)
-        if constraints is None:
-            exitflag, iterations = qp.solve()
-            x, slack = qp.x, _NO_SLACK
-        else:
-            matrix, lower = self._constraint_arrays(constraints)
-            x, slack, exitflag, iterations = solve_constrained_numpy(
-                qp, self._G, matrix, lower, bool(constraints.soft), float(constraints.slack_weight),
-                (self.w_max, self.force_scale, self.force_limit),
-            )
-            if exitflag == -1 and not constraints.soft:
-                return P.CODE_INFEASIBLE, slack
-        if exitflag < 1:
-            return P.CODE_SOLVER_FAILED, slack
-        finish(self._arena, self._problem_table, x, self._excluded)
-        self._arena[self._at_iterations] = iterations
-        return CODE_OK, slack
+        constraint = None
+        if constraints is not None:
+            constraint = (*self._constraint_arrays(constraints), bool(constraints.soft), float(constraints.slack_weight))
+        code, slack = solve_full_qp(self._arena, self._problem_table, self._qp, self._excluded, self._G, constraint)
+        return code, _NO_SLACK if slack is None else slack
 
     def _set_heights(self, heights) -> None:
         """Ball-centre heights for the kernels: ``heights`` (B,), or back to the default for None."""

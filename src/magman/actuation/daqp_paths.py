@@ -7,7 +7,9 @@
   K variables (arrays of more than :data:`magman.actuation.allocation.MAX_SCREENED_COILS` coils, and
   the path without DAQP's C functions, which solves it with ``daqp.solve``).
 * :func:`solve_constrained`: the QP with M linear force constraints (hard, or soft with slacks) in a
-  compiled kernel; :func:`solve_constrained_numpy` the same QP assembled with numpy for ``daqp.solve``.
+  compiled kernel;
+* :func:`solve_full_qp`: the full QP driven from Python, by :meth:`DirectQP.solve` or, with
+  constraints, assembled with numpy for ``daqp.solve`` (:func:`solve_constrained_numpy`).
 
 Kernels take the allocation problem's arena and table (:func:`magman.actuation.problem.problem_layout`).
 """
@@ -25,6 +27,7 @@ from magman.packing import PackedLayout, field1, field2
 from . import problem as P
 from .box_qp import KKT_TOLERANCE, misfit
 from .daqp_direct import ACTIVE_AT_LOWER, INFINITY, DirectQP, qp_arrays, qp_sense, qp_solve
+from .problem import finish
 
 
 def screened_layout(rows: int, coils: int, family_floats: int) -> PackedLayout:
@@ -253,3 +256,29 @@ def solve_constrained_numpy(qp: DirectQP, G, matrix, lower, soft: bool, slack_we
     x = np.asarray(x, dtype=float)
     slack = np.maximum(x[k:], 0.0) * force_scale if soft else np.zeros(count)
     return np.ascontiguousarray(x[:k]), slack, int(exitflag), int(info.get("iterations", 0))
+
+
+def solve_full_qp(arena, table, qp: DirectQP, excluded, G, constraint=None):
+    """The built problem's full QP by DAQP, driven from Python; the solution finished into the arena.
+
+    ``qp`` is a DirectQP of K variables with lower bounds 0; :meth:`DirectQP.solve` calls DAQP's C
+    functions when its workspace is live, else ``daqp.solve``. With ``constraint`` = (matrix, lower,
+    soft, slack_weight) the QP with those rows goes to ``daqp.solve`` (:func:`solve_constrained_numpy`,
+    ``G`` the problem's G(p)). Returns (CODE_*, slack in N, or None without constraints).
+    """
+    fill_box_qp(arena, table, qp.H, qp.f, qp.bupper, qp.sense)
+    slack = None
+    if constraint is None:
+        exitflag, iterations = qp.solve()
+        x = qp.x
+    else:
+        matrix, lower, soft, slack_weight = constraint
+        scales = tuple(float(arena[table[i, 0]]) for i in (P.W_MAX, P.FORCE_SCALE, P.FORCE_LIMIT))
+        x, slack, exitflag, iterations = solve_constrained_numpy(qp, G, matrix, lower, soft, slack_weight, scales)
+        if exitflag == -1 and not soft:
+            return P.CODE_INFEASIBLE, slack
+    if exitflag < 1:
+        return P.CODE_SOLVER_FAILED, slack
+    finish(arena, table, x, excluded)
+    arena[table[P.ITERATIONS, 0]] = iterations
+    return P.CODE_OK, slack
