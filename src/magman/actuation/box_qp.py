@@ -23,7 +23,8 @@ g I + A_F A_F' (m x m): O(n m^2) per iteration, independent of how many variable
 why this solver is fast where A has few rows, and slow (an m x m factor per iteration, m^3) for a
 tall A; there an n x n method is the better tool. The 1 / g of the Woodbury form amplifies round-off
 by about |A|^2 / g, so one step of iterative refinement follows each solve; the solver gives up
-(see below) when a Cholesky pivot is lost, which happens only for g below about 1e-10 |A|^2.
+(see below) when a Cholesky pivot is lost, i.e. when g is so small next to |A|^2 that the round-off of
+A_F A_F' (about 1e-16 |A|^2 per entry) swamps it. The allocation's g is ~1e-6 with |A| <= 1.
 
 Warm start
 ----------
@@ -332,8 +333,8 @@ def solve_box_qp(
         variable; for other lower bounds shift the variables (the linear term then differs per
         variable, which this solver does not take: use a general QP solver).
     regularization : float
-        g > 0: makes the optimum unique. Far below 1e-10 |A|^2 the factorization loses its pivots
-        (no convergence).
+        g > 0: makes the optimum unique. Near the round-off of A A' (~1e-16 |A|^2) the factorization
+        loses its pivots (no convergence).
     linear_penalty : float
         mu >= 0 (any finite value works): a price per unit of sum(x), which favours sparse solutions.
     warm_start : (n,) int array, optional
