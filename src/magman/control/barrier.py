@@ -20,7 +20,7 @@ critically damped (s + lam)^2 system). It is linear in the coil forces:
     2 dp . (alpha_i F_i - alpha_j F_j)
         >= -2 |dv|^2 - 2 dp . (alpha_i D_i - alpha_j D_j) - 2 lam hdot - lam^2 h
 
-which is one row of contract A's ``LinearForceConstraints`` on the stacked forces
+which is one row of the allocation's ``LinearForceConstraints`` on the stacked forces
 [F0x, F0y, F1x, F1y, ...]. The allocation QP takes the rows as *soft* constraints with a large
 slack weight: it never becomes infeasible, and it gives up the nominal task (the desired forces)
 long before it gives up distance, so a nominal controller cannot talk it out of keeping apart.
@@ -36,16 +36,55 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from magman.geometry.profiles import centre_profile
+from magman.packing import PackedLayout, field1, field2
 
 Array = NDArray[np.float64]
 
 GRAVITY = 9.81
 
 
+#: The barrier's scalars: the drag b (kg/s) and the pair attraction (peak force at contact, N, and
+#: decay length, m) it knows of, the step of the slope tables over rho, whether the rim's gravity
+#: counts (1 or 0), and the barrier rate lam (1/s).
+BARRIER = PackedLayout("pair barrier parameters", drag=(), attraction=(), attraction_range=(), rho_step=(),
+                       gravity=(), rate=())
+_DRAG, _ATTRACTION, _ATTRACTION_RANGE = map(BARRIER.offset, ("drag", "attraction", "attraction_range"))
+_RHO_STEP, _GRAVITY_ON, _RATE = map(BARRIER.offset, ("rho_step", "gravity", "rate"))
+
+
+def barrier_layout(ball_count: int, slope_samples: int) -> PackedLayout:
+    """The arena of a :class:`PairBarrier`: its scalars, per ball m and alpha, per pair the contact and
+    least distances, per ball its z'(rho) table, then the rows it builds (``matrix`` (P, 2B), ``lower``
+    and ``h`` (P,)) and the known forces ``known`` (B, 2).
+
+    Pairs (i, j), i < j, are in row-major order (:func:`pair_indices`).
+    """
+    b = int(ball_count)
+    pairs = b * (b - 1) // 2
+    return PackedLayout("pair barrier", parameters=BARRIER.size, mass=b, alpha=b, contact=pairs, d_min=pairs,
+                        slopes=(b, slope_samples), matrix=(pairs, 2 * b), lower=pairs, h=pairs, known=(b, 2))
+
+
+# Field numbers (rows of a layout's table), the same in every barrier's arena.
+_LAYOUT = barrier_layout(2, 2)
+_F_PARAMETERS, _F_MASS, _F_ALPHA, _F_CONTACT = map(_LAYOUT.index, ("parameters", "mass", "alpha", "contact"))
+_F_D_MIN, _F_SLOPES, _F_MATRIX, _F_LOWER = map(_LAYOUT.index, ("d_min", "slopes", "matrix", "lower"))
+_F_H, _F_KNOWN = _LAYOUT.index("h"), _LAYOUT.index("known")
+
+
 @numba.njit(cache=True)
-def _barrier_kernel(p, v, mass, alpha, first, second, contact, d_min, drag, attraction, attraction_range,
-                    rho_step, slope_table, gravity_on, rate, matrix, lower, h, known):
-    """Rows of :meth:`PairBarrier.rows` and the known forces, as scalar loops (no temporaries)."""
+def _barrier_kernel(arena, table, p, v):
+    """Rows of :meth:`PairBarrier.rows` and the known forces into ``arena``, as scalar loops (no temporaries).
+
+    ``arena`` is laid out by a :func:`barrier_layout`, ``table`` is its table; ``p``, ``v`` (B, 2).
+    """
+    parameters = field1(arena, table, _F_PARAMETERS)
+    mass, alpha = field1(arena, table, _F_MASS), field1(arena, table, _F_ALPHA)
+    contact, d_min = field1(arena, table, _F_CONTACT), field1(arena, table, _F_D_MIN)
+    slope_table, known = field2(arena, table, _F_SLOPES), field2(arena, table, _F_KNOWN)
+    matrix, lower, h = field2(arena, table, _F_MATRIX), field1(arena, table, _F_LOWER), field1(arena, table, _F_H)
+    drag, attraction, attraction_range = parameters[_DRAG], parameters[_ATTRACTION], parameters[_ATTRACTION_RANGE]
+    rho_step, gravity_on = parameters[_RHO_STEP], parameters[_GRAVITY_ON] != 0.0
     B = p.shape[0]
     n_tab = slope_table.shape[1]
     for b in range(B):
@@ -66,39 +105,42 @@ def _barrier_kernel(p, v, mass, alpha, first, second, contact, d_min, drag, attr
                 pull = mass[b] * GRAVITY / (1.0 + gx * gx + gy * gy)
                 known[b, 0] -= pull * gx
                 known[b, 1] -= pull * gy
-    for k in range(first.shape[0]):
-        i = first[k]
-        j = second[k]
-        dx = p[i, 0] - p[j, 0]
-        dy = p[i, 1] - p[j, 1]
-        dist = np.sqrt(dx * dx + dy * dy)
-        gap = max(dist - contact[k], 0.0)
-        magnitude = attraction * np.exp(-gap / attraction_range)
-        ux = dx / max(dist, 1e-9)
-        uy = dy / max(dist, 1e-9)
-        known[i, 0] -= magnitude * ux
-        known[i, 1] -= magnitude * uy
-        known[j, 0] += magnitude * ux
-        known[j, 1] += magnitude * uy
-    lam = rate
-    for k in range(first.shape[0]):
-        i = first[k]
-        j = second[k]
-        dx = p[i, 0] - p[j, 0]
-        dy = p[i, 1] - p[j, 1]
-        dvx = v[i, 0] - v[j, 0]
-        dvy = v[i, 1] - v[j, 1]
-        hk = dx * dx + dy * dy - d_min[k] ** 2
-        hdot = 2.0 * (dx * dvx + dy * dvy)
-        rel = dx * (alpha[i] * known[i, 0] - alpha[j] * known[j, 0]) + dy * (alpha[i] * known[i, 1] - alpha[j] * known[j, 1])
-        h[k] = hk
-        lower[k] = -2.0 * (dvx * dvx + dvy * dvy) - 2.0 * rel - 2.0 * lam * hdot - lam * lam * hk
-        for c in range(matrix.shape[1]):
-            matrix[k, c] = 0.0
-        matrix[k, 2 * i] = 2.0 * alpha[i] * dx
-        matrix[k, 2 * i + 1] = 2.0 * alpha[i] * dy
-        matrix[k, 2 * j] = -2.0 * alpha[j] * dx
-        matrix[k, 2 * j + 1] = -2.0 * alpha[j] * dy
+    k = 0
+    for i in range(B):
+        for j in range(i + 1, B):
+            dx = p[i, 0] - p[j, 0]
+            dy = p[i, 1] - p[j, 1]
+            dist = np.sqrt(dx * dx + dy * dy)
+            gap = max(dist - contact[k], 0.0)
+            magnitude = attraction * np.exp(-gap / attraction_range)
+            ux = dx / max(dist, 1e-9)
+            uy = dy / max(dist, 1e-9)
+            known[i, 0] -= magnitude * ux
+            known[i, 1] -= magnitude * uy
+            known[j, 0] += magnitude * ux
+            known[j, 1] += magnitude * uy
+            k += 1
+    lam = parameters[_RATE]
+    k = 0
+    for i in range(B):
+        for j in range(i + 1, B):
+            dx = p[i, 0] - p[j, 0]
+            dy = p[i, 1] - p[j, 1]
+            dvx = v[i, 0] - v[j, 0]
+            dvy = v[i, 1] - v[j, 1]
+            hk = dx * dx + dy * dy - d_min[k] ** 2
+            hdot = 2.0 * (dx * dvx + dy * dvy)
+            rel = (dx * (alpha[i] * known[i, 0] - alpha[j] * known[j, 0])
+                   + dy * (alpha[i] * known[i, 1] - alpha[j] * known[j, 1]))
+            h[k] = hk
+            lower[k] = -2.0 * (dvx * dvx + dvy * dvy) - 2.0 * rel - 2.0 * lam * hdot - lam * lam * hk
+            for c in range(matrix.shape[1]):
+                matrix[k, c] = 0.0
+            matrix[k, 2 * i] = 2.0 * alpha[i] * dx
+            matrix[k, 2 * i + 1] = 2.0 * alpha[i] * dy
+            matrix[k, 2 * j] = -2.0 * alpha[j] * dx
+            matrix[k, 2 * j + 1] = -2.0 * alpha[j] * dy
+            k += 1
 
 
 @numba.njit(cache=True)
@@ -119,6 +161,18 @@ def pair_indices(ball_count: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     return i.astype(np.intp), j.astype(np.intp)
 
 
+def _parameter(name: str, doc: str) -> property:
+    """A float attribute kept in the barrier's arena (field ``parameters``, entry ``name``)."""
+
+    def get(self) -> float:
+        return float(getattr(self._parameters, name))
+
+    def set_(self, value: float) -> None:
+        getattr(self._parameters, name)[()] = float(value)
+
+    return property(get, set_, doc=doc)
+
+
 class PairBarrier:
     """Builds the exponential-CBF rows for every pair of balls, vectorized over pairs.
 
@@ -135,7 +189,8 @@ class PairBarrier:
         lam of the critically damped barrier dynamics (1/s). Larger allows closer, faster
         approaches; smaller reacts earlier and needs less force.
     slack_weight
-        Weight of the slack of the soft constraint in the allocation QP (see contract A).
+        Weight of the slack of the soft constraint in the allocation QP
+        (:class:`magman.actuation.LinearForceConstraints`).
     drag
         Viscous drag b (kg/s) the controller assumes; default ``platform.plant.viscous_drag``.
     include_gravity
@@ -158,31 +213,52 @@ class PairBarrier:
         platform = platform.with_ball_count(ball_count)
         balls = platform.balls
         self.ball_count = ball_count
-        self.rate = float(rate)
         self.slack_weight = float(slack_weight)
-        self.drag = platform.plant.viscous_drag if drag is None else float(drag)
-        self.attraction = platform.plant.attraction
-        self.attraction_range = platform.plant.attraction_range
-        self.mass = np.array([b.mass for b in balls])
         self.radius = np.array([b.radius for b in balls])
-        self.alpha = 1.0 / ((1.0 + np.array([b.inertia_factor for b in balls])) * self.mass)
         self.first, self.second = pair_indices(ball_count)
-        self.contact_distance = self.radius[self.first] + self.radius[self.second]
-        self.d_min = self.contact_distance + margin
-        self.include_gravity = include_gravity
         # z'(rho) of each ball's centre surface, tabulated (the hot path interpolates).
         self._rho_table = np.linspace(0.0, 0.2, 2001)
-        self._rho_step = float(self._rho_table[1])
-        self._slope_table = np.stack([
-            centre_profile(platform.surface, float(r)).slope(np.minimum(self._rho_table, centre_profile(platform.surface, float(r)).rho_max))
+        slopes = np.stack([
+            centre_profile(platform.surface, float(r)).slope(
+                np.minimum(self._rho_table, centre_profile(platform.surface, float(r)).rho_max))
             for r in self.radius
         ])
+        # Everything the compiled kernel reads and writes lives in one arena (barrier_layout); the
+        # arrays below are views of it, and the scalar attributes (rate, drag, ...) write into it.
+        self.layout = barrier_layout(ball_count, self._rho_table.size)
+        """Fields of the barrier's arena (:func:`barrier_layout`)."""
+        self.arena, views = self.layout.new()
+        self._kernel_table = np.array(self.layout.table)  # writable: read-only arrays dispatch more slowly
+        self._parameters = BARRIER.views(views.parameters)
+        self.rate = rate
+        self.drag = platform.plant.viscous_drag if drag is None else drag
+        self.attraction = platform.plant.attraction
+        self.attraction_range = platform.plant.attraction_range
+        self._parameters.rho_step[()] = float(self._rho_table[1])
+        self.include_gravity = include_gravity
+        self.mass, self.alpha = views.mass, views.alpha
+        self.mass[:] = [b.mass for b in balls]
+        self.alpha[:] = 1.0 / ((1.0 + np.array([b.inertia_factor for b in balls])) * self.mass)
+        self.contact_distance, self.d_min = views.contact, views.d_min
+        self.contact_distance[:] = self.radius[self.first] + self.radius[self.second]
+        self.d_min[:] = self.contact_distance + margin
+        views.slopes[:] = slopes
+        self._slope_table = views.slopes
+        self._matrix, self._lower, self._h, self._known = views.matrix, views.lower, views.h, views.known
 
-        P = self.first.shape[0]
-        self._matrix = np.zeros((P, 2 * ball_count))
-        self._lower = np.zeros(P)
-        self._h = np.zeros(P)
-        self._known = np.zeros((ball_count, 2))
+    rate = _parameter("rate", "lam of the barrier dynamics (1/s).")
+    drag = _parameter("drag", "Viscous drag b (kg/s) the barrier assumes.")
+    attraction = _parameter("attraction", "Peak attraction of a pair at contact (N).")
+    attraction_range = _parameter("attraction_range", "Decay length of the pair attraction (m).")
+
+    @property
+    def include_gravity(self) -> bool:
+        """Whether the tangential gravity of the rim counts among the known forces."""
+        return bool(self._parameters.gravity)
+
+    @include_gravity.setter
+    def include_gravity(self, value: bool) -> None:
+        self._parameters.gravity[()] = 1.0 if value else 0.0
 
     @property
     def pair_count(self) -> int:
@@ -192,9 +268,7 @@ class PairBarrier:
         """Build every pair's row for the current estimates into the kept buffers (hot path)."""
         p = np.ascontiguousarray(positions, dtype=np.float64).reshape(self.ball_count, 2)
         v = np.ascontiguousarray(velocities, dtype=np.float64).reshape(self.ball_count, 2)
-        _barrier_kernel(p, v, self.mass, self.alpha, self.first, self.second, self.contact_distance, self.d_min,
-                        self.drag, self.attraction, self.attraction_range, self._rho_step, self._slope_table,
-                        self.include_gravity, self.rate, self._matrix, self._lower, self._h, self._known)
+        _barrier_kernel(self.arena, self._kernel_table, p, v)
 
     def violated_by(self, forces: ArrayLike) -> bool:
         """Whether forces (B, 2) violate any row built by the last :meth:`update`."""
@@ -216,13 +290,10 @@ class PairBarrier:
     def _evaluate(self, positions: ArrayLike, velocities: ArrayLike) -> tuple[Array, Array, Array, Array]:
         p = np.ascontiguousarray(positions, dtype=float).reshape(self.ball_count, 2)
         v = np.ascontiguousarray(velocities, dtype=float).reshape(self.ball_count, 2)
-        matrix = np.empty((self.pair_count, 2 * self.ball_count))
-        lower = np.empty(self.pair_count)
-        h = np.empty(self.pair_count)
-        known = np.empty((self.ball_count, 2))
-        _barrier_kernel(p, v, self.mass, self.alpha, self.first, self.second, self.contact_distance, self.d_min,
-                        self.drag, self.attraction, self.attraction_range, self._rho_step, self._slope_table,
-                        self.include_gravity, self.rate, matrix, lower, h, known)
+        arena = self.arena.copy()  # fresh rows, the kept ones untouched
+        _barrier_kernel(arena, self._kernel_table, p, v)
+        views = self.layout.views(arena)
+        matrix, lower, h, known = views.matrix, views.lower, views.h, views.known
         return matrix, lower, h, known
 
     def known_forces(self, positions: ArrayLike, velocities: ArrayLike) -> Array:
@@ -240,7 +311,7 @@ class PairBarrier:
         return matrix, lower, h
 
     def constraints(self, positions: ArrayLike, velocities: ArrayLike):
-        """Contract A's ``LinearForceConstraints`` (soft) for the current estimates."""
+        """The allocation's ``LinearForceConstraints`` (soft) for the current estimates."""
         from magman.actuation import LinearForceConstraints
 
         matrix, lower, _ = self.rows(positions, velocities)
