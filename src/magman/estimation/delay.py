@@ -198,7 +198,7 @@ class DelayBank:
         self.arena, views = self.layout.new()
         # The kernels get a writable copy of the layout's (read-only) table: numba's dispatcher
         # checks a read-only array argument more slowly, about 60 ns a call.
-        self._table = np.array(self.layout.table)
+        self._kernel_table = np.array(self.layout.table)
         views.model[:] = model_parameters(estimator.model, estimator.period, estimator.gain)
         views.surface[:] = surface
         views.slopes[:] = slopes
@@ -230,7 +230,7 @@ class DelayBank:
         """Store the step starting at ``t`` and advance every member with the force held (NaN: 0)."""
         if not (type(force_applied) is np.ndarray and force_applied.shape == (2,) and force_applied.dtype == np.float64):
             force_applied = as_force(force_applied)
-        bank_predict(self.arena, self._table, t, force_applied)
+        bank_predict(self.arena, self._kernel_table, t, force_applied)
 
     def correct(self, t: float, measured_position: ArrayLike, t_m: float, direct: bool = False) -> float:
         """Fuse a measured position (2,) stamped ``t_m`` in every member; the winner's |nu|^2 (NaN: ignored)."""
@@ -239,7 +239,7 @@ class DelayBank:
             measured_position = valid_measurement(measured_position)  # checks the shape (raises)
             if measured_position is None:
                 return math.nan
-        return bank_correct(self.arena, self._table, t, measured_position, t_m, direct, self.default_frame)
+        return bank_correct(self.arena, self._kernel_table, t, measured_position, t_m, direct, self.default_frame)
 
 
 class LatencyAdaptiveEstimator:
