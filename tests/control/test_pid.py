@@ -12,7 +12,7 @@ from magman.control.pid import PID_PARAMETERS, PID_STATE, pid_step
 from magman.errors import MagmanError
 
 T = 1 / 270
-GAINS = dict(kp=2.6, ki=1.0, kd=0.6, derivative_filter=30.0)
+GAINS = {"kp": 2.6, "ki": 1.0, "kd": 0.6, "derivative_filter": 30.0}
 
 
 def _python_control_response(pid: PID, method: str, signal: np.ndarray) -> np.ndarray:

@@ -52,7 +52,7 @@ def simulate(controller, p0, v0, duration, *, drag=0.1, force_scale=1.0, substep
         extra = 0.0 if disturbance is None else disturbance(q)
         return SURFACE.acceleration(q, w, force + extra - drag * w)
 
-    for k in range(int(round(duration / T))):
+    for k in range(round(duration / T)):
         t = k * T
         force = force_scale * np.asarray(controller.update(t, p, v), dtype=float)
         times.append(t), ps.append(p.copy()), vs.append(v.copy()), fs.append(force)
@@ -114,7 +114,7 @@ def test_exit_speed_reaches_the_commanded_apex_in_a_climb_with_drag():
 
 def test_regulation_settles_on_the_flat_and_holds_on_the_rim_with_gravity_feedforward():
     regulator = PositionRegulator(PLATFORM, target=(0.01, -0.02))
-    times, ps, _, _ = simulate(regulator, (-0.02, 0.02), (0.0, 0.0), 6.0)
+    _, ps, _, _ = simulate(regulator, (-0.02, 0.02), (0.0, 0.0), 6.0)
     assert np.linalg.norm(ps[-1] - [0.01, -0.02]) < 1e-3
     rim_target = (0.042, 0.042)  # rho = 59 mm, on the rim (slope 4 deg)
     with_ff = PositionRegulator(PLATFORM, target=rim_target)
@@ -136,7 +136,7 @@ def test_natural_oscillation_reaches_the_target_speed_despite_drag(drag):
     along = np.array([np.cos(angle), np.sin(angle)])
     across = np.array([-along[1], along[0]])
     times, ps, vs, _ = simulate(controller, 0.01 * along + 0.005 * across, (0.0, 0.0), 10.0, drag=drag)
-    mean, std = flat_speed(times, ps, vs, 6.0)
+    mean, _ = flat_speed(times, ps, vs, 6.0)
     assert mean == pytest.approx(0.24, rel=0.05)
     cross = ps[times >= 6.0] @ across
     assert np.sqrt(np.mean(cross**2)) < 1e-3
@@ -161,7 +161,7 @@ def test_thesis_natural_oscillation_settles_near_f_over_b():
 def test_reference_oscillation_tracks_its_reference(shape):
     controller = ReferenceOscillation(PLATFORM, 0.24, np.pi / 2, shape=shape)
     times, ps, vs, _ = simulate(controller, (0.0, 0.0), (0.0, 0.0), 8.0)
-    s_ref, v_ref, _ = controller.reference(times)
+    s_ref, _, _ = controller.reference(times)
     late = times > 4.0
     on_flat = late & (np.abs(ps[:, 1]) < SURFACE.flat_radius)
     error = ps[on_flat, 1] - s_ref[on_flat]
@@ -293,7 +293,7 @@ def test_tracker_follows_paths_on_the_simplified_plant(make_path, limit):
 
 def test_apex_controller_reaches_the_commanded_height():
     controller = ApexController(PLATFORM, 0.007, np.radians(-60.0))
-    times, ps, vs, _ = simulate(controller, (0.0, 0.0), (0.0, 0.0), 5.0)
+    _, ps, _, _ = simulate(controller, (0.0, 0.0), (0.0, 0.0), 5.0)
     assert controller.phase == "catch"
     assert SURFACE.height(ps).max() == pytest.approx(0.007, abs=5e-4)
     assert controller.observed_apex == pytest.approx(SURFACE.height(ps).max(), abs=1e-5)
@@ -303,7 +303,7 @@ def test_apex_controller_reaches_the_commanded_height():
 
 def test_apex_controller_learns_over_shots_with_unmodelled_drag():
     controller = ApexController(PLATFORM, 0.006, 0.0, shots=3)
-    times, ps, _, _ = simulate(controller, (0.0, 0.0), (0.0, 0.0), 12.0, drag=0.25)
+    simulate(controller, (0.0, 0.0), (0.0, 0.0), 12.0, drag=0.25)
     assert len(controller.apexes) == 3
     assert abs(controller.apexes[-1] - 0.006) < abs(controller.apexes[0] - 0.006)
     assert controller.apexes[-1] == pytest.approx(0.006, abs=5e-4)
