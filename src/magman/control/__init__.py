@@ -1,4 +1,4 @@
-"""Control: PID and the one-ball task controllers (contract E).
+"""Control: PID and the one-ball task controllers the loop's controller block calls.
 
 Every task controller has ``update(t, position (2,), velocity (2,)) -> force (2,) N`` and
 ``reset()``: the desired horizontal force on the ball, which the allocator turns into coil

@@ -1,4 +1,4 @@
-"""Estimation: state of one ball from late, slow camera frames and the applied forces (contract E).
+"""Estimation: state of one ball from late, slow camera frames and the applied forces.
 
 ``PredictionObserver`` (thesis eq. 5.5), ``ResetModelEstimator`` (thesis eq. 5.8) and
 ``DelayCompensatedEstimator`` (fuses each frame at its exposure time, then predicts to now, with

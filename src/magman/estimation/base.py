@@ -1,4 +1,4 @@
-"""What every one-ball estimator offers the loop (interfaces.md, contract E).
+"""What every one-ball estimator offers the loop.
 
 An estimator runs at the control period T_s. Each control step the loop calls
 
