@@ -45,27 +45,25 @@ Every path solves the same QP to its unique optimum; which one runs is a matter 
 
 The problem, its public types and the kernels that build and finish it are in
 :mod:`magman.actuation.problem`. An Allocator keeps everything a solve touches in two arenas (one
-float, one int64; :mod:`magman.packing`), so that the compiled hot path takes six arguments: numba
-pays a dispatch cost per argument of every call.
+float, one int64), so that the compiled hot path takes six arguments (numba pays a dispatch cost per
+argument of every call): :mod:`magman.actuation.hot_path`.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
 from magman.geometry.profiles import centre_profile
-from magman.packing import TABLE_WIDTH, PackedLayout, field1, field2
 
-from . import box_qp, daqp_paths, soft_row
 from . import problem as P
-from .box_qp import COLD, ITERATIONS_PER_VARIABLE, solve_active_set
+from .box_qp import COLD, ITERATIONS_PER_VARIABLE
 from .coils import CoilModel
-from .daqp_direct import QP_INDEX, DirectQP, DirectQPFamily, c_interface_available, qp_arrays
-from .daqp_paths import solve_constrained, solve_full_qp, solve_screened
+from .daqp_direct import DirectQP, DirectQPFamily, c_interface_available
+from .daqp_paths import solve_full_qp
+from .hot_path import PROBLEM_ROWS, arena_layout, index_layout, solve_constrained_rows, solve_unconstrained
 from .problem import (
     CODE_OK,
     CODE_STATUS,
@@ -84,11 +82,8 @@ from .problem import (
     LinearForceConstraints,
     ReferenceProblem,
     build,
-    finish,
     peak_coil_force,
-    scale_soft_row,
 )
-from .soft_row import solve_soft_row
 
 __all__ = [  # the public names of this module (the problem's types and defaults live in .problem)
     "DEFAULT_ACTIVATION_PENALTY", "DEFAULT_FORCE_LIMIT_FACTOR", "DEFAULT_REACH_PITCHES", "DEFAULT_REGULARIZATION",
@@ -100,137 +95,6 @@ __all__ = [  # the public names of this module (the problem's types and defaults
 MAX_SCREENED_COILS = 64
 """Arrays with more coils solve the full QP (one DAQP workspace) instead of the screened one: the
 screened QP keeps a DAQP workspace per size 1..K (sum of n^2 floats)."""
-
-# --------------------------------------------------------------------------- the arenas
-#
-# The float arena is four blocks, each one module's layout: the problem (problem.problem_layout), the
-# solver's workspace (soft_row.workspace_layout, which starts with box_qp.workspace_layout), the
-# screened DAQP path's (daqp_paths.screened_layout) and the constraint request below. Its table is the
-# blocks' tables one after the other, offsets into the whole arena, so a block's table is a run of
-# rows that can be handed to that module's kernels as is. Field counts do not depend on K or B, so
-# where each run starts is a constant.
-
-_REQUEST = PackedLayout("constraint request", soft=(), slack_weight=(), dual=())
-"""Written per constrained solve: soft (0/1), the slack weight (N^2 per N), dual (1: try the soft-row dual)."""
-_SOFT, _SLACK_WEIGHT, _DUAL = (_REQUEST.index(name) for name in ("soft", "slack_weight", "dual"))
-
-_BLOCKS = ("problem", "box", "screened", "request")
-_PROBLEM_ROWS = 0
-_BOX_ROWS = _PROBLEM_ROWS + P.FIELD_COUNT
-_SCREENED_ROWS = _BOX_ROWS + soft_row.FIELD_COUNT
-_REQUEST_ROWS = _SCREENED_ROWS + daqp_paths.FIELD_COUNT
-_ARENA_FIELDS = _REQUEST_ROWS + len(_REQUEST.names)
-_BOX_SOLVER_ROWS = _BOX_ROWS + box_qp.WORKSPACE_FIELDS
-
-
-def _arena_layout(coils: int, balls: int, family_floats: int) -> PackedLayout:
-    """The float arena: the four blocks' fields, each name prefixed with its block's."""
-    rows = 2 * balls
-    blocks = (P.problem_layout(coils, balls), soft_row.workspace_layout(rows, coils),
-              daqp_paths.screened_layout(rows, coils, family_floats), _REQUEST)
-    fields = {f"{prefix}_{name}": block.shape(name) for prefix, block in zip(_BLOCKS, blocks) for name in block.names}
-    layout = PackedLayout.from_fields("allocator arena", fields)
-    starts = (_PROBLEM_ROWS, _BOX_ROWS, _SCREENED_ROWS, _REQUEST_ROWS)
-    assert len(layout.names) == _ARENA_FIELDS
-    for start, block in zip(starts, blocks):  # each run of rows is its block's table, shifted
-        run = layout.table[start : start + len(block.names)]
-        assert np.array_equal(run[:, 1:], block.table[:, 1:])
-        assert np.array_equal(run[:, 0] - run[0, 0], block.table[:, 0])
-    return layout
-
-
-# The int64 index starts with its own table (its last two fields' offsets depend on K), then the
-# float arena's table, the active-set solver's sets (row 0: the box QP at lambda = 0, which the
-# unconstrained solve shares; row 1: the soft row's at its last root) and the directory of the
-# screened path's DAQP workspaces (daqp_direct.QP_INDEX per size).
-_INDEX_NAMES = ("index_table", "arena_table", "states", "family")
-_ARENA_TABLE, _STATES, _FAMILY = (_INDEX_NAMES.index(name) for name in ("arena_table", "states", "family"))
-
-
-def _index_layout(coils: int, family_size: int) -> PackedLayout:
-    shapes = ((len(_INDEX_NAMES), TABLE_WIDTH), (_ARENA_FIELDS, TABLE_WIDTH), (2, coils), (family_size, QP_INDEX.size))
-    return PackedLayout.from_fields("allocator index", dict(zip(_INDEX_NAMES, shapes)), dtype=np.int64)
-
-
-_OWN_TABLE_SIZE = _index_layout(1, 0).field_size("index_table")
-assert _index_layout(1, 0).offset("index_table") == 0
-
-
-@numba.njit(cache=True, inline="always")
-def _tables(index):
-    """(the index's own table, the float arena's table)."""
-    own = index[:_OWN_TABLE_SIZE].reshape((len(_INDEX_NAMES), TABLE_WIDTH))
-    return own, field2(index, own, _ARENA_TABLE)
-
-
-# --------------------------------------------------------------------------- compiled entry points
-
-
-@numba.njit(cache=True)
-def _solve_unconstrained(positions, forces, arena, index, family_ints, excluded):
-    """The box QP (no constraints) by the active-set solver, warm from the sets it left in
-    ``states[0]``, or by DAQP on the screened QP if it does not finish. Returns a CODE_*."""
-    own, table = _tables(index)
-    problem = table[_PROBLEM_ROWS:_BOX_ROWS]
-    code = build(positions, forces, arena, problem)
-    if code != CODE_OK:
-        return code
-    A = field2(arena, problem, P.SCALED_MATRIX)
-    b = field1(arena, problem, P.SCALED_TARGET)
-    upper = field1(arena, problem, P.UPPER)
-    x = field1(arena, problem, P.SOLUTION)
-    states = field2(index, own, _STATES)
-    iterations = solve_active_set(A, b, upper, states[0], x, arena, table[_BOX_ROWS:_BOX_SOLVER_ROWS])
-    if iterations < 0:  # not expected (finite for a strictly convex QP): DAQP on the screened QP instead
-        iterations = solve_screened(A, b, upper, states[0], x, arena, table[_SCREENED_ROWS:_REQUEST_ROWS],
-                                    family_ints, field2(index, own, _FAMILY))
-        states[0, 0] = COLD  # DAQP used the sets as scratch: the next solve starts cold
-        if iterations < 0:
-            return P.CODE_SOLVER_FAILED
-    arena[problem[P.ITERATIONS, 0]] = iterations
-    finish(arena, problem, x, excluded)
-    return CODE_OK
-
-
-@numba.njit(cache=True)
-def _solve_constrained(positions, forces, arena, index, excluded, matrix, lower, floats, ints, qp, slack):
-    """The QP with M force rows (``matrix`` @ F >= ``lower``; settings in the request block): one soft
-    row by its dual when the request asks for it, else (or if the dual declines) DAQP on the QP with
-    ``floats``, ``ints``, ``qp`` (a DirectQP of K (+ M) variables and M rows). ``slack`` (M) gets the
-    slacks in N. Returns a CODE_*."""
-    own, table = _tables(index)
-    problem = table[_PROBLEM_ROWS:_BOX_ROWS]
-    code = build(positions, forces, arena, problem)
-    if code != CODE_OK:
-        return code
-    request = table[_REQUEST_ROWS:_ARENA_FIELDS]
-    soft = arena[request[_SOFT, 0]] > 0.0
-    slack_weight = arena[request[_SLACK_WEIGHT, 0]]
-    fref = arena[problem[P.FORCE_SCALE, 0]]
-    if arena[request[_DUAL, 0]] > 0.0:
-        dual = table[_BOX_ROWS:_SCREENED_ROWS]
-        usable, bound, price = scale_soft_row(arena, problem, matrix[0], lower[0], slack_weight,
-                                              field1(arena, dual, soft_row.DIRECTION),
-                                              field1(arena, dual, soft_row.COEFFICIENTS))
-        if usable:
-            arena[dual[soft_row.BOUND, 0]] = bound
-            arena[dual[soft_row.PRICE, 0]] = price
-            x = field1(arena, problem, P.SOLUTION)
-            total = solve_soft_row(field2(arena, problem, P.SCALED_MATRIX), field1(arena, problem, P.SCALED_TARGET),
-                                   field1(arena, problem, P.UPPER), field2(index, own, _STATES), x, arena, dual)
-            if total >= 0:
-                arena[problem[P.ITERATIONS, 0]] = total
-                finish(arena, problem, x, excluded)
-                slack[0] = arena[dual[soft_row.SLACK, 0]] * fref
-                return CODE_OK
-    code, iterations = solve_constrained(arena, problem, matrix, lower, soft, slack_weight, floats, ints, qp, slack)
-    if code != CODE_OK:
-        return code
-    arena[problem[P.ITERATIONS, 0]] = iterations
-    x = qp_arrays(floats, qp)[4]
-    finish(arena, problem, x[: excluded.shape[0]], excluded)
-    return CODE_OK
-
 
 # --------------------------------------------------------------------------- the allocator
 
@@ -294,7 +158,9 @@ class Allocator:
         if exclusion_radius is None:
             exclusion_radius = coil_radius if B == 1 else coil_radius / 5.0
         self.exclusion_radius = float(exclusion_radius)
-        self.activation_penalty = DEFAULT_ACTIVATION_PENALTY if activation_penalty is None else float(activation_penalty)
+        self.activation_penalty = (
+            DEFAULT_ACTIVATION_PENALTY if activation_penalty is None else float(activation_penalty)
+        )
         self.regularization = DEFAULT_REGULARIZATION if regularization is None else float(regularization)
         if not self.regularization > 0:
             raise ValueError(f"regularization = {regularization}: must be > 0 (it makes the optimum unique)")
@@ -322,9 +188,9 @@ class Allocator:
         self._mu = self.activation_penalty / self.force_scale**2
         self._g = self.regularization / self.force_scale**2
 
-        # The arenas (see the module's comments on them) and views of the fields Python reads or writes.
+        # The arenas (magman.actuation.hot_path) and views of the fields Python reads or writes.
         family_floats = DirectQPFamily.float_size(K) if K <= MAX_SCREENED_COILS else 0
-        layout = _arena_layout(K, B, family_floats)
+        layout = arena_layout(K, B, family_floats)
         self._arena, views = layout.new()
         root_q = np.sqrt(weights)
         for name, value in (
@@ -365,15 +231,15 @@ class Allocator:
         )
         self._screened = self._family is not None and self._family.direct
         self._family_ints = self._family.ints if self._family is not None else np.zeros(0, dtype=np.int32)
-        index_layout = _index_layout(K, K + 1 if self._family is not None else 0)
-        self._index, index_views = index_layout.new()
-        index_views.index_table[:] = index_layout.table
+        index = index_layout(K, K + 1 if self._family is not None else 0)
+        self._index, index_views = index.new()
+        index_views.index_table[:] = index.table
         index_views.arena_table[:] = layout.table
         if self._family is not None:
             index_views.family[:] = self._family.directory
         self._states = index_views.states
         self._states[:, 0] = COLD  # no sets kept yet: the first solves start cold
-        self._problem_table = index_views.arena_table[_PROBLEM_ROWS:_BOX_ROWS]
+        self._problem_table = index_views.arena_table[PROBLEM_ROWS]
         self._constrained: dict[tuple[int, bool], DirectQP] = {}
         self.reuse_results = bool(reuse_results)
         # Output buffers: the kernels write the arena's excitation and pairs and ``excluded`` (K,);
@@ -427,7 +293,7 @@ class Allocator:
             self._set_heights(heights)
         arena, excluded = self._arena, self._excluded
         if self._screened and constraints is None:
-            code = _solve_unconstrained(p, F, arena, self._index, self._family_ints, excluded)
+            code = solve_unconstrained(p, F, arena, self._index, self._family_ints, excluded)
             slack = _NO_SLACK
         elif self._fused and constraints is not None:
             matrix, lower = self._constraint_arrays(constraints)
@@ -438,8 +304,8 @@ class Allocator:
             # One soft row (two balls' barrier): its dual on the box solver, DAQP if that declines.
             arena[self._at_dual] = 1.0 if (self._screened and count == 1 and soft) else 0.0
             slack = np.zeros(count)
-            code = _solve_constrained(p, F, arena, self._index, excluded, matrix, lower, qp.floats, qp.ints, qp.index,
-                                      slack)
+            code = solve_constrained_rows(p, F, arena, self._index, excluded, matrix, lower, qp.floats, qp.ints,
+                                          qp.index, slack)
         else:
             code, slack = self._solve_with_daqp(p, F, constraints)
         if code != CODE_OK:
@@ -468,7 +334,8 @@ class Allocator:
             return code, _NO_SLACK
         constraint = None
         if constraints is not None:
-            constraint = (*self._constraint_arrays(constraints), bool(constraints.soft), float(constraints.slack_weight))
+            matrix, lower = self._constraint_arrays(constraints)
+            constraint = (matrix, lower, bool(constraints.soft), float(constraints.slack_weight))
         code, slack = solve_full_qp(self._arena, self._problem_table, self._qp, self._excluded, self._G, constraint)
         return code, _NO_SLACK if slack is None else slack
 
