@@ -3,9 +3,10 @@
 For each ball count: 3000 random cases (ball positions uniform over a disc of 60 mm radius on the
 filip2015 bowl, i.e. the flat and the foot of the rim; desired forces uniform up to 0.2 N per ball,
 the thesis controller's output limit, in random directions; many of them beyond what the coils
-can give there, so both the "optimal" and the "saturated" regimes are timed). ``Allocator.solve`` (numba G(p) and the warm-started active-set
-box solver; the cases are unrelated, so its warm start from the previous case helps little) is timed per call; the peer, in the same run and on the same problems, is
-``scipy.optimize.lsq_linear(method="bvls")`` on the exactly equivalent bounded least-squares form
+can give there, so both the "optimal" and the "saturated" regimes are timed). ``Allocator.solve``
+(numba G(p) and the warm-started active-set box solver; the cases are unrelated, so its warm start
+from the previous case helps little) is timed per call; the peer, in the same run and on the same
+problems, is ``scipy.optimize.lsq_linear(method="bvls")`` on the exactly equivalent bounded least-squares form
 (``Allocator.reference_problem(...).least_squares()``, whose G(p) comes from the same kernel), also
 timed including the building of G(p). Both optima are compared by their objective values.
 
@@ -91,9 +92,13 @@ def run(platform, balls: int) -> bool:
     median, p99 = np.median(ours) * 1e6, np.percentile(ours, 99) * 1e6
     peer_median, peer_p99 = np.median(peer) * 1e6, np.percentile(peer, 99) * 1e6
     ratio = peer_median / median
-    print(f"{balls} ball(s), {CASES} cases, active-set hot path (DAQP {'C API' if allocator.direct else 'daqp.solve'} for constraints); statuses {statuses}")
-    print(f"  Allocator.solve        median {median:7.1f} us   p99 {p99:8.1f} us   (target median <= {TARGET_MEDIAN_US[balls]:.0f} us)")
-    print(f"  reuse_results=True     median {np.median(reused) * 1e6:7.1f} us   p99 {np.percentile(reused, 99) * 1e6:8.1f} us")
+    daqp_path = "C API" if allocator.direct else "daqp.solve"
+    print(f"{balls} ball(s), {CASES} cases, active-set hot path (DAQP {daqp_path} for constraints); "
+          f"statuses {statuses}")
+    print(f"  Allocator.solve        median {median:7.1f} us   p99 {p99:8.1f} us   "
+          f"(target median <= {TARGET_MEDIAN_US[balls]:.0f} us)")
+    reused_median, reused_p99 = np.median(reused) * 1e6, np.percentile(reused, 99) * 1e6
+    print(f"  reuse_results=True     median {reused_median:7.1f} us   p99 {reused_p99:8.1f} us")
     print(f"  lsq_linear(bvls) peer  median {peer_median:7.1f} us   p99 {peer_p99:8.1f} us")
     print(f"  speed-up (median)      {ratio:7.1f} x       (target >= {TARGET_RATIO:.0f} x)")
     print(f"  max relative objective difference {gaps.max():.2e}  (target <= {TARGET_GAP:.0e}); "

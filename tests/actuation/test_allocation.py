@@ -83,7 +83,8 @@ def test_hot_path_force_matrix_equals_the_coil_model():
             z = rng.uniform(0.01, 0.03, balls)
             expected = model.force_matrix(p, z).reshape(2 * balls, -1)
             np.testing.assert_allclose(allocator.force_matrix(p, z), expected, rtol=1e-13, atol=0)
-            np.testing.assert_allclose(allocator.force_matrix(p), model.force_matrix(p).reshape(2 * balls, -1), rtol=1e-13)
+            flat = model.force_matrix(p).reshape(2 * balls, -1)
+            np.testing.assert_allclose(allocator.force_matrix(p), flat, rtol=1e-13)
 
 
 def test_reference_scale_is_the_peak_single_coil_force(one):
