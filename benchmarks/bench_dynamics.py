@@ -5,7 +5,7 @@ random on the flat and the rim. Peer, measured in the same run: scipy.integrate.
 same single trajectory (DOP853 at rtol 1e-10 with the join events = the accurate engine, and
 plain RK45 at rtol 1e-8 on the same numba right-hand side, no events).
 
-Targets (issue 3): >= 20 M ball-steps/s for the 10 000 batch on 2 cores, one 10 s trajectory in
+Targets: >= 20 M ball-steps/s for the 10 000 batch on 2 cores, one 10 s trajectory in
 <= 20 ms, relative energy drift <= 1e-6 over 10 s. The 10 000 batch is also run on one thread
 (serial ns per ball-step, and the parallel scaling).
 
@@ -25,12 +25,13 @@ from scipy.integrate import solve_ivp
 from magman import config
 from magman.actuation.coils import CoilModel
 from magman.dynamics import PlantSimulator, simulate
-from magman.dynamics.integrate import _branches, episode_derivative_flat, run_fixed_step
+from magman.dynamics.accurate import branches_of, episode_derivative_flat, episode_fields
+from magman.dynamics.fast import run_fixed_step
 from magman.dynamics.system import PackedSystem
 
 DURATION = 10.0
 DT = 1e-3
-STEPS = int(round(DURATION / DT))
+STEPS = round(DURATION / DT)
 
 
 def starts(count: int, seed: int = 0) -> np.ndarray:
@@ -92,7 +93,9 @@ def main() -> None:
         initial = starts(count, seed=count)
         save_every = 1 if count == 1 else STEPS
         cpu = time.process_time()
-        elapsed, out = best_of(3 if count < 10_000 else 2, lambda: kernel_run(system, initial, save_every))
+        elapsed, out = best_of(3 if count < 10_000 else 2,
+                               lambda system=system, initial=initial, save_every=save_every: kernel_run(system, initial,
+                                                                                                        save_every))
         cpu = (time.process_time() - cpu) / (3 if count < 10_000 else 2)
         energy = out["energy"]
         drift = np.max(np.abs(energy[-1] - energy[0]) / np.abs(energy[0]))
@@ -131,10 +134,11 @@ def main() -> None:
     system = PackedSystem.build(platform, 1, plant="ideal")
     env = system.env(0.0, np.zeros(16))
 
+    model = episode_fields(system.ball, system.profiles, system.effects.bumps, env, system.coils, np.zeros(16))
+
     def rhs(_t, y):
-        return episode_derivative_flat(y, system.ball, system.profiles.kind, system.profiles.par, system.profiles.table,
-                                       system.effects.bumps, env, system.coils, np.zeros(16),
-                                       _branches(y.reshape(1, 5), system.ball, system.profiles), np.ones(1, dtype=bool))
+        return episode_derivative_flat(y, model, branches_of(y.reshape(1, 5), system.ball, system.profiles),
+                                       np.ones(1, dtype=bool))
 
     t_eval = np.arange(STEPS + 1) * DT
     rk45_time, rk45 = best_of(1, lambda: solve_ivp(rhs, (0, DURATION), one[0], method="RK45", rtol=1e-8, atol=1e-11,

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from magman import config
-from magman.dynamics import PlantSimulator, simulate
+from magman.dynamics import PlantSimulator, fast, simulate
 from magman.dynamics import exact as ex
-from magman.dynamics import integrate as it
+from magman.dynamics.column_step import Columns, LeanBall, lean_case, uniform_step
 from magman.dynamics.system import PackedSystem
 
 
@@ -32,18 +32,15 @@ def _run(system, initial, steps, dt, weights, *, lone, parallel=False):
     w = np.tile(weights, (count, 1))
     active = np.ones((count, 1), dtype=bool)
     if lone:
-        out = it.run_fixed_step(states, active, np.zeros((count, 1, 1), dtype=bool), 0.0, dt, steps, steps, ball,
-                                system.profiles, system.effects.bumps, env, system.coils, w, parallel=parallel)
-        return states, active, out["event_count"], it.lean_case(system.profiles, system.effects.bumps, env, ball)
+        out = fast.run_fixed_step(states, active, np.zeros((count, 1, 1), dtype=bool), 0.0, dt, steps, steps, ball,
+                                  system.profiles, system.effects.bumps, env, system.coils, w, parallel=parallel)
+        return states, active, out["event_count"], lean_case(system.profiles, system.effects.bumps, env, ball)
     p = system.profiles
-    out = {"states": np.empty((2, count, 1, 5)), "energy": np.empty((2, count, 1)), "slip": np.zeros((2, count, 1)),
-           "load": np.zeros((2, count, 1)), "events": np.zeros((count, it.MAX_EVENTS, it.EVENT_FIELDS)),
-           "event_count": np.zeros(count, dtype=np.int64)}
-    it.run_fixed_step_serial(states, active, np.zeros((count, 1, 1), dtype=bool), 0.0, dt, steps, steps, ball, p.kind, p.par,
-                             p.table, system.effects.bumps, env, system.coils, w, out["states"], out["energy"], out["slip"],
-                             out["load"], True, out["events"], out["event_count"], np.zeros(count, dtype=np.int64),
-                             np.full(count, np.inf))
-    return states, active, out["event_count"], None
+    saved, log = fast.new_outputs(2, count, 1)
+    batch = fast.Batch(ball, p.kind, p.par, p.table, system.effects.bumps, env, system.coils, w)
+    fast.run_fixed_step_serial(states, active, np.zeros((count, 1, 1), dtype=bool), (0.0, dt, steps, steps, True),
+                               tuple(batch), tuple(saved), tuple(log))
+    return states, active, log.event_count, None
 
 
 @pytest.mark.parametrize("plant, coils_on", [("ideal", False), ("realistic", True)])
@@ -72,11 +69,11 @@ def test_lone_ball_kernel_equals_the_general_event_kernel(bowl, plant, coils_on)
 def test_lean_column_step_compiles_to_simd_code():
     # the batch benchmark's speed rests on this loop being vectorized: packed square roots (sqrtpd,
     # on xmm or ymm lanes), which a bool column or a short-circuit `and` in the loop silently undoes
-    fresh = numba.njit(cache=False, error_model="numpy", fastmath={"contract"})(it._uniform_step.py_func)
-    columns = [np.zeros(8) for _ in range(7)]
+    fresh = numba.njit(cache=False, error_model="numpy", fastmath={"contract"})(uniform_step.py_func)
+    columns = Columns(*[np.zeros(8) for _ in range(5)])
     system = PackedSystem.build(config.load("filip2015"), 1, plant="ideal")
     environment = ex.environment_scalars(system.env(0.0, np.zeros(16)))
-    fresh(*columns, 1e-3, False, 0.05, 0.09, 0.095, 0.015, 0.4, environment)
+    fresh(columns, np.zeros(8), np.zeros(8), 1e-3, LeanBall(False, 0.05, 0.09, 0.095, 0.015, 0.4), environment)
     assert "sqrtpd" in fresh.inspect_asm(fresh.signatures[0])
 
 
@@ -95,8 +92,8 @@ def test_lean_column_step_takes_every_step_that_crosses_nothing(preset):
     start = [c.copy() for c in columns]
     live, good = np.ones(64), np.zeros(64)
     flat = system.profiles.kind[0] == ex.KIND_FLAT
-    it._uniform_step(*columns, live, good, 1e-3, flat, par[ex.PROF_R], par[ex.PROF_ARC], par[ex.PROF_RHO_MAX], rb, k,
-                     ex.environment_scalars(system.env(0.0, np.zeros(16))))
+    uniform_step(Columns(*columns), live, good, 1e-3, LeanBall(flat, par[ex.PROF_R], par[ex.PROF_ARC], par[ex.PROF_RHO_MAX],
+                                                                rb, k), ex.environment_scalars(system.env(0.0, np.zeros(16))))
     join = par[ex.PROF_R]
     far = flat | (np.abs(rho - join) > 1e-3)  # 10 mm/s for 1 ms cannot reach the join from 1 mm
     assert good[far].all()

@@ -150,18 +150,18 @@ def test_realistic_effects_dissipate_and_turn_the_trajectory(bowl):
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        (dict(initial_states=[[0, 0, 0, 0]]), "shape"),
-        (dict(initial_states=[[0.2, 0, 0, 0, 0]]), "beyond"),
-        (dict(initial_states=[[np.nan, 0, 0, 0, 0]]), "finite"),
-        (dict(model="lagrange"), "model"),
-        (dict(engine="slow"), "engine"),
-        (dict(plant="wet"), "plant"),
-        (dict(duration=-1.0), "duration"),
-        (dict(weights=np.ones(3)), "weights"),
+        ({"initial_states": [[0, 0, 0, 0]]}, "shape"),
+        ({"initial_states": [[0.2, 0, 0, 0, 0]]}, "beyond"),
+        ({"initial_states": [[np.nan, 0, 0, 0, 0]]}, "finite"),
+        ({"model": "lagrange"}, "model"),
+        ({"engine": "slow"}, "engine"),
+        ({"plant": "wet"}, "plant"),
+        ({"duration": -1.0}, "duration"),
+        ({"weights": np.ones(3)}, "weights"),
     ],
 )
 def test_bad_input_raises_one_line_errors(bowl, kwargs, message):
-    args = dict(initial_states=[[0, 0, 0, 0, 0]], duration=0.1)
+    args = {"initial_states": [[0, 0, 0, 0, 0]], "duration": 0.1}
     args.update(kwargs)
     with pytest.raises(MagmanError, match=message):
         simulate(bowl, args.pop("initial_states"), args.pop("duration"), **args)

@@ -7,7 +7,7 @@ from magman import config
 from magman.actuation.coils import CoilModel
 from magman.dynamics import exact as ex
 from magman.dynamics import simulate
-from magman.dynamics.integrate import _branches, episode_derivative_flat
+from magman.dynamics.accurate import branches_of, episode_derivative_flat, episode_fields
 from magman.dynamics.system import PackedSystem
 
 from .conftest import quiet_plant
@@ -18,10 +18,9 @@ G = 9.81
 def kernel_derivative(system, states, weights, env):
     states = np.asarray(states, dtype=float)
     count = len(states)
-    branches = _branches(states, system.ball, system.profiles)
-    y = episode_derivative_flat(states.reshape(-1).copy(), system.ball, system.profiles.kind, system.profiles.par,
-                                system.profiles.table, system.effects.bumps, env, system.coils, np.asarray(weights, float),
-                                branches, np.ones(count, dtype=bool))
+    branches = branches_of(states, system.ball, system.profiles)
+    model = episode_fields(system.ball, system.profiles, system.effects.bumps, env, system.coils, weights)
+    y = episode_derivative_flat(states.reshape(-1).copy(), model, branches, np.ones(count, dtype=bool))
     return y.reshape(count, 5)
 
 
@@ -194,7 +193,7 @@ def test_radial_motion_keeps_zero_spin_in_its_vertical_plane(bowl, engine):
     angle = np.radians(30)
     start = [[0.0875 * np.cos(angle), 0.0875 * np.sin(angle), 0.0, 0.0, 0.0]]
     result = simulate(bowl, start, 3.0, engine=engine, dt=1e-3)
-    x, y, vx, vy, s = result.states[:, 0].T
+    x, y, _, _, s = result.states[:, 0].T
     np.testing.assert_allclose(-np.sin(angle) * x + np.cos(angle) * y, 0.0, atol=1e-13)
     np.testing.assert_allclose(s, 0.0, atol=1e-13)
     along = np.cos(angle) * x + np.sin(angle) * y

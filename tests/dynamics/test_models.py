@@ -1,10 +1,10 @@
-"""The thesis's Euler-angle model (sympy), the orientation quaternions and the plant simulator (contract B)."""
+"""The thesis's Euler-angle model (sympy), the orientation quaternions and the plant simulator the closed loop drives."""
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from magman.dynamics import STATE_SIZE, PlantEvent, PlantSimulator, simulate
-from magman.dynamics.orientation import quaternion_multiply
 from magman.errors import MagmanError
 
 
@@ -51,9 +51,25 @@ def test_quaternion_of_straight_rolling_turns_by_distance_over_radius(flat):
     np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-12)
     angle = 0.1 * 0.3 / 0.015  # rolled distance / radius, about +y (omega = n x v / r)
     np.testing.assert_allclose(q[-1, 0], [np.cos(angle / 2), 0.0, np.sin(angle / 2), 0.0], atol=1e-12)
-    # the Hamilton product composes turns: two quarter turns about z make a half turn
-    quarter = np.array([np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)])
-    np.testing.assert_allclose(quaternion_multiply(quarter, quarter), [0, 0, 0, 1], atol=1e-15)
+
+
+def test_quaternions_follow_the_euler_angle_model(bowl):
+    """Integrated from omega, the orientation is the Euler-angle model's own (ZXZ body-fixed, body -> world).
+
+    The Euler-angle model carries the orientation in its state; started from its initial angles, the
+    quaternions integrated from omega must follow its angles (second order in dt), in the documented
+    convention: (w, x, y, z), rotating body coordinates into world coordinates.
+    """
+    start = [[0.0375, 0.0, 0.2, 0.05, 0.0]]
+    euler = simulate(bowl, start, 0.5, model="euler", dt=1e-3)
+    initial = Rotation.from_euler("ZXZ", euler.euler_angles[0]).as_quat(scalar_first=True)
+    q = euler.quaternions(initial[None, :])[:, 0]
+    model = Rotation.from_euler("ZXZ", euler.euler_angles)
+    gap = (Rotation.from_quat(q, scalar_first=True) * model.inv()).magnitude()
+    # the midpoint rule is second order: 1.0e-5 rad after 0.5 s at 1 ms (2.6e-6 at 0.5 ms); the other
+    # conventions (extrinsic angles, world -> body, scalar last) are off by 2.5-3.1 rad
+    assert gap.max() < 3e-5
+    assert (Rotation.from_quat(q[-1], scalar_first=True) * model[0].inv()).magnitude() > 0.5  # it did turn
 
 
 def test_plant_simulator_contract(bowl):

@@ -31,7 +31,7 @@ def pybullet_roll(start, gravity, radius, mass, duration, dt=1e-3):
         omega = np.cross([0.0, 0.0, 1.0], v) / radius + start[4] * np.array([0.0, 0.0, 1.0])
         pybullet.resetBaseVelocity(ball, v.tolist(), omega.tolist(), physicsClientId=client)
         path = []
-        for _ in range(int(round(duration / dt))):
+        for _ in range(round(duration / dt)):
             pybullet.stepSimulation(physicsClientId=client)
             position, _ = pybullet.getBasePositionAndOrientation(ball, physicsClientId=client)
             _, angular = pybullet.getBaseVelocity(ball, physicsClientId=client)

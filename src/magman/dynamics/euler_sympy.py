@@ -34,14 +34,15 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-import numba as nb
 import numpy as np
 from scipy.integrate import solve_ivp
 
 from magman.errors import MagmanError
 
 from . import exact as ex
+from .episode import Episode, diagnostics_series
 from .exact import branch_of, surface_kernel
+from .results import SimulationResult
 
 THESIS_ORIENTATION = (math.pi / 4, math.pi / 4, math.pi / 4)
 DERIVATION_VERSION = "zxz-lagrange-dalembert-1"
@@ -234,7 +235,7 @@ class EulerState:
         ball, kind, par, table, bumps = self.args()
         y = np.array([x, y_, *orientation, vx, vy, 0.0, 0.0, 0.0])
         branch = self.branch(y)
-        z, fx, fy, *_ = surface_kernel(kind, par, table, int(ball[0, ex.BALL_PROFILE]), bumps, x, y_, branch)
+        _, fx, fy, *_ = surface_kernel(kind, par, table, int(ball[0, ex.BALL_PROFILE]), bumps, x, y_, branch)
         n = np.array([-fx, -fy, 1.0]) / math.sqrt(1 + fx * fx + fy * fy)
         v = np.array([vx, vy, fx * vx + fy * vy])
         target = np.cross(n, v) / ball[0, ex.BALL_RADIUS] + s * n
@@ -253,7 +254,7 @@ class EulerState:
         _, omega_fn = kernels()
         ball, kind, par, table, bumps = self.args()
         branch = self.branch(y)
-        z, fx, fy, *_ = surface_kernel(kind, par, table, int(ball[0, ex.BALL_PROFILE]), bumps, y[0], y[1], branch)
+        _, fx, fy, *_ = surface_kernel(kind, par, table, int(ball[0, ex.BALL_PROFILE]), bumps, y[0], y[1], branch)
         n = np.array([-fx, -fy, 1.0]) / math.sqrt(1 + fx * fx + fy * fy)
         omega = omega_fn(np.ascontiguousarray(y), ball, kind, par, table, bumps, branch)[0]
         return np.array([y[0], y[1], y[5], y[6], float(omega @ n)])
@@ -337,8 +338,6 @@ def integrate_euler(system, state0, times, weights, orientation=THESIS_ORIENTATI
 
 def simulate_euler(system, states0, n_steps, dt, weights_at, varying, *, engine="accurate", orientation=None):
     """``simulate(model="euler")``: one ball, fixed weights, the ideal plant."""
-    from .simulate import SimulationResult
-
     if system.effects.name != "ideal":
         raise MagmanError("model = 'euler': the thesis's Euler-angle model is the ideal plant only (use plant='ideal')")
     if states0.shape[0] != 1:
@@ -349,19 +348,14 @@ def simulate_euler(system, states0, n_steps, dt, weights_at, varying, *, engine=
     times = np.arange(n_steps + 1) * dt
     orientation = THESIS_ORIENTATION if orientation is None else tuple(float(a) for a in orientation)
     states, history, info = integrate_euler(system, states0[0], times, weights, orientation, engine=engine)
-    from .integrate import episode_diagnostics
-
+    # energy, load and slip of the five-state equivalent, by the exact model's diagnostics
     p = system.profiles
     env = system.env(0.0, weights)
-    energy = np.empty((len(times), 1))
-    load = np.empty_like(energy)
-    slip = np.empty_like(energy)
-    for n, st in enumerate(states):
-        e, ld, sl = episode_diagnostics(st[None, :].copy(), system.ball[:1], p.kind, p.par, p.table, system.effects.bumps,
-                                        env, system.coils, weights, np.ones(1, dtype=bool))
-        energy[n], load[n], slip[n] = e, ld, sl
-    result = SimulationResult(times, states[:, None, :], energy, load, slip, np.zeros(1, dtype=bool), np.full(1, np.nan),
-                              [], 0, float("inf"), "euler", system.effects.name, engine, system)
-    result.euler_angles = history[:, 2:5]
-    result.euler_info = info
-    return result
+    model = Episode(system.ball[:1], p.kind, p.par, p.table, system.effects.bumps, env, system.coils,
+                    weights.reshape(1, -1), 0)
+    samples = len(times)
+    energy, load, slip = diagnostics_series(np.ascontiguousarray(states[:, None, :]), model, np.tile(env, (samples, 1)),
+                                            np.tile(weights, (samples, 1)), np.ones((samples, 1), dtype=bool))
+    return SimulationResult(times, states[:, None, :], energy, load, slip, np.zeros(1, dtype=bool), np.full(1, np.nan),
+                            [], 0, float("inf"), "euler", system.effects.name, engine, system,
+                            euler_angles=history[:, 2:5], euler_info=info)

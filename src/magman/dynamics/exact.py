@@ -17,7 +17,7 @@ Surface evaluation is analytic for the flat disc and the circular-arc rim, and a
 any other rim (see :func:`surface_kernel`). The profiles are only C1 at the join rho = R, where the
 curvature jumps; every kernel therefore takes a *branch* (0: the inner flat formula, 1: the outer
 rim formula) and evaluates that formula's smooth extension, so an integration step never straddles
-the jump (the integrators split steps at the join, :mod:`magman.dynamics.integrate`).
+the jump (the integrators split steps at the join, :mod:`magman.dynamics.episode`).
 
 Packed parameters (all float64 so one numba signature serves every configuration):
 
@@ -266,9 +266,7 @@ def rolling_rhs(vx, vy, s, fx, fy, fxx, fxy, fyy, m, rb, k, Fx, Fy, Fz, cx, cy, 
     pull = 0.0
     if general and mode > 0.0:
         if mode > 1.5:
-            pull = -(cx * nx + cy * ny + cz * nz)
-            if pull < 0.0:
-                pull = 0.0
+            pull = max(-(cx * nx + cy * ny + cz * nz), 0.0)
         Fx += cx
         Fy += cy
         Fz += cz

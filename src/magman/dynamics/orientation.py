@@ -1,38 +1,24 @@
-"""Orientation of the balls as unit quaternions, integrated from omega (for drawing only).
+"""Orientation of the balls, integrated from their angular velocity (for drawing only).
 
-The dynamics never need the orientation (physics.md §6). For pictures and the CSV export the
-angular velocity omega = (1/r_b) n x v + s n at the samples is integrated by
-q(t + dt) = exp(omega_mid dt / 2) q(t), omega_mid the mean of the two samples (second order,
-exactly unit length up to rounding, renormalized anyway). Quaternions are (w, x, y, z), scalar
-first, rotating body coordinates into world coordinates.
+The dynamics never need the orientation (docs/physics.md §6): the rolling constraint makes the
+angular velocity a function of the state, omega = (1/r_b) n x v + s n. For pictures and the CSV
+export the orientation is integrated along the samples with
+``scipy.spatial.transform.Rotation``: over each sample interval the ball turns by the rotation
+vector omega_mid dt, omega_mid the mean of the two samples' angular velocities (second order),
+applied on the left because omega is in world coordinates, R(t + dt) = exp(omega_mid dt) R(t).
+
+Quaternions handed out are unit quaternions in the order (w, x, y, z), scalar first (the CSV's
+columns qw, qx, qy, qz), and rotate body coordinates into world coordinates: a vector fixed in
+the ball, with body coordinates b, points along R b in the world. No compiled code needs
+orientation, so there is no quaternion arithmetic of our own.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from . import exact as ex
-
-
-def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a b of (..., 4) quaternions (w, x, y, z)."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], axis=-1)
-
-
-def rotation_quaternion(rotation_vector: np.ndarray) -> np.ndarray:
-    """exp of a rotation vector (..., 3): the quaternion of a turn by |r| about r / |r|."""
-    angle = np.linalg.norm(rotation_vector, axis=-1)
-    half = 0.5 * angle
-    # sin(half)/angle -> 1/2 as angle -> 0
-    factor = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 1e-12, angle, 1.0), 0.5)
-    return np.concatenate([np.cos(half)[..., None], rotation_vector * factor[..., None]], axis=-1)
 
 
 def angular_velocity(system, states: np.ndarray) -> np.ndarray:
@@ -52,19 +38,22 @@ def angular_velocity(system, states: np.ndarray) -> np.ndarray:
     return np.cross(n, v) / radius[:, None] + states[..., 4:5] * n
 
 
-def integrate_orientation(result, initial: np.ndarray | None = None) -> np.ndarray:
-    """Quaternions (N, B, 4) along a :class:`SimulationResult`; ``initial`` (B, 4) default identity."""
-    states = result.states
+def integrate_orientation(system, t: np.ndarray, states: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+    """Unit quaternions (N, B, 4), (w, x, y, z), along samples ``states`` (N, B, 5) at times ``t`` (N,).
+
+    ``initial`` (B, 4) (w, x, y, z), normalized here; default the identity.
+    ``Rotation.from_quat(q, scalar_first=True)`` turns the result back into rotations.
+    """
     count = states.shape[1]
-    q = np.tile([1.0, 0.0, 0.0, 0.0], (count, 1)) if initial is None else np.array(initial, dtype=float).reshape(count, 4)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    omega = angular_velocity(result.system, states)
+    if initial is None:
+        orientation = Rotation.identity(count)
+    else:
+        orientation = Rotation.from_quat(np.asarray(initial, dtype=float).reshape(count, 4), scalar_first=True)
+    omega = angular_velocity(system, states)
+    turns = Rotation.from_rotvec(0.5 * (omega[:-1] + omega[1:]) * np.diff(t)[:, None, None])
     out = np.empty(states.shape[:2] + (4,))
-    out[0] = q
-    dt = np.diff(result.t)
-    for n in range(len(dt)):
-        turn = rotation_quaternion(0.5 * (omega[n] + omega[n + 1]) * dt[n])
-        q = quaternion_multiply(turn, q)
-        q /= np.linalg.norm(q, axis=-1, keepdims=True)
-        out[n + 1] = q
+    out[0] = orientation.as_quat(scalar_first=True)
+    for n in range(len(t) - 1):
+        orientation = turns[n] * orientation
+        out[n + 1] = orientation.as_quat(scalar_first=True)
     return out

@@ -1,4 +1,4 @@
-"""PlantSimulator: the simulated platform the closed loop drives (interface contract B).
+"""PlantSimulator: the simulated platform, the interface through which the closed loop drives the balls.
 
 The closed loop holds the coil weights constant over each control period and calls
 ``advance(duration, weights)``; the plant takes fixed internal steps of ``dt`` with the fast
@@ -17,12 +17,11 @@ import numpy as np
 
 from magman.errors import MagmanError
 
-from . import exact as ex
-from .integrate import (EVENT_FIELDS, MAX_EVENTS, PLANT_FLAG_FIELDS, PLANT_FLOAT_FIELDS, PLANT_INT_FIELDS,
-                        PLANT_LAYOUT_WIDTH, advance_plant_packed)
-from .simulate import PlantEvent, _events_from_buffer, _excitation_sum, centre_points, validate_states
-from .system import PackedSystem
-
+from .episode import Episode, episode_diagnostics
+from .events import PlantEvent, events_from_buffer
+from .plant_layout import PlantArenas, advance_plant_packed, output_fields, plant_fields
+from .results import centre_points
+from .system import PackedSystem, validate_states
 
 # attributes of PlantSimulator that are views of its packed fields (attribute -> field)
 _FIELD_ATTRIBUTES = {"_w": "w", "_states": "states", "_active": "active", "_ball": "ball", "_touching": "touching",
@@ -67,80 +66,40 @@ class PlantSimulator:
         self._eddy = self.system.effects.eddy_damping != 0.0
         # Everything advance() hands to the compiled kernel lives in three arenas (float, int, bool),
         # built here and reused: advance allocates nothing in the steady state (only the list of
-        # events, when there are some) and passes five arrays instead of twenty-two.
-        profiles = self.system.profiles
-        self._fields = {
-            "w": np.zeros((1, self._coil_count)),
-            "env_coils_on": self.system.env(0.0, np.ones(self._coil_count)),
-            "env_coils_off": self.system.env(0.0, np.zeros(self._coil_count)),
-            "states": states.reshape(1, count, 5),
-            "min_distance": np.full(1, np.inf),
-            "events": np.zeros((1, MAX_EVENTS, EVENT_FIELDS)),
-            "ball": self.system.ball.reshape(1, count, ex.BALL_SIZE),
-            "par": profiles.par, "table": profiles.table, "bumps": self.system.effects.bumps, "coils": self.system.coils,
-            "event_count": np.zeros(1, dtype=np.int64), "contacts": np.zeros(1, dtype=np.int64), "kind": profiles.kind,
-            "active": np.ones((1, count), dtype=np.bool_),
-            "touching": np.zeros((1, count, count), dtype=np.bool_),
-            "slipping": np.zeros(count, dtype=np.bool_),
-        }
+        # events, when there are some) and passes five arrays.
+        self._fields = plant_fields(self.system, states)
         self._capacity = 0
         self._held_duration, self._held_steps = math.nan, 0
-        self._reserve(max(1, int(round(1.0 / (platform.rates.control * self.dt)))))
+        self._reserve(max(1, round(1.0 / (platform.rates.control * self.dt))))
 
     def _reserve(self, steps: int) -> None:
         """Per-step output buffers for ``steps`` steps (grown, never shrunk); the arenas are rebuilt
         around them, every other field keeps its contents."""
         if steps <= self._capacity:
             return
-        count = self._fields["states"].shape[1]
-        slots = steps + 1
-        fields = self._fields
-        fields["states_out"] = np.zeros((slots, 1, count, 5))
-        for name in ("energy_out", "slip_out", "load_out"):
-            fields[name] = np.zeros((slots, 1, count))
+        self._fields.update(output_fields(self._fields["states"].shape[1], steps))
         self._pack()
         self._capacity = steps
         self._last_step = 0
 
     def _pack(self) -> None:
-        """Copy every field into the arenas and make the fields (and the attributes) views of them."""
-        self._layout = np.ones(PLANT_LAYOUT_WIDTH * len(self._fields), dtype=np.int64)
-        first = 0
-        arenas = []
-        for names, dtype in ((PLANT_FLOAT_FIELDS, np.float64), (PLANT_INT_FIELDS, np.int64),
-                             (PLANT_FLAG_FIELDS, np.bool_)):
-            arenas.append(self._carve(names, dtype, first))
-            first += len(names)
-        self._floats, self._ints, self._flags = arenas
+        """Copy every field into new arenas and make the fields (and the attributes) views of them."""
+        arenas = PlantArenas(self._fields)
+        self._fields = arenas.fields()
+        self._floats, self._ints, self._flags, self._table = arenas.floats, arenas.ints, arenas.flags, arenas.table
         for attribute, name in _FIELD_ATTRIBUTES.items():
             setattr(self, attribute, self._fields[name])
 
     def __getstate__(self) -> dict:
         # the views would be copied apart from their arenas: keep the fields, carve again on load
         state = self.__dict__.copy()
-        for name in ("_floats", "_ints", "_flags", "_layout", *_FIELD_ATTRIBUTES):
+        for name in ("_floats", "_ints", "_flags", "_table", *_FIELD_ATTRIBUTES):
             del state[name]
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._pack()
-
-    def _carve(self, names, dtype, first: int) -> np.ndarray:
-        """One arena holding the fields ``names`` (copied in), which become views of it; their offsets
-        and shapes go to the layout from row ``first`` on."""
-        arena = np.empty(sum(self._fields[name].size for name in names), dtype=dtype)
-        offset = 0
-        for row, name in enumerate(names, start=first):
-            value = self._fields[name]
-            view = arena[offset : offset + value.size].reshape(value.shape)
-            view[...] = value
-            self._fields[name] = view
-            entry = PLANT_LAYOUT_WIDTH * row
-            self._layout[entry] = offset
-            self._layout[entry + 1 : entry + 1 + value.ndim] = value.shape
-            offset += value.size
-        return arena
 
     @property
     def ball_count(self) -> int:
@@ -160,11 +119,10 @@ class PlantSimulator:
 
     def energy(self) -> np.ndarray:
         """Mechanical energy of each ball (J)."""
-        from .integrate import episode_diagnostics
-
         p = self.system.profiles
-        return episode_diagnostics(self._states[0], self._ball[0], p.kind, p.par, p.table, self.system.effects.bumps,
-                                   self.system.env(), self.system.coils, np.zeros(self._coil_count), self._active[0])[0]
+        model = Episode(self._ball[0], p.kind, p.par, p.table, self.system.effects.bumps, self.system.env(),
+                        self.system.coils, np.zeros((1, self._coil_count)), 0)
+        return episode_diagnostics(self._states[0], model, self._active[0])[0]
 
     @property
     def last_slip_ratio(self) -> np.ndarray:
@@ -193,24 +151,23 @@ class PlantSimulator:
         if duration == self._held_duration:  # the loop advances by the same control period every time
             steps = self._held_steps
         else:
-            steps = max(1, int(round(float(duration) / self.dt)))
+            steps = max(1, round(float(duration) / self.dt))
             self._reserve(steps)
             self._held_duration, self._held_steps = duration, steps
         eddy_drag = 0.0
         if self._eddy:
             # eddy damping follows the excitations sum(u) (numpy; off in the presets)
             clean = np.clip(np.nan_to_num(w, nan=0.0, posinf=0.0, neginf=0.0), 0.0, None)
-            eddy_drag = self.system.effects.eddy_damping * _excitation_sum(self.system, clean)
-        event_count, contacts, closest = advance_plant_packed(w, self._floats, self._ints, self._flags, self._layout,
+            eddy_drag = self.system.effects.eddy_damping * self.system.excitation_sum(clean)
+        event_count, contacts, closest = advance_plant_packed(w, self._floats, self._ints, self._flags, self._table,
                                                               eddy_drag, self.t, self.dt, steps)
         self._last_step = steps
         self.t = self.t + steps * self.dt
         if contacts:
             self.contacts += contacts
-        if closest < self.min_distance:
-            self.min_distance = closest
+        self.min_distance = min(self.min_distance, closest)
         if not event_count:
             return []
-        events = _events_from_buffer(self._event_buffer, self._event_count, lambda e, b: b)
+        events = events_from_buffer(self._event_buffer, self._event_count, lambda e, b: b)
         self.events.extend(events)
         return events

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from magman.actuation.coils import CoilModel
+from magman.errors import MagmanError
 from magman.geometry.profiles import ArcRimProfile, FlatProfile, Profile, centre_profile
 
 from . import exact as ex
@@ -115,12 +116,36 @@ class PackedSystem:
         return self.effects.env(model=self.model, coil_height=self.coil_model.height, excitation_sum=excitation_sum,
                                 coils_on=coils_on)
 
+    def excitation_sum(self, weights: np.ndarray) -> float:
+        """sum(u) of the coil excitations giving ``weights``, the input of the eddy damping (0 when that is off)."""
+        if self.effects.eddy_damping == 0:
+            return 0.0
+        return float(np.sum(self.coil_model.excitation_from_weights(weights)))
+
     def arrays(self) -> dict[str, np.ndarray]:
         return {
             "mass": self.ball[:, ex.BALL_MASS],
             "radius": self.ball[:, ex.BALL_RADIUS],
             "k": self.ball[:, ex.BALL_K],
         }
+
+
+def validate_states(system: PackedSystem, initial_states) -> np.ndarray:
+    """``initial_states`` as a (B, STATE_SIZE) float array, checked: finite, every ball on its surface."""
+    states = np.array(initial_states, dtype=float)
+    if states.ndim == 1:
+        states = states[None, :]
+    if states.ndim != 2 or states.shape[1] != ex.STATE_SIZE:
+        raise MagmanError(f"initial_states has shape {states.shape}: must be (B, 5) rows of x, y, vx, vy, s")
+    if not np.all(np.isfinite(states)):
+        raise MagmanError("initial_states: all values must be finite")
+    rho = np.hypot(states[:, 0], states[:, 1])
+    rim = np.array([p.rho_max for p in system.ball_profiles])
+    outside = np.nonzero(rho > rim)[0]
+    if len(outside):
+        b = int(outside[0])
+        raise MagmanError(f"initial_states[{b}]: rho = {rho[b]:.4g} m lies beyond the surface (rho_max = {rim[b]:.4g} m)")
+    return states
 
 
 def _ball_row(ball, platform, index) -> np.ndarray:

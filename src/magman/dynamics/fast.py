@@ -1,0 +1,366 @@
+"""The fast engine: classical RK4 at a fixed step over a batch of episodes, numba-compiled, parallel.
+
+A batch is E independent *episodes* of B balls (states (E, B, STATE_SIZE)): balls of one episode
+interact (impacts, attraction), episodes never do. :func:`run_fixed_step` picks one of three
+kernels:
+
+* **episodes of several balls** (``run_fixed_step_serial`` / ``_parallel``): every step is the
+  general event-handling :func:`.episode.step_episode`, followed by the ball-ball impacts
+  (:func:`.episode.collide`); parallel over episodes.
+* **lone balls** (B = 1, ``run_lone_balls[general][parallel]``): time is the outer loop and a chunk
+  of ``LONE_CHUNK`` balls the inner one, so consecutive RK4 steps are independent and overlap in
+  the CPU (one ball's step is a long chain of dependent square roots and divisions). The step
+  (:func:`_lone_step_kernel`) holds the ball in scalars and indexes the packed arrays directly: no
+  array views and no inlined helper that takes arrays around the whole step, whose reference counts
+  numba cannot prune (atomic updates of the *same* counters from every thread). The four RK4 stages
+  are written out for the same reason. A step that ends across the join or beyond the rim is
+  redone by :func:`.episode.step_episode` after the chunk's loop.
+* **lean lone balls** (:func:`.column_step.lean_case`: the ideal plant's free motion, all balls
+  alike): the chunk is held as columns and stepped by the SIMD :func:`.column_step.uniform_step`;
+  its saved diagnostics leave the code of the absent effects out (``general`` False, see
+  :func:`exact.rolling_rhs`).
+
+The lone-ball loops use fused multiply-adds (``fastmath={"contract"}``, nothing else): results
+change in the last bits only (6e-15 m over 1000 steps) for ~15 % less time.
+
+Kernel arguments are grouped: :class:`Schedule` (time and what to save), :class:`Batch` (the balls
+and the world they roll in), :class:`Saved` (the per-sample outputs) and
+:class:`.events.EventLog`. The groups cross the boundary from Python as plain tuples and are
+rebuilt in the kernel (``Batch(*batch)``): numba types a plain tuple argument in C but a
+namedtuple in Python (~2 us each, per call), which the callers that run one step per call (the
+time-varying weights of ``simulate``) would pay on every step. A sliding phase adds a per-ball
+phase to the lone step (a sliding ball is refused like a crossing and stepped by the general
+step) and per-sample outputs to :class:`Saved`; the grouping keeps the signatures as they are.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from . import exact as ex
+from .column_step import LEAN_CHUNK, lean_ball, lean_case, load_ball, new_columns, store_ball, uniform_step
+from .episode import Episode, collide, episode_derivative, new_work, slip_ratio, step_episode
+from .events import EVENT_FIELDS, MAX_EVENTS, EventLog
+from .exact import (
+    STATE_SIZE,
+    ball_energy,
+    branch_at,
+    branch_of,
+    environment_scalars,
+    point_derivative,
+    point_energy,
+    surface_point,
+)
+
+LONE_CHUNK = 32  # balls stepped in turn per time step: independent dependency chains for the out-of-order core
+
+
+class Schedule(NamedTuple):
+    """When to step and what to save."""
+
+    t0: float  # time of the initial state (s)
+    dt: float  # step (s)
+    n_steps: int
+    save_every: int  # save the initial state and every save_every-th step
+    record_contact: bool  # save normal load and slip ratio too
+
+
+class Batch(NamedTuple):
+    """The balls of all episodes and what they roll in (weights (E, K): row e for episode e)."""
+
+    ball: np.ndarray  # (E, B, BALL_SIZE)
+    kind: np.ndarray
+    par: np.ndarray
+    table: np.ndarray
+    bumps: np.ndarray
+    env: np.ndarray
+    coils: np.ndarray
+    weights: np.ndarray  # (E, K)
+
+
+class Saved(NamedTuple):
+    """Per-sample outputs, S samples: states (S, E, B, STATE_SIZE), the others (S, E, B)."""
+
+    states: np.ndarray
+    energy: np.ndarray
+    slip: np.ndarray  # friction demand / mu_s (only with record_contact)
+    load: np.ndarray  # normal load N.n (only with record_contact)
+
+
+@ex.inline_jit
+def episode_of(batch, e):
+    """The :class:`.episode.Episode` of episode e of ``batch``."""
+    return Episode(batch.ball[e], batch.kind, batch.par, batch.table, batch.bumps, batch.env, batch.coils,
+                   batch.weights, e)
+
+
+def _own_cache(function, general: bool, parallel: bool = False):
+    """Give a kernel variant its own numba cache files (name) so variants never share an index file.
+
+    Variants built from one closure would otherwise share ``<qualname>-<line>.nbi``, and processes
+    compiling different variants at the same time (parallel test runs) can map one variant's key to
+    another's code; serial and parallel variants would even share a key.
+    """
+    variant = ("general" if general else "lean") + ("_parallel" if parallel else "")
+    function.__name__ = f"{function.__name__}_{variant}"
+    function.__qualname__ = f"{function.__qualname__.split('.')[0]}.{function.__name__}"
+    return function
+
+
+def _lone_step_kernel(general: bool):
+    """The hot loop of :func:`_lone_balls_kernel`: one plain RK4 step of a chunk of lone balls."""
+
+    def lone_step(states, active, rho, crossing, first, last, dt, batch, environment):
+        """One plain RK4 step of balls first..last-1; returns how many crossed (their indices in ``crossing``).
+
+        ``rho`` (last - first,) carries each ball's |(x, y)| from step to step; a ball whose step
+        would cross the join or the rim keeps its state and is listed in ``crossing``.
+        """
+        ball, kind, par, table, bumps, _, coils, weights = batch
+        half = 0.5 * dt
+        sixth = dt / 6.0
+        crossings = 0
+        for e in range(first, last):
+            if not active[e, 0]:
+                continue
+            x, y, vx, vy, s = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
+            p = int(ball[e, 0, ex.BALL_PROFILE])
+            m, rb, k = ball[e, 0, ex.BALL_MASS], ball[e, 0, ex.BALL_RADIUS], ball[e, 0, ex.BALL_K]
+            scale = ball[e, 0, ex.BALL_COIL_SCALE]
+            branch = branch_at(rho[e - first], x, y, vx, vy, kind, par, p)
+            # classical RK4 (the same arithmetic as episode.rk4_step), stages written out
+            a0, a1 = vx, vy
+            a2, a3, a4, _, _, _ = point_derivative(x, y, vx, vy, s, kind, par, table, p, bumps, coils, weights, e,
+                                                   m, rb, k, scale, environment, 0.0, 0.0, 0.0, branch, general)
+            b0, b1 = vx + half * a2, vy + half * a3
+            b2, b3, b4, _, _, _ = point_derivative(x + half * a0, y + half * a1, b0, b1, s + half * a4, kind, par,
+                                                   table, p, bumps, coils, weights, e, m, rb, k, scale,
+                                                   environment, 0.0, 0.0, 0.0, branch, general)
+            c0, c1 = vx + half * b2, vy + half * b3
+            c2, c3, c4, _, _, _ = point_derivative(x + half * b0, y + half * b1, c0, c1, s + half * b4, kind, par,
+                                                   table, p, bumps, coils, weights, e, m, rb, k, scale,
+                                                   environment, 0.0, 0.0, 0.0, branch, general)
+            d0, d1 = vx + dt * c2, vy + dt * c3
+            d2, d3, d4, _, _, _ = point_derivative(x + dt * c0, y + dt * c1, d0, d1, s + dt * c4, kind, par,
+                                                   table, p, bumps, coils, weights, e, m, rb, k, scale,
+                                                   environment, 0.0, 0.0, 0.0, branch, general)
+            x = x + sixth * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+            y = y + sixth * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+            vx = vx + sixth * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+            vy = vy + sixth * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+            s = s + sixth * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+            rho1 = math.sqrt(x * x + y * y)
+            if rho1 > par[p, ex.PROF_RHO_MAX] or (kind[p] != ex.KIND_FLAT and (rho1 > par[p, ex.PROF_R]) != (branch == 1)):
+                # redone below, out of this loop, so that the hot loop makes no calls
+                crossing[crossings] = e
+                crossings += 1
+            else:
+                states[e, 0, 0] = x
+                states[e, 0, 1] = y
+                states[e, 0, 2] = vx
+                states[e, 0, 3] = vy
+                states[e, 0, 4] = s
+                rho[e - first] = rho1
+        return crossings
+
+    return nb.njit(cache=True, error_model="numpy", fastmath={"contract"})(_own_cache(lone_step, general))
+
+
+_lone_step_general = _lone_step_kernel(True)  # the lean case has its own column step (uniform_step)
+
+
+def _lone_chunk_kernel(general: bool):
+    """One chunk of lone balls (episodes first..last-1) over the whole schedule, for :func:`_lone_balls_kernel`.
+
+    ``general`` is a compile-time constant: False builds the lean variant (:func:`.column_step.lean_case`),
+    which steps the chunk as columns with :func:`.column_step.uniform_step`.
+    """
+
+    def lone_chunk(states, active, schedule, batch, saved, log, first, last):
+        t0, dt, n_steps, save_every, record_contact = schedule
+        ball, kind, par, table, bumps, env, coils, weights = batch
+        states_out, energy_out, slip_out, load_out = saved
+        environment = environment_scalars(env)
+        mu_s = env[ex.ENV_MU_S]
+        n = last - first
+        rho = np.empty(n)
+        for e in range(first, last):
+            rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
+        work = new_work(1)
+        crossing = np.empty(n, dtype=np.int64)
+        # lean: the chunk as columns, the (identical) ball and profile as scalars
+        columns = new_columns(n)
+        live = np.empty(n)
+        good = np.empty(n)
+        for i in range(n):
+            load_ball(columns, i, states, first + i)
+            live[i] = 1.0 if active[first + i, 0] else 0.0
+        alike = lean_ball(ball[first, 0], kind, par)
+        slot = 0
+        for step in range(n_steps + 1):
+            if step > 0 and not general:
+                # lean: identical balls (lean_case), columns on SIMD lanes; crossings by the general step
+                uniform_step(columns, live, good, dt, alike, environment)
+                for i in range(n):
+                    if live[i] > good[i]:
+                        e = first + i
+                        store_ball(columns, i, states, e)
+                        step_episode(states[e], t0 + (step - 1) * dt, dt, episode_of(batch, e), active[e], work, log, e)
+                        load_ball(columns, i, states, e)
+                        live[i] = 1.0 if active[e, 0] else 0.0
+                if step % save_every == 0 or step == n_steps:
+                    for i in range(n):
+                        store_ball(columns, i, states, first + i)
+            elif step > 0:
+                crossings = _lone_step_general(states, active, rho, crossing, first, last, dt, batch, environment)
+                for i in range(crossings):
+                    e = crossing[i]
+                    step_episode(states[e], t0 + (step - 1) * dt, dt, episode_of(batch, e), active[e], work, log, e)
+                    rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
+            if step % save_every == 0:
+                for e in range(first, last):
+                    x, y, vx, vy, s = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
+                    p = int(ball[e, 0, ex.BALL_PROFILE])
+                    m, rb, k = ball[e, 0, ex.BALL_MASS], ball[e, 0, ex.BALL_RADIUS], ball[e, 0, ex.BALL_K]
+                    # rho afresh: the lean step carries none
+                    branch = branch_at(math.sqrt(x * x + y * y), x, y, vx, vy, kind, par, p)
+                    for c in range(STATE_SIZE):
+                        states_out[slot, e, 0, c] = states[e, 0, c]
+                    z, fx, fy, _, _, _ = surface_point(kind, par, table, p, bumps, x, y, branch, general)
+                    energy_out[slot, e, 0] = point_energy(x, y, vx, vy, s, z, fx, fy, m, rb, k, environment)
+                    if record_contact:
+                        if active[e, 0]:
+                            _, _, _, load, tangential, _ = point_derivative(
+                                x, y, vx, vy, s, kind, par, table, p, bumps, coils, weights, e, m, rb, k,
+                                ball[e, 0, ex.BALL_COIL_SCALE], environment, 0.0, 0.0, 0.0, branch, general)
+                            load_out[slot, e, 0] = load
+                            slip_out[slot, e, 0] = slip_ratio(load, tangential, mu_s)
+                        else:
+                            load_out[slot, e, 0] = 0.0
+                            slip_out[slot, e, 0] = 0.0
+                slot += 1
+
+    return nb.njit(cache=True, error_model="numpy")(_own_cache(lone_chunk, general))
+
+
+_lone_chunk = (_lone_chunk_kernel(False), _lone_chunk_kernel(True))  # [general]
+
+
+def _lone_balls_kernel(general: bool, parallel: bool):
+    """The fast engine for episodes of one ball each (E, 1, STATE_SIZE): no attraction, no contacts.
+
+    The batch is cut into chunks (``LONE_CHUNK`` balls, ``LEAN_CHUNK`` for the lean variant) that
+    :func:`_lone_chunk_kernel` runs over the whole schedule, in parallel over chunks. The parallel
+    loop's body is that one call on purpose: numba's parfor pass rewrites the statements of a prange
+    body (allocation hoisting, private variables), and with the chunk's namedtuples of arrays
+    created in the body it produced wrong states; a called function is compiled as ordinary serial
+    code (``tests/dynamics/test_batch.py``: parallel = serial).
+    """
+    chunk_kernel = _lone_chunk[general]
+
+    def run_lone_balls(states, active, schedule, batch_fields, saved, log_fields):
+        batch = Batch(*batch_fields)
+        log = EventLog(*log_fields)
+        episodes = states.shape[0]
+        chunk_size = LONE_CHUNK if general else LEAN_CHUNK
+        for chunk in nb.prange((episodes + chunk_size - 1) // chunk_size):
+            first = chunk * chunk_size
+            chunk_kernel(states, active, schedule, batch, saved, log, first, min(first + chunk_size, episodes))
+
+    return nb.njit(cache=True, parallel=parallel, error_model="numpy")(_own_cache(run_lone_balls, general, parallel))
+
+
+def _run_episodes(states, active, touching, schedule, batch_fields, saved, log_fields):
+    """The fast engine for episodes of several balls (E, B, STATE_SIZE); ``touching`` (E, B, B) contact flags."""
+    t0, dt, n_steps, save_every, record_contact = schedule
+    batch = Batch(*batch_fields)
+    states_out, energy_out, slip_out, load_out = saved
+    log = EventLog(*log_fields)
+    env = batch.env
+    episodes = states.shape[0]
+    count = states.shape[1]
+    for e in nb.prange(episodes):
+        st = states[e]
+        act = active[e]
+        model = episode_of(batch, e)
+        balls = model.ball
+        work = new_work(count)
+        branches = work.branches
+        slot = 0
+        for step in range(n_steps + 1):
+            if step > 0:
+                step_episode(st, t0 + (step - 1) * dt, dt, model, act, work, log, e)
+                if count > 1:
+                    collide(st, model, act, touching[e], t0 + step * dt, branches, log, e)
+            if step % save_every == 0:
+                for b in range(count):
+                    branches[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], batch.kind, batch.par,
+                                            int(balls[b, ex.BALL_PROFILE]))
+                    for c in range(STATE_SIZE):
+                        states_out[slot, e, b, c] = st[b, c]
+                    energy_out[slot, e, b] = ball_energy(st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], balls, b,
+                                                         batch.kind, batch.par, batch.table, batch.bumps, env,
+                                                         branches[b])
+                if record_contact:
+                    episode_derivative(st, model, act, work, work.k1)
+                    for b in range(count):
+                        load = work.diag[b, ex.DIAG_NORMAL_LOAD]
+                        load_out[slot, e, b] = load
+                        if act[b]:
+                            slip_out[slot, e, b] = slip_ratio(load, work.diag[b, ex.DIAG_TANGENTIAL], env[ex.ENV_MU_S])
+                        else:
+                            slip_out[slot, e, b] = 0.0
+                slot += 1
+
+
+run_fixed_step_serial = nb.njit(cache=True, error_model="numpy")(_run_episodes)
+run_fixed_step_parallel = nb.njit(cache=True, parallel=True, error_model="numpy")(_run_episodes)
+# the lone-ball kernels, indexed [general][parallel]; numba compiles each on first use
+run_lone_balls = ((_lone_balls_kernel(False, False), _lone_balls_kernel(False, True)),
+                  (_lone_balls_kernel(True, False), _lone_balls_kernel(True, True)))
+run_lone_balls_general_serial = run_lone_balls[1][0]  # the plant's kernel for one ball (coils on or off)
+
+
+def new_outputs(slots: int, episodes: int, count: int, record_contact: bool = True) -> tuple[Saved, EventLog]:
+    """Zeroed output buffers of a run saving ``slots`` samples of E episodes of B balls."""
+    contact_shape = (slots, episodes, count) if record_contact else (1, 1, 1)
+    saved = Saved(np.empty((slots, episodes, count, STATE_SIZE)), np.empty((slots, episodes, count)),
+                  np.zeros(contact_shape), np.zeros(contact_shape))
+    log = EventLog(np.zeros((episodes, MAX_EVENTS, EVENT_FIELDS)), np.zeros(episodes, dtype=np.int64),
+                   np.zeros(episodes, dtype=np.int64), np.full(episodes, np.inf))
+    return saved, log
+
+
+def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, profiles, bumps, env, coils, weights,
+                   *, record_contact=True, parallel=None):
+    """Run the fast engine in place on ``states`` (E, B, STATE_SIZE); returns the saved arrays and events.
+
+    ``active`` (E, B) bool (False: escaped), ``touching`` (E, B, B) bool; ``ball`` (E, B, BALL_SIZE);
+    ``weights`` (E, K). Saves the initial state and every ``save_every``-th step. Returns a dict with
+    states (S, E, B, STATE_SIZE), energy (S, E, B), slip (S, E, B) (friction demand / mu_s), load
+    (S, E, B) (normal load N.n), events (E, M, EVENT_FIELDS), event_count (E,), contacts (E,),
+    min_distance (E,).
+    """
+    episodes, count = states.shape[:2]
+    saved, log = new_outputs(n_steps // save_every + 1, episodes, count, record_contact)
+    schedule = (float(t0), float(dt), int(n_steps), int(save_every), bool(record_contact))
+    batch = tuple(Batch(ball, profiles.kind, profiles.par, profiles.table, bumps, env, coils, weights))
+    use_parallel = episodes >= 64 if parallel is None else parallel
+    if count == 1:
+        kernel = run_lone_balls[not lean_case(profiles, bumps, env, ball)][bool(use_parallel)]
+        # chunks handed out one at a time to whichever thread is free (not split evenly in advance):
+        # on a shared machine a descheduled thread then does not hold up the whole batch
+        previous = nb.set_parallel_chunksize(1) if use_parallel else 0
+        try:
+            kernel(states, active, schedule, batch, tuple(saved), tuple(log))
+        finally:
+            if use_parallel:
+                nb.set_parallel_chunksize(previous)
+    else:
+        kernel = run_fixed_step_parallel if use_parallel else run_fixed_step_serial
+        kernel(states, active, touching, schedule, batch, tuple(saved), tuple(log))
+    return {**saved._asdict(), **log._asdict()}
