@@ -1,6 +1,7 @@
 """Vision: camera model and calibration, ball detection and tracking, ray cast onto the surface, renderer."""
 
 from .camera import CameraModel, polygon_centroid
+from .coarse import coarse_blobs
 from .colors import DEFAULT_COLORS, PRESETS, ColorClass, color_classes
 from .locate import BallLocator, Located
 from .raycast import (
@@ -11,8 +12,9 @@ from .raycast import (
     plane_homography,
     thesis_rim_correction,
 )
+from .refine import refine_balls
 from .render import BALL_COLORS_BGR, RenderedFrame, Renderer, render_frame
-from .tracking import BallTracker, Detection, coarse_blobs, detect_balls, refine_balls
+from .tracking import BallTracker, Detection, detect_balls
 
 __all__ = [
     "BALL_COLORS_BGR",

@@ -80,6 +80,14 @@ def color_classes(names: list[str] | tuple[str, ...] | None = None, preset: str 
 LUT_BITS = 5
 """Colour lookup tables index each channel by its top LUT_BITS bits (32^3 cells, 32 kB)."""
 
+LUT_SHIFT = 8 - LUT_BITS
+"""A channel value's table index is ``value >> LUT_SHIFT``.
+
+The numba kernels that index the tables (:mod:`magman.vision.coarse`, :mod:`magman.vision.refine`)
+freeze this value when they compile, and their on-disk cache does not notice a change made here:
+after changing LUT_BITS, delete the package's ``__pycache__`` so that they recompile.
+"""
+
 
 def _cell_centres(bits: int = LUT_BITS) -> NDArray[np.uint8]:
     levels = (np.arange(2**bits) * 2 ** (8 - bits) + 2 ** (7 - bits)).astype(np.uint8)
