@@ -33,6 +33,7 @@ def test_barrier_rows_kept_and_fresh_agree_and_its_scalars_reach_the_kernel():
     v = np.array([[0.1, 0.0], [0.0, -0.1], [0.05, 0.05]])
     matrix, lower, h = barrier.rows(p, v)
     barrier.update(p, v)
+    barrier.rows(p + 0.01, -v)  # fresh rows elsewhere leave the kept ones alone
     assert np.array_equal(barrier.last_constraints().matrix, matrix)
     assert np.array_equal(barrier.last_constraints().lower, lower)
     dp = p[barrier.first] - p[barrier.second]

@@ -245,6 +245,7 @@ class PairBarrier:
         views.slopes[:] = slopes
         self._slope_table = views.slopes
         self._matrix, self._lower, self._h, self._known = views.matrix, views.lower, views.h, views.known
+        self._outputs = slice(self.layout.offset("matrix"), self.layout.size)  # the last fields: what the kernel builds
 
     rate = _parameter("rate", "lam of the barrier dynamics (1/s).")
     drag = _parameter("drag", "Viscous drag b (kg/s) the barrier assumes.")
@@ -290,10 +291,12 @@ class PairBarrier:
     def _evaluate(self, positions: ArrayLike, velocities: ArrayLike) -> tuple[Array, Array, Array, Array]:
         p = np.ascontiguousarray(positions, dtype=float).reshape(self.ball_count, 2)
         v = np.ascontiguousarray(velocities, dtype=float).reshape(self.ball_count, 2)
-        arena = self.arena.copy()  # fresh rows, the kept ones untouched
-        _barrier_kernel(arena, self._kernel_table, p, v)
-        views = self.layout.views(arena)
-        matrix, lower, h, known = views.matrix, views.lower, views.h, views.known
+        # Fresh rows in new arrays; the rows kept for last_constraints() are put back afterwards.
+        outputs = self._outputs
+        kept = self.arena[outputs].copy()
+        _barrier_kernel(self.arena, self._kernel_table, p, v)
+        matrix, lower, h, known = self._matrix.copy(), self._lower.copy(), self._h.copy(), self._known.copy()
+        self.arena[outputs] = kept
         return matrix, lower, h, known
 
     def known_forces(self, positions: ArrayLike, velocities: ArrayLike) -> Array:
