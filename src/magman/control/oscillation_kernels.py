@@ -8,11 +8,12 @@ own argument handling, which numba pays per array argument. So everything a task
 writes lives in one float arena, and a kernel takes the arena and its layout's table
 (:class:`~magman.packing.PackedLayout`) and finds each field by its number.
 
-The arenas nest: a task's layout begins with the fields of its learner (:func:`learner_layout`),
-the natural oscillation's continues the axis task's (:func:`axis_layout`, :func:`natural_layout`).
-A layout that extends another keeps the other's fields in the same rows of its table, so a kernel
-written for the shorter layout (:func:`learner_step` for a :class:`CrossForceLearner` of its own,
-:func:`cross_force` for a :class:`ReferenceOscillation`) reads the longer arena unchanged.
+The layouts nest: an axis task's begins with the fields of its learner (:func:`learner_layout`,
+:func:`axis_layout`), and the natural oscillation's appends its pump to the axis task's
+(:func:`natural_layout`). A layout that extends another keeps the other's fields in the same rows
+of its table, so a kernel written for the shorter layout reads the longer arena unchanged:
+:func:`learner_step` serves a :class:`~magman.control.oscillation.CrossForceLearner` on its own
+arena and inside a task, :func:`cross_force` both oscillation tasks.
 
 Fields (float64):
 
@@ -85,7 +86,10 @@ _SURFACE_KIND = SURFACE.offset("kind")
 
 
 def learner_layout(nodes: int, ring_size: int, lead_count: int) -> PackedLayout:
-    """The arena of a :class:`~magman.control.oscillation.CrossForceLearner`: parameters, tables, limits, ring, leads."""
+    """The arena of a :class:`~magman.control.oscillation.CrossForceLearner`.
+
+    Fields: its parameters, the tables, the limits, the ring and the leads (see the module doc).
+    """
     return PackedLayout("cross-force learner", learner=LEARNER.size, tables=(2, nodes), limits=nodes,
                         ring=(ring_size, RING_SAMPLE.size), leads=(lead_count, LEAD.size))
 
@@ -254,7 +258,8 @@ def natural_step(arena, table, t, x, y, vx, vy):
 
     ``arena`` is laid out by a :func:`natural_layout`, ``table`` is that layout's table.
     """
-    axis, pump, state = field1(arena, table, _F_AXIS), field1(arena, table, _F_PUMP), field1(arena, table, _F_PUMP_STATE)
+    axis, pump = field1(arena, table, _F_AXIS), field1(arena, table, _F_PUMP)
+    state = field1(arena, table, _F_PUMP_STATE)
     cos_angle, sin_angle = axis[_A_COS], axis[_A_SIN]
     s, c = x * cos_angle + y * sin_angle, -x * sin_angle + y * cos_angle
     v_s, v_c = vx * cos_angle + vy * sin_angle, -vx * sin_angle + vy * cos_angle

@@ -49,11 +49,11 @@ PID_PARAMETERS = PackedLayout("PID parameters", kp=(), ki=(), kd=(), period=(), 
 #: one), then the integrator, the filtered derivative, the last error and rate, and flags.
 PID_STATE = PackedLayout("PID state", ready=(), integral=(), derivative=(), last_error=(), last_rate=(),
                          has_rate=(), saturated=())
-_KP, _KI, _KD = PID_PARAMETERS.offset("kp"), PID_PARAMETERS.offset("ki"), PID_PARAMETERS.offset("kd")
-_PERIOD, _LIMIT, _NT = PID_PARAMETERS.offset("period"), PID_PARAMETERS.offset("limit"), PID_PARAMETERS.offset("nt")
+_KP, _KI, _KD = map(PID_PARAMETERS.offset, ("kp", "ki", "kd"))
+_PERIOD, _LIMIT, _NT = map(PID_PARAMETERS.offset, ("period", "limit", "nt"))
 _BACKWARD = PID_PARAMETERS.offset("backward")
 _D_POLE, _D_GAIN = PID_PARAMETERS.offset("d_pole"), PID_PARAMETERS.offset("d_gain")
-_READY, _INTEGRAL, _DERIVATIVE = PID_STATE.offset("ready"), PID_STATE.offset("integral"), PID_STATE.offset("derivative")
+_READY, _INTEGRAL, _DERIVATIVE = map(PID_STATE.offset, ("ready", "integral", "derivative"))
 _LAST_ERROR, _LAST_RATE = PID_STATE.offset("last_error"), PID_STATE.offset("last_rate")
 _HAS_RATE, _SATURATED = PID_STATE.offset("has_rate"), PID_STATE.offset("saturated")
 
@@ -62,9 +62,10 @@ _HAS_RATE, _SATURATED = PID_STATE.offset("has_rate"), PID_STATE.offset("saturate
 def pid_step(parameters, state, e, r, rated):
     """One step of one PID element: the output for error ``e`` (and its rate ``r`` when ``rated``).
 
-    ``parameters`` is laid out by :data:`PID_PARAMETERS`, ``state`` by :data:`PID_STATE`; the state is
-    updated in place, and a row that is not ready (all zeros) starts fresh from this step's error and rate. Compiled so that the tasks' compiled steps
-    (:mod:`magman.control.oscillation_kernels`) and :class:`PID` share this one implementation.
+    ``parameters`` is laid out by :data:`PID_PARAMETERS`, ``state`` by :data:`PID_STATE`; the state
+    is updated in place, and a row that is not ready (all zeros) starts fresh from this step's error
+    and rate. Compiled so that the tasks' compiled steps (:mod:`magman.control.oscillation_kernels`)
+    and :class:`PID` share this one implementation.
     """
     kd = parameters[_KD]
     if state[_READY] == 0.0:

@@ -179,10 +179,11 @@ _LAST_TIME, _MEMORY = BANK_SCALARS.offset("last_time"), BANK_SCALARS.offset("mem
 def bank_layout(members: int, size: int, history: int, table_rows: int) -> PackedLayout:
     """The arena of a bank of ``members`` states of ``size`` rows, ``history`` stored steps and a surface table.
 
-    Fields: the ``model`` and ``surface`` vectors and the surface's (z', z'') table ``slopes`` (rows,
-    2, :func:`surface_parameters`); the members' ``states`` (K, n, 2); the history ``stored`` (H, K, n, 2), ``times`` (H,), ``forces`` (H, 2);
-    per member its last ``innovations``, ``scores`` and ``extra`` delay; a ``scratch`` state; the
-    winner's position and velocity ``output`` (2, 2); the ``scalars`` (:data:`BANK_SCALARS`).
+    Fields: the ``model`` and ``surface`` vectors and the surface's (z', z'') table ``slopes``
+    (rows, 2; :func:`surface_parameters`); the members' ``states`` (K, n, 2); the history:
+    ``stored`` (H, K, n, 2), ``times`` (H,), ``forces`` (H, 2); per member its last
+    ``innovations``, ``scores`` and ``extra`` delay; a ``scratch`` state; the winner's position
+    and velocity ``output`` (2, 2); the ``scalars`` (:data:`BANK_SCALARS`).
     """
     return PackedLayout(
         "delay bank", model=MODEL.size, surface=SURFACE.size, slopes=(table_rows, 2), states=(members, size, 2),
