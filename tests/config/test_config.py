@@ -2,6 +2,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from magman import config
 from magman.cli.main import main
@@ -28,7 +29,7 @@ def test_thesis_platform_values():
 
 def test_platform_is_immutable():
     p = config.load("filip2015")
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         p.coils.pitch = 1.0  # type: ignore[misc]
     with pytest.raises(ValueError):
         p.coil_positions[0, 0] = 1.0

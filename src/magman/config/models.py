@@ -2,6 +2,20 @@
 
 All values are SI (m, kg, s, A, N, Hz). Every model forbids unknown keys and is frozen, so a
 platform object can be shared between blocks without anyone changing it behind their back.
+
+Validation happens in three layers, each refusing with a one-line message that names the field:
+
+1. Types: numbers are strict (a string "0.1" is a type error, an integer 1 is a fine float) and
+   finite (NaN and infinities are refused in every float field, including matrix entries).
+2. Ranges: every number lies in a documented interval of physically possible values
+   (:mod:`magman.config.ranges`); a value outside that a unit slip explains gets the likely
+   intended value in the message.
+3. Consistency and plausibility (the ``model_validator`` methods and
+   :mod:`magman.config.plausibility`): the sections must agree with each other, and a platform
+   whose numbers are each possible but together implausible (coils beyond the bowl, a ball of
+   the density of air, a coil that pulls with a thousand times the ball's weight) is refused
+   with its likely cause. A platform that passes simulates to finite states; the property test
+   of ``tests/config`` holds the models to that.
 """
 
 from __future__ import annotations
@@ -11,15 +25,22 @@ from functools import cached_property
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
-# Numbers are strict (a string "0.1" is a type error, an integer 1 is a fine float); arrays may be
-# TOML lists, so the models themselves are lax about tuple containers.
-Real = Annotated[float, Field(strict=True)]
-PositiveFloat = Annotated[float, Field(gt=0, strict=True)]
-NonNegativeFloat = Annotated[float, Field(ge=0, strict=True)]
-Count = Annotated[int, Field(strict=True)]
-Row3 = tuple[Real, Real, Real]
+from . import plausibility
+from .ranges import MILLI, RADIANS, Finite, hertz, integer, length, real
+
+Row3 = tuple[Finite, Finite, Finite]
+Hertz = hertz(1, 1e5)
+"""A rate: at least 1 Hz, at most 100 kHz; 0.27 (kHz typed) suggests 270."""
+Fraction = real(0, 1, "")
+"""A dimensionless coefficient in [0, 1]."""
+
+
+def _one_line(text: str) -> str:
+    if any(ord(c) < 32 or ord(c) == 127 for c in text):
+        raise ValueError("must be one line of printable text")
+    return text
 
 
 class _Frozen(BaseModel):
@@ -29,28 +50,35 @@ class _Frozen(BaseModel):
 class CoilArray(_Frozen):
     """The planar coil array below the surface (physics.md §2-3)."""
 
-    rows: Annotated[int, Field(ge=1, le=64, strict=True)] = 4
-    columns: Annotated[int, Field(ge=1, le=64, strict=True)] = 4
-    pitch: PositiveFloat = 0.025
+    rows: integer(1, 64) = 4
+    columns: integer(1, 64) = 4
+    pitch: length(0.002, 0.5) = 0.025
     """Coil pitch = coil diameter d_c (m)."""
-    height: PositiveFloat = 0.0145
+    height: length(0.001, 0.2) = 0.0145
     """Height d of the ball centre above the coil plane when the ball lies on the flat (m)."""
-    force_constant: Annotated[float, Field(lt=0, strict=True)] = -1.85e-9
-    """c in F = f(i)^2 c (p - c_k) / (|p - c_k|^2 + z^2)^3, N m^5, negative = attractive."""
-    field_coefficients: tuple[PositiveFloat, NonNegativeFloat] = (11.1, 13.6)
+    force_constant: real(-math.inf, 0, "N m^5", high_open=True, expected="a negative (attractive) constant",
+                         slips=(-1.0,)) = -1.85e-9
+    """c in F = f(i)^2 c (p - c_k) / (|p - c_k|^2 + z^2)^3, N m^5, negative = attractive.
+
+    Its plausible size depends on the height and the ball, so beyond the sign the platform checks
+    the pull it implies (:func:`magman.config.plausibility.check_coil_pull`).
+    """
+    field_coefficients: tuple[real(0, 1e6, "", low_open=True), real(0, 1e6, "")] = (11.1, 13.6)
     """(a, b) in f(i)^2 = a i^2 - b |i|^3 (i in A)."""
-    i_max: PositiveFloat = 0.42
+    i_max: real(0, 100, "A", low_open=True, expected="amperes", slips=MILLI) = 0.42
     """Largest coil current (A); excitation u in [0, 1] maps to i = u i_max."""
-    max_rate: PositiveFloat = 300.0
+    max_rate: Hertz = 300.0
     """Fastest rate at which the coil modules accept new set-points (Hz)."""
 
     @model_validator(mode="after")
     def _field_law_monotone(self) -> CoilArray:
         a, b = self.field_coefficients
         if b > 0 and self.i_max >= 2 * a / (3 * b):
+            limit = 2 * a / (3 * b)
+            hint = plausibility.hint(self.i_max, MILLI, lambda i: i < limit, "amperes")
             raise ValueError(
-                f"i_max = {self.i_max}: must be < 2a/(3b) = {2 * a / (3 * b):.4g} A, "
-                "where f(i)^2 = a i^2 - b i^3 stops increasing"
+                f"i_max = {self.i_max}: must be < 2a/(3b) = {limit:.4g} A, "
+                f"where f(i)^2 = a i^2 - b i^3 stops increasing{hint}"
             )
         return self
 
@@ -59,15 +87,26 @@ class CoilArray(_Frozen):
         """Coil radius r_c = pitch / 2 (m)."""
         return self.pitch / 2
 
+    @property
+    def count(self) -> int:
+        """Number of coils K = rows * columns."""
+        return self.rows * self.columns
+
+    @property
+    def weight_max(self) -> float:
+        """w_max = f(i_max)^2, the weight of a fully excited coil."""
+        a, b = self.field_coefficients
+        return a * self.i_max**2 - b * self.i_max**3
+
 
 class Ball(_Frozen):
     """A homogeneous steel ball."""
 
-    mass: PositiveFloat = 0.110
-    radius: PositiveFloat = 0.015
-    force_scale: PositiveFloat = 1.0
+    mass: real(0, 10, "kg", low_open=True, expected="kilograms", slips=MILLI) = 0.110
+    radius: length(0.0005, 0.1) = 0.015
+    force_scale: real(0, 10, "", low_open=True) = 1.0
     """Multiplies the coil force constant (a smaller ball feels a weaker force)."""
-    inertia_factor: Annotated[float, Field(gt=0, le=1, strict=True)] = 0.4
+    inertia_factor: real(0, 1, "", low_open=True) = 0.4
     """k in J = k m r^2 (2/5 for a homogeneous ball)."""
     color: Literal["blue", "red", "green", "yellow"] = "blue"
 
@@ -81,16 +120,20 @@ class Surface(_Frozen):
     ``parabolic``: flat disc joined to z = a (rho - R)^2 with a = ``parabola_coefficient``.
     ``flat``: the original flat board with a vertical bumper at ``build_radius`` of height
     ``wall_height``.
+
+    A rim must rise: one whose steepest slope stays below
+    :data:`~magman.config.plausibility.MIN_RIM_SLOPE_DEG` holds no ball, and is nearly always a
+    rim radius typed in millimetres.
     """
 
     kind: Literal["bowl", "parabolic", "flat"] = "bowl"
-    flat_radius: PositiveFloat = 0.053
-    rim_radius: PositiveFloat | None = None
-    alpha_max_deg: Annotated[float, Field(gt=0, lt=90, strict=True)] | None = None
-    build_radius: PositiveFloat = 0.103
-    parabola_coefficient: PositiveFloat = 5.0
+    flat_radius: length(0.005, 2) = 0.053
+    rim_radius: length(0.001, 100) | None = None
+    alpha_max_deg: real(1, 90, "deg", high_open=True, expected="degrees", slips=RADIANS) | None = None
+    build_radius: length(0.005, 2) = 0.103
+    parabola_coefficient: real(0, 1e4, "1/m", low_open=True) = 5.0
     """a in z = a (rho - R)^2 for the parabolic rim (1/m)."""
-    wall_height: PositiveFloat = 0.02
+    wall_height: length(0.001, 1) = 0.02
     """Height of the vertical bumper of the ``flat`` surface (m)."""
 
     @model_validator(mode="after")
@@ -103,11 +146,12 @@ class Surface(_Frozen):
             if self.rim_radius is None and self.alpha_max_deg is None:
                 raise ValueError("rim_radius = None: a bowl needs rim_radius or alpha_max_deg")
             reach = self.build_radius - self.flat_radius
-            if self.rim_radius is not None and self.rim_radius < reach:
+            if self.rim_radius is not None and self.rim_radius <= reach:
                 raise ValueError(
-                    f"rim_radius = {self.rim_radius}: must be >= build_radius - flat_radius = {reach:.6g} m "
-                    "for the arc to reach build_radius"
+                    f"rim_radius = {self.rim_radius}: must be > build_radius - flat_radius = {reach:.6g} m "
+                    "for the arc to reach build_radius before it turns vertical"
                 )
+        plausibility.check_rim_rises(self)
         return self
 
     @property
@@ -125,22 +169,22 @@ class Camera(_Frozen):
     Pixel centres sit at integer coordinates. ``K`` is 3x3, ``dist`` is (k1, k2, p1, p2, k3).
     """
 
-    resolution: tuple[Annotated[int, Field(ge=16, strict=True)], Annotated[int, Field(ge=16, strict=True)]] = (640, 480)
+    resolution: tuple[integer(16, 65536, "px"), integer(16, 65536, "px")] = (640, 480)
     K: tuple[Row3, Row3, Row3] = (
         (800.0, 0.0, 319.5),
         (0.0, 800.0, 239.5),
         (0.0, 0.0, 1.0),
     )
-    dist: tuple[Real, Real, Real, Real, Real] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    dist: tuple[Finite, Finite, Finite, Finite, Finite] = (0.0, 0.0, 0.0, 0.0, 0.0)
     R: tuple[Row3, Row3, Row3] = (
         (1.0, 0.0, 0.0),
         (0.0, -1.0, 0.0),
         (0.0, 0.0, -1.0),
     )
-    t: Row3 = (0.0, 0.0, 0.385)
-    rate: PositiveFloat = 45.0
-    exposure: PositiveFloat = 0.0075
-    latency: NonNegativeFloat = 0.0261
+    t: tuple[length(-10, 10), length(-10, 10), length(-10, 10)] = (0.0, 0.0, 0.385)
+    rate: hertz(1, 1e4) = 45.0
+    exposure: real(0, 1, "s", low_open=True, high_open=True, expected="seconds", slips=MILLI) = 0.0075
+    latency: real(0, 1, "s", expected="seconds", slips=MILLI) = 0.0261
     """Time from the start of the exposure until the measurement is available (s)."""
 
     @model_validator(mode="after")
@@ -152,7 +196,13 @@ class Camera(_Frozen):
         if k[0, 0] <= 0 or k[1, 1] <= 0 or not np.allclose(k[2], (0, 0, 1)):
             raise ValueError(f"K = {self.K}: must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0")
         if self.exposure >= 1 / self.rate:
-            raise ValueError(f"exposure = {self.exposure}: must be shorter than the frame period 1/rate = {1 / self.rate:.4g} s")
+            raise ValueError(
+                f"exposure = {self.exposure}: must be shorter than the frame period 1/rate = {1 / self.rate:.4g} s"
+            )
+        if self.t[2] <= 0:
+            raise ValueError(
+                f"t = {self.t}: the world origin (the bowl's centre) must lie in front of the camera, t[2] > 0 m"
+            )
         return self
 
     @property
@@ -161,10 +211,14 @@ class Camera(_Frozen):
 
 
 class Rates(_Frozen):
-    """Loop rates. control must be an integer multiple of the camera rate, plant of control."""
+    """Loop rates. control must be an integer multiple of the camera rate, plant of control.
 
-    control: PositiveFloat = 270.0
-    plant: PositiveFloat = 1080.0
+    The plant rate is the step of the simulated plant: below 100 Hz a step no longer resolves the
+    ball's motion on the rim or near a coil.
+    """
+
+    control: Hertz = 270.0
+    plant: hertz(100, 1e6) = 1080.0
 
 
 class Plant(_Frozen):
@@ -175,34 +229,34 @@ class Plant(_Frozen):
     (docs/physics.md §6b). See ``magman.dynamics`` for the models.
     """
 
-    viscous_drag: NonNegativeFloat = 0.1
+    viscous_drag: real(0, 10, "kg/s", expected="kg/s", slips=MILLI) = 0.1
     """b in F = -b v (kg/s)."""
-    rolling_resistance: NonNegativeFloat = 0.002
+    rolling_resistance: real(0, 1, "", high_open=True) = 0.002
     """Rolling-resistance coefficient (dimensionless, force = coeff * normal load)."""
-    pull_friction: NonNegativeFloat = 0.05
+    pull_friction: real(0, 1, "", high_open=True) = 0.05
     """Extra rolling-resistance coefficient applied to the coils' downward pull."""
-    eddy_damping: NonNegativeFloat = 0.0
+    eddy_damping: real(0, 10, "kg/s", expected="kg/s", slips=MILLI) = 0.0
     """Eddy-current damping, kg/s per unit of total excitation."""
-    static_friction: PositiveFloat = 0.3
+    static_friction: real(0, 2, "", low_open=True) = 0.3
     """mu_s for the slip check."""
-    tilt_deg: Annotated[float, Field(ge=0, lt=10, strict=True)] = 0.2
-    tilt_azimuth_deg: Real = 30.0
-    unevenness: NonNegativeFloat = 0.0002
+    tilt_deg: real(0, 10, "deg", high_open=True) = 0.2
+    tilt_azimuth_deg: real(-360, 360, "deg") = 30.0
+    unevenness: length(0, 0.005) = 0.0002
     """Amplitude of smooth height bumps of the surface (m)."""
-    unevenness_wavelength: PositiveFloat = 0.08
-    restitution: Annotated[float, Field(ge=0, le=1, strict=True)] = 0.6
-    attraction: NonNegativeFloat = 0.002
+    unevenness_wavelength: length(0.001, 10) = 0.08
+    restitution: Fraction = 0.6
+    attraction: real(0, 1, "N", expected="newtons", slips=MILLI) = 0.002
     """Peak mutual attraction force between touching balls (N)."""
-    attraction_range: PositiveFloat = 0.005
+    attraction_range: length(1e-5, 0.1) = 0.005
     """Gap over which the mutual attraction decays (m)."""
-    seed: Annotated[int, Field(ge=0, strict=True)] = 0
+    seed: integer(0, 2**63 - 1) = 0
 
 
 class Platform(_Frozen):
     """A whole platform: what the controller and the simulator both need to know."""
 
-    name: Annotated[str, Field(strict=True)] = "custom"
-    description: Annotated[str, Field(strict=True)] = ""
+    name: Annotated[str, Field(strict=True, max_length=200), AfterValidator(_one_line)] = "custom"
+    description: Annotated[str, Field(strict=True, max_length=10_000)] = ""
     coils: CoilArray = CoilArray()
     balls: Annotated[tuple[Ball, ...], Field(min_length=1, max_length=16)] = (Ball(),)
     surface: Surface = Surface(rim_radius=0.1045, alpha_max_deg=28.5)
@@ -222,18 +276,12 @@ class Platform(_Frozen):
             raise ValueError(
                 f"rates.plant = {self.rates.plant}: must be an integer multiple of rates.control = {self.rates.control}"
             )
-        surface = self.surface
-        for index, ball in enumerate(self.balls):
-            if surface.kind == "bowl" and ball.radius >= surface.rim_radius_design:
-                raise ValueError(
-                    f"balls[{index}].radius = {ball.radius}: must be smaller than the rim radius "
-                    f"{surface.rim_radius_design:.6g} m (the centre surface would form a cusp)"
-                )
-            if surface.kind == "parabolic" and 2 * surface.parabola_coefficient * ball.radius >= 1:
-                raise ValueError(
-                    f"balls[{index}].radius = {ball.radius}: must be smaller than the rim's smallest curvature "
-                    f"radius 1/(2a) = {1 / (2 * surface.parabola_coefficient):.6g} m"
-                )
+        plausibility.check_coil_layout(self)
+        plausibility.check_balls_fit(self)
+        plausibility.check_ball_density(self)
+        plausibility.check_coil_pull(self)
+        plausibility.check_damping(self)
+        plausibility.check_unevenness(self)
         return self
 
     @cached_property
