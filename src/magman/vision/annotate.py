@@ -167,7 +167,8 @@ def pick_thresholds(
 
     def score(row):
         rms = row["rms"] if np.isfinite(row["rms"]) else np.inf
-        return (-row["detection_rate"] if np.isfinite(row["detection_rate"]) else 0.0, row["false_positives"], rms, row["saturation_min"])
+        rate = -row["detection_rate"] if np.isfinite(row["detection_rate"]) else 0.0
+        return (rate, row["false_positives"], rms, row["saturation_min"])
 
     best = min(table, key=score)
     return color.with_thresholds(best["saturation_min"], best["value_min"]), table

@@ -42,7 +42,8 @@ def board_points(pattern: tuple[int, int], square: float) -> Array:
 def find_chessboard(image: NDArray[np.uint8], pattern: tuple[int, int]) -> Array | None:
     """Sub-pixel inner corners (N, 2) in the order of :func:`board_points`, or None if not found."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    found, corners = cv2.findChessboardCorners(gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    found, corners = cv2.findChessboardCorners(gray, pattern, flags=flags)
     if not found:
         return None
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
@@ -75,13 +76,18 @@ class CharucoSpec:
         if columns < 3 or rows < 3:
             raise MagmanError(f"charuco squares = {columns}x{rows}: need at least 3x3 squares")
         if not 0 < self.marker < self.square:
-            raise MagmanError(f"charuco marker = {self.marker} m: must be > 0 and smaller than the square ({self.square} m)")
+            raise MagmanError(
+                f"charuco marker = {self.marker} m: must be > 0 and smaller than the square ({self.square} m)"
+            )
         if not self.dictionary.startswith("DICT_") or not hasattr(cv2.aruco, self.dictionary):
             known = ", ".join(name for name in dir(cv2.aruco) if name.startswith("DICT_"))
             raise MagmanError(f"charuco dictionary = {self.dictionary!r}: unknown (known: {known})")
         markers = len(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList)
         if markers < columns * rows // 2:
-            raise MagmanError(f"charuco dictionary {self.dictionary} has {markers} markers: a {columns}x{rows} board needs {columns * rows // 2}")
+            raise MagmanError(
+                f"charuco dictionary {self.dictionary} has {markers} markers: "
+                f"a {columns}x{rows} board needs {columns * rows // 2}"
+            )
 
     def board(self) -> cv2.aruco.CharucoBoard:
         """The OpenCV board object (made afresh: OpenCV objects are not shared between threads)."""
@@ -105,7 +111,9 @@ class CharucoSpec:
         return image, margin * self.square / texels_per_square
 
 
-def find_charuco(image: NDArray[np.uint8], spec: CharucoSpec, min_corners: int = 6) -> tuple[Array, NDArray[np.int64]] | None:
+def find_charuco(
+    image: NDArray[np.uint8], spec: CharucoSpec, min_corners: int = 6
+) -> tuple[Array, NDArray[np.int64]] | None:
     """Sub-pixel ChArUco corners (N, 2) and their ids (N,), or None if fewer than ``min_corners`` are found."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     corners, ids, _, _ = cv2.aruco.CharucoDetector(spec.board()).detectBoard(gray)
@@ -161,7 +169,9 @@ def calibrate_intrinsics(
             image_points.append(corners.astype(np.float32)[:, None, :])
             used.append(index)
     if len(used) < 3:
-        raise MagmanError(f"chessboard {pattern[0]}x{pattern[1]} found in {len(used)} of {len(images)} images: need at least 3")
+        raise MagmanError(
+            f"chessboard {pattern[0]}x{pattern[1]} found in {len(used)} of {len(images)} images: need at least 3"
+        )
     return _calibrate(object_points, image_points, used, resolution, fix_k3)
 
 
@@ -191,12 +201,15 @@ def calibrate_intrinsics_charuco(
     if len(used) < 3:
         columns, rows = spec.squares
         raise MagmanError(
-            f"charuco board {columns}x{rows} squares ({spec.dictionary}) found in {len(used)} of {len(images)} images: need at least 3"
+            f"charuco board {columns}x{rows} squares ({spec.dictionary}) found in {len(used)} of {len(images)} images: "
+            "need at least 3"
         )
     return _calibrate(object_points, image_points, used, resolution, fix_k3)
 
 
-def _calibrate(object_points: list, image_points: list, used: list[int], resolution, fix_k3: bool) -> IntrinsicCalibration:
+def _calibrate(
+    object_points: list, image_points: list, used: list[int], resolution, fix_k3: bool
+) -> IntrinsicCalibration:
     """``cv2.calibrateCamera`` on the views' correspondences, with the per-view RMS reprojection errors."""
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     rms, k, dist, rvecs, tvecs = cv2.calibrateCamera(object_points, image_points, resolution, None, None, flags=flags)
@@ -204,7 +217,9 @@ def _calibrate(object_points: list, image_points: list, used: list[int], resolut
     for obj, img, rvec, tvec in zip(object_points, image_points, rvecs, tvecs):
         projected, _ = cv2.projectPoints(obj, rvec, tvec, k, dist)
         errors.append(float(np.sqrt(np.mean(np.sum((projected - img) ** 2, axis=-1)))))
-    return IntrinsicCalibration(np.asarray(k, float), np.asarray(dist, float).ravel()[:5], float(rms), np.array(errors), used, resolution)
+    return IntrinsicCalibration(
+        np.asarray(k, float), np.asarray(dist, float).ravel()[:5], float(rms), np.array(errors), used, resolution
+    )
 
 
 @dataclass

@@ -132,7 +132,8 @@ class CameraModel:
         self.to_config()
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("# magman camera: x_cam = R x_world + t (m), OpenCV pixel conventions\n" + tomli_w.dumps(self.to_dict()))
+        header = "# magman camera: x_cam = R x_world + t (m), OpenCV pixel conventions\n"
+        path.write_text(header + tomli_w.dumps(self.to_dict()))
         return path
 
     @classmethod
@@ -163,7 +164,9 @@ class CameraModel:
         rotation = np.vstack([right, down, forward])  # rows: camera x (right), y (down), z (forward)
         width, height = resolution
         k = np.array([[focal, 0.0, (width - 1) / 2], [0.0, focal, (height - 1) / 2], [0.0, 0.0, 1.0]])
-        return cls(K=k, dist=np.asarray(dist, dtype=float), R=rotation, t=-rotation @ eye, resolution=resolution, **timing)
+        return cls(
+            K=k, dist=np.asarray(dist, dtype=float), R=rotation, t=-rotation @ eye, resolution=resolution, **timing
+        )
 
     def with_pose(self, R: ArrayLike, t: ArrayLike) -> CameraModel:
         return replace(self, R=np.asarray(R, dtype=float), t=np.asarray(t, dtype=float))
@@ -197,7 +200,8 @@ class CameraModel:
     @cached_property
     def kernel_params(self) -> tuple[Array, Array, Array, Array, Array, Array]:
         """(K, K^-1, dist, R, t, centre) as contiguous arrays, for the compiled single-point kernels."""
-        return tuple(np.ascontiguousarray(a, dtype=float) for a in (self.K, self._k_inverse, self.dist, self.R, self.t, self.centre))
+        arrays = (self.K, self._k_inverse, self.dist, self.R, self.t, self.centre)
+        return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
 
     @cached_property
     def distorted(self) -> bool:

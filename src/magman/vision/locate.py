@@ -63,8 +63,9 @@ class BallLocator:
         self.profile = centre_profile(platform.surface, platform.ball.radius)
         self.colors = [ball.color for ball in platform.balls]
         self.ball_count = len(self.colors)
-        self.tracker = BallTracker(self.colors, camera=self.camera, profile=self.profile, ball_radius=platform.ball.radius,
-                                   **tracker_options)
+        self.tracker = BallTracker(
+            self.colors, camera=self.camera, profile=self.profile, ball_radius=platform.ball.radius, **tracker_options
+        )
 
     def reset(self) -> None:
         """Forget the tracks (the next frame is searched in full)."""

@@ -117,12 +117,16 @@ def _first_hit(ox, oy, oz, dx, dy, dz, kind, flat_radius, shape, z0, rho_max, z_
         return nan, nan, nan
     # First fall from above to below the surface along the clipped ray.
     previous_s = s0
-    previous_f = oz + s0 * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s0 * dx, oy + s0 * dy), rho_max))
+    previous_f = oz + s0 * dz - _profile_height(
+        kind, flat_radius, shape, z0, min(np.hypot(ox + s0 * dx, oy + s0 * dy), rho_max)
+    )
     lo = hi = f_lo = f_hi = 0.0
     found = False
     for k in range(1, samples + 1):
         s = s0 + (s1 - s0) * k / samples
-        f = oz + s * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s * dx, oy + s * dy), rho_max))
+        f = oz + s * dz - _profile_height(
+            kind, flat_radius, shape, z0, min(np.hypot(ox + s * dx, oy + s * dy), rho_max)
+        )
         if previous_f > 0.0 and f <= 0.0:
             lo, hi, f_lo, f_hi = previous_s, s, previous_f, f
             found = True
@@ -137,7 +141,9 @@ def _first_hit(ox, oy, oz, dx, dy, dz, kind, flat_radius, shape, z0, rho_max, z_
         s = hi - f_hi * (hi - lo) / (f_hi - f_lo)
         if not (s > lo and s < hi):
             s = 0.5 * (lo + hi)
-        f = oz + s * dz - _profile_height(kind, flat_radius, shape, z0, min(np.hypot(ox + s * dx, oy + s * dy), rho_max))
+        f = oz + s * dz - _profile_height(
+            kind, flat_radius, shape, z0, min(np.hypot(ox + s * dx, oy + s * dy), rho_max)
+        )
         if f > 0.0:
             lo, f_lo = s, f
             if side == -1:
@@ -156,7 +162,8 @@ def _first_hit(ox, oy, oz, dx, dy, dz, kind, flat_radius, shape, z0, rho_max, z_
 def _intersect_closed_form(o, d, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance, out):
     for n in range(o.shape[0]):
         out[n, 0], out[n, 1], out[n, 2] = _first_hit(
-            o[n, 0], o[n, 1], o[n, 2], d[n, 0], d[n, 1], d[n, 2], kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance
+            o[n, 0], o[n, 1], o[n, 2], d[n, 0], d[n, 1], d[n, 2],
+            kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance,
         )
 
 
@@ -173,7 +180,9 @@ def _cast_pixels(pixels, params, distorted, kind, flat_radius, shape, z0, rho_ma
         u, v = pixels[n, 0], pixels[n, 1]
         qu, qv = u, v
         dx, dy, dz = ray_one(qu, qv, params, distorted)
-        x, y, z = _first_hit(ox, oy, oz, dx, dy, dz, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance)
+        x, y, z = _first_hit(
+            ox, oy, oz, dx, dy, dz, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance
+        )
         if ball_radius > 0.0:
             for _ in range(iterations):
                 if not np.isfinite(x):
@@ -184,7 +193,9 @@ def _cast_pixels(pixels, params, distorted, kind, flat_radius, shape, z0, rho_ma
                 qu += u - bu
                 qv += v - bv
                 dx, dy, dz = ray_one(qu, qv, params, distorted)
-                x, y, z = _first_hit(ox, oy, oz, dx, dy, dz, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance)
+                x, y, z = _first_hit(
+                    ox, oy, oz, dx, dy, dz, kind, flat_radius, shape, z0, rho_max, z_low, z_high, samples, tolerance
+                )
         out[n, 0], out[n, 1], out[n, 2] = x, y, z
 
 
@@ -338,8 +349,9 @@ def cast_to_surface(
         flat = np.ascontiguousarray(pixels.reshape(-1, 2))
         out = np.empty((len(flat), 3))
         _cast_pixels(
-            flat, camera.kernel_params, camera.distorted, kind, flat_radius, shape, float(profile.z0), float(profile.rho_max),
-            z_low, z_high, 48, 1e-13, -1.0 if ball_radius is None else float(ball_radius), int(iterations), 64, out,
+            flat, camera.kernel_params, camera.distorted, kind, flat_radius, shape,
+            float(profile.z0), float(profile.rho_max), z_low, z_high, 48, 1e-13,
+            -1.0 if ball_radius is None else float(ball_radius), int(iterations), 64, out,
         )
         return out.reshape(pixels.shape[:-1] + (3,))
     origins, directions = camera.rays(pixels)

@@ -94,7 +94,9 @@ class RenderedFrame:
                     "radius_px": float(r),
                     "in_frame": float(f),
                 }
-                for color, p, q, c, r, f in zip(self.colors, self.pixels, self.centre_pixels, self.centres, self.radii, self.in_frame)
+                for color, p, q, c, r, f in zip(
+                    self.colors, self.pixels, self.centre_pixels, self.centres, self.radii, self.in_frame
+                )
             ],
         }
 
@@ -168,7 +170,8 @@ class Renderer:
         chunk = 65536
         for start in range(0, len(flat_dirs), chunk):
             part = flat_dirs[start : start + chunk]
-            hits[start : start + chunk] = intersect_profile(np.broadcast_to(origin, part.shape), part, self.support, samples=24)
+            origins = np.broadcast_to(origin, part.shape)
+            hits[start : start + chunk] = intersect_profile(origins, part, self.support, samples=24)
         hit = np.isfinite(hits[:, 0])
         normals = np.zeros_like(hits)
         normals[hit] = self.support.normal_xy(hits[hit, :2])
@@ -200,7 +203,10 @@ class Renderer:
         count = len(centres)
         names = list(BALL_COLORS_BGR)
         colors = list(colors) if colors is not None else [names[i % len(names)] for i in range(count)]
-        velocities = np.zeros_like(centres) if velocities is None else np.asarray(velocities, dtype=float).reshape(-1, 3)
+        if velocities is None:
+            velocities = np.zeros_like(centres)
+        else:
+            velocities = np.asarray(velocities, dtype=float).reshape(-1, 3)
         moving = count > 0 and np.any(velocities != 0)
         steps = self.blur_samples if moving else 1
         offsets = (np.arange(steps) + 0.5) / steps - 0.5 if steps > 1 else np.zeros(1)
@@ -235,14 +241,17 @@ class Renderer:
                         bv0, bv1 = (np.clip([np.floor(cv_ - m), np.ceil(cv_ + m) + 1], v0, v1) - v0).astype(int)
                         if bu1 > bu0 and bv1 > bv0:
                             self._paint_ball(
-                                frame[bv0:bv1, bu0:bu1], dirs[bv0:bv1, bu0:bu1], path[step, ball], BALL_COLORS_BGR[colors[ball]], specular
+                                frame[bv0:bv1, bu0:bu1], dirs[bv0:bv1, bu0:bu1], path[step, ball],
+                                BALL_COLORS_BGR[colors[ball]], specular,
                             )
                     accumulated += frame
                 accumulated /= steps
                 if self.optics_sigma > 0:
                     # The crop has a margin of background around the balls, so blurring it alone is exact
                     # up to the (static, already smooth) background.
-                    accumulated = cv2.GaussianBlur(accumulated, (0, 0), self.optics_sigma, borderType=cv2.BORDER_REPLICATE)
+                    accumulated = cv2.GaussianBlur(
+                        accumulated, (0, 0), self.optics_sigma, borderType=cv2.BORDER_REPLICATE
+                    )
                 image[v0:v1, u0:u1] = accumulated
         if noise > 0:
             image = image + self.rng.normal(0.0, noise, image.shape)
@@ -346,7 +355,9 @@ def _square_wave(x: Array, footprint: Array) -> Array:
     return sign * np.clip(distance / np.maximum(footprint, 1e-12), 0.0, 0.5) * 2.0
 
 
-def _board_coordinates(camera: CameraModel, board_rotation: ArrayLike, board_translation: ArrayLike) -> tuple[Array, Array, Array]:
+def _board_coordinates(
+    camera: CameraModel, board_rotation: ArrayLike, board_translation: ArrayLike
+) -> tuple[Array, Array, Array]:
     """Where every pixel's ray meets a board plane: board (x, y) (m) and the ray length s (H, W) each.
 
     Board points map to the world as X = R_b x + t_b; in board coordinates the ray is
@@ -403,7 +414,9 @@ def render_board_image(
         for du in np.float32(offsets):
             map_x = tx32 + (du * dtx_du + dv * dtx_dv)
             map_y = ty32 + (du * dty_du + dv * dty_dv)
-            total += cv2.remap(print_, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=float(background))
+            total += cv2.remap(
+                print_, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=float(background)
+            )
     value = np.where(seen, total / np.float32(supersample**2), np.float32(background))
     if psf_sigma > 0:
         value = cv2.GaussianBlur(value, (0, 0), psf_sigma)
@@ -462,5 +475,6 @@ def render_charuco(
     """
     texture, margin = spec.texture(texels_per_square)
     return render_board_image(
-        camera, board_rotation, board_translation, texture, texels_per_square / spec.square, (-margin, -margin), noise=noise, seed=seed
+        camera, board_rotation, board_translation, texture, texels_per_square / spec.square, (-margin, -margin),
+        noise=noise, seed=seed,
     )

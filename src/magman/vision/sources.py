@@ -135,7 +135,10 @@ class DeviceSource(FrameSource):
         Seconds ``read()`` waits for a new frame before giving up (returns None).
     """
 
-    def __init__(self, device: int | str = 0, camera: CameraModel | None = None, *, exposure: float | None = None, timeout: float = 1.0):
+    def __init__(
+        self, device: int | str = 0, camera: CameraModel | None = None, *, exposure: float | None = None,
+        timeout: float = 1.0,
+    ):
         self.capture = cv2.VideoCapture(device)
         if not self.capture.isOpened():
             raise MagmanError(f"camera device {device!r}: cannot be opened")
