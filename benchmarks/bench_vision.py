@@ -45,7 +45,8 @@ COLORS = ["blue", "red", "green"]
 def cameras(platform):
     base = CameraModel.from_config(platform.camera)
     big = CameraModel(
-        K=[[1600.0, 0.0, 639.5], [0.0, 1600.0, 511.5], [0.0, 0.0, 1.0]], dist=base.dist, R=base.R, t=base.t, resolution=(1280, 1024)
+        K=[[1600.0, 0.0, 639.5], [0.0, 1600.0, 511.5], [0.0, 0.0, 1.0]], dist=base.dist, R=base.R, t=base.t,
+        resolution=(1280, 1024),
     )
     return {"640x480": base, "1280x1024": big}
 
@@ -139,9 +140,8 @@ def run_case(name, camera, platform, profile, balls, noise, rng):
     }
     if balls == 1:
         thesis_time = median_time(lambda f: thesis_detect(f.image, colors, pixel_radius), frames, repeat=1)
-        thesis_stats, _ = error_statistics(
-            [[(d.u, d.v) for d in thesis_detect(f.image, colors, pixel_radius)] for f in frames], [f.pixels for f in frames], 10.0
-        )
+        thesis_found = [[(d.u, d.v) for d in thesis_detect(f.image, colors, pixel_radius)] for f in frames]
+        thesis_stats, _ = error_statistics(thesis_found, [f.pixels for f in frames], 10.0)
         result.update(thesis_ms=thesis_time * 1e3, thesis_px_mean=thesis_stats.mean_abs)
     ok = stats.matched == stats.references and stats.mean_abs <= 0.2
     return result, ok
@@ -162,33 +162,42 @@ def main() -> int:
     for name, camera in cameras(platform).items():
         for balls in (1, 3):
             for noise, label in ((0.0, "clean"), (1.5, "noisy")):
-                result, ok = run_case(name, camera, platform, profile, balls, noise, np.random.default_rng(balls * 10 + int(noise)))
+                rng = np.random.default_rng(balls * 10 + int(noise))
+                result, ok = run_case(name, camera, platform, profile, balls, noise, rng)
                 all_ok &= ok
                 rows.append((name, balls, label, result))
                 r = result
                 print(
-                    f"{name:>9} balls={balls} {label:5}: full {r['full_ms']:6.3f} ms, track {r['track_ms_per_ball']:6.3f} ms/ball "
+                    f"{name:>9} balls={balls} {label:5}: full {r['full_ms']:6.3f} ms, "
+                    f"track {r['track_ms_per_ball']:6.3f} ms/ball "
                     f"(+world {r['locate_ms_per_ball']:.3f}), "
                     f"world map {r['world_ms']:.3f} ms, "
                     f"err {r['px_mean']:.4f} px (max {r['px_max']:.3f}, found {r['found']}, false+ {r['false_pos']}), "
-                    f"world flat {r['world_flat_mm']:.4f} mm rim {r['world_rim_mm']:.4f} mm (max {r['world_rim_max_mm']:.4f}) | "
+                    f"world flat {r['world_flat_mm']:.4f} mm rim {r['world_rim_mm']:.4f} mm "
+                    f"(max {r['world_rim_max_mm']:.4f}) | "
                     f"Hough {r['hough_ms']:6.2f} ms err {r['hough_px_mean']:.3f} px found {r['hough_found']} | "
                     f"speed x{r['hough_ms'] / r['full_ms']:.1f}, accuracy x{r['hough_px_mean'] / r['px_mean']:.1f}"
-                    + (f" | thesis {r['thesis_ms']:.2f} ms err {r['thesis_px_mean']:.3f} px" if "thesis_ms" in r else ""),
+                    + (f" | thesis {r['thesis_ms']:.2f} ms err {r['thesis_px_mean']:.3f} px"
+                       if "thesis_ms" in r else ""),
                     flush=True,
                 )
     camera = CameraModel.from_config(platform.camera)
     pixel = camera.project(profile.point_xy(np.array([[0.07, 0.02]])))
     plain_ms = median_time(lambda p: cast_to_surface(camera, p, profile), [pixel] * 20) * 1e3
-    cast_ms = median_time(lambda p: cast_to_surface(camera, p, profile, ball_radius=platform.ball.radius), [pixel] * 20) * 1e3
-    print(f"cast_to_surface, one pixel: {plain_ms:.3f} ms; with the perspective (blob-centroid) correction: {cast_ms:.3f} ms")
+    radius = platform.ball.radius
+    cast_ms = median_time(lambda p: cast_to_surface(camera, p, profile, ball_radius=radius), [pixel] * 20) * 1e3
+    print(
+        f"cast_to_surface, one pixel: {plain_ms:.3f} ms; "
+        f"with the perspective (blob-centroid) correction: {cast_ms:.3f} ms"
+    )
 
     print("\ntargets (clean renders; the full-frame limits are for one ball):")
     for name, balls, label, r in rows:
         if balls == 3 and label == "clean":
             print(
                 f"  {name}, 3 balls: full {r['full_ms']:.3f} ms; track {r['track_ms_per_ball']:.3f} ms/ball (<= 0.1) "
-                f"{'ok' if r['track_ms_per_ball'] <= 0.1 else 'MISS'}; vs Hough: x{r['hough_ms'] / r['full_ms']:.1f} faster, "
+                f"{'ok' if r['track_ms_per_ball'] <= 0.1 else 'MISS'}; "
+                f"vs Hough: x{r['hough_ms'] / r['full_ms']:.1f} faster, "
                 f"x{r['hough_px_mean'] / r['px_mean']:.1f} more accurate (>= 5)"
             )
         if balls == 1 and label == "clean":
@@ -198,7 +207,8 @@ def main() -> int:
                 f"track {r['track_ms_per_ball']:.3f} ms (<= 0.1) {'ok' if r['track_ms_per_ball'] <= 0.1 else 'MISS'}; "
                 f"error {r['px_mean']:.4f} px (<= 0.05) {'ok' if r['px_mean'] <= 0.05 else 'MISS'}; "
                 f"rim {r['world_rim_mm']:.4f} mm (<= 0.2) {'ok' if r['world_rim_mm'] <= 0.2 else 'MISS'}; "
-                f"vs Hough: x{r['hough_ms'] / r['full_ms']:.1f} faster, x{r['hough_px_mean'] / r['px_mean']:.1f} more accurate (>= 5)"
+                f"vs Hough: x{r['hough_ms'] / r['full_ms']:.1f} faster, "
+                f"x{r['hough_px_mean'] / r['px_mean']:.1f} more accurate (>= 5)"
             )
     return 0 if all_ok else 1
 

@@ -113,7 +113,8 @@ def test_cast_lands_on_the_surface_and_projects_back(name, region):
     # What is not the point itself is a nearer hit on the same ray (the surface hides the point).
     hidden = ~visible & np.all(np.isfinite(hits), axis=-1)
     if np.any(hidden):
-        nearer = np.linalg.norm(hits[hidden] - camera.centre, axis=-1) < np.linalg.norm(points[hidden] - camera.centre, axis=-1)
+        hit_distance = np.linalg.norm(hits[hidden] - camera.centre, axis=-1)
+        nearer = hit_distance < np.linalg.norm(points[hidden] - camera.centre, axis=-1)
         assert np.all(nearer)
 
 
@@ -213,4 +214,6 @@ def test_compiled_pixel_to_world_mapping_matches_the_numpy_path(name, preset):
         reference = cast_to_surface(camera, pixels, profile, ball_radius=ball_radius, compiled=False)
         np.testing.assert_array_equal(np.isnan(fast), np.isnan(reference))
         np.testing.assert_allclose(fast, reference, atol=1e-11, equal_nan=True)
-    assert fast.reshape(-1).size and cast_to_surface(camera, pixels.reshape(10, -1, 2), profile).shape == (10, len(pixels) // 10, 3)
+    assert fast.reshape(-1).size and (
+        cast_to_surface(camera, pixels.reshape(10, -1, 2), profile).shape == (10, len(pixels) // 10, 3)
+    )

@@ -17,7 +17,8 @@ from magman.vision.sources import ImageFolderSource, SimulatorSource, VideoFileS
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
     folder = tmp_path_factory.mktemp("frames")
-    assert main(["vision", "render", "--out", str(folder), "--count", "3", "--balls", "2", "--seed", "5", "--json"]) == 0
+    args = ["vision", "render", "--out", str(folder), "--count", "3", "--balls", "2", "--seed", "5", "--json"]
+    assert main(args) == 0
     return folder
 
 
@@ -90,7 +91,10 @@ def test_calibrate_intrinsics_from_charuco_images(tmp_path, capsys):
     from magman.vision.calibration import CharucoSpec
     from magman.vision.render import render_charuco
 
-    truth = CameraModel(K=[[790.0, 0.0, 318.0], [0.0, 792.0, 241.0], [0.0, 0.0, 1.0]], dist=[-0.15, 0.05, 0, 0, 0], R=np.eye(3), t=np.zeros(3))
+    truth = CameraModel(
+        K=[[790.0, 0.0, 318.0], [0.0, 792.0, 241.0], [0.0, 0.0, 1.0]], dist=[-0.15, 0.05, 0, 0, 0], R=np.eye(3),
+        t=np.zeros(3),
+    )
     spec = CharucoSpec((6, 4), 0.035, 0.026, "DICT_4X4_50")
     rng = np.random.default_rng(2)
     folder = tmp_path / "boards"
@@ -101,8 +105,8 @@ def test_calibrate_intrinsics_from_charuco_images(tmp_path, capsys):
         image = render_charuco(truth, rotation, centre - rotation @ np.array([0.105, 0.07, 0.0]), spec, seed=index)
         cv2.imwrite(str(folder / f"view_{index}.png"), image)
     out = tmp_path / "camera.toml"
-    args = ["vision", "calibrate", "--images", str(folder), "--board", "charuco", "--squares", "6x4", "--square", "0.035",
-            "--marker", "0.026", "--dictionary", "DICT_4X4_50", "--fix-k3", "--out", str(out)]
+    args = ["vision", "calibrate", "--images", str(folder), "--board", "charuco", "--squares", "6x4",
+            "--square", "0.035", "--marker", "0.026", "--dictionary", "DICT_4X4_50", "--fix-k3", "--out", str(out)]
     capsys.readouterr()
     assert main([*args, "--json"]) == 0
     report = json.loads(capsys.readouterr().out)["intrinsics"]
@@ -110,9 +114,12 @@ def test_calibrate_intrinsics_from_charuco_images(tmp_path, capsys):
     np.testing.assert_allclose(np.diag(CameraModel.load(out).K)[:2], [790.0, 792.0], rtol=5e-3)
     assert main([*args[:-2], "--squares", "6", "--out", str(out)]) == 2
     assert "COLUMNSxROWS" in capsys.readouterr().err
-    assert main(["vision", "charuco-board", "--out", str(tmp_path / "board.png"), "--squares", "6x4", "--square", "0.035"]) == 0
-    printed = cv2.imread(str(tmp_path / "board.png"), cv2.IMREAD_GRAYSCALE)
-    assert printed is not None and printed.shape[1] == 6 * 413 + 2 * 206  # 413 px per square at 300 dpi, half-square margins
+    board = tmp_path / "board.png"
+    board_args = ["vision", "charuco-board", "--out", str(board), "--squares", "6x4", "--square", "0.035"]
+    assert main(board_args) == 0
+    printed = cv2.imread(str(board), cv2.IMREAD_GRAYSCALE)
+    # 413 px per square at 300 dpi, half-square margins.
+    assert printed is not None and printed.shape[1] == 6 * 413 + 2 * 206
 
 
 def test_figures_thesis_ch4(tmp_path, capsys):

@@ -148,14 +148,16 @@ def test_thesis_detector_sub_pixel_and_secant_mask(renderer):
 
 def test_hough_annotator_evaluation_and_threshold_picking(renderer):
     frames, truths = [], []
-    for k, xy in enumerate(([0.0, 0.0], [0.03, 0.02], [-0.02, 0.04], [0.01, -0.045])):
+    for xy in ([0.0, 0.0], [0.03, 0.02], [-0.02, 0.04], [0.01, -0.045]):
         frame = renderer.render(centres(xy), ["blue"])
         frames.append(frame.image)
         truths.append(frame.pixels)
     annotations = [hough_annotate(image, (25, 38), max_circles=1)[:, :2] for image in frames]
     stats, vectors = error_statistics(annotations, truths, max_distance=10)
     assert stats.matched == 4 and stats.false_positives == 0 and stats.max < 2.0
-    best, table = pick_thresholds(frames, truths, DEFAULT_COLORS["blue"], 31.0, saturation_grid=(60, 120, 250), value_grid=(40,))
+    best, table = pick_thresholds(
+        frames, truths, DEFAULT_COLORS["blue"], 31.0, saturation_grid=(60, 120, 250), value_grid=(40,)
+    )
     assert len(table) == 3
     assert best.saturation_min in (60, 120)  # 250 finds nothing
     assert next(row for row in table if row["saturation_min"] == 250)["detection_rate"] == 0.0
