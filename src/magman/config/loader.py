@@ -61,16 +61,15 @@ def _read_file(path: Path) -> tuple[str, str]:
     """The text of a platform file, or a ConfigError saying why it cannot be one."""
     shown = repr(str(path))
     try:
-        if path.is_dir():
-            raise _error(f"config = {shown}: is a directory, not a platform file")
-        if not path.exists():
-            raise _error(f"config = {shown}: no such file")
-        if not path.is_file():
-            raise _error(f"config = {shown}: not a regular file")
-        with path.open("rb") as stream:
-            data = stream.read(MAX_FILE_BYTES + 1)
+        problem = ("is a directory, not a platform file" if path.is_dir() else "no such file" if not path.exists()
+                   else "not a regular file" if not path.is_file() else None)
+        if problem is None:
+            with path.open("rb") as stream:
+                data = stream.read(MAX_FILE_BYTES + 1)
     except (OSError, ValueError) as error:  # (ValueError: a NUL byte in the path)
         raise _error(f"config = {shown}: cannot be read ({getattr(error, 'strerror', None) or error})") from None
+    if problem is not None:
+        raise _error(f"config = {shown}: {problem}")
     source = str(path)
     if len(data) > MAX_FILE_BYTES:
         raise _error(f"{source}: larger than {MAX_FILE_BYTES} bytes, too large for a platform file")
