@@ -136,3 +136,17 @@ def test_deliberate_model_mismatches_stay_plausible():
     ball = BOWL.ball.model_dump()
     config.replace(BOWL, balls=[{**ball, "mass": 10 * ball["mass"]}])
     config.replace(BOWL, balls=[{**ball, "mass": 0.1 * ball["mass"], "force_scale": 10.0}])
+
+
+@pytest.mark.parametrize(
+    "sections",
+    [
+        {"coils": {"i_max": 0.6}},  # a plausible current, just beyond the field law's peak
+        {"coils": {"pitch": 0.08}},  # a possible coil, not under this bowl; 0.08 mm is no coil either
+        {"surface": {"kind": "parabolic", "parabola_coefficient": 0.1}},  # x1000 would be a cusp
+        {"camera": {"rate": 45.0}, "rates": {"control": 90.0, "plant": 90.0}},  # 90 kHz is no plant rate
+        {"plant": {"unevenness_wavelength": 0.001}},
+    ],
+)
+def test_no_unit_slip_is_suggested_where_none_explains_the_value(sections):
+    assert "?" not in refusal(BOWL, **sections)

@@ -139,7 +139,7 @@ def describe_validation_error(error: ValidationError, model: type[BaseModel]) ->
     """The first problem of a validation error as 'field = value: what is allowed'."""
     first = error.errors(include_url=False)[0]
     location = ".".join(f"[{part}]" if isinstance(part, int) else str(part) for part in first["loc"])
-    location = location.replace(".[", "[")
+    location = location.replace(".[", "[") or "platform"
     message = first["msg"].removeprefix("Value error, ").replace("Input should be", "must be")
     message = _PHRASES.get(first["type"], message)
     value = _short.repr(first.get("input"))
@@ -147,7 +147,7 @@ def describe_validation_error(error: ValidationError, model: type[BaseModel]) ->
         allowed = _allowed_keys(model, first["loc"][:-1])
         return f"{location} = {value}: unknown key (allowed: {', '.join(allowed)})"
     if first["type"] == "value_error" and " = " in message:
-        return f"{location}.{message}" if location else message
+        return message if not first["loc"] else f"{location}.{message}"
     if first["type"] == "missing":
         return f"{location}: required"
     return f"{location} = {value}: {message}"

@@ -75,7 +75,9 @@ class CoilArray(_Frozen):
         a, b = self.field_coefficients
         if b > 0 and self.i_max >= 2 * a / (3 * b):
             limit = 2 * a / (3 * b)
-            hint = plausibility.hint(self.i_max, MILLI, lambda i: i < limit, "amperes")
+            # (milliamperes only if the value is far over: 0.6 A is a plausible current just too large)
+            far_over = self.i_max > 10 * limit
+            hint = plausibility.hint(self.i_max, MILLI, lambda i: i < limit, "amperes") if far_over else ""
             raise ValueError(
                 f"i_max = {self.i_max}: must be < 2a/(3b) = {limit:.4g} A, "
                 f"where f(i)^2 = a i^2 - b i^3 stops increasing{hint}"
@@ -190,7 +192,9 @@ class Camera(_Frozen):
     @model_validator(mode="after")
     def _proper_rotation(self) -> Camera:
         rot = np.asarray(self.R)
-        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+        # (entries beyond 1 cannot belong to a rotation; checking them first keeps R R' from overflowing)
+        bounded = np.max(np.abs(rot)) <= 1 + 1e-6
+        if not bounded or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
             raise ValueError(f"R = {self.R}: must be a rotation matrix (orthonormal, det +1)")
         k = np.asarray(self.K)
         if k[0, 0] <= 0 or k[1, 1] <= 0 or not np.allclose(k[2], (0, 0, 1)):

@@ -93,12 +93,15 @@ def check_rim_rises(surface: Surface) -> None:
         def steep(coefficient: float) -> bool:
             return math.degrees(math.atan(2 * coefficient * reach)) >= MIN_RIM_SLOPE_DEG
 
+        def typical(coefficient: float) -> bool:  # a suggestion should be a usual rim, up to 45 deg
+            return steep(coefficient) and 2 * coefficient * reach <= 1
+
         if not steep(a):
             slope = math.degrees(math.atan(2 * a * reach))
             raise ValueError(
                 f"parabola_coefficient = {a}: the rim would rise to a slope of only {slope:.3g} deg at "
                 f"build_radius (at least {MIN_RIM_SLOPE_DEG:g} deg holds a ball)"
-                + hint(a, (1e3,), steep, "1/m", field_range(type(surface), "parabola_coefficient"))
+                + hint(a, (1e3,), typical, "1/m", field_range(type(surface), "parabola_coefficient"))
             )
 
 
