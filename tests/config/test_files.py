@@ -118,3 +118,17 @@ def test_other_commands_taking_a_platform_file_refuse_the_same_way(tmp_path, cap
     argv = ["simulate", "free", "--preset", bad, "--state", "0.01", "0", "0", "0", "--duration", "0.1"]
     code, err = check(capsys, *argv)
     assert code == 2 and "coils.pitch = 25" in err
+
+
+def test_read_toml_file_applies_the_same_guards(tmp_path):
+    from magman.config.loader import read_toml_file
+    from magman.errors import ConfigError
+
+    assert read_toml_file(write(tmp_path / "camera.toml", "rate = 45.0\n")) == {"rate": 45.0}
+    for case in ("not-utf8", "deep-arrays", "huge-array"):
+        make, expected = CASES[case]
+        with pytest.raises(ConfigError) as info:
+            read_toml_file(make(tmp_path / f"{case}.toml"))
+        assert expected in str(info.value)
+    with pytest.raises(ConfigError, match="is a directory"):
+        read_toml_file(tmp_path)

@@ -81,6 +81,30 @@ def _read_file(path: Path) -> tuple[str, str]:
     return text.removeprefix("\ufeff"), source
 
 
+def _parse(text: str, source: str) -> dict[str, Any]:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise _error(f"{source}: not valid TOML ({error})") from None
+    except RecursionError:
+        raise _error(f"{source}: arrays or inline tables nested too deeply to parse; a platform needs 4 "
+                     "levels") from None
+    except ValueError as error:  # e.g. an integer of more digits than Python converts
+        raise _error(f"{source}: not valid TOML ({str(error).split(';')[0]})") from None
+    check_shape(data, source)
+    return data
+
+
+def read_toml_file(path: str | Path) -> dict[str, Any]:
+    """A small TOML file's data, with every way it can fail as a one-line :class:`ConfigError`.
+
+    The guards of platform files (a regular file of at most :data:`MAX_FILE_BYTES`, UTF-8, TOML,
+    nesting and array lengths) for other hand-written TOML files, such as camera files.
+    """
+    text, source = _read_file(Path(path))
+    return _parse(text, source)
+
+
 def _read_toml(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
@@ -91,15 +115,7 @@ def _read_toml(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
             raise _error(f"preset = {name!r}: unknown (allowed: {', '.join(preset_names())}, or a .toml file)")
         text = resources.files(PRESET_PACKAGE).joinpath(f"{name}.toml").read_text(encoding="utf-8")
         source = name
-    try:
-        return tomllib.loads(text), source
-    except tomllib.TOMLDecodeError as error:
-        raise _error(f"{source}: not valid TOML ({error})") from None
-    except RecursionError:
-        raise _error(f"{source}: arrays or inline tables nested too deeply to parse; a platform needs 4 "
-                     "levels") from None
-    except ValueError as error:  # e.g. an integer of more digits than Python converts
-        raise _error(f"{source}: not valid TOML ({str(error).split(';')[0]})") from None
+    return _parse(text, source), source
 
 
 def check_shape(data: Any, source: str = "config") -> None:
