@@ -1,4 +1,4 @@
-"""Force allocation (contract A): optimality against an independent solver, exclusion, several balls,
+"""Force allocation: optimality against an independent solver, exclusion, several balls,
 constraints, saturation, invalid input, and bounds for any input (hypothesis)."""
 
 import math
@@ -83,7 +83,8 @@ def test_hot_path_force_matrix_equals_the_coil_model():
             z = rng.uniform(0.01, 0.03, balls)
             expected = model.force_matrix(p, z).reshape(2 * balls, -1)
             np.testing.assert_allclose(allocator.force_matrix(p, z), expected, rtol=1e-13, atol=0)
-            np.testing.assert_allclose(allocator.force_matrix(p), model.force_matrix(p).reshape(2 * balls, -1), rtol=1e-13)
+            flat = model.force_matrix(p).reshape(2 * balls, -1)
+            np.testing.assert_allclose(allocator.force_matrix(p), flat, rtol=1e-13)
 
 
 def test_reference_scale_is_the_peak_single_coil_force(one):
@@ -206,7 +207,7 @@ def test_active_set_optimum_is_exact_and_independent_of_the_warm_start(balls):
 
 def test_active_set_hands_a_problem_it_cannot_finish_to_daqp():
     normal, capped = Allocator(PLATFORM, 2), Allocator(PLATFORM, 2)
-    capped._active_set_iterations = 1  # most problems need more: the screened DAQP QP takes them
+    capped.active_set_iterations = 1  # most problems need more: the screened DAQP QP takes them
     rng = np.random.default_rng(8)
     positions, forces = random_cases(rng, 100, 2)
     for p, F in zip(positions, forces):
@@ -428,7 +429,7 @@ def test_wrong_shapes_are_programming_errors(one):
         one.solve(np.zeros((1, 2)), np.zeros((1, 3)))
 
 
-def test_allocate_function_follows_contract_a():
+def test_allocate_function_returns_the_documented_shapes():
     result = allocate(PLATFORM, np.array([[0.01, 0.0]]), np.array([[0.03, 0.0]]))
     K = PLATFORM.coil_positions.shape[0]
     assert result.u.shape == result.w.shape == result.current.shape == (K,)

@@ -1,4 +1,4 @@
-"""What every one-ball estimator offers the loop (interfaces.md, contract E).
+"""What every one-ball estimator offers the loop.
 
 An estimator runs at the control period T_s. Each control step the loop calls
 
@@ -16,9 +16,8 @@ rows [position, velocity(, bias acceleration)], columns [x, y].
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-
 import math
+from abc import ABC, abstractmethod
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
