@@ -163,7 +163,7 @@ def main() -> None:
         wall, record, cpu = time_episode(platform, factory(), repeats)
         rows.append((label, np.median(steps), np.percentile(steps, 99), wall, record, cpu))
     print(f"one control step (estimator + controller + allocation), {len(steps)} steps of oscillate-natural:")
-    for label, median, p99, wall, _, _ in rows:
+    for label, median, p99, _wall, _, _ in rows:
         print(f"  {label:36s} median {median * 1e6:8.1f} us   p99 {p99 * 1e6:8.1f} us")
     single = time_control_steps(platform, None, "delay")
     print(f"  {'same, one delay-compensated estimator':36s} median {np.median(single) * 1e6:8.1f} us   "

@@ -81,7 +81,7 @@ def serial_round_trip(count: int) -> dict:
     with tempfile.TemporaryDirectory() as folder, EmulatedDevice(16, trace=Path(folder) / "t.jsonl") as device:
         driver = SerialCoilDriver(device.port, 16, reply_timeout=0.1).open()
         rng = np.random.default_rng(0)
-        for i in range(50):
+        for _ in range(50):
             driver.send(rng.random(16))
         for i in range(count):
             reply = driver.send(rng.random(16))

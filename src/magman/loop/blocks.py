@@ -133,7 +133,8 @@ class Estimate:
         return self.positions.shape[0]
 
     def __repr__(self) -> str:
-        return f"Estimate(time={self.time!r}, positions={self.positions.tolist()}, velocities={self.velocities.tolist()})"
+        return (f"Estimate(time={self.time!r}, positions={self.positions.tolist()}, "
+                f"velocities={self.velocities.tolist()})")
 
 
 class Block(ABC):

@@ -187,9 +187,11 @@ class CameraBlock(Block):
         self.latency = float(cam.latency if latency is None else latency)
         self.assumed_latency = float(cam.latency if assumed_latency is None else assumed_latency)
         if not 0 <= self.exposure < float(self.frame_period):
-            raise ValueError(f"exposure = {self.exposure}: must be in [0, frame period {float(self.frame_period):.6g} s)")
+            raise ValueError(
+                f"exposure = {self.exposure}: must be in [0, frame period {float(self.frame_period):.6g} s)")
         if self.latency < self.exposure:
-            raise ValueError(f"latency = {self.latency}: must be >= exposure = {self.exposure} (the frame must end first)")
+            raise ValueError(
+                f"latency = {self.latency}: must be >= exposure = {self.exposure} (the frame must end first)")
         if noise < 0 or not np.isfinite(noise):
             raise ValueError(f"noise = {noise}: must be finite and >= 0")
         if not 0 <= drop_probability < 1:
@@ -236,7 +238,8 @@ class CameraBlock(Block):
     @staticmethod
     def no_measurement(ball_count: int = 1) -> Measurement:
         """The placeholder held before the first frame arrives (sequence -1, NaN positions)."""
-        return Measurement(sequence=-1, time=float("nan"), arrival=float("nan"), positions=np.full((ball_count, 2), np.nan))
+        return Measurement(sequence=-1, time=float("nan"), arrival=float("nan"),
+                           positions=np.full((ball_count, 2), np.nan))
 
     # --- the frame pipeline -------------------------------------------------------------------------
     def _start_frame(self, t: float) -> None:

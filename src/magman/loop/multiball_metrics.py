@@ -190,7 +190,8 @@ def scenario_metrics(run: MultiBallRun) -> dict:
         phase_lags_deg=np.degrees(run.lags).tolist(),
         held_time=held,
         amplitude_m=amplitudes(t, axial).tolist(),
-        success=bool(np.isfinite(ts) and ts <= SYNC_DEADLINE and held >= min(HOLD_REQUIRED, t[-1] - SYNC_DEADLINE - 1e-9)
+        success=bool(np.isfinite(ts) and ts <= SYNC_DEADLINE
+                     and held >= min(HOLD_REQUIRED, t[-1] - SYNC_DEADLINE - 1e-9)
                      and metrics["collisions"] == 0 and not escaped),
     )
     return metrics

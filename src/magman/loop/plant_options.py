@@ -49,7 +49,8 @@ def parse_plant_options(items: Iterable[str], base: PlantMismatch | None = None)
             changes["plant"] = text
             continue
         if key not in PLANT_KEYS:
-            raise MagmanError(f"--plant {key} = {text!r}: unknown key (allowed: {', '.join([*PLANT_KEYS, *FLAG_KEYS])})")
+            allowed = ", ".join([*PLANT_KEYS, *FLAG_KEYS])
+            raise MagmanError(f"--plant {key} = {text!r}: unknown key (allowed: {allowed})")
         name, low, high, inclusive, meaning = PLANT_KEYS[key]
         try:
             value = float(text)

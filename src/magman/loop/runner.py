@@ -75,7 +75,8 @@ class PlantMismatch:
     def plant_platform(self, platform):
         """The platform the simulator uses (the controller keeps ``platform``)."""
         balls = [
-            ball.model_copy(update={"mass": ball.mass * self.mass_scale, "force_scale": ball.force_scale * self.force_scale})
+            ball.model_copy(update={"mass": ball.mass * self.mass_scale,
+                                    "force_scale": ball.force_scale * self.force_scale})
             for ball in platform.balls
         ]
         plant_changes: dict[str, Any] = {}
@@ -96,7 +97,8 @@ class PlantMismatch:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-def simulated_plant(plant_platform, initial_states, *, plant: str = "realistic", seed: int = 0, period=None) -> PlantBlock:
+def simulated_plant(plant_platform, initial_states, *, plant: str = "realistic", seed: int = 0,
+                    period=None) -> PlantBlock:
     """A :class:`PlantBlock` of ``magman.dynamics.PlantSimulator`` from (B, 5) initial states."""
     from magman.dynamics import PlantSimulator
 

@@ -166,14 +166,16 @@ def _oscillate_reference(platform, rng) -> Task:
 
     controller = ReferenceOscillation(platform, TARGET_SPEED, 0.0, gains=cross_axis_gains(platform, ALONG_BANDWIDTH),
                                       cross_gains=cross_axis_gains(platform))
-    return Task(controller, _at_rest(random_flat_point(platform, rng)), "oscillation", 0.0, TARGET_SPEED, settle_time=6.0)
+    return Task(controller, _at_rest(random_flat_point(platform, rng)), "oscillation", 0.0, TARGET_SPEED,
+                settle_time=6.0)
 
 
 def _oscillate_natural(platform, rng) -> Task:
     from magman.control.oscillation import NaturalOscillation
 
     controller = NaturalOscillation(platform, TARGET_SPEED, 0.0, cross_gains=cross_axis_gains(platform))
-    return Task(controller, _at_rest(random_flat_point(platform, rng)), "oscillation", 0.0, TARGET_SPEED, settle_time=6.0)
+    return Task(controller, _at_rest(random_flat_point(platform, rng)), "oscillation", 0.0, TARGET_SPEED,
+                settle_time=6.0)
 
 
 def _track(path_factory) -> Callable[[Any, np.random.Generator], Task]:

@@ -59,7 +59,8 @@ class LatenessSummary:
         us = 1e6
         return (
             f"{self.ticks} ticks at {1 / self.period:.0f} Hz over {self.wall:.2f} s: lateness median "
-            f"{self.lateness_median * us:.0f} us, p99 {self.lateness_p99 * us:.0f} us, max {self.lateness_max * us:.0f} us; "
+            f"{self.lateness_median * us:.0f} us, p99 {self.lateness_p99 * us:.0f} us, "
+            f"max {self.lateness_max * us:.0f} us; "
             f"work median {self.work_median * us:.0f} us, p99 {self.work_p99 * us:.0f} us; missed {self.missed}, "
             f"overruns {self.overruns}; CPU {100 * self.cpu_share:.0f} % (work {100 * self.work_share:.0f} %)"
         )

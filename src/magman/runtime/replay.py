@@ -132,7 +132,8 @@ def _logged_applied(control: dict[str, np.ndarray], ball_count: int) -> np.ndarr
                      for b in range(ball_count)], axis=1)
 
 
-def replay(run: Any, *, estimator: str | None = None, scenario: str | None = None, seed: int | None = None) -> ReplayResult:
+def replay(run: Any, *, estimator: str | None = None, scenario: str | None = None,
+           seed: int | None = None) -> ReplayResult:
     """Replay a run (an :class:`magman.io.Run`) with the scenario's control stack (estimator changeable)."""
     from magman.loop.channels import ball_column, ball_count_of
     from magman.loop.scenarios import get_scenario
@@ -183,8 +184,8 @@ def replay(run: Any, *, estimator: str | None = None, scenario: str | None = Non
         "frames": int(len(run.channels["camera"]["sequence"])),
         "estimate_difference_rms": _rms(pair(out, "x_est", "y_est") - pair(control, "x_est", "y_est")),
         "force_difference_rms": _rms(pair(out, "fx_desired", "fy_desired") - pair(control, "fx_desired", "fy_desired")),
-        "estimate_difference_max": float(np.nanmax(np.abs(pair(out, "x_est", "y_est") - pair(control, "x_est", "y_est")),
-                                                   initial=0.0)),
+        "estimate_difference_max": float(np.nanmax(
+            np.abs(pair(out, "x_est", "y_est") - pair(control, "x_est", "y_est")), initial=0.0)),
     }
     plant = run.channels.get("plant")
     if plant is not None and len(plant["t"]) > 1:

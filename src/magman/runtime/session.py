@@ -295,7 +295,8 @@ class WallClockExecutor:
                 outputs = block.step(t, board)
                 if outputs:
                     board.update(outputs)
-        scratch = LoopRecorder.for_diagram(self.diagram, capacity=16, coil_count=self.coil_count)  # the recorder's kernels compile here
+        # the recorder's kernels compile here, not in tick 0
+        scratch = LoopRecorder.for_diagram(self.diagram, capacity=16, coil_count=self.coil_count)
         scratch.reset(board, 0.0)
         for i in range(2):
             scratch.record(i * self.period, board)

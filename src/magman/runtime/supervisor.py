@@ -185,7 +185,8 @@ class Supervisor:
         if found < self.ball_count:
             self._lost += 1
             if self._lost >= limits.lost_frames:
-                what = f"ball {self.ball}" if self.ball_count == 1 else f"{self.ball_count - found} of {self.ball_count} balls"
+                what = (f"ball {self.ball}" if self.ball_count == 1
+                        else f"{self.ball_count - found} of {self.ball_count} balls")
                 self.trip(t, "ball-lost", f"{what} not found in {self._lost} frame(s)")
             return self.tripped
         self._lost = 0
