@@ -146,3 +146,15 @@ def test_several_balls_run_on_the_wall_clock_and_replay_exactly(tmp_path, capsys
     # 'latest' is the run itself again, not the replay just written
     assert main(["replay", "latest", "--root", str(tmp_path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["replay_of"] == run["run_folder"]
+
+
+def test_a_serial_run_refuses_more_coils_than_the_protocol_carries_before_anything_starts(tmp_path, capsys):
+    platform = config.load("filip2015")
+    big = config.replace(platform, coils={"rows": 9, "columns": 8, "pitch": 0.011})
+    path = tmp_path / "big.toml"
+    path.write_text(config.to_toml(big))
+    assert main(["run", "--preset", str(path), "--coils", "serial:/dev/no-such-port", "--out", str(tmp_path / "runs"),
+                 "--duration", "1"]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "72 coils" in error[0]
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())

@@ -83,6 +83,10 @@ def run_command(
     platform = scenario.prepare(config.load(preset))
     if rate is not None:
         platform = with_control_rate(platform, rate, serial=parse_coils_spec(coils)[0] == "serial")
+    if parse_coils_spec(coils)[0] == "serial":  # refused before any port is opened or run folder made
+        from magman.runtime.protocol import MagmanProtocol
+
+        config.check_serial_coil_count(platform, MagmanProtocol.MAX_COILS)
     mismatch = parse_plant_options(plant, scenario.mismatch)
     limits = SafetyLimits.for_platform(platform, frame_timeout_periods=frame_timeout)
     if region is not None:
