@@ -81,7 +81,8 @@ def profile_command(
     r = np.linspace(0.0, 3 * platform.coils.pitch, 60001)
     magnitude = single_coil_profile(platform, r)
     peak = int(np.argmax(magnitude))
-    table = {f"{d * 1e3:g} mm": float(f) for d, f in zip(PROFILE_DISTANCES, single_coil_profile(platform, np.array(PROFILE_DISTANCES)))}
+    table = {f"{d * 1e3:g} mm": float(f)
+             for d, f in zip(PROFILE_DISTANCES, single_coil_profile(platform, np.array(PROFILE_DISTANCES)))}
     summary = {
         "peak_force": float(magnitude[peak]),
         "peak_distance": float(r[peak]),
@@ -174,7 +175,8 @@ def field_command(
 def performance_command(
     preset: str = typer.Option("filip2015", "--preset", "-p", help="Preset name or platform TOML file."),
     path: str = typer.Option("all", "--path", help=f"One of {', '.join(PATHS)}, or all (the best is reported)."),
-    plot: Path = typer.Option(None, "--plot", help="Write the pass (path over the coils, speed) of the reported path (PNG)."),
+    plot: Path = typer.Option(None, "--plot",
+                              help="Write the pass (path over the coils, speed) of the reported path (PNG)."),
     json_output: bool = typer.Option(False, "--json", help="Print SI values as JSON."),
 ) -> None:
     """Exit speed of a ball from rest over the optimally excited array, and the height it climbs (eqs. 2.4-2.5)."""

@@ -2,8 +2,8 @@
 
 The thesis's headline task: a ball on the filip2015 bowl brought from rest into steady natural
 oscillations along x (energy pumping, cross axis held at 0) through the slow, late camera and the
-latency-adaptive bank of delay-compensated estimators, for 30 s against the realistic plant; prints the metrics table and
-writes a run folder (signals, config, metrics.json, summary.png).
+latency-adaptive bank of delay-compensated estimators, for 30 s against the realistic plant; prints the
+metrics table and writes a run folder (signals, config, metrics.json, summary.png).
 """
 
 from __future__ import annotations

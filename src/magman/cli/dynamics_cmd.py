@@ -56,7 +56,8 @@ def free(
         ("final vx, vy", f"{final[2]:.4f}, {final[3]:.4f}", "m/s"),
         ("final spin s", float(final[4]), "rad/s"),
         ("energy start / end", f"{result.energy[0, 0]:.6g} / {result.energy[-1, 0]:.6g}", "J"),
-        ("escaped", f"{bool(result.escaped[0])}" + (f" at t = {result.escape_time[0]:.4f} s" if result.escaped[0] else ""), ""),
+        ("escaped",
+         f"{bool(result.escaped[0])}" + (f" at t = {result.escape_time[0]:.4f} s" if result.escaped[0] else ""), ""),
         ("max slip ratio (demand / mu_s)", float(result.max_slip_ratio[0]), ""),
     ]
     if out is not None:

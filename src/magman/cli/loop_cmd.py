@@ -138,7 +138,8 @@ def _register(name: str, summary: str, default_preset: str, default_duration: fl
                                                   f"(compensated, nominal latency), observer, reset (one ball); "
                                                   f"default {default_estimator}."),
         vision: bool = typer.Option(False, "--vision",
-                                    help="Render frames and run the real detector in the loop (slow; noise defaults to 0)."),
+                                    help="Render frames and run the real detector in the loop (slow; noise "
+                                         "defaults to 0)."),
     ) -> None:
         simulate_scenario(name, preset=preset, duration=duration, seed=seed, plant=plant, out=out,
                           json_output=json_output, estimator=estimator, vision=vision)

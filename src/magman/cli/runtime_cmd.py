@@ -165,7 +165,8 @@ def replay_command(
     run: str = typer.Argument(..., help="Run folder, its name under --root, a unique part of it, or 'latest'."),
     root: Path | None = typer.Option(None, "--root", help=ROOT_HELP),
     estimator: str | None = typer.Option(None, "--estimator", help="Estimator to replay (default: the run's)."),
-    scenario: str | None = typer.Option(None, "--scenario", help="Task whose controller to replay (default: the run's)."),
+    scenario: str | None = typer.Option(None, "--scenario", help="Task whose controller to replay (default: the "
+                                        "run's)."),
     out: Path | None = typer.Option(None, "--out", help="Where to write the replay's run folder (default --root)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
 ) -> None:
@@ -277,7 +278,8 @@ def runs_show(
 def runs_export(
     run: str = typer.Argument(..., help="Run folder, its name under --root, a unique part of it, or 'latest'."),
     format: str = typer.Option("csv", "--format", help="csv (a folder of CSV files) or mat (one MATLAB file)."),
-    out: Path | None = typer.Option(None, "--out", help="Target folder (csv) or .mat file (default: in the run folder)."),
+    out: Path | None = typer.Option(None, "--out", help="Target folder (csv) or .mat file (default: in the run "
+                                    "folder)."),
     root: Path | None = typer.Option(None, "--root", help=ROOT_HELP),
 ) -> None:
     """Export a run to CSV files or a MATLAB .mat file."""

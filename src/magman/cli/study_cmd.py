@@ -79,7 +79,8 @@ def merge_study(out: Path, scenario: str) -> tuple[list[dict], dict]:
         writer = csv.writer(fh)
         writer.writerow(columns + ["amplitude_m"])
         for r in rows:
-            writer.writerow([r.get(c) for c in columns] + [" ".join(f"{a:.4f}" for a in r.get("amplitude_m") or [] if a is not None)])
+            writer.writerow([r.get(c) for c in columns]
+                            + [" ".join(f"{a:.4f}" for a in r.get("amplitude_m") or [] if a is not None)])
     def values(key):
         return np.array([np.nan if r.get(key) is None else float(r[key]) for r in rows])
     summary = {
@@ -95,7 +96,8 @@ def merge_study(out: Path, scenario: str) -> tuple[list[dict], dict]:
         summary.update(
             synchronized_15s=int(np.sum(st <= 15.0)),
             sync_time_median=float(np.nanmedian(st)) if np.isfinite(st).any() else None,
-            phase_error_median_deg=float(np.nanmedian(values("phase_error_deg"))) if np.isfinite(values("phase_error_deg")).any() else None,
+            phase_error_median_deg=(float(np.nanmedian(values("phase_error_deg")))
+                                    if np.isfinite(values("phase_error_deg")).any() else None),
         )
     (out / f"{scenario}-summary.json").write_text(to_json(summary))
     import matplotlib.pyplot as plt
@@ -155,7 +157,8 @@ def _print_seed_table(scenario: str, rows: list[dict]) -> None:
     for key in keys:
         table.add_column(key, justify="right")
     for r in rows:
-        table.add_row(*("-" if r.get(k) is None else f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]) for k in keys))
+        table.add_row(*("-" if r.get(k) is None else f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k])
+                        for k in keys))
     console.print(table)
 
 

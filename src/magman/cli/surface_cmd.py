@@ -130,7 +130,8 @@ def design_command(
             ("slip-limit angle atan(mu_s (1+k)/k)", math.degrees(design.slip_limit), "deg"),
             ("climb height at the coils' 0.75 m/s (eq. 2.5)",
              float(climb_height(THESIS_EXIT_SPEED, design.inertia_factor)) * 1e3, "mm"),
-            ("first design (r_s = 50 mm): reaches alpha_max at", summary["first_design_radius_at_alpha_max"] * 1e3, "mm"),
+            ("first design (r_s = 50 mm): reaches alpha_max at",
+             summary["first_design_radius_at_alpha_max"] * 1e3, "mm"),
             ("first design: height there", summary["first_design_height_at_alpha_max"] * 1e3, "mm"),
             ("first design: centre rise to vertical", summary["first_design_h_max_centre"] * 1e3, "mm"),
         ],
@@ -194,7 +195,8 @@ def design_checks(platform, spec, build_volume_mm) -> list[dict]:
     hole_rho = float(np.hypot(*spec.hole_centres[0]))
     boss_ok = hole_rho + spec.boss_diameter / 2 <= support.rho_max
     add("mounting bosses inside the shell", "pass" if boss_ok else "fail", hole_rho + spec.boss_diameter / 2,
-        float(support.rho_max), "m", f"hole square {spec.hole_square * 1e3:g} mm, bosses {spec.boss_diameter * 1e3:g} mm")
+        float(support.rho_max), "m",
+        f"hole square {spec.hole_square * 1e3:g} mm, bosses {spec.boss_diameter * 1e3:g} mm")
     return checks
 
 
@@ -237,14 +239,16 @@ def export_command(
     preset: str = typer.Option("filip2015", "--preset", "-p", help="Preset name or platform TOML file."),
     wall_mm: float = typer.Option(2.0, "--wall", help="Shell wall thickness along the normal (mm)."),
     link_length_mm: float = typer.Option(25.0, "--link-length", help="Peg centre distance of the link (mm)."),
-    pegs: str = typer.Option("opposite", "--pegs", help="Link pegs on 'opposite' faces (thesis joint) or the 'same' face."),
+    pegs: str = typer.Option("opposite", "--pegs",
+                             help="Link pegs on 'opposite' faces (thesis joint) or the 'same' face."),
     build_volume: str = typer.Option(",".join(f"{v:g}" for v in ULTIMAKER2_BUILD_VOLUME_MM), "--build-volume",
                                      help="Printer build volume x,y,z (mm)."),
     json_output: bool = typer.Option(False, "--json", help="Print the part reports as JSON."),
 ) -> None:
     """Write binary STL files (mm): surface_shell.stl (with 4 blind mounting holes) and link.stl.
 
-    Reports each part's bounding box against the build volume and its largest overhang (angle of downward faces from the vertical). Exit status 1 if a part does not fit.
+    Reports each part's bounding box against the build volume and its largest overhang (angle of downward faces \
+from the vertical). Exit status 1 if a part does not fit.
     """
     from magman.geometry.mesh import print_report
     from magman.geometry.parts import LinkSpec, ShellSpec, build_link, build_shell, export_stl

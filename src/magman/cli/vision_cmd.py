@@ -54,11 +54,17 @@ def _colors(text: str | None) -> list[str] | None:
 @vision_app.command("detect")
 def detect_command(
     images: list[Path] = typer.Argument(..., help="Image files (BGR/PNG/JPEG...)."),
-    camera_file: Path | None = typer.Option(None, "--camera", help="Camera TOML (K, dist, R, t...); default: the preset's camera."),
-    preset: str = typer.Option("filip2015", "--preset", help="Platform preset or TOML (surface and ball radius for the world centre)."),
-    balls: int | None = typer.Option(None, "--balls", min=1, max=16, help="At most this many balls per image (default 4)."),
-    colors: str | None = typer.Option(None, "--colors", help="Comma-separated ball colours, one per ball (default: any of blue, red, green, yellow)."),
-    thresholds: str = typer.Option("default", "--thresholds", help="Colour threshold preset: default, permissive, strict."),
+    camera_file: Path | None = typer.Option(None, "--camera",
+                                            help="Camera TOML (K, dist, R, t...); default: the preset's camera."),
+    preset: str = typer.Option("filip2015", "--preset",
+                               help="Platform preset or TOML (surface and ball radius for the world centre)."),
+    balls: int | None = typer.Option(None, "--balls", min=1, max=16,
+                                     help="At most this many balls per image (default 4)."),
+    colors: str | None = typer.Option(None, "--colors",
+                                      help="Comma-separated ball colours, one per ball (default: any of blue, red, "
+                                           "green, yellow)."),
+    thresholds: str = typer.Option("default", "--thresholds",
+                                   help="Colour threshold preset: default, permissive, strict."),
     detector: str = typer.Option("tracker", "--detector", help="tracker (fast sub-pixel) or thesis (row/column sums)."),
     json_output: bool = typer.Option(False, "--json", help="Print JSON: one object per image."),
 ) -> None:
@@ -75,9 +81,11 @@ def detect_command(
     for path in images:
         image = _read_image(path)
         if image.shape[1] != camera.resolution[0] or image.shape[0] != camera.resolution[1]:
-            raise MagmanError(f"{path}: {image.shape[1]}x{image.shape[0]} px but the camera is {camera.resolution[0]}x{camera.resolution[1]}")
+            raise MagmanError(f"{path}: {image.shape[1]}x{image.shape[0]} px but the camera is "
+                              f"{camera.resolution[0]}x{camera.resolution[1]}")
         if detector == "tracker":
-            found = detect_balls(image, wanted, max_balls=balls, camera=camera, profile=profile, ball_radius=radius, preset=thresholds)
+            found = detect_balls(image, wanted, max_balls=balls, camera=camera, profile=profile, ball_radius=radius,
+                                 preset=thresholds)
         elif detector == "thesis":
             pixel_radius = float(camera.sphere_pixel_radius(np.zeros(3), radius))
             found = thesis_detect(image, wanted or ["blue", "red", "green", "yellow"], pixel_radius, preset=thresholds)
@@ -90,13 +98,15 @@ def detect_command(
             raise MagmanError(f"detector = {detector!r}: must be tracker or thesis")
         results.append({
             "image": str(path),
-            "balls": [{k: v for k, v in d.as_dict().items() if k in ("color", "u", "v", "x", "y", "z", "quality")} for d in found],
+            "balls": [{k: v for k, v in d.as_dict().items() if k in ("color", "u", "v", "x", "y", "z", "quality")}
+                      for d in found],
         })
     if json_output:
         print_json(results)
         return
     for result in results:
-        rows = [[b["color"], f"{b['u']:.2f}", f"{b['v']:.2f}", f"{b['x'] * 1e3:.2f}", f"{b['y'] * 1e3:.2f}", f"{b['z'] * 1e3:.2f}", f"{b['quality']:.2f}"]
+        rows = [[b["color"], f"{b['u']:.2f}", f"{b['v']:.2f}", f"{b['x'] * 1e3:.2f}", f"{b['y'] * 1e3:.2f}",
+                 f"{b['z'] * 1e3:.2f}", f"{b['quality']:.2f}"]
                 for b in result["balls"]]
         _table(result["image"], [["colour", "u px", "v px", "x mm", "y mm", "z mm", "quality"], *rows])
 
@@ -106,7 +116,8 @@ def _grid(text: str, name: str, what: str, minimum: int) -> tuple[int, int]:
     try:
         columns, rows = (int(x) for x in text.lower().split("x"))
     except ValueError:
-        raise MagmanError(f"{name} = {text!r}: must be COLUMNSxROWS of {what}, e.g. {minimum + 5}x{minimum + 2}") from None
+        raise MagmanError(f"{name} = {text!r}: must be COLUMNSxROWS of {what}, "
+                          f"e.g. {minimum + 5}x{minimum + 2}") from None
     if columns < minimum or rows < minimum:
         raise MagmanError(f"{name} = {text!r}: needs at least {minimum}x{minimum} {what}")
     return columns, rows
@@ -119,20 +130,25 @@ def _pattern(text: str) -> tuple[int, int]:
 @vision_app.command("calibrate")
 def calibrate_command(
     out: Path = typer.Option(..., "--out", help="Camera TOML to write."),
-    images: Path | None = typer.Option(None, "--images", help="Folder of chessboard or ChArUco images for the intrinsics (K, dist)."),
+    images: Path | None = typer.Option(None, "--images",
+                                       help="Folder of chessboard or ChArUco images for the intrinsics (K, dist)."),
     board: str = typer.Option("chessboard", "--board", help="Calibration target in --images: chessboard or charuco."),
     pattern: str = typer.Option("9x6", "--pattern", help="Inner corners of the chessboard, COLUMNSxROWS."),
     squares: str = typer.Option("7x5", "--squares", help="ChArUco board: squares COLUMNSxROWS."),
     square: float = typer.Option(0.02, "--square", min=1e-4, help="Chessboard or ChArUco square size (m)."),
-    marker: float | None = typer.Option(None, "--marker", min=1e-5, help="ChArUco marker size (m); default 0.75 of the square."),
+    marker: float | None = typer.Option(None, "--marker", min=1e-5,
+                                        help="ChArUco marker size (m); default 0.75 of the square."),
     dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="ChArUco ArUco dictionary (OpenCV name)."),
-    markers: Path | None = typer.Option(None, "--markers", help="CSV u,v,x,y,z of markers at known world points, for the pose (R, t)."),
-    camera_file: Path | None = typer.Option(None, "--camera", help="Start from this camera (intrinsics if no --images, timing)."),
+    markers: Path | None = typer.Option(None, "--markers",
+                                        help="CSV u,v,x,y,z of markers at known world points, for the pose (R, t)."),
+    camera_file: Path | None = typer.Option(None, "--camera",
+                                            help="Start from this camera (intrinsics if no --images, timing)."),
     preset: str = typer.Option("filip2015", "--preset", help="Platform preset whose camera is the default start."),
     fix_k3: bool = typer.Option(False, "--fix-k3", help="Keep k3 = 0 (advisable with few or flat views)."),
     json_output: bool = typer.Option(False, "--json", help="Print the report as JSON."),
 ) -> None:
-    """Calibrate intrinsics from chessboard or ChArUco images and/or the platform pose from markers; report reprojection errors."""
+    """Calibrate intrinsics from chessboard or ChArUco images and/or the platform pose from markers; \
+report reprojection errors."""
     from magman.vision.calibration import (
         CharucoSpec,
         calibrate_intrinsics,
@@ -154,7 +170,8 @@ def calibrate_command(
         if not frames:
             raise MagmanError(f"{images}: no images")
         if board == "charuco":
-            spec = CharucoSpec(_grid(squares, "squares", "squares", 3), square, 0.75 * square if marker is None else marker, dictionary)
+            spec = CharucoSpec(_grid(squares, "squares", "squares", 3), square,
+                               0.75 * square if marker is None else marker, dictionary)
             intrinsics = calibrate_intrinsics_charuco(frames, spec, fix_k3=fix_k3)
         else:
             intrinsics = calibrate_intrinsics(frames, _pattern(pattern), square, fix_k3=fix_k3)
@@ -172,11 +189,12 @@ def calibrate_command(
         pixels, world = read_markers(markers)
         pose = pose_from_markers(camera, pixels, world)
         camera = camera.with_pose(pose.R, pose.t)
-        report["pose"] = {"markers": len(pixels), "rms_px": pose.rms, "max_px": float(pose.errors.max()), "R": pose.R, "t": pose.t,
-                          "camera_centre": camera.centre}
+        report["pose"] = {"markers": len(pixels), "rms_px": pose.rms, "max_px": float(pose.errors.max()), "R": pose.R,
+                          "t": pose.t, "camera_centre": camera.centre}
         if len(pixels) >= 4:
             _, plane_errors = fit_plane_homography(pixels, world[:, :2])
-            report["thesis_homography"] = {"rms_px": float(np.sqrt(np.mean(plane_errors**2))), "max_px": float(plane_errors.max()),
+            report["thesis_homography"] = {"rms_px": float(np.sqrt(np.mean(plane_errors**2))),
+                                           "max_px": float(plane_errors.max()),
                                            "note": "plane homography fitted to the same markers (ignores their height)"}
     camera.save(out)
     if json_output:
@@ -185,7 +203,8 @@ def calibrate_command(
     rows = []
     if "intrinsics" in report:
         r = report["intrinsics"]
-        rows.append([f"intrinsics ({r['board']})", f"{r['used']}/{r['images']} boards", f"{r['rms_px']:.3f}", f"{r['worst_view_px']:.3f}"])
+        rows.append([f"intrinsics ({r['board']})", f"{r['used']}/{r['images']} boards", f"{r['rms_px']:.3f}",
+                     f"{r['worst_view_px']:.3f}"])
     if "pose" in report:
         r = report["pose"]
         rows.append(["pose (solvePnP)", f"{r['markers']} markers", f"{r['rms_px']:.3f}", f"{r['max_px']:.3f}"])
@@ -201,7 +220,8 @@ def charuco_board_command(
     out: Path = typer.Option(..., "--out", help="Image file to write (PNG), for printing."),
     squares: str = typer.Option("7x5", "--squares", help="Squares COLUMNSxROWS."),
     square: float = typer.Option(0.03, "--square", min=1e-4, help="Square size (m) when printed at --dpi."),
-    marker: float | None = typer.Option(None, "--marker", min=1e-5, help="Marker size (m); default 0.75 of the square."),
+    marker: float | None = typer.Option(None, "--marker", min=1e-5,
+                                        help="Marker size (m); default 0.75 of the square."),
     dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="ArUco dictionary (OpenCV name)."),
     dpi: float = typer.Option(300.0, "--dpi", min=50.0, help="Print resolution (dots per inch)."),
 ) -> None:
@@ -210,14 +230,15 @@ def charuco_board_command(
 
     from magman.vision.calibration import CharucoSpec
 
-    spec = CharucoSpec(_grid(squares, "squares", "squares", 3), square, 0.75 * square if marker is None else marker, dictionary)
+    spec = CharucoSpec(_grid(squares, "squares", "squares", 3), square,
+                       0.75 * square if marker is None else marker, dictionary)
     texels = max(20, round(square / 0.0254 * dpi))
     image, margin = spec.texture(texels)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), image):
         raise MagmanError(f"{out}: could not write the image (unknown extension?)")
-    console.print(f"wrote {out}: {image.shape[1]}x{image.shape[0]} px, {texels} px per {square * 1e3:g} mm square at {dpi:g} dpi, "
-                  f"margin {margin * 1e3:.1f} mm")
+    console.print(f"wrote {out}: {image.shape[1]}x{image.shape[0]} px, {texels} px per {square * 1e3:g} mm square "
+                  f"at {dpi:g} dpi, margin {margin * 1e3:.1f} mm")
 
 
 @vision_app.command("render")
@@ -227,7 +248,8 @@ def render_command(
     balls: int = typer.Option(1, "--balls", min=0, max=4, help="Balls per frame (colours blue, red, green, yellow)."),
     preset: str = typer.Option("filip2015", "--preset", help="Platform preset or TOML."),
     camera_file: Path | None = typer.Option(None, "--camera", help="Camera TOML (default: the preset's camera)."),
-    speed: float = typer.Option(0.0, "--speed", min=0.0, help="Ball speed (m/s) in a random direction, for motion blur."),
+    speed: float = typer.Option(0.0, "--speed", min=0.0,
+                                help="Ball speed (m/s) in a random direction, for motion blur."),
     noise: float = typer.Option(1.5, "--noise", min=0.0, help="Sensor noise (8-bit units)."),
     seed: int = typer.Option(0, "--seed", help="Seed of positions and noise."),
     json_output: bool = typer.Option(False, "--json", help="Print a JSON summary."),
@@ -253,9 +275,11 @@ def render_command(
         name = f"frame_{index:04d}.png"
         cv2.imwrite(str(out / name), frame.image)
         truth.append({"image": name, **frame.truth()})
-    (out / "truth.json").write_text(json.dumps({"camera": camera.to_dict(), "ball_radius": platform.ball.radius, "frames": truth}, indent=1))
+    (out / "truth.json").write_text(json.dumps({"camera": camera.to_dict(), "ball_radius": platform.ball.radius,
+                                                "frames": truth}, indent=1))
     camera.save(out / "camera.toml")
-    summary = {"out": str(out), "frames": count, "balls": balls, "truth": str(out / "truth.json"), "camera": str(out / "camera.toml")}
+    summary = {"out": str(out), "frames": count, "balls": balls, "truth": str(out / "truth.json"),
+               "camera": str(out / "camera.toml")}
     if json_output:
         print_json(summary)
     else:
@@ -276,13 +300,19 @@ def _random_positions(rng, profile, count: int, spacing: float, reach: float = 0
 
 @vision_app.command("evaluate")
 def evaluate_command(
-    frames_dir: Path | None = typer.Argument(None, help="Folder with frames (+ truth.json from `vision render`); default: render 20 frames."),
-    reference: str = typer.Option("auto", "--reference", help="truth (rendered ground truth), hough (cv2.HoughCircles annotation) or auto."),
+    frames_dir: Path | None = typer.Argument(None,
+                                             help="Folder with frames (+ truth.json from `vision render`); default: "
+                                                  "render 20 frames."),
+    reference: str = typer.Option("auto", "--reference",
+                                  help="truth (rendered ground truth), hough (cv2.HoughCircles annotation) "
+                                       "or auto."),
     detector: str = typer.Option("tracker", "--detector", help="tracker or thesis."),
     thresholds: str = typer.Option("default", "--thresholds", help="Colour threshold preset."),
-    pick: bool = typer.Option(False, "--pick-thresholds", help="Also choose the thesis detector's saturation/value thresholds per colour."),
+    pick: bool = typer.Option(False, "--pick-thresholds",
+                              help="Also choose the thesis detector's saturation/value thresholds per colour."),
     preset: str = typer.Option("filip2015", "--preset", help="Platform preset (ball radius, default camera)."),
-    camera_file: Path | None = typer.Option(None, "--camera", help="Camera TOML (default: the folder's camera.toml, else the preset's)."),
+    camera_file: Path | None = typer.Option(None, "--camera",
+                                            help="Camera TOML (default: the folder's camera.toml, else the preset's)."),
     count: int = typer.Option(20, "--count", min=1, help="Frames to render when no folder is given."),
     balls: int = typer.Option(2, "--balls", min=1, max=4, help="Balls per rendered frame when no folder is given."),
     seed: int = typer.Option(0, "--seed"),
@@ -306,7 +336,8 @@ def evaluate_command(
         rng = np.random.default_rng(seed)
         images, truth_pixels = [], []
         for _ in range(count):
-            frame = renderer.render(profile.point_xy(_random_positions(rng, profile, balls, 2.05 * platform.ball.radius)))
+            frame = renderer.render(
+                profile.point_xy(_random_positions(rng, profile, balls, 2.05 * platform.ball.radius)))
             images.append(frame.image)
             truth_pixels.append(frame.pixels)
             truth_colors.append(frame.colors)
@@ -359,7 +390,8 @@ def evaluate_command(
     if pick:
         picked = {}
         for cls in color_classes(None, thresholds):
-            own = [np.array([p for p, c in zip(ref, cols) if c == cls.name]).reshape(-1, 2) for ref, cols in zip(references, truth_colors)] \
+            own = [np.array([p for p, c in zip(ref, cols) if c == cls.name]).reshape(-1, 2)
+                   for ref, cols in zip(references, truth_colors)] \
                 if truth_colors else references
             best, _ = pick_thresholds(images, own, cls, pixel_radius)
             picked[cls.name] = {"saturation_min": best.saturation_min, "value_min": best.value_min}
@@ -368,12 +400,13 @@ def evaluate_command(
         print_json(report)
         return
     s = report["statistics_px"]
-    rows = [[f"{detector} vs {mode}", f"{s['matched']}/{s['references']}", str(s["false_positives"]), f"{s['mean_abs']:.4f}",
-             f"{s['rms']:.4f}", f"{s['max']:.4f}", f"{report['detector_ms_per_frame']:.2f}"]]
+    rows = [[f"{detector} vs {mode}", f"{s['matched']}/{s['references']}", str(s["false_positives"]),
+             f"{s['mean_abs']:.4f}", f"{s['rms']:.4f}", f"{s['max']:.4f}", f"{report['detector_ms_per_frame']:.2f}"]]
     if "hough_vs_truth_px" in report:
         h = report["hough_vs_truth_px"]
-        rows.append(["HoughCircles vs truth", f"{h['matched']}/{h['references']}", str(h["false_positives"]), f"{h['mean_abs']:.4f}",
-                     f"{h['rms']:.4f}", f"{h['max']:.4f}", f"{report['hough_ms_per_frame']:.2f}"])
+        rows.append(["HoughCircles vs truth", f"{h['matched']}/{h['references']}", str(h["false_positives"]),
+                     f"{h['mean_abs']:.4f}", f"{h['rms']:.4f}", f"{h['max']:.4f}",
+                     f"{report['hough_ms_per_frame']:.2f}"])
     _table("Detection error (px)", [["detector", "found", "false +", "mean", "rms", "max", "ms/frame"], *rows])
     if pick:
         console.print(f"picked thresholds: {report['picked_thresholds']}")
