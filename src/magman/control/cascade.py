@@ -226,7 +226,8 @@ class OrbitPhase:
         ball_cfg = platform.balls[min(ball, len(platform.balls) - 1)]
         profile = centre_profile(platform.surface, ball_cfg.radius)
         if isinstance(profile, FlatProfile) or profile.join_radius is None:
-            raise ConfigError(f"surface.kind = {platform.surface.kind!r}: oscillation phase needs a rim (bowl or parabolic)")
+            raise ConfigError(f"surface.kind = {platform.surface.kind!r}: oscillation phase needs a rim "
+                              "(bowl or parabolic)")
         self.profile = profile
         self.flat_radius = float(profile.join_radius)
         self.energy_gain = 2.0 * GRAVITY / (1.0 + ball_cfg.inertia_factor)

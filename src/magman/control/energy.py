@@ -132,7 +132,8 @@ def exit_speed_for_apex(
             f"apex height = {1e3 * apex_height:.2f} mm: must lie between 0 and the rim top "
             f"{1e3 * top:.2f} mm (centre height above the flat)"
         )
-    rho_apex = float(scipy.optimize.brentq(lambda r: float(profile.height(r)) - apex_height, surface.flat_radius, profile.rho_max))
+    rho_apex = float(scipy.optimize.brentq(lambda r: float(profile.height(r)) - apex_height, surface.flat_radius,
+                                           profile.rho_max))
     m, big_m, g = surface.mass, surface.inertance, surface.gravity
 
     def rate(rho, state):

@@ -412,7 +412,8 @@ class ReferenceOscillation(_AxisTask):
             return [y[1], a]
 
         times = np.linspace(0.0, self.oscillation_period, samples)
-        solution = solve_ivp(rate, (0.0, times[-1]), [0.0, self.speed], t_eval=times, rtol=1e-9, atol=1e-12, max_step=1e-3)
+        solution = solve_ivp(rate, (0.0, times[-1]), [0.0, self.speed], t_eval=times, rtol=1e-9, atol=1e-12,
+                             max_step=1e-3)
         s, v = solution.y
         a = np.array([rate(0.0, [si, vi])[1] for si, vi in zip(s, v)])
         return times, s, v, a

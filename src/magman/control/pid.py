@@ -263,6 +263,7 @@ class PID:
             self._start((2,))
         parameters, rows = self.parameters, self._rows
         if rate_x is None:
-            return pid_step(parameters, rows[0], error_x, 0.0, False), pid_step(parameters, rows[1], error_y, 0.0, False)
+            return (pid_step(parameters, rows[0], error_x, 0.0, False),
+                    pid_step(parameters, rows[1], error_y, 0.0, False))
         return (pid_step(parameters, rows[0], error_x, rate_x, True),
                 pid_step(parameters, rows[1], error_y, rate_y, True))

@@ -450,7 +450,8 @@ def check_reachable(
 
 
 def _single_ball(coils: CoilModel, ball_index: int) -> CoilModel:
-    return CoilModel(coils.positions, coils.height, coils.scale[ball_index : ball_index + 1], coils.coefficients, coils.i_max)
+    return CoilModel(coils.positions, coils.height, coils.scale[ball_index : ball_index + 1], coils.coefficients,
+                     coils.i_max)
 
 
 class TrajectoryTracker:

@@ -228,7 +228,8 @@ class DelayBank:
 
     def predict(self, t: float, force_applied: ArrayLike) -> None:
         """Store the step starting at ``t`` and advance every member with the force held (NaN: 0)."""
-        if not (type(force_applied) is np.ndarray and force_applied.shape == (2,) and force_applied.dtype == np.float64):
+        if not (type(force_applied) is np.ndarray and force_applied.shape == (2,)
+                and force_applied.dtype == np.float64):
             force_applied = as_force(force_applied)
         bank_predict(self.arena, self._kernel_table, t, force_applied)
 
@@ -276,7 +277,8 @@ class LatencyAdaptiveEstimator:
     def __init__(self, platform, period: float | None = None, *, extra_latencies: Sequence[float] | None = None,
                  memory: float = 4.0, **options):
         frame = platform.camera.period
-        extra = (0.0, 0.5 * frame, frame, 1.5 * frame) if extra_latencies is None else tuple(map(float, extra_latencies))
+        extra = ((0.0, 0.5 * frame, frame, 1.5 * frame) if extra_latencies is None
+                 else tuple(map(float, extra_latencies)))
         if not extra or min(extra) < 0:
             raise MagmanError(f"extra_latencies = {extra_latencies}: need one or more delays >= 0")
         self.extra_latencies = np.array(extra)

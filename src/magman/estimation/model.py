@@ -240,10 +240,12 @@ class SurfaceModel:
         """
         if self._is_point(position, velocity, acceleration):
             ax, ay = float(acceleration[0]), float(acceleration[1])
-            gx, gy, curvature = self._point(float(position[0]), float(position[1]), float(velocity[0]), float(velocity[1]))
+            gx, gy, curvature = self._point(float(position[0]), float(position[1]),
+                                            float(velocity[0]), float(velocity[1]))
             k = gx * ax + gy * ay + curvature
             weight = self.mass * self.gravity
-            return np.array([self.inertance * (ax + gx * k) + weight * gx, self.inertance * (ay + gy * k) + weight * gy])
+            return np.array([self.inertance * (ax + gx * k) + weight * gx,
+                             self.inertance * (ay + gy * k) + weight * gy])
         q = np.asarray(position, dtype=float)
         v = np.asarray(velocity, dtype=float)
         a = np.asarray(acceleration, dtype=float)

@@ -123,7 +123,8 @@ def climb_height(speed: ArrayLike, inertia_factor: float = SOLID_BALL_INERTIA_FA
 
 def speed_for_height(height: ArrayLike, inertia_factor: float = SOLID_BALL_INERTIA_FACTOR,
                      gravity: float = STANDARD_GRAVITY) -> Array:
-    """Rolling speed that lifts the ball centre by ``height``: v = sqrt(2 g h / (1 + k)); inverse of :func:`climb_height`."""
+    """Rolling speed that lifts the ball centre by ``height``: v = sqrt(2 g h / (1 + k)); inverse of
+    :func:`climb_height`."""
     height = np.asarray(height, dtype=float)
     if np.any(height < 0):
         raise MagmanError(f"height = {height.tolist()}: must be >= 0")

@@ -77,7 +77,8 @@ class ShellSpec:
                                          "min_roof", "meridian_step"))
         if self.boss_diameter <= self.hole_diameter + 2 * 0.001:
             raise MagmanError(
-                f"boss_diameter = {self.boss_diameter}: must exceed hole_diameter + 2 mm = {self.hole_diameter + 0.002:.4g} m"
+                f"boss_diameter = {self.boss_diameter}: must exceed hole_diameter + 2 mm = "
+                f"{self.hole_diameter + 0.002:.4g} m"
             )
         if self.segments < 16 or self.hole_segments < 8:
             raise MagmanError(f"segments = {self.segments}, hole_segments = {self.hole_segments}: too coarse")

@@ -71,7 +71,8 @@ def force_field_grid(platform, u, extent: float | None = None, samples: int = 81
     gx, gy = np.meshgrid(axis, axis)
     points = np.stack([gx, gy], axis=-1)[..., None, :]
     weights = model.weights_from_excitation(u)
-    scale_model = CoilModel(model.positions, model.height, model.scale[ball : ball + 1], model.coefficients, model.i_max)
+    scale_model = CoilModel(model.positions, model.height, model.scale[ball : ball + 1], model.coefficients,
+                            model.i_max)
     force = scale_model.force(points, weights)[..., 0, :]
     return gx, gy, force
 

@@ -60,7 +60,8 @@ def plot_run_summary(record, platform, *, title: str = "", reference=None, metri
 
     speed = np.hypot(plant["vx"], plant["vy"])
     ax_speed.plot(t, speed * 1e2, lw=0.8, label="|v| true")
-    ax_speed.plot(control["t"], np.hypot(control["vx_est"], control["vy_est"]) * 1e2, lw=0.6, alpha=0.7, label="|v| estimated")
+    ax_speed.plot(control["t"], np.hypot(control["vx_est"], control["vy_est"]) * 1e2, lw=0.6, alpha=0.7,
+                  label="|v| estimated")
     ax_speed.set_xlabel("t (s)")
     ax_speed.set_ylabel("speed (cm/s)")
     ax_speed.grid(alpha=0.3)
@@ -140,8 +141,10 @@ def estimation_errors(record) -> dict[str, np.ndarray]:
     true = np.column_stack([np.interp(t, plant["t"], plant["x"]), np.interp(t, plant["t"], plant["y"])])
     series = {
         "delay": np.column_stack([control["x_est"], control["y_est"]]),
-        "observer": np.column_stack([record.channels["estimate_observer"]["x_est"], record.channels["estimate_observer"]["y_est"]]),
-        "reset": np.column_stack([record.channels["estimate_reset"]["x_est"], record.channels["estimate_reset"]["y_est"]]),
+        "observer": np.column_stack([record.channels["estimate_observer"]["x_est"],
+                                     record.channels["estimate_observer"]["y_est"]]),
+        "reset": np.column_stack([record.channels["estimate_reset"]["x_est"],
+                                  record.channels["estimate_reset"]["y_est"]]),
         "measurement": held_measurements(record.channels["camera"], t),
     }
     return {name: np.linalg.norm(value - true, axis=1) for name, value in series.items()}

@@ -56,7 +56,8 @@ def figure_4_1(platform) -> tuple[Figure, str]:
     fig = Figure(figsize=(11, 4.4))
     ax_scene, ax_error = fig.subplots(1, 2)
     rho_s = np.linspace(0, support.rho_max, 300)
-    ax_scene.plot(rho_s * 1e3, (support.height(rho_s) - platform.ball.radius) * 1e3, "k-", lw=1, label="support surface")
+    ax_scene.plot(rho_s * 1e3, (support.height(rho_s) - platform.ball.radius) * 1e3, "k-", lw=1,
+                  label="support surface")
     ax_scene.plot(data["rho"] * 1e3, data["true"][:, 2] * 1e3, "b-", lw=1, label="ball-centre surface")
     picks = np.searchsorted(data["rho"], np.linspace(platform.surface.flat_radius + 0.005, data["rho"][-1], 7))
     for i in picks:
@@ -64,10 +65,12 @@ def figure_4_1(platform) -> tuple[Figure, str]:
         ax_scene.annotate("", xy=(np.hypot(*m[:2]) * 1e3, m[2] * 1e3), xytext=(data["rho"][i] * 1e3, t[2] * 1e3),
                           arrowprops=dict(arrowstyle="->", color="red", lw=1.2))
     ax_scene.plot([], [], "r-", label="true -> homography")
-    ax_scene.set(xlabel="rho (mm)", ylabel="z (mm), world (0 = ball centre on the flat)", title="(a) reprojection error, camera on the axis")
+    ax_scene.set(xlabel="rho (mm)", ylabel="z (mm), world (0 = ball centre on the flat)",
+                 title="(a) reprojection error, camera on the axis")
     ax_scene.set_aspect("equal", adjustable="datalim")
     ax_error.plot(data["rho"] * 1e3, data["plane_horizontal"] * 1e3, label="horizontal |rho_hat - rho|")
-    ax_error.plot(data["rho"] * 1e3, np.abs(data["plane"][:, 2] - data["true"][:, 2]) * 1e3, label="vertical (height lost)")
+    ax_error.plot(data["rho"] * 1e3, np.abs(data["plane"][:, 2] - data["true"][:, 2]) * 1e3,
+                  label="vertical (height lost)")
     ax_error.plot(data["rho"] * 1e3, data["plane_error"] * 1e3, "k--", label="total")
     ax_error.axvline(platform.surface.flat_radius * 1e3, color="grey", lw=0.8)
     ax_error.set(xlabel="rho (mm)", ylabel="error (mm)", title="(b) homography error (eqs. 4.3-4.4)")
@@ -80,7 +83,8 @@ def figure_4_1(platform) -> tuple[Figure, str]:
         f"Thesis Fig. 4.1: the plane homography's error for a ball centre on the rim, camera on the axis "
         f"{camera.centre[2] * 1e3:.0f} mm above the ball-centre plane (z0 = 40 cm above the printed flat). "
         f"Horizontal error up to {data['plane_horizontal'][rim].max() * 1e3:.2f} mm, total (with the lost height) "
-        f"up to {data['plane_error'][rim].max() * 1e3:.2f} mm at rho = {data['rho'][-1] * 1e3:.1f} mm; zero on the flat."
+        f"up to {data['plane_error'][rim].max() * 1e3:.2f} mm at rho = {data['rho'][-1] * 1e3:.1f} mm; "
+        "zero on the flat."
     )
     return fig, caption
 
@@ -112,9 +116,9 @@ def figure_4_2(platform) -> tuple[Figure, str]:
         f"eq. 4.8 line-torus correction is exact (max {on_axis['thesis_error'][rim].max() * 1e3:.1e} mm), as is the "
         f"ray cast ({on_axis['exact_error'].max() * 1e3:.1e} mm); the homography alone errs by up to "
         f"{on_axis['plane_error'][rim].max() * 1e3:.2f} mm. With the camera 10 mm off the axis and tilted 2 deg the "
-        f"homography errs by up to {np.nanmax(off_axis['plane_error']) * 1e3:.2f} mm and eq. 4.8 (which assumes the axis) "
-        f"by up to {np.nanmax(off_axis['thesis_error'][rim]) * 1e3:.2f} mm on the rim, while the exact ray cast through "
-        f"the calibrated camera stays at {np.nanmax(off_axis['exact_error']) * 1e3:.1e} mm."
+        f"homography errs by up to {np.nanmax(off_axis['plane_error']) * 1e3:.2f} mm and eq. 4.8 (which assumes the "
+        f"axis) by up to {np.nanmax(off_axis['thesis_error'][rim]) * 1e3:.2f} mm on the rim, while the exact ray "
+        f"cast through the calibrated camera stays at {np.nanmax(off_axis['exact_error']) * 1e3:.1e} mm."
     )
     return fig, caption
 
@@ -140,9 +144,10 @@ def figure_blob_bias(platform) -> tuple[Figure, str]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     caption = (
-        f"A sphere's image is an ellipse whose centroid lies outward of the centre's image: {offset.max():.2f} px at the rim "
-        f"for the {platform.ball.radius * 1e3:.0f} mm ball. Casting the centroid's ray errs by up to {np.nanmax(naive) * 1e3:.3f} mm; "
-        f"cast_to_surface(..., ball_radius=r) removes it ({np.nanmax(corrected) * 1e3:.1e} mm)."
+        f"A sphere's image is an ellipse whose centroid lies outward of the centre's image: {offset.max():.2f} px at "
+        f"the rim for the {platform.ball.radius * 1e3:.0f} mm ball. Casting the centroid's ray errs by up to "
+        f"{np.nanmax(naive) * 1e3:.3f} mm; cast_to_surface(..., ball_radius=r) removes it "
+        f"({np.nanmax(corrected) * 1e3:.1e} mm)."
     )
     return fig, caption
 
@@ -152,7 +157,8 @@ def write_thesis_ch4(platform, out: str | Path) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, make in (("fig4_1_homography_error", figure_4_1), ("fig4_2_correction", figure_4_2), ("fig4_blob_bias", figure_blob_bias)):
+    for name, make in (("fig4_1_homography_error", figure_4_1), ("fig4_2_correction", figure_4_2),
+                       ("fig4_blob_bias", figure_blob_bias)):
         fig, caption = make(platform)
         png = out / f"{name}.png"
         fig.savefig(png, dpi=130)
