@@ -38,7 +38,8 @@ def starts(count: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     rho = rng.uniform(0.0, 0.08, count)
     angle = rng.uniform(0, 2 * np.pi, count)
-    return np.column_stack([rho * np.cos(angle), rho * np.sin(angle), rng.normal(0, 0.08, (count, 2)), rng.normal(0, 5, count)])
+    return np.column_stack([rho * np.cos(angle), rho * np.sin(angle), rng.normal(0, 0.08, (count, 2)),
+                            rng.normal(0, 5, count)])
 
 
 def kernel_run(system, initial, save_every, parallel=None):
@@ -118,7 +119,8 @@ def main() -> None:
           f"{min(serial_cpu) * 1e9 / ball_steps:.0f} ns CPU ({min(serial_cpu) * 1e9 / ball_steps / 4:.0f} ns per "
           f"right-hand side incl. the RK4 update and the join crossings), {serial_rate / 1e6:.2f} M ball-steps/s; "
           f"parallel / serial = {rates[10_000] / serial_rate:.2f} (wall; CPU per ball-step on 2 threads "
-          f"{parallel_cpu * 1e9 / ball_steps:.0f} ns: the threads do not slow each other, the scaling is the free cores)")
+          f"{parallel_cpu * 1e9 / ball_steps:.0f} ns: the threads do not slow each other, "
+          "the scaling is the free cores)")
 
     # the public API end to end (one trajectory, every sample kept)
     one = starts(1, seed=1)
@@ -153,7 +155,8 @@ def main() -> None:
     print(f"PlantSimulator.advance(1/270 s, w), one ball: realistic plant median {realistic[0]:.1f} us (min "
           f"{realistic[1]:.1f}), ideal plant median {ideal[0]:.1f} us (min {ideal[1]:.1f}) (target <= 20 us)")
     print(f"RESULT dynamics advance {realistic[0]:.1f} us (target 20)")
-    print(f"RESULT dynamics batch10000 {rates[10_000] / 1e6:.2f} Mball-steps/s (target 20), single {api_time * 1e3:.1f} ms "
+    print(f"RESULT dynamics batch10000 {rates[10_000] / 1e6:.2f} Mball-steps/s (target 20), "
+          f"single {api_time * 1e3:.1f} ms "
           f"(target 20), drift {drift:.1e} (target 1e-6)")
 
 

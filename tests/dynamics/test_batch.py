@@ -20,7 +20,8 @@ def _starts(count, seed):
     rng = np.random.default_rng(seed)
     rho = rng.uniform(0.0, 0.085, count)
     angle = rng.uniform(0, 2 * np.pi, count)
-    return np.column_stack([rho * np.cos(angle), rho * np.sin(angle), rng.normal(0, 0.12, (count, 2)), rng.normal(0, 5, count)])
+    return np.column_stack([rho * np.cos(angle), rho * np.sin(angle), rng.normal(0, 0.12, (count, 2)),
+                            rng.normal(0, 5, count)])
 
 
 def _run(system, initial, steps, dt, weights, *, lone, parallel=False):
@@ -92,8 +93,8 @@ def test_lean_column_step_takes_every_step_that_crosses_nothing(preset):
     start = [c.copy() for c in columns]
     live, good = np.ones(64), np.zeros(64)
     flat = system.profiles.kind[0] == ex.KIND_FLAT
-    uniform_step(Columns(*columns), live, good, 1e-3, LeanBall(flat, par[ex.PROF_R], par[ex.PROF_ARC], par[ex.PROF_RHO_MAX],
-                                                                rb, k), ex.environment_scalars(system.env(0.0, np.zeros(16))))
+    lean = LeanBall(flat, par[ex.PROF_R], par[ex.PROF_ARC], par[ex.PROF_RHO_MAX], rb, k)
+    uniform_step(Columns(*columns), live, good, 1e-3, lean, ex.environment_scalars(system.env(0.0, np.zeros(16))))
     join = par[ex.PROF_R]
     far = flat | (np.abs(rho - join) > 1e-3)  # 10 mm/s for 1 ms cannot reach the join from 1 mm
     assert good[far].all()

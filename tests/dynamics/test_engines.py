@@ -86,7 +86,8 @@ def test_wall_bounce_on_the_flat_board(flat):
     assert np.max(np.hypot(elastic.states[:, 0, 0], elastic.states[:, 0, 1])) <= rho_max + 1e-12
     accurate = simulate(flat, [[0.0, 0.0, 0.3, 0.1, 0.0]], 1.0, engine="accurate", plant="ideal")
     assert np.max(np.abs(accurate.states - elastic.states)) < 1e-9
-    lossy = simulate(quiet_plant(flat, restitution=0.5), [[0.0, 0.0, 0.3, 0.0, 0.0]], 0.5, engine="fast", plant="realistic")
+    lossy = simulate(quiet_plant(flat, restitution=0.5), [[0.0, 0.0, 0.3, 0.0, 0.0]], 0.5, engine="fast",
+                     plant="realistic")
     assert np.hypot(*lossy.states[-1, 0, 2:4]) == pytest.approx(0.15, rel=1e-9)
 
 
@@ -111,7 +112,8 @@ def test_restitution_and_attraction_in_the_realistic_plant(bowl):
     assert separation < 0.03 + 0.001
     free = simulate(quiet_plant(bowl.with_ball_count(2), restitution=0.5), start, 1.0, engine="fast", plant="realistic")
     assert free.contacts == 1
-    assert np.hypot(*(free.states[-1, 0, :2] - free.states[-1, 1, :2])) == pytest.approx(0.03 + 2 * 0.8 * 0.0025, abs=1e-4)
+    gap = np.hypot(*(free.states[-1, 0, :2] - free.states[-1, 1, :2]))
+    assert gap == pytest.approx(0.03 + 2 * 0.8 * 0.0025, abs=1e-4)
     # after the impact the separating speed is e times the closing speed
     assert np.hypot(*free.states[-1, 0, 2:4]) == pytest.approx(0.5 * 0.005, rel=1e-6)
 

@@ -72,10 +72,12 @@ def test_lean_polar_derivative_matches_the_cartesian_kernel(bowl, model):
         for x, y, vx, vy, s in states:
             if branch == 1 and np.hypot(x, y) < 0.5 * join:
                 continue  # the rim formula's extension is only ever used near the join (a cone point at the axis)
-            want = np.array(ex.point_derivative(x, y, vx, vy, s, kind, par, system.profiles.table, 0, system.effects.bumps,
+            want = np.array(ex.point_derivative(x, y, vx, vy, s, kind, par, system.profiles.table, 0,
+                                                system.effects.bumps,
                                                 system.coils, np.zeros((1, 16)), 0, m, rb, k, 1.0, environment,
                                                 0.0, 0.0, 0.0, branch, True)[:3])
-            got = np.array(ex.disc_arc_derivative(x, y, vx, vy, s, branch == 1, join, arc, 1 / arc, *g, k * rb / (1 + k),
+            got = np.array(ex.disc_arc_derivative(x, y, vx, vy, s, branch == 1, join, arc, 1 / arc, *g,
+                                                  k * rb / (1 + k),
                                                   1 / rb, 0.0 if model == "simplified" else 1.0))
             worst = max(worst, np.abs(got - want).max() / (np.abs(want).max() + 1e-3))
     assert worst < 1e-12

@@ -1,4 +1,4 @@
-"""The thesis's Euler-angle model (sympy), the orientation quaternions and the plant simulator the closed loop drives."""
+"""The thesis's Euler-angle model (sympy), the orientation quaternions and the plant simulator of the closed loop."""
 
 import numpy as np
 import pytest

@@ -55,6 +55,7 @@ def test_ball_rolling_down_a_tilted_plane_agrees_with_pybullet(flat):
     gap = np.max(np.hypot(*(theirs[:, :2] - ours.states[1:, 0, :2]).T))
     assert gap < 0.01 * travelled  # the contact solver agrees to within 1 % of the distance rolled
     # a sliding (frictionless) point mass would be 7/5 faster: make sure we are on the rolling side of it
-    sliding = np.array(start[:2]) + np.array(start[2:4]) * duration + 0.5 * 9.81 * np.sin(t) * np.array([np.cos(a), np.sin(a)]) * duration**2
+    downhill = np.array([np.cos(a), np.sin(a)])
+    sliding = np.array(start[:2]) + np.array(start[2:4]) * duration + 0.5 * 9.81 * np.sin(t) * downhill * duration**2
     assert np.hypot(*(theirs[-1, :2] - sliding)) > 5 * gap
     np.testing.assert_allclose(theirs[:, 2], 2.0, atol=0.02)  # the spin about the normal is kept

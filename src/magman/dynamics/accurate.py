@@ -53,7 +53,8 @@ def branches_of(st, ball, profiles) -> np.ndarray:
     """(B,) int64: the formula branch of every ball of state ``st`` (B, STATE_SIZE) (``exact.branch_of``)."""
     out = np.zeros(st.shape[0], dtype=np.int64)
     for b in range(st.shape[0]):
-        out[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], profiles.kind, profiles.par, int(ball[b, ex.BALL_PROFILE]))
+        out[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], profiles.kind, profiles.par,
+                           int(ball[b, ex.BALL_PROFILE]))
     return out
 
 

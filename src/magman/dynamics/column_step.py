@@ -125,10 +125,12 @@ def uniform_step(columns, live, good, dt, ball, environment):
         on_rim = (not flat) & outside
         a2, a3, a4 = disc_arc_derivative(x, y, vx, vy, s, on_rim, join, arc, inv_arc, gx, gy, gz, beta, inv_rb, exact)
         b0, b1 = vx + half * a2, vy + half * a3
-        b2, b3, b4 = disc_arc_derivative(x + half * vx, y + half * vy, b0, b1, s + half * a4, on_rim, join, arc, inv_arc,
+        b2, b3, b4 = disc_arc_derivative(x + half * vx, y + half * vy, b0, b1, s + half * a4, on_rim, join, arc,
+                                         inv_arc,
                                          gx, gy, gz, beta, inv_rb, exact)
         c0, c1 = vx + half * b2, vy + half * b3
-        c2, c3, c4 = disc_arc_derivative(x + half * b0, y + half * b1, c0, c1, s + half * b4, on_rim, join, arc, inv_arc,
+        c2, c3, c4 = disc_arc_derivative(x + half * b0, y + half * b1, c0, c1, s + half * b4, on_rim, join, arc,
+                                         inv_arc,
                                          gx, gy, gz, beta, inv_rb, exact)
         d0, d1 = vx + dt * c2, vy + dt * c3
         d2, d3, d4 = disc_arc_derivative(x + dt * c0, y + dt * c1, d0, d1, s + dt * c4, on_rim, join, arc, inv_arc,

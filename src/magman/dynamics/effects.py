@@ -84,7 +84,8 @@ class PlantEffects:
             )
         tilt = math.radians(p.tilt_deg)
         azimuth = math.radians(p.tilt_azimuth_deg)
-        gravity = GRAVITY * np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth), -math.cos(tilt)])
+        gravity = GRAVITY * np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth),
+                                      -math.cos(tilt)])
         return cls(
             name="realistic",
             gravity=gravity,
@@ -101,7 +102,8 @@ class PlantEffects:
             bumps=unevenness_bumps(p.unevenness, p.unevenness_wavelength, p.seed),
         )
 
-    def env(self, *, model: str = "exact", coil_height: float, excitation_sum: float = 0.0, coils_on: bool = True) -> np.ndarray:
+    def env(self, *, model: str = "exact", coil_height: float, excitation_sum: float = 0.0,
+            coils_on: bool = True) -> np.ndarray:
         """The packed environment vector of :mod:`magman.dynamics.exact` (``coils_on=False`` skips the coil sum)."""
         env = np.zeros(ex.ENV_SIZE)
         env[ex.ENV_GX : ex.ENV_GZ + 1] = self.gravity
@@ -129,4 +131,5 @@ def unevenness_bumps(amplitude: float, wavelength: float, seed: int, count: int 
     wavenumber = 2 * np.pi / (wavelength * rng.uniform(0.7, 1.3, count))
     weight = rng.uniform(0.5, 1.0, count)
     a = amplitude * weight / weight.sum()
-    return np.column_stack([a, wavenumber * np.cos(direction), wavenumber * np.sin(direction), rng.uniform(0, 2 * np.pi, count)])
+    return np.column_stack([a, wavenumber * np.cos(direction), wavenumber * np.sin(direction),
+                            rng.uniform(0, 2 * np.pi, count)])

@@ -237,7 +237,8 @@ def collide(st, model, active, touching, t, branches, log, e):
         for j in range(i + 1, count):
             if not active[j]:
                 continue
-            zj = surface_kernel(kind, par, table, int(ball[j, ex.BALL_PROFILE]), bumps, st[j, 0], st[j, 1], branches[j])[0]
+            zj = surface_kernel(kind, par, table, int(ball[j, ex.BALL_PROFILE]), bumps, st[j, 0], st[j, 1],
+                                branches[j])[0]
             dx = st[j, 0] - st[i, 0]
             dy = st[j, 1] - st[i, 1]
             dz = zj - zi

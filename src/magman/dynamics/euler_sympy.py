@@ -60,9 +60,9 @@ def derive():
     f = sp.Function("f")(x, y)
     N = me.ReferenceFrame("N")
     B = N.orientnew("B", "Body", (phi, theta, psi), "ZXZ")
-    O = me.Point("O")
-    O.set_vel(N, 0)
-    P = O.locatenew("P", x * N.x + y * N.y + f * N.z)
+    origin = me.Point("O")
+    origin.set_vel(N, 0)
+    P = origin.locatenew("P", x * N.x + y * N.y + f * N.z)
     omega = B.ang_vel_in(N)
     ball = me.RigidBody("ball", P, B, m, (me.inertia(B, J, J, J), P))
     ball.potential_energy = m * g * f

@@ -95,6 +95,8 @@ def slip_events(t, slip_ratio, start_slipping=None) -> list[PlantEvent]:
     ``slip_ratio`` (N, B) at the times ``t`` (N,); ``start_slipping`` (B,) the flags before t[0].
     """
     slipping = np.asarray(slip_ratio) > 1.0
-    previous = np.zeros(slipping.shape[1], dtype=bool) if start_slipping is None else np.asarray(start_slipping, dtype=bool)
+    previous = (np.zeros(slipping.shape[1], dtype=bool) if start_slipping is None
+                else np.asarray(start_slipping, dtype=bool))
     rising = slipping & ~np.concatenate([previous[None], slipping[:-1]], axis=0)
-    return [PlantEvent(float(t[n]), "slip", int(b), {"ratio": float(slip_ratio[n, b])}) for n, b in zip(*np.nonzero(rising))]
+    return [PlantEvent(float(t[n]), "slip", int(b), {"ratio": float(slip_ratio[n, b])})
+            for n, b in zip(*np.nonzero(rising))]

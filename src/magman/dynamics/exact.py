@@ -388,7 +388,8 @@ def disc_arc_derivative(x, y, vx, vy, s, on_rim, join, arc, inv_arc, gx, gy, gz,
 
 
 @jit
-def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coils, weights, w_row, ext_x, ext_y, ext_z, branch):
+def ball_derivative(x, y, vx, vy, s, ball, b, kind, par, table, bumps, env, coils, weights, w_row, ext_x, ext_y, ext_z,
+                    branch):
     """Time derivative of ball ``b``'s state (x, y, vx, vy, s) and its contact diagnostics.
 
     Returns (xdot, ydot, vxdot, vydot, sdot, normal load N.n, |N_t|, downward coil pull).

@@ -154,7 +154,8 @@ def _lone_step_kernel(general: bool):
             vy = vy + sixth * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
             s = s + sixth * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
             rho1 = math.sqrt(x * x + y * y)
-            if rho1 > par[p, ex.PROF_RHO_MAX] or (kind[p] != ex.KIND_FLAT and (rho1 > par[p, ex.PROF_R]) != (branch == 1)):
+            if rho1 > par[p, ex.PROF_RHO_MAX] or (
+                    kind[p] != ex.KIND_FLAT and (rho1 > par[p, ex.PROF_R]) != (branch == 1)):
                 # redone below, out of this loop, so that the hot loop makes no calls
                 crossing[crossings] = e
                 crossings += 1
@@ -223,7 +224,8 @@ def _lone_chunk_kernel(general: bool):
                     rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
             if step % save_every == 0:
                 for e in range(first, last):
-                    x, y, vx, vy, s = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
+                    x, y, vx, vy = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3]
+                    s = states[e, 0, 4]
                     p = int(ball[e, 0, ex.BALL_PROFILE])
                     m, rb, k = ball[e, 0, ex.BALL_MASS], ball[e, 0, ex.BALL_RADIUS], ball[e, 0, ex.BALL_K]
                     # rho afresh: the lean step carries none

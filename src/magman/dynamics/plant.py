@@ -42,7 +42,8 @@ class PlantSimulator:
     seed : seed of the unevenness; None (default) keeps ``platform.plant.seed`` (0 in the presets)
     """
 
-    def __init__(self, platform, initial_states, *, model: str = "exact", plant: str = "realistic", dt: float | None = None,
+    def __init__(self, platform, initial_states, *, model: str = "exact", plant: str = "realistic",
+                 dt: float | None = None,
                  seed: int | None = None):
         if model not in ("exact", "simplified"):
             raise MagmanError(f"model = {model!r}: the plant simulator runs 'exact' or 'simplified'")
@@ -141,7 +142,8 @@ class PlantSimulator:
         treated as coils off (negative ones too: a weight is f(i)^2 >= 0).
         """
         w = weights
-        if not (type(w) is np.ndarray and w.dtype == np.float64 and w.shape == (self._coil_count,) and w.flags.c_contiguous
+        if not (type(w) is np.ndarray and w.dtype == np.float64 and w.shape == (self._coil_count,)
+                and w.flags.c_contiguous
                 and w.flags.writeable):
             # anything else (lists, (1, K), views, read-only arrays): one contiguous copy, so that the
             # kernel sees a single array type and compiles once

@@ -91,7 +91,8 @@ def simulate(platform, initial_states, duration: float, *, model: str = "exact",
     n_steps = round(duration / dt)
     weights_at, varying = _weights_function(system, weights)
     if model == "euler":
-        return simulate_euler(system, states0, n_steps, dt, weights_at, varying, engine=engine, orientation=euler_orientation)
+        return simulate_euler(system, states0, n_steps, dt, weights_at, varying, engine=engine,
+                              orientation=euler_orientation)
     if engine == "fast":
         return _simulate_fast(system, states0, n_steps, dt, weights_at, varying, independent, save_every)
     return _simulate_accurate(system, states0, n_steps, dt, weights_at, varying, independent)
@@ -142,10 +143,12 @@ def _simulate_fast(system, states0, n_steps, dt, weights_at, varying, independen
             out = run_fixed_step(states, active, touching, t, dt, 1, 1, ball, system.profiles, bumps, env, system.coils,
                                  np.tile(w, (episodes, 1)))
             if step == 0:
-                saved_states[0], energy[0], slip[0], load[0] = out["states"][0], out["energy"][0], out["slip"][0], out["load"][0]
+                saved_states[0], energy[0] = out["states"][0], out["energy"][0]
+                slip[0], load[0] = out["slip"][0], out["load"][0]
                 slot = 1
             if (step + 1) % save_every == 0:
-                saved_states[slot], energy[slot], slip[slot], load[slot] = out["states"][1], out["energy"][1], out["slip"][1], out["load"][1]
+                saved_states[slot], energy[slot] = out["states"][1], out["energy"][1]
+                slip[slot], load[slot] = out["slip"][1], out["load"][1]
                 slot += 1
             events += events_from_buffer(out["events"], out["event_count"], ball_of)
             contacts += int(out["contacts"].sum())

@@ -85,7 +85,8 @@ class PackedSystem:
     @classmethod
     def build(cls, platform, ball_count: int, *, plant: str = "realistic", model: str = "exact") -> PackedSystem:
         configured = platform.balls
-        radii = sorted({b.radius for b in configured[:ball_count]} | ({configured[-1].radius} if ball_count > len(configured) else set()))
+        extra = {configured[-1].radius} if ball_count > len(configured) else set()
+        radii = sorted({b.radius for b in configured[:ball_count]} | extra)
         profile_list = [centre_profile(platform.surface, r) for r in radii]
         index = {r: i for i, r in enumerate(radii)}
         ball = np.zeros((ball_count, ex.BALL_SIZE))
@@ -144,7 +145,8 @@ def validate_states(system: PackedSystem, initial_states) -> np.ndarray:
     outside = np.nonzero(rho > rim)[0]
     if len(outside):
         b = int(outside[0])
-        raise MagmanError(f"initial_states[{b}]: rho = {rho[b]:.4g} m lies beyond the surface (rho_max = {rim[b]:.4g} m)")
+        raise MagmanError(
+            f"initial_states[{b}]: rho = {rho[b]:.4g} m lies beyond the surface (rho_max = {rim[b]:.4g} m)")
     return states
 
 
