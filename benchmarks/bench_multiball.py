@@ -148,7 +148,8 @@ def main() -> None:
             med, p99 = np.median(ours), np.percentile(ours, 99)
             pmed, pp99 = np.median(peer), np.percentile(peer, 99)
             verdict = "ok" if med <= target else "MISSED"
-            print(f"{label:44s} {med:8.1f} {p99:8.1f} {pmed:9.1f} {pp99:9.1f} {pmed / med:6.2f} <= {target:.0f}: {verdict}")
+            print(f"{label:44s} {med:8.1f} {p99:8.1f} {pmed:9.1f} {pp99:9.1f} {pmed / med:6.2f} "
+                  f"<= {target:.0f}: {verdict}")
     print("peer: the same step with scipy.optimize.lsq_linear (bvls) allocation and no barrier; ratio = peer / ours")
     for scenario in ("sync2", "sync3"):
         for close in (False, True):

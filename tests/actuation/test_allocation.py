@@ -253,7 +253,7 @@ def test_one_soft_row_does_not_depend_on_its_warm_start():
     warm, cold = Allocator(PLATFORM, 2), Allocator(PLATFORM, 2)
     rng = np.random.default_rng(13)
     p = np.array([[0.01, 0.0], [-0.012, 0.004]])
-    for k in range(200):  # a slowly moving problem, as in a loop, with the row binding
+    for _ in range(200):  # a slowly moving problem, as in a loop, with the row binding
         p = p + rng.normal(0.0, 3e-4, p.shape)
         F = np.array([[-0.05, 0.01], [0.05, -0.01]]) + rng.normal(0.0, 0.005, (2, 2))
         constraints = LinearForceConstraints(matrix=np.array([[1.0, 0.0, -1.0, 0.0]]), lower=np.array([0.02]),
@@ -481,7 +481,7 @@ def test_hard_constraints_hold_when_feasible_and_soft_ones_need_no_slack(two):
 def test_constrained_fast_path_equals_the_fallback_path(two):
     fallback = Allocator(PLATFORM, 2, use_c_interface=False)
     rng = np.random.default_rng(12)
-    for trial in range(120):
+    for _ in range(120):
         p = rng.uniform(-0.04, 0.04, (2, 2))
         F = rng.uniform(-0.1, 0.1, (2, 2))
         count = int(rng.integers(1, 4))

@@ -59,7 +59,8 @@ def test_float_paths_follow_the_array_path_through_saturation(with_rate):
         e = rng.normal(0, 0.3, 2)  # large enough to hit the output limit often
         r = rng.normal(0, 1.0, 2) if with_rate else None
         expected = array_scalar.update(e[0], None if r is None else r[0])
-        assert fast_scalar.update_scalar(float(e[0]), None if r is None else float(r[0])) == pytest.approx(expected, abs=1e-15)
+        assert (fast_scalar.update_scalar(float(e[0]), None if r is None else float(r[0]))
+                == pytest.approx(expected, abs=1e-15))
         pair = array_pair.update(e, r)
         got = fast_pair.update_pair(float(e[0]), float(e[1]), *(() if r is None else (float(r[0]), float(r[1]))))
         assert got == pytest.approx(tuple(pair), abs=1e-15)

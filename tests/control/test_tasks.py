@@ -280,7 +280,8 @@ def test_reachability_accepts_the_30mm_circle_and_rejects_impossible_paths():
         TrajectoryTracker(PLATFORM, rim_path(PLATFORM, 0.062, speed_factor=1.0))
 
 
-@pytest.mark.parametrize("make_path, limit", [(lambda: circle(0.03, 3.0), 1e-3), (lambda: figure_eight(), 1.5e-3), (lambda: rim_path(PLATFORM), 2e-3)])
+@pytest.mark.parametrize("make_path, limit", [(lambda: circle(0.03, 3.0), 1e-3), (lambda: figure_eight(), 1.5e-3),
+                                              (lambda: rim_path(PLATFORM), 2e-3)])
 def test_tracker_follows_paths_on_the_simplified_plant(make_path, limit):
     path = make_path()
     tracker = TrajectoryTracker(PLATFORM, path)
@@ -309,13 +310,15 @@ def test_apex_controller_learns_over_shots_with_unmodelled_drag():
     assert controller.apexes[-1] == pytest.approx(0.006, abs=5e-4)
 
 
-@pytest.mark.parametrize("path", [circle(0.03, 3.0), figure_eight(), rim_path(PLATFORM)], ids=["circle", "eight", "rim"])
+@pytest.mark.parametrize("path", [circle(0.03, 3.0), figure_eight(), rim_path(PLATFORM)],
+                         ids=["circle", "eight", "rim"])
 def test_path_scalar_samples_equal_the_vectorized_ones_and_derivatives_are_consistent(path):
     times = np.linspace(0.0, path.horizon, 301)
     p, v, a = path.sample(times)
     for i in range(0, 301, 17):
         ps, vs, as_ = path.sample(float(times[i]))
-        assert ps == pytest.approx(p[i], abs=1e-14) and vs == pytest.approx(v[i], abs=1e-12) and as_ == pytest.approx(a[i], abs=1e-10)
+        assert (ps == pytest.approx(p[i], abs=1e-14) and vs == pytest.approx(v[i], abs=1e-12)
+                and as_ == pytest.approx(a[i], abs=1e-10))
     # v and a are the time derivatives of p (central differences).
     dt = times[1] - times[0]
     assert ((p[2:] - p[:-2]) / (2 * dt)) == pytest.approx(v[1:-1], abs=2e-4)

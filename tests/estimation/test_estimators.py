@@ -289,8 +289,10 @@ def test_surface_model_point_fast_path_equals_the_vectorized_profile(preset):
         "height": surface.height(points),
     }
     for i in range(len(points)):
-        assert surface.acceleration(points[i], velocities[i], forces[i]) == pytest.approx(batch["acceleration"][i], abs=1e-12)
-        assert surface.force_for(points[i], velocities[i], forces[i] / 0.154) == pytest.approx(batch["force_for"][i], abs=1e-12)
+        assert (surface.acceleration(points[i], velocities[i], forces[i])
+                == pytest.approx(batch["acceleration"][i], abs=1e-12))
+        assert (surface.force_for(points[i], velocities[i], forces[i] / 0.154)
+                == pytest.approx(batch["force_for"][i], abs=1e-12))
         assert surface.gravity_force(points[i]) == pytest.approx(batch["gravity"][i], abs=1e-12)
         assert float(surface.height(points[i])) == pytest.approx(batch["height"][i], abs=1e-15)
     # force_for inverts acceleration.
@@ -311,7 +313,8 @@ def test_latency_bank_finds_an_extra_frame_of_delay():
         for k in range(steps):
             t = k * T
             if k % FRAME == 0:
-                queue.append((k + 6 + extra_steps, sinusoid(np.array(t - extra_steps * T))[0] + 1e-4 * rng.standard_normal(2), t))
+                queue.append((k + 6 + extra_steps,
+                              sinusoid(np.array(t - extra_steps * T))[0] + 1e-4 * rng.standard_normal(2), t))
             while queue and queue[0][0] <= k:
                 _, y, stamp = queue.pop(0)
                 estimator.correct(y, stamp)

@@ -40,8 +40,10 @@ def test_slope_and_curvature_are_derivatives_of_height(bowl):
     for profile in (support_profile(bowl), centre_profile(bowl, 0.015), ParabolicRimProfile(0.053, 5.0, 0.1)):
         rho = np.linspace(0.06, profile.rho_max - 1e-3, 50)
         h = 1e-6
-        np.testing.assert_allclose(profile.slope(rho), (profile.height(rho + h) - profile.height(rho - h)) / (2 * h), rtol=1e-6, atol=1e-9)
-        np.testing.assert_allclose(profile.second(rho), (profile.slope(rho + h) - profile.slope(rho - h)) / (2 * h), rtol=1e-5)
+        np.testing.assert_allclose(profile.slope(rho), (profile.height(rho + h) - profile.height(rho - h)) / (2 * h),
+                                   rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(profile.second(rho), (profile.slope(rho + h) - profile.slope(rho - h)) / (2 * h),
+                                   rtol=1e-5)
 
 
 def test_surface_derivatives_in_xy(bowl):

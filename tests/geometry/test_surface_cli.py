@@ -101,7 +101,8 @@ def test_export_writes_watertight_binary_stl_in_mm(capsys, tmp_path):
     assert mesh.extents[0] == pytest.approx(2 * (53 + 107.5 * 50 / 104.5), abs=0.05)
     assert np.allclose(shell["extents_mm"], mesh.extents, atol=1e-3)
     assert (tmp_path / "link.stl").read_bytes()[:5] != b"solid"  # binary, not ASCII STL
-    status, data = _json(capsys, ["surface", "export", "--out", str(tmp_path), "--json", "--build-volume", "150,150,100"])
+    status, data = _json(capsys, ["surface", "export", "--out", str(tmp_path), "--json",
+                                  "--build-volume", "150,150,100"])
     assert status == 1 and not data["parts"]["surface_shell"]["fits_build_volume"]
     assert main(["surface", "export", "--out", str(tmp_path)]) == 0
     assert "largest overhang" in capsys.readouterr().out

@@ -79,7 +79,8 @@ def test_measurement_is_a_zero_order_hold_between_frames():
     camera = CameraBlock(PLATFORM)
     held = []
     sched = Scheduler([camera, trajectory_block(cubic, cubic_velocity)])
-    control = FunctionBlock("control", 1 / 270, lambda t, b: held.append(b["measurement"].sequence) or {}, inputs=("measurement",))
+    control = FunctionBlock("control", 1 / 270, lambda t, b: held.append(b["measurement"].sequence) or {},
+                            inputs=("measurement",))
     sched = Scheduler([camera, control, trajectory_block(cubic, cubic_velocity)])
     sched.run(0.3)
     held = np.array(held)
@@ -92,7 +93,7 @@ def test_measurement_is_a_zero_order_hold_between_frames():
 def test_assumed_latency_stamps_and_true_latency_delays():
     late = CameraBlock(PLATFORM, latency=PLATFORM.camera.latency + 1 / 45)
     seen = run_camera(late, cubic, cubic_velocity, 0.4)
-    for arrival_step, measurement in seen:
+    for _, measurement in seen:
         start = measurement.sequence / 45
         assert measurement.arrival == pytest.approx(start + PLATFORM.camera.latency + 1 / 45)
         # The controller believes the nominal latency: its time stamp is one frame too late.
@@ -100,8 +101,12 @@ def test_assumed_latency_stamps_and_true_latency_delays():
 
 
 def test_noise_and_drops_are_seeded_with_the_right_statistics():
-    still = lambda t: np.array([0.01, -0.02])
-    zero = lambda t: np.zeros(2)
+    def still(t):
+        return np.array([0.01, -0.02])
+
+    def zero(t):
+        return np.zeros(2)
+
     camera = CameraBlock(PLATFORM, noise=3e-4, drop_probability=0.2, seed=7)
     seen = run_camera(camera, still, zero, 60.0)
     errors = np.array([m.position - still(0) for _, m in seen])
@@ -142,8 +147,12 @@ def test_rendering_and_the_real_detector_in_the_loop():
 def test_noise_drawn_in_blocks_is_the_per_frame_sequence_of_the_seed():
     # Without drops the camera draws the noise of many frames at once (NOISE_BLOCK): the frames must
     # still carry the seed's draws in frame order, one (B, 2) draw per frame, across block boundaries.
-    still = lambda t: np.array([0.01, -0.02])
-    zero = lambda t: np.zeros(2)
+    def still(t):
+        return np.array([0.01, -0.02])
+
+    def zero(t):
+        return np.zeros(2)
+
     noisy = run_camera(CameraBlock(PLATFORM, noise=3e-4, seed=11), still, zero, 14.0)
     clean = run_camera(CameraBlock(PLATFORM, noise=0.0, seed=11), still, zero, 14.0)
     assert len(noisy) == len(clean) > 600  # past the first block of 512 frames

@@ -93,7 +93,8 @@ def test_delay_compensation_beats_the_thesis_estimators():
 
 def test_a_reset_loop_repeats_exactly():
     task = build_task("oscillate-natural", PLATFORM, seed=3)
-    loop = simulated_loop(PLATFORM, task.controller, task.initial_state, seed=3, options=StackOptions(estimator="delay"))
+    loop = simulated_loop(PLATFORM, task.controller, task.initial_state, seed=3,
+                          options=StackOptions(estimator="delay"))
     first = loop.run(1.0)
     loop.reset()
     second = loop.run(1.0)

@@ -155,7 +155,8 @@ def test_closed_loop_stops_at_the_escape_tick():
     from magman.loop.stack import StackOptions
 
     platform = config.load("filip2015")
-    loop = simulated_loop(platform, _NoForce(), [0.0, 0.0, 1.5, 0.0, 0.0], seed=0, options=StackOptions(estimator="delay"))
+    loop = simulated_loop(platform, _NoForce(), [0.0, 0.0, 1.5, 0.0, 0.0], seed=0,
+                          options=StackOptions(estimator="delay"))
     record = loop.run(3.0)
     assert record.escaped and loop.block("plant").any_escaped
     escapes = [e for e in record.events if e.kind == "escaped"]

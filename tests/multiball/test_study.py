@@ -42,7 +42,8 @@ def test_merge_study_writes_table_summary_and_histograms(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("plant", [[], ["mass_scale=0.8"], ["mass_scale=1.2"], ["force_scale=0.8"], ["force_scale=1.2"]])
+@pytest.mark.parametrize("plant", [[], ["mass_scale=0.8"], ["mass_scale=1.2"], ["force_scale=0.8"],
+                                   ["force_scale=1.2"]])
 def test_several_ball_targets_100_seeds(plant):
     """The several-ball targets: sync2 and sync3 >= 95/100 synchronized within 15 s and held 60 s
     without contact; swap >= 99/100 without contact; nominal and with mass / force constant +-20 %

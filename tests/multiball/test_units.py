@@ -33,7 +33,7 @@ def test_barrier_keeps_distance_against_adversarial_force(small, use_barrier, ex
     v = np.zeros((2, 2))
     dt = 1e-3
     distances = []
-    for step in range(4000):
+    for _ in range(4000):
         # adversary: 0.1 N each toward the other ball, whatever the state
         dp = p[1] - p[0]
         push = 0.1 * dp / np.linalg.norm(dp)
@@ -187,7 +187,8 @@ def test_orbit_phase_is_uniform_in_time_on_frictionless_orbit(small):
         a2 = acc(x + dt / 2 * v, v + dt / 2 * a1)
         a3 = acc(x + dt / 2 * (v + dt / 2 * a1), v + dt / 2 * a2)
         a4 = acc(x + dt * (v + dt / 2 * a2), v + dt * a3)
-        x, v = x + dt / 6 * (v + 2 * (v + dt / 2 * a1) + 2 * (v + dt / 2 * a2) + (v + dt * a3)), v + dt / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+        x, v = (x + dt / 6 * (v + 2 * (v + dt / 2 * a1) + 2 * (v + dt / 2 * a2) + (v + dt * a3)),
+                v + dt / 6 * (a1 + 2 * a2 + 2 * a3 + a4))
         if k % 20 == 19:
             ts.append((k + 1) * dt)
             phases.append(float(orbit.estimate(x, v)[0]))

@@ -9,7 +9,7 @@ import numpy as np
 
 from magman.runtime import SerialCoilDriver
 from magman.runtime.emulator import DeviceModel, serve
-from magman.runtime.protocol import Command, CoilProtocol, FrameReceiver, Reply, crc16_ccitt_false
+from magman.runtime.protocol import Command, CoilProtocol, Reply, crc16_ccitt_false
 
 
 class EightBitProtocol(CoilProtocol):
@@ -24,7 +24,8 @@ class EightBitProtocol(CoilProtocol):
 
     def encode_command(self, sequence, excitations):
         u = np.clip(np.nan_to_num(np.asarray(excitations, dtype=float)), 0, 1)
-        return self._frame(self.SYNC_COMMAND, bytes([sequence & 0xFF, len(u)]) + np.rint(u * 255).astype(np.uint8).tobytes())
+        return self._frame(self.SYNC_COMMAND,
+                           bytes([sequence & 0xFF, len(u)]) + np.rint(u * 255).astype(np.uint8).tobytes())
 
     def encode_all_off(self, sequence):
         return self.encode_command(sequence, np.zeros(0))
@@ -41,7 +42,8 @@ class EightBitProtocol(CoilProtocol):
 
     def encode_reply(self, sequence, status, currents):
         milliamps = np.clip(np.rint(np.asarray(currents) * 1000), 0, 65535).astype(">u2")
-        return self._frame(self.SYNC_REPLY, bytes([sequence & 0xFF, status & 0xFF, len(milliamps)]) + milliamps.tobytes())
+        return self._frame(self.SYNC_REPLY,
+                           bytes([sequence & 0xFF, status & 0xFF, len(milliamps)]) + milliamps.tobytes())
 
     def decode_reply(self, frame):
         sequence, status, count = frame[0], frame[1], frame[2]
