@@ -86,7 +86,7 @@ class CoilDriver(ABC):
 
 
 class SimulatedCoilDriver(CoilDriver):
-    """Coils driving a simulated plant on the wall clock (contract B ``PlantSimulator`` or a callback).
+    """Coils driving a simulated plant on the wall clock (a ``PlantSimulator`` or a callback).
 
     At each ``send`` the plant is first advanced by the wall time elapsed since the previous call with the
     previous weights held (zero-order hold, as the real coils would), then the new weights apply. The
