@@ -315,6 +315,7 @@ class ControllerBlock(Block):
         self.period = exact_period(period)
         self.ball_count = int(ball_count if ball_count is not None else getattr(controller, "ball_count", 1))
         self._force = np.zeros((self.ball_count, 2))
+        self._row = self._force[0]  # the one-ball path writes here (a view made once, not per step)
         self._wanted = np.zeros(2)
         self._update_into = getattr(controller, "update_into", None) if self.ball_count == 1 else None
         self._published = {"force_desired": self._force}
@@ -336,7 +337,7 @@ class ControllerBlock(Block):
             wanted = np.asarray(self.controller.update(t, estimate.positions, estimate.velocities), dtype=float)
             force[:] = np.where(np.isfinite(wanted).all(axis=1, keepdims=True), wanted, 0.0)
             return self._published
-        row = force[0]
+        row = self._row
         if not (_finite_pair(estimate.position) and _finite_pair(estimate.velocity)):
             row[0] = row[1] = 0.0
             return self._published
