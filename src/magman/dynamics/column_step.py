@@ -59,8 +59,13 @@ class LeanBall(NamedTuple):
 
 @nb.njit(cache=True)
 def new_columns(n):
-    """:class:`Columns` for n balls (uninitialized)."""
-    return Columns(np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n))
+    """(:class:`Columns`, live, good) for n balls, uninitialized.
+
+    Seven separate allocations (once per chunk), not the rows of one (7, n) array: those would lie
+    exactly n * 8 bytes apart, every other pair of columns 4 kB apart at ``LEAN_CHUNK`` = 256, a
+    layout that invites 4K-aliasing stalls between the step loop's loads and stores.
+    """
+    return Columns(np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)), np.empty(n), np.empty(n)
 
 
 @inline_jit

@@ -76,11 +76,11 @@ class Work(NamedTuple):
 
 @jit
 def new_work(count):
-    """:class:`Work` for an episode of ``count`` balls."""
-    return Work(np.empty((count, STATE_SIZE)), np.empty((count, STATE_SIZE)), np.empty((count, STATE_SIZE)),
-                np.empty((count, STATE_SIZE)), np.empty((count, STATE_SIZE)), np.empty((count, STATE_SIZE)),
-                np.zeros((count, ex.DIAG_SIZE)), np.zeros((count, 3)), np.zeros((count, 3)),
-                np.zeros(count, dtype=np.int64))
+    """:class:`Work` for an episode of ``count`` balls (four allocations: the stages share one, ext and pos3 one)."""
+    stages = np.empty((6, count, STATE_SIZE))
+    points = np.zeros((2, count, 3))
+    return Work(stages[0], stages[1], stages[2], stages[3], stages[4], stages[5], np.zeros((count, ex.DIAG_SIZE)),
+                points[0], points[1], np.zeros(count, dtype=np.int64))
 
 
 @inline_jit

@@ -112,7 +112,7 @@ def _own_cache(function, general: bool, parallel: bool = False):
 
 
 def _lone_step_kernel(general: bool):
-    """The hot loop of :func:`_lone_balls_kernel`: one plain RK4 step of a chunk of lone balls."""
+    """The hot loop of :func:`general_lone_chunk`: one plain RK4 step of a chunk of lone balls."""
 
     def lone_step(states, active, rho, crossing, first, last, dt, batch, environment):
         """One plain RK4 step of balls first..last-1; returns how many crossed (their indices in ``crossing``).
@@ -173,11 +173,44 @@ def _lone_step_kernel(general: bool):
 _lone_step_general = _lone_step_kernel(True)  # the lean case has its own column step (uniform_step)
 
 
-def _lone_chunk_kernel(general: bool):
-    """One chunk of lone balls (episodes first..last-1) over the whole schedule, for :func:`_lone_balls_kernel`.
+@nb.njit(cache=True, error_model="numpy")
+def _redo_crossings(states, active, rho, crossing, crossings, first, t, dt, batch, log):
+    """Redo with the general step the steps from t of the lone balls listed in ``crossing`` (they cross something)."""
+    work = new_work(1)
+    for i in range(crossings):
+        e = crossing[i]
+        step_episode(states[e], t, dt, episode_of(batch, e), active[e], work, log, e)
+        rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
 
-    ``general`` is a compile-time constant: False builds the lean variant (:func:`.column_step.lean_case`),
-    which steps the chunk as columns with :func:`.column_step.uniform_step`.
+
+@nb.njit(cache=True, error_model="numpy")
+def _redo_refused(columns, live, good, states, active, first, t, dt, batch, log):
+    """Redo with the general step the steps from t that :func:`.column_step.uniform_step` refused (crossings)."""
+    work = new_work(1)
+    for i in range(live.shape[0]):
+        if live[i] > good[i]:
+            e = first + i
+            store_ball(columns, i, states, e)
+            step_episode(states[e], t, dt, episode_of(batch, e), active[e], work, log, e)
+            load_ball(columns, i, states, e)
+            live[i] = 1.0 if active[e, 0] else 0.0
+
+
+def _lone_chunk_kernel(general: bool):
+    """Lone balls first..last-1 over the whole schedule: one chunk of :func:`_lone_balls_kernel`.
+
+    ``general`` is a compile-time constant. True: each step is the scalar :func:`_lone_step_kernel`
+    and the balls that cross something are redone by :func:`_redo_crossings`. False (the lean
+    variant, :func:`.column_step.lean_case`): the chunk is held as columns, stepped by
+    :func:`.column_step.uniform_step`, the refused steps redone by :func:`_redo_refused`.
+
+    How the step loop is written matters to its speed (measured on the plant's advance, one ball):
+    the tuples ``batch`` and ``saved`` are unpacked once, outside the loop, and the loop passes no
+    namedtuple it builds or unpacks to another function. An inlined helper that unpacks them per
+    sample, or a call that hands the scratch namedtuples of the general step (built here) to
+    another function, each cost ~0.1-0.25 us per step in reference counting and register traffic;
+    the redo functions are therefore called with this function's own arguments and build the
+    general step's namedtuples themselves (crossings are rare).
     """
 
     def lone_chunk(states, active, schedule, batch, saved, log, first, last):
@@ -187,40 +220,35 @@ def _lone_chunk_kernel(general: bool):
         environment = environment_scalars(env)
         mu_s = env[ex.ENV_MU_S]
         n = last - first
-        rho = np.empty(n)
-        for e in range(first, last):
-            rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
-        work = new_work(1)
-        crossing = np.empty(n, dtype=np.int64)
-        # lean: the chunk as columns, the (identical) ball and profile as scalars
-        columns = new_columns(n)
-        live = np.empty(n)
-        good = np.empty(n)
-        for i in range(n):
-            load_ball(columns, i, states, first + i)
-            live[i] = 1.0 if active[first + i, 0] else 0.0
-        alike = lean_ball(ball[first, 0], kind, par)
+        if general:
+            rho = np.empty(n)  # |(x, y)| of each ball, carried from step to step
+            for e in range(first, last):
+                rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
+            crossing = np.empty(n, dtype=np.int64)
+        else:
+            columns, live, good = new_columns(n)
+            for i in range(n):
+                load_ball(columns, i, states, first + i)
+                live[i] = 1.0 if active[first + i, 0] else 0.0
+            alike = lean_ball(ball[first, 0], kind, par)  # lean_case: every ball is this one
         slot = 0
         for step in range(n_steps + 1):
-            if step > 0 and not general:
-                # lean: identical balls (lean_case), columns on SIMD lanes; crossings by the general step
-                uniform_step(columns, live, good, dt, alike, environment)
-                for i in range(n):
-                    if live[i] > good[i]:
-                        e = first + i
-                        store_ball(columns, i, states, e)
-                        step_episode(states[e], t0 + (step - 1) * dt, dt, episode_of(batch, e), active[e], work, log, e)
-                        load_ball(columns, i, states, e)
-                        live[i] = 1.0 if active[e, 0] else 0.0
-                if step % save_every == 0 or step == n_steps:
+            if step > 0:
+                if general:
+                    crossings = _lone_step_general(states, active, rho, crossing, first, last, dt, batch, environment)
+                    if crossings:
+                        _redo_crossings(states, active, rho, crossing, crossings, first, t0 + (step - 1) * dt, dt,
+                                        batch, log)
+                else:
+                    uniform_step(columns, live, good, dt, alike, environment)
                     for i in range(n):
-                        store_ball(columns, i, states, first + i)
-            elif step > 0:
-                crossings = _lone_step_general(states, active, rho, crossing, first, last, dt, batch, environment)
-                for i in range(crossings):
-                    e = crossing[i]
-                    step_episode(states[e], t0 + (step - 1) * dt, dt, episode_of(batch, e), active[e], work, log, e)
-                    rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
+                        if live[i] > good[i]:
+                            _redo_refused(columns, live, good, states, active, first, t0 + (step - 1) * dt, dt,
+                                          batch, log)
+                            break
+                    if step % save_every == 0 or step == n_steps:
+                        for i in range(n):
+                            store_ball(columns, i, states, first + i)
             if step % save_every == 0:
                 for e in range(first, last):
                     x, y, vx, vy, s = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
@@ -247,20 +275,64 @@ def _lone_chunk_kernel(general: bool):
     return nb.njit(cache=True, error_model="numpy")(_own_cache(lone_chunk, general))
 
 
-_lone_chunk = (_lone_chunk_kernel(False), _lone_chunk_kernel(True))  # [general]
+@nb.njit(cache=True, error_model="numpy")
+def general_lone_chunk(states, active, schedule, batch, saved, log, first, last):
+    t0, dt, n_steps, save_every, record_contact = schedule
+    ball, kind, par, table, bumps, env, coils, weights = batch
+    states_out, energy_out, slip_out, load_out = saved
+    environment = environment_scalars(env)
+    mu_s = env[ex.ENV_MU_S]
+    n = last - first
+    rho = np.empty(n)  # |(x, y)| of each ball, carried from step to step
+    for e in range(first, last):
+        rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
+    crossing = np.empty(n, dtype=np.int64)
+    slot = 0
+    for step in range(n_steps + 1):
+        if step > 0:
+            crossings = _lone_step_general(states, active, rho, crossing, first, last, dt, batch, environment)
+            if crossings:
+                _redo_crossings(states, active, rho, crossing, crossings, first, t0 + (step - 1) * dt, dt, batch, log)
+        if step % save_every == 0:
+            for e in range(first, last):
+                x, y, vx, vy, s = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
+                p = int(ball[e, 0, ex.BALL_PROFILE])
+                m, rb, k = ball[e, 0, ex.BALL_MASS], ball[e, 0, ex.BALL_RADIUS], ball[e, 0, ex.BALL_K]
+                # rho afresh: the lean step carries none
+                branch = branch_at(math.sqrt(x * x + y * y), x, y, vx, vy, kind, par, p)
+                for c in range(STATE_SIZE):
+                    states_out[slot, e, 0, c] = states[e, 0, c]
+                z, fx, fy, _, _, _ = surface_point(kind, par, table, p, bumps, x, y, branch, True)
+                energy_out[slot, e, 0] = point_energy(x, y, vx, vy, s, z, fx, fy, m, rb, k, environment)
+                if record_contact:
+                    if active[e, 0]:
+                        _, _, _, load, tangential, _ = point_derivative(
+                            x, y, vx, vy, s, kind, par, table, p, bumps, coils, weights, e, m, rb, k,
+                            ball[e, 0, ex.BALL_COIL_SCALE], environment, 0.0, 0.0, 0.0, branch, True)
+                        load_out[slot, e, 0] = load
+                        slip_out[slot, e, 0] = slip_ratio(load, tangential, mu_s)
+                    else:
+                        load_out[slot, e, 0] = 0.0
+                        slip_out[slot, e, 0] = 0.0
+            slot += 1
+
+
+
+lean_lone_chunk = _lone_chunk_kernel(False)
 
 
 def _lone_balls_kernel(general: bool, parallel: bool):
     """The fast engine for episodes of one ball each (E, 1, STATE_SIZE): no attraction, no contacts.
 
     The batch is cut into chunks (``LONE_CHUNK`` balls, ``LEAN_CHUNK`` for the lean variant) that
-    :func:`_lone_chunk_kernel` runs over the whole schedule, in parallel over chunks. The parallel
+    :func:`general_lone_chunk` or :func:`lean_lone_chunk` runs over the whole schedule, in parallel over chunks.
+    ``general`` is a compile-time constant: False builds the lean variant (:func:`.column_step.lean_case`). The parallel
     loop's body is that one call on purpose: numba's parfor pass rewrites the statements of a prange
     body (allocation hoisting, private variables), and with the chunk's namedtuples of arrays
     created in the body it produced wrong states; a called function is compiled as ordinary serial
     code (``tests/dynamics/test_batch.py``: parallel = serial).
     """
-    chunk_kernel = _lone_chunk[general]
+    chunk_kernel = general_lone_chunk if general else lean_lone_chunk
 
     def run_lone_balls(states, active, schedule, batch_fields, saved, log_fields):
         batch = Batch(*batch_fields)
@@ -274,47 +346,54 @@ def _lone_balls_kernel(general: bool, parallel: bool):
     return nb.njit(cache=True, parallel=parallel, error_model="numpy")(_own_cache(run_lone_balls, general, parallel))
 
 
-def _run_episodes(states, active, touching, schedule, batch_fields, saved, log_fields):
-    """The fast engine for episodes of several balls (E, B, STATE_SIZE); ``touching`` (E, B, B) contact flags."""
+@nb.njit(cache=True, error_model="numpy")
+def run_episode(states, active, touching, schedule, batch, saved, log, e):
+    """Episode e of ``batch`` (states (E, B, STATE_SIZE), ``touching`` (E, B, B) contact flags) over the schedule.
+
+    Each step is the general :func:`.episode.step_episode`, then the ball-ball impacts.
+    """
     t0, dt, n_steps, save_every, record_contact = schedule
-    batch = Batch(*batch_fields)
     states_out, energy_out, slip_out, load_out = saved
-    log = EventLog(*log_fields)
     env = batch.env
-    episodes = states.shape[0]
     count = states.shape[1]
-    for e in nb.prange(episodes):
-        st = states[e]
-        act = active[e]
-        model = episode_of(batch, e)
-        balls = model.ball
-        work = new_work(count)
-        branches = work.branches
-        slot = 0
-        for step in range(n_steps + 1):
-            if step > 0:
-                step_episode(st, t0 + (step - 1) * dt, dt, model, act, work, log, e)
-                if count > 1:
-                    collide(st, model, act, touching[e], t0 + step * dt, branches, log, e)
-            if step % save_every == 0:
+    st = states[e]
+    act = active[e]
+    model = episode_of(batch, e)
+    balls = model.ball
+    work = new_work(count)
+    branches = work.branches
+    slot = 0
+    for step in range(n_steps + 1):
+        if step > 0:
+            step_episode(st, t0 + (step - 1) * dt, dt, model, act, work, log, e)
+            if count > 1:
+                collide(st, model, act, touching[e], t0 + step * dt, branches, log, e)
+        if step % save_every == 0:
+            for b in range(count):
+                branches[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], batch.kind, batch.par,
+                                        int(balls[b, ex.BALL_PROFILE]))
+                for c in range(STATE_SIZE):
+                    states_out[slot, e, b, c] = st[b, c]
+                energy_out[slot, e, b] = ball_energy(st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], balls, b,
+                                                     batch.kind, batch.par, batch.table, batch.bumps, env, branches[b])
+            if record_contact:
+                episode_derivative(st, model, act, work, work.k1)
                 for b in range(count):
-                    branches[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], batch.kind, batch.par,
-                                            int(balls[b, ex.BALL_PROFILE]))
-                    for c in range(STATE_SIZE):
-                        states_out[slot, e, b, c] = st[b, c]
-                    energy_out[slot, e, b] = ball_energy(st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], balls, b,
-                                                         batch.kind, batch.par, batch.table, batch.bumps, env,
-                                                         branches[b])
-                if record_contact:
-                    episode_derivative(st, model, act, work, work.k1)
-                    for b in range(count):
-                        load = work.diag[b, ex.DIAG_NORMAL_LOAD]
-                        load_out[slot, e, b] = load
-                        if act[b]:
-                            slip_out[slot, e, b] = slip_ratio(load, work.diag[b, ex.DIAG_TANGENTIAL], env[ex.ENV_MU_S])
-                        else:
-                            slip_out[slot, e, b] = 0.0
-                slot += 1
+                    load = work.diag[b, ex.DIAG_NORMAL_LOAD]
+                    load_out[slot, e, b] = load
+                    if act[b]:
+                        slip_out[slot, e, b] = slip_ratio(load, work.diag[b, ex.DIAG_TANGENTIAL], env[ex.ENV_MU_S])
+                    else:
+                        slip_out[slot, e, b] = 0.0
+            slot += 1
+
+
+def _run_episodes(states, active, touching, schedule, batch_fields, saved, log_fields):
+    """The fast engine for episodes of several balls: :func:`run_episode` for each, in parallel over episodes."""
+    batch = Batch(*batch_fields)
+    log = EventLog(*log_fields)
+    for e in nb.prange(states.shape[0]):
+        run_episode(states, active, touching, schedule, batch, saved, log, e)
 
 
 run_fixed_step_serial = nb.njit(cache=True, error_model="numpy")(_run_episodes)
@@ -322,7 +401,6 @@ run_fixed_step_parallel = nb.njit(cache=True, parallel=True, error_model="numpy"
 # the lone-ball kernels, indexed [general][parallel]; numba compiles each on first use
 run_lone_balls = ((_lone_balls_kernel(False, False), _lone_balls_kernel(False, True)),
                   (_lone_balls_kernel(True, False), _lone_balls_kernel(True, True)))
-run_lone_balls_general_serial = run_lone_balls[1][0]  # the plant's kernel for one ball (coils on or off)
 
 
 def new_outputs(slots: int, episodes: int, count: int, record_contact: bool = True) -> tuple[Saved, EventLog]:

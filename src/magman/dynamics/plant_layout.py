@@ -28,7 +28,7 @@ from magman.packing import PackedLayout, field1, field2, field3, field4
 from . import exact as ex
 from .events import EVENT_FIELDS, EVENT_SLIP, MAX_EVENTS, EventLog, record_event
 from .exact import STATE_SIZE, jit
-from .fast import Batch, Saved, Schedule, run_fixed_step_serial, run_lone_balls_general_serial
+from .fast import Batch, Saved, Schedule, general_lone_chunk, run_fixed_step_serial
 
 FLOAT_FIELDS = ("w", "env_coils_on", "env_coils_off", "states", "min_distance", "events", "ball", "par", "table",
                 "bumps", "coils", "states_out", "energy_out", "slip_out", "load_out")
@@ -148,8 +148,12 @@ def advance_plant_packed(weights, floats, ints, flags, table, eddy_drag, t0, dt,
     saved = Saved(field4(floats, table, _STATES_OUT), field3(floats, table, _ENERGY_OUT),
                   field3(floats, table, _SLIP_OUT), field3(floats, table, _LOAD_OUT))
     count = states.shape[1]
+    # One ball: the chunk kernel itself (the batch entry point run_lone_balls rebuilds its namedtuples
+    # from plain tuples, ~70 ns per step more here). Several: the batch entry point, not the episode
+    # kernel run_episode, which LLVM would inline into this function, and that much more code in the
+    # same function made the one-ball path ~30 % slower (measured with 4 steps per call).
     if count == 1:
-        run_lone_balls_general_serial(states, active, schedule, batch, saved, log)
+        general_lone_chunk(states, active, schedule, batch, saved, log, 0, 1)
     else:
         run_fixed_step_serial(states, active, field3(flags, table, _TOUCHING), schedule, batch, saved, log)
     env[ex.ENV_DRAG] = base_drag
