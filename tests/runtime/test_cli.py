@@ -87,8 +87,9 @@ def test_magman_run_against_the_simulator_on_the_wall_clock(tmp_path, capsys):
     assert run.meta["scenario"] == "regulate" and run.meta["mode"] == "wall-clock"
     ticks = metrics["timing_ticks"]
     assert ticks + metrics["timing_missed"] == round(0.6 * 270)
-    for name in ("control", "coils", "driver", "timing", "plant"):
+    for name in ("control", "coils", "driver", "timing"):
         assert len(run.channels[name]["t"]) == ticks
+    assert len(run.channels["plant"]["t"]) == ticks + 1  # the initial state first, as in a simulation
     assert len(run.channels["camera"]["arrival"]) >= 1
     assert "escaped" in metrics and (run.folder / "summary.png").exists()
 
