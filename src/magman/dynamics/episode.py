@@ -90,13 +90,14 @@ def slip_ratio(load, tangential, mu_s):
 
 
 @inline_jit
-def episode_derivative(st, model, active, work, out):
-    """Derivatives of all balls of one episode (B, STATE_SIZE) into ``out``; contact diagnostics into ``work.diag``.
+def _derivatives(st, ball, kind, par, table, bumps, env, coils, weights, w_row, active, branches, diag, ext, pos3, out):
+    """:func:`episode_derivative` on the arrays themselves, for the RK4 stages.
 
-    Balls of ``active`` False (escaped) get a zero derivative: they stay where they left.
+    The one helper here that takes its arrays one by one: it is inlined four times per step, and
+    every array taken out of a namedtuple costs a pair of atomic reference-count updates, so
+    :func:`rk4_step` unpacks the groups once and hands the arrays to all four stages (with the
+    groups unpacked per stage the two-ball episodes stepped ~30 % slower).
     """
-    ball, kind, par, table, bumps, env = model.ball, model.kind, model.par, model.table, model.bumps, model.env
-    branches, diag, ext, pos3 = work.branches, work.diag, work.ext, work.pos3
     count = st.shape[0]
     attraction = env[ex.ENV_ATTRACTION]
     coupled = attraction > 0.0 and count > 1
@@ -140,8 +141,8 @@ def episode_derivative(st, model, active, work, out):
         else:
             fx, fy, fz = 0.0, 0.0, 0.0
         d0, d1, d2, d3, d4, load, tangential, pull = ball_derivative(
-            st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], ball, b, kind, par, table, bumps, env, model.coils,
-            model.weights, model.w_row, fx, fy, fz, branches[b])
+            st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], ball, b, kind, par, table, bumps, env, coils, weights,
+            w_row, fx, fy, fz, branches[b])
         out[b, 0] = d0
         out[b, 1] = d1
         out[b, 2] = d2
@@ -153,23 +154,35 @@ def episode_derivative(st, model, active, work, out):
 
 
 @jit
+def episode_derivative(st, model, active, work, out):
+    """Derivatives of all balls of one episode (B, STATE_SIZE) into ``out``; contact diagnostics into ``work.diag``.
+
+    Balls of ``active`` False (escaped) get a zero derivative: they stay where they left.
+    """
+    ball, kind, par, table, bumps, env, coils, weights, w_row = model
+    _derivatives(st, ball, kind, par, table, bumps, env, coils, weights, w_row, active, work.branches, work.diag,
+                 work.ext, work.pos3, out)
+
+
+@jit
 def rk4_step(st, h, model, active, work):
     """One RK4 step of size h from ``st`` into ``work.res`` (branches fixed: ``work.branches``)."""
+    ball, kind, par, table, bumps, env, coils, weights, w_row = model
+    res, k1, k2, k3, k4, tmp, diag, ext, pos3, branches = work
     count = st.shape[0]
-    k1, k2, k3, k4, tmp, res = work.k1, work.k2, work.k3, work.k4, work.tmp, work.res
-    episode_derivative(st, model, active, work, k1)
+    _derivatives(st, ball, kind, par, table, bumps, env, coils, weights, w_row, active, branches, diag, ext, pos3, k1)
     for b in range(count):
         for c in range(STATE_SIZE):
             tmp[b, c] = st[b, c] + 0.5 * h * k1[b, c]
-    episode_derivative(tmp, model, active, work, k2)
+    _derivatives(tmp, ball, kind, par, table, bumps, env, coils, weights, w_row, active, branches, diag, ext, pos3, k2)
     for b in range(count):
         for c in range(STATE_SIZE):
             tmp[b, c] = st[b, c] + 0.5 * h * k2[b, c]
-    episode_derivative(tmp, model, active, work, k3)
+    _derivatives(tmp, ball, kind, par, table, bumps, env, coils, weights, w_row, active, branches, diag, ext, pos3, k3)
     for b in range(count):
         for c in range(STATE_SIZE):
             tmp[b, c] = st[b, c] + h * k3[b, c]
-    episode_derivative(tmp, model, active, work, k4)
+    _derivatives(tmp, ball, kind, par, table, bumps, env, coils, weights, w_row, active, branches, diag, ext, pos3, k4)
     for b in range(count):
         for c in range(STATE_SIZE):
             res[b, c] = st[b, c] + h / 6.0 * (k1[b, c] + 2.0 * k2[b, c] + 2.0 * k3[b, c] + k4[b, c])
@@ -269,7 +282,7 @@ def collide(st, model, active, touching, t, branches, log, e):
     log.min_distance[e] = min(log.min_distance[e], smallest)
 
 
-@jit
+@inline_jit
 def _take(st, res):
     for b in range(st.shape[0]):
         for c in range(STATE_SIZE):

@@ -355,15 +355,16 @@ def run_episode(states, active, touching, schedule, batch, saved, log, e):
     Each step is the general :func:`.episode.step_episode`, then the ball-ball impacts.
     """
     t0, dt, n_steps, save_every, record_contact = schedule
+    _, kind, par, table, bumps, env, _, _ = batch
     states_out, energy_out, slip_out, load_out = saved
-    env = batch.env
+    mu_s = env[ex.ENV_MU_S]
     count = states.shape[1]
     st = states[e]
     act = active[e]
     model = episode_of(batch, e)
     balls = model.ball
     work = new_work(count)
-    branches = work.branches
+    branches, diag = work.branches, work.diag
     slot = 0
     for step in range(n_steps + 1):
         if step > 0:
@@ -372,21 +373,18 @@ def run_episode(states, active, touching, schedule, batch, saved, log, e):
                 collide(st, model, act, touching[e], t0 + step * dt, branches, log, e)
         if step % save_every == 0:
             for b in range(count):
-                branches[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], batch.kind, batch.par,
-                                        int(balls[b, ex.BALL_PROFILE]))
+                p = int(balls[b, ex.BALL_PROFILE])
+                branches[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], kind, par, p)
                 for c in range(STATE_SIZE):
                     states_out[slot, e, b, c] = st[b, c]
-                energy_out[slot, e, b] = ball_energy(st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], balls, b,
-                                                     batch.kind, batch.par, batch.table, batch.bumps, env, branches[b])
+                energy_out[slot, e, b] = ball_energy(st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], balls, b, kind,
+                                                     par, table, bumps, env, branches[b])
             if record_contact:
                 episode_derivative(st, model, act, work, work.k1)
                 for b in range(count):
-                    load = work.diag[b, ex.DIAG_NORMAL_LOAD]
+                    load = diag[b, ex.DIAG_NORMAL_LOAD]
                     load_out[slot, e, b] = load
-                    if act[b]:
-                        slip_out[slot, e, b] = slip_ratio(load, work.diag[b, ex.DIAG_TANGENTIAL], env[ex.ENV_MU_S])
-                    else:
-                        slip_out[slot, e, b] = 0.0
+                    slip_out[slot, e, b] = slip_ratio(load, diag[b, ex.DIAG_TANGENTIAL], mu_s) if act[b] else 0.0
             slot += 1
 
 
