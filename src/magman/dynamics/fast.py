@@ -4,33 +4,39 @@ A batch is E independent *episodes* of B balls (states (E, B, STATE_SIZE)): ball
 interact (impacts, attraction), episodes never do. :func:`run_fixed_step` picks one of three
 kernels:
 
-* **episodes of several balls** (``run_fixed_step_serial`` / ``_parallel``): every step is the
-  general event-handling :func:`.episode.step_episode`, followed by the ball-ball impacts
-  (:func:`.episode.collide`); parallel over episodes.
-* **lone balls** (B = 1, ``run_lone_balls[general][parallel]``): time is the outer loop and a chunk
-  of ``LONE_CHUNK`` balls the inner one, so consecutive RK4 steps are independent and overlap in
-  the CPU (one ball's step is a long chain of dependent square roots and divisions). The step
-  (:func:`_lone_step_kernel`) holds the ball in scalars and indexes the packed arrays directly: no
-  array views and no inlined helper that takes arrays around the whole step, whose reference counts
-  numba cannot prune (atomic updates of the *same* counters from every thread). The four RK4 stages
-  are written out for the same reason. A step that ends across the join or beyond the rim is
-  redone by :func:`.episode.step_episode` after the chunk's loop.
+* **episodes of several balls** (``run_fixed_step_serial`` / ``_parallel``, :func:`run_episode`
+  per episode): every step is the general event-handling :func:`.episode.step_episode`, followed
+  by the ball-ball impacts (:func:`.episode.collide`); parallel over episodes.
+* **lone balls** (B = 1, ``run_lone_balls[general][parallel]``, :func:`general_lone_chunk` per
+  chunk of ``LONE_CHUNK`` balls): time is the outer loop and the balls of the chunk the inner one,
+  so consecutive RK4 steps are independent and overlap in the CPU (one ball's step is a long chain
+  of dependent square roots and divisions). The step (:func:`_lone_step_kernel`) holds the ball in
+  scalars and indexes the packed arrays directly: no array views and no inlined helper that takes
+  arrays around the whole step, whose reference counts numba cannot prune (atomic updates of the
+  *same* counters from every thread). The four RK4 stages are written out for the same reason. A
+  step that ends across the join or beyond the rim is redone by :func:`.episode.step_episode`.
 * **lean lone balls** (:func:`.column_step.lean_case`: the ideal plant's free motion, all balls
-  alike): the chunk is held as columns and stepped by the SIMD :func:`.column_step.uniform_step`;
-  its saved diagnostics leave the code of the absent effects out (``general`` False, see
-  :func:`exact.rolling_rhs`).
+  alike; :func:`lean_lone_chunk` per chunk of ``LEAN_CHUNK``): the chunk is held as columns and
+  stepped by the SIMD :func:`.column_step.uniform_step`; its saved diagnostics leave the code of the
+  absent effects out (``general`` False, see :func:`exact.rolling_rhs`).
 
 The lone-ball loops use fused multiply-adds (``fastmath={"contract"}``, nothing else): results
 change in the last bits only (6e-15 m over 1000 steps) for ~15 % less time.
 
 Kernel arguments are grouped: :class:`Schedule` (time and what to save), :class:`Batch` (the balls
 and the world they roll in), :class:`Saved` (the per-sample outputs) and
-:class:`.events.EventLog`. The groups cross the boundary from Python as plain tuples and are
-rebuilt in the kernel (``Batch(*batch)``): numba types a plain tuple argument in C but a
+:class:`.events.EventLog`. The batch entry points take the groups from Python as plain tuples and
+rebuild the namedtuples (``Batch(*batch)``): numba types a plain tuple argument in C but a
 namedtuple in Python (~2 us each, per call), which the callers that run one step per call (the
-time-varying weights of ``simulate``) would pay on every step. A sliding phase adds a per-ball
-phase to the lone step (a sliding ball is refused like a crossing and stepped by the general
-step) and per-sample outputs to :class:`Saved`; the grouping keeps the signatures as they are.
+time-varying weights of ``simulate``) would pay on every step. Compiled callers (the plant's
+advance) call :func:`general_lone_chunk` and friends with the namedtuples directly. Inside the
+step loops, taking an array out of a namedtuple costs a pair of atomic reference-count updates, so
+the loops unpack their groups once (see :func:`_lone_chunk_kernel` for what else their speed
+depends on).
+
+A sliding phase adds a per-ball phase: the lone step and the column step refuse a sliding ball
+like a crossing (the general step takes it, see :mod:`.episode`), and the per-sample outputs grow
+by a field of :class:`Saved`; the grouping keeps the signatures as they are.
 """
 
 from __future__ import annotations
@@ -211,7 +217,9 @@ def _lone_chunk_kernel(general: bool):
     sample, or a call that hands the scratch namedtuples of the general step (built here) to
     another function, each cost ~0.1-0.25 us per step in reference counting and register traffic;
     the redo functions are therefore called with this function's own arguments and build the
-    general step's namedtuples themselves (crossings are rare).
+    general step's namedtuples themselves (crossings are rare). The lean loop looks for a refused
+    step itself and calls :func:`_redo_refused` only when there is one: a call per step, with its
+    ~170 words of arguments, doubled the time of a one-ball trajectory.
     """
 
     def lone_chunk(states, active, schedule, batch, saved, log, first, last):
@@ -277,49 +285,7 @@ def _lone_chunk_kernel(general: bool):
     return nb.njit(cache=True, error_model="numpy")(_own_cache(lone_chunk, general))
 
 
-@nb.njit(cache=True, error_model="numpy")
-def general_lone_chunk(states, active, schedule, batch, saved, log, first, last):
-    t0, dt, n_steps, save_every, record_contact = schedule
-    ball, kind, par, table, bumps, env, coils, weights = batch
-    states_out, energy_out, slip_out, load_out = saved
-    environment = environment_scalars(env)
-    mu_s = env[ex.ENV_MU_S]
-    n = last - first
-    rho = np.empty(n)  # |(x, y)| of each ball, carried from step to step
-    for e in range(first, last):
-        rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
-    crossing = np.empty(n, dtype=np.int64)
-    slot = 0
-    for step in range(n_steps + 1):
-        if step > 0:
-            crossings = _lone_step_general(states, active, rho, crossing, first, last, dt, batch, environment)
-            if crossings:
-                _redo_crossings(states, active, rho, crossing, crossings, first, t0 + (step - 1) * dt, dt, batch, log)
-        if step % save_every == 0:
-            for e in range(first, last):
-                x, y, vx, vy, s = states[e, 0, 0], states[e, 0, 1], states[e, 0, 2], states[e, 0, 3], states[e, 0, 4]
-                p = int(ball[e, 0, ex.BALL_PROFILE])
-                m, rb, k = ball[e, 0, ex.BALL_MASS], ball[e, 0, ex.BALL_RADIUS], ball[e, 0, ex.BALL_K]
-                # rho afresh: the lean step carries none
-                branch = branch_at(math.sqrt(x * x + y * y), x, y, vx, vy, kind, par, p)
-                for c in range(STATE_SIZE):
-                    states_out[slot, e, 0, c] = states[e, 0, c]
-                z, fx, fy, _, _, _ = surface_point(kind, par, table, p, bumps, x, y, branch, True)
-                energy_out[slot, e, 0] = point_energy(x, y, vx, vy, s, z, fx, fy, m, rb, k, environment)
-                if record_contact:
-                    if active[e, 0]:
-                        _, _, _, load, tangential, _ = point_derivative(
-                            x, y, vx, vy, s, kind, par, table, p, bumps, coils, weights, e, m, rb, k,
-                            ball[e, 0, ex.BALL_COIL_SCALE], environment, 0.0, 0.0, 0.0, branch, True)
-                        load_out[slot, e, 0] = load
-                        slip_out[slot, e, 0] = slip_ratio(load, tangential, mu_s)
-                    else:
-                        load_out[slot, e, 0] = 0.0
-                        slip_out[slot, e, 0] = 0.0
-            slot += 1
-
-
-
+general_lone_chunk = _lone_chunk_kernel(True)
 lean_lone_chunk = _lone_chunk_kernel(False)
 
 
