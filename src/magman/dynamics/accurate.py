@@ -30,16 +30,16 @@ from .exact import STATE_SIZE, branch_of, jit, surface_kernel
 def episode_derivative_flat(y, model, branches, active):
     """d/dt of the flattened episode state (B * STATE_SIZE,), for scipy.
 
-    ``model``: the fields of an :class:`.episode.Episode` as a plain tuple (numba types a plain
-    tuple argument in C, a namedtuple in Python: this is called once per right-hand side).
+    ``model``: the fields of an :class:`.episode.Episode` as a plain tuple (:func:`episode_fields`):
+    numba types a plain tuple argument in C, a namedtuple in Python, and this runs once per
+    right-hand side. :func:`.episode.episode_derivative` reads it by position.
     """
-    episode = Episode(*model)
-    count = episode.ball.shape[0]
+    count = model[0].shape[0]
     st = y.reshape((count, STATE_SIZE))
     out = np.empty((count, STATE_SIZE))
     work = Work(out, out, out, out, out, out, np.zeros((count, ex.DIAG_SIZE)), np.zeros((count, 3)),
                 np.zeros((count, 3)), branches)
-    episode_derivative(st, episode, active, work, out)
+    episode_derivative(st, model, active, work, out)
     return out.reshape(count * STATE_SIZE)
 
 

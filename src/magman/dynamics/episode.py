@@ -17,12 +17,15 @@ centres between the rolling inertances (1 + k) m, restitution e, spins kept).
 Kernel arguments come in two groups: :class:`Episode`, what the right-hand side reads (the balls'
 parameters, the surface, the environment, the coils), and :class:`Work`, the scratch arrays one
 step writes (stages, branches, contact diagnostics). A new per-ball quantity is a new field of one
-of them, not a new argument of every function. In particular a sliding phase (the ball slipping
-once the friction demand exceeds mu_s, its state then including the angular velocity) belongs
-here: the phase per ball next to ``branches`` in :class:`Work`, the stage arrays sized by the
-state width instead of ``STATE_SIZE``, :func:`episode_derivative` choosing the rolling or the
-sliding right-hand side per ball, and the grip / slip transitions located like the join crossings
-in :func:`step_episode` (the slip ratio is already computed: ``DIAG_TANGENTIAL`` / ``DIAG_NORMAL_LOAD``).
+of them, not a new argument of every function. (The exception is the innermost helper
+:func:`_derivatives`, inlined into the four RK4 stages: :func:`rk4_step` unpacks the groups once
+and hands it the arrays, because every array taken out of a namedtuple costs a pair of atomic
+reference-count updates.) In particular a sliding phase (the ball slipping once the friction
+demand exceeds mu_s, its state then including the angular velocity) belongs here: the phase per
+ball next to ``branches`` in :class:`Work`, the stage arrays sized by the state width instead of
+``STATE_SIZE``, :func:`_derivatives` choosing the rolling or the sliding right-hand side per ball,
+and the grip / slip transitions located like the join crossings in :func:`step_episode` (the slip
+ratio is already computed: ``DIAG_TANGENTIAL`` / ``DIAG_NORMAL_LOAD``).
 
 The fast engine (:mod:`.fast`) runs this step for multi-ball episodes and for the steps of lone
 balls that cross something; the accurate engine (:mod:`.accurate`) uses :func:`episode_derivative`
@@ -157,7 +160,8 @@ def _derivatives(st, ball, kind, par, table, bumps, env, coils, weights, w_row, 
 def episode_derivative(st, model, active, work, out):
     """Derivatives of all balls of one episode (B, STATE_SIZE) into ``out``; contact diagnostics into ``work.diag``.
 
-    Balls of ``active`` False (escaped) get a zero derivative: they stay where they left.
+    Balls of ``active`` False (escaped) get a zero derivative: they stay where they left. ``model``
+    is read by position, so the plain tuple of an :class:`Episode`'s fields serves as well.
     """
     ball, kind, par, table, bumps, env, coils, weights, w_row = model
     _derivatives(st, ball, kind, par, table, bumps, env, coils, weights, w_row, active, work.branches, work.diag,
