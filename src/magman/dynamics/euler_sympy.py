@@ -10,7 +10,8 @@ vector to the contact point, gives the two nonholonomic constraints (its x, y co
 ``LagrangesMethod`` forms  M(q, qd) [qd, qdd, lambda] = forcing(q, qd); sympy's common
 subexpression elimination turns M and forcing into Python source that numba compiles. The
 source is written once to a cache folder (``$MAGMAN_CACHE`` or ``~/.cache/magman``), keyed by
-a hash of this derivation and the sympy version, so later runs skip the ~10 s derivation.
+a hash of this derivation, the wrappers around it and the sympy version, so later runs skip the ~10 s
+derivation.
 
 State: (x, y, phi, theta, psi, xd, yd, phid, thetad, psid). The rotational block of M is
 J [[1, 0, cos(theta)], [0, 1, 0], [cos(theta), 0, 1]] (phi, theta, psi order), whose determinant
@@ -138,7 +139,7 @@ def generated_module():
     """Import the generated numeric code (derive and write it first if it is not cached)."""
     import sympy as sp
 
-    recipe = inspect.getsource(derive) + inspect.getsource(_generate_source)
+    recipe = inspect.getsource(derive) + inspect.getsource(_generate_source) + _WRAPPERS
     key = hashlib.sha256((DERIVATION_VERSION + sp.__version__ + recipe).encode()).hexdigest()[:16]
     folder = _cache_dir()
     path = folder / f"euler_zxz_{key}.py"

@@ -104,17 +104,21 @@ def episode_of(batch, e):
                    batch.weights, e)
 
 
-def _own_cache(function, general: bool, parallel: bool = False):
-    """Give a kernel variant its own numba cache files (name) so variants never share an index file.
+def _variant(function, *names: str):
+    """Name a kernel variant after ``names`` so that variants never share numba cache files.
 
-    Variants built from one closure would otherwise share ``<qualname>-<line>.nbi``, and processes
-    compiling different variants at the same time (parallel test runs) can map one variant's key to
-    another's code; serial and parallel variants would even share a key.
+    Variants built from one function or closure would otherwise share ``<qualname>-<line>.nbi``,
+    and processes compiling different variants at the same time (parallel test runs) can map one
+    variant's key to another's code; serial and parallel variants would even share a key (the
+    index key does not include the parallel flag).
     """
-    variant = ("general" if general else "lean") + ("_parallel" if parallel else "")
-    function.__name__ = f"{function.__name__}_{variant}"
+    function.__name__ = "_".join((function.__name__, *names))
     function.__qualname__ = f"{function.__qualname__.split('.')[0]}.{function.__name__}"
     return function
+
+
+def _kind(general: bool) -> str:
+    return "general" if general else "lean"
 
 
 def _lone_step_kernel(general: bool):
@@ -174,7 +178,7 @@ def _lone_step_kernel(general: bool):
                 rho[e - first] = rho1
         return crossings
 
-    return nb.njit(cache=True, error_model="numpy", fastmath={"contract"})(_own_cache(lone_step, general))
+    return nb.njit(cache=True, error_model="numpy", fastmath={"contract"})(_variant(lone_step, _kind(general)))
 
 
 _lone_step_general = _lone_step_kernel(True)  # the lean case has its own column step (uniform_step)
@@ -282,7 +286,7 @@ def _lone_chunk_kernel(general: bool):
                             slip_out[slot, e, 0] = 0.0
                 slot += 1
 
-    return nb.njit(cache=True, error_model="numpy")(_own_cache(lone_chunk, general))
+    return nb.njit(cache=True, error_model="numpy")(_variant(lone_chunk, _kind(general)))
 
 
 general_lone_chunk = _lone_chunk_kernel(True)
@@ -311,7 +315,8 @@ def _lone_balls_kernel(general: bool, parallel: bool):
             first = chunk * chunk_size
             chunk_kernel(states, active, schedule, batch, saved, log, first, min(first + chunk_size, episodes))
 
-    return nb.njit(cache=True, parallel=parallel, error_model="numpy")(_own_cache(run_lone_balls, general, parallel))
+    variant = _variant(run_lone_balls, _kind(general), "parallel" if parallel else "serial")
+    return nb.njit(cache=True, parallel=parallel, error_model="numpy")(variant)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -354,16 +359,21 @@ def run_episode(states, active, touching, schedule, batch, saved, log, e):
             slot += 1
 
 
-def _run_episodes(states, active, touching, schedule, batch_fields, saved, log_fields):
+def _episodes_kernel(parallel: bool):
     """The fast engine for episodes of several balls: :func:`run_episode` for each, in parallel over episodes."""
-    batch = Batch(*batch_fields)
-    log = EventLog(*log_fields)
-    for e in nb.prange(states.shape[0]):
-        run_episode(states, active, touching, schedule, batch, saved, log, e)
+
+    def run_episodes(states, active, touching, schedule, batch_fields, saved, log_fields):
+        batch = Batch(*batch_fields)
+        log = EventLog(*log_fields)
+        for e in nb.prange(states.shape[0]):
+            run_episode(states, active, touching, schedule, batch, saved, log, e)
+
+    variant = _variant(run_episodes, "parallel" if parallel else "serial")
+    return nb.njit(cache=True, parallel=parallel, error_model="numpy")(variant)
 
 
-run_fixed_step_serial = nb.njit(cache=True, error_model="numpy")(_run_episodes)
-run_fixed_step_parallel = nb.njit(cache=True, parallel=True, error_model="numpy")(_run_episodes)
+run_fixed_step_serial = _episodes_kernel(False)
+run_fixed_step_parallel = _episodes_kernel(True)
 # the lone-ball kernels, indexed [general][parallel]; numba compiles each on first use
 run_lone_balls = ((_lone_balls_kernel(False, False), _lone_balls_kernel(False, True)),
                   (_lone_balls_kernel(True, False), _lone_balls_kernel(True, True)))
