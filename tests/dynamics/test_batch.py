@@ -115,6 +115,30 @@ def test_parallel_lone_kernel_equals_the_serial_one(bowl):
     np.testing.assert_allclose(serial, parallel, rtol=0, atol=1e-13)
 
 
+@pytest.mark.slow  # compiles the parallel episode kernel, which only large batches of several-ball episodes use
+def test_parallel_episode_kernel_equals_the_serial_one(bowl):
+    # two balls per episode on the realistic plant: attraction, impacts and the general step in the
+    # parallel loop's body
+    episodes = 64
+    system = PackedSystem.build(bowl.with_ball_count(2), 2, plant="realistic")
+    starts = _starts(2 * episodes, seed=6).reshape(episodes, 2, 5)
+    starts[:, 1, :2] = -0.6 * starts[:, 0, :2]
+    ball = np.tile(system.ball[None], (episodes, 1, 1))
+    env = system.env(0.0, np.zeros(16))
+    runs = []
+    for parallel in (False, True):
+        states = starts.copy()
+        out = fast.run_fixed_step(states, np.ones((episodes, 2), dtype=bool), np.zeros((episodes, 2, 2), dtype=bool),
+                                  0.0, 1e-3, 400, 400, ball, system.profiles, system.effects.bumps, env, system.coils,
+                                  np.zeros((episodes, 16)), parallel=parallel)
+        runs.append((states, out))
+    (serial, serial_out), (parallel, parallel_out) = runs
+    np.testing.assert_array_equal(parallel, serial)
+    np.testing.assert_array_equal(parallel_out["event_count"], serial_out["event_count"])
+    np.testing.assert_array_equal(parallel_out["contacts"], serial_out["contacts"])
+    assert serial_out["contacts"].sum() > 0  # some pairs did collide
+
+
 def _driven_plant(bowl, periods):
     """One ball on the realistic plant after ``periods`` control periods under one coil; (plant, weights)."""
     plant = PlantSimulator(bowl, [[0.03, 0.0, 0.0, 0.1, 0.0]], plant="realistic")

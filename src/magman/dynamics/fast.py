@@ -297,12 +297,13 @@ def _lone_balls_kernel(general: bool, parallel: bool):
     """The fast engine for episodes of one ball each (E, 1, STATE_SIZE): no attraction, no contacts.
 
     The batch is cut into chunks (``LONE_CHUNK`` balls, ``LEAN_CHUNK`` for the lean variant) that
-    :func:`general_lone_chunk` or :func:`lean_lone_chunk` runs over the whole schedule, in parallel over chunks.
-    ``general`` is a compile-time constant: False builds the lean variant (:func:`.column_step.lean_case`). The parallel
-    loop's body is that one call on purpose: numba's parfor pass rewrites the statements of a prange
-    body (allocation hoisting, private variables), and with the chunk's namedtuples of arrays
-    created in the body it produced wrong states; a called function is compiled as ordinary serial
-    code (``tests/dynamics/test_batch.py``: parallel = serial).
+    :func:`general_lone_chunk` or :func:`lean_lone_chunk` runs over the whole schedule, in parallel
+    over chunks. ``general`` is a compile-time constant: False builds the lean variant
+    (:func:`.column_step.lean_case`). The parallel loop's body is that one call on purpose: numba's
+    parfor pass rewrites the statements of a prange body (allocation hoisting, private variables),
+    and with the chunk's namedtuples of arrays created in the body it produced wrong states; a
+    called function is compiled as ordinary serial code (``tests/dynamics/test_batch.py``:
+    parallel = serial). The episode kernels are built the same way.
     """
     chunk_kernel = general_lone_chunk if general else lean_lone_chunk
 
