@@ -99,7 +99,7 @@ def _derivatives(st, ball, kind, par, table, bumps, env, coils, weights, w_row, 
     The one helper here that takes its arrays one by one: it is inlined four times per step, and
     every array taken out of a namedtuple costs a pair of atomic reference-count updates, so
     :func:`rk4_step` unpacks the groups once and hands the arrays to all four stages (with the
-    groups unpacked per stage the two-ball episodes stepped ~30 % slower).
+    groups unpacked per stage the two-ball episodes stepped ~17 % slower).
     """
     count = st.shape[0]
     attraction = env[ex.ENV_ATTRACTION]

@@ -222,8 +222,8 @@ def _lone_chunk_kernel(general: bool):
     another function, each cost ~0.1-0.25 us per step in reference counting and register traffic;
     the redo functions are therefore called with this function's own arguments and build the
     general step's namedtuples themselves (crossings are rare). The lean loop looks for a refused
-    step itself and calls :func:`_redo_refused` only when there is one: a call per step, with its
-    ~170 words of arguments, doubled the time of a one-ball trajectory.
+    step itself and calls :func:`_redo_refused` only when there is one: a call every step, with its
+    six arrays and three groups of arrays as arguments, doubled the time of a one-ball trajectory.
     """
 
     def lone_chunk(states, active, schedule, batch, saved, log, first, last):

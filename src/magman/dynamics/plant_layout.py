@@ -150,8 +150,8 @@ def advance_plant_packed(weights, floats, ints, flags, table, eddy_drag, t0, dt,
     count = states.shape[1]
     # One ball: the chunk kernel itself (the batch entry point run_lone_balls rebuilds its namedtuples
     # from plain tuples, ~70 ns per step more here). Several: the batch entry point, not the episode
-    # kernel run_episode, which LLVM would inline into this function, and that much more code in the
-    # same function made the one-ball path ~30 % slower (measured with 4 steps per call).
+    # kernel run_episode: called from here (and so, probably, inlined into this function by LLVM) it
+    # made the one-ball path ~30 % slower (measured with 4 steps per call).
     if count == 1:
         general_lone_chunk(states, active, schedule, batch, saved, log, 0, 1)
     else:
