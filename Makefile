@@ -18,6 +18,7 @@ demo: $(STAMP)
 	$(BIN)/magman demo
 
 test: $(STAMP)
+	@bash tools/ensure_browser.sh
 	$(BIN)/ruff check src tests benchmarks examples
 	$(BIN)/python -m pytest
 
