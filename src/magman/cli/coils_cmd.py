@@ -27,6 +27,7 @@ from magman.errors import MagmanError
 
 from .groups import coils_app
 from .output import console, print_json, print_table
+from .validation import checked
 
 THESIS_PEAK_FORCE = 0.71
 """Peak force of one fully excited coil (N) at THESIS_PEAK_DISTANCE (physics.md §3)."""
@@ -121,7 +122,8 @@ def profile_command(
 def field_command(
     preset: str = typer.Option("filip2015", "--preset", "-p", help="Preset name or platform TOML file."),
     on: str = typer.Option(None, "--on", help=f"Coils to switch on, e.g. 5,6 (default {DEFAULT_PATTERN_COILS})."),
-    level: float = typer.Option(1.0, "--u", help="Excitation of the --on coils, in [0, 1]."),
+    level: float = typer.Option(1.0, "--u", callback=checked("excitation"),
+                                help="Excitation of the --on coils, in [0, 1]."),
     pattern: str = typer.Option(None, "--pattern", help="All K excitations, comma-separated, row-major."),
     plot: Path = typer.Option(None, "--plot", help="Write the force field: |F| map, streamlines, coils (PNG)."),
     json_output: bool = typer.Option(False, "--json", help="Print SI values as JSON."),

@@ -13,13 +13,14 @@ from pathlib import Path
 import typer
 
 from .groups import app
+from .validation import checked
 
 
 @app.command("demo")
 def demo(
     preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
-    duration: float = typer.Option(30.0, "--duration", help="Simulated time (s)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the start, camera noise and bumps."),
+    duration: float = typer.Option(30.0, "--duration", callback=checked("duration"), help="Simulated time (s)."),
+    seed: int = typer.Option(0, "--seed", callback=checked("seed"), help="Seed of the start, camera noise and bumps."),
     out: Path | None = typer.Option(None, "--out", help="Folder of run folders (default $MAGMAN_RUNS or ./runs)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
 ) -> None:

@@ -13,18 +13,23 @@ from magman.errors import MagmanError
 
 from .groups import figures_app, simulate_app
 from .output import console, print_json, print_table
+from .validation import checked
 
 
 @simulate_app.command("free")
 def free(
-    state: tuple[float, float, float, float] = typer.Option(..., "--state", help="Initial X Y VX VY (m, m/s)."),
-    duration: float = typer.Option(..., "--duration", help="Simulated time (s)."),
+    state: tuple[float, float, float, float] = typer.Option(..., "--state", callback=checked(
+                                                                "position", "position", "velocity", "velocity"),
+                                                            help="Initial X Y VX VY (m, m/s)."),
+    duration: float = typer.Option(..., "--duration", callback=checked("duration"), help="Simulated time (s)."),
     preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
-    spin: float = typer.Option(0.0, "--spin", help="Initial spin s about the surface normal (rad/s)."),
+    spin: float = typer.Option(0.0, "--spin", callback=checked("spin"),
+                               help="Initial spin s about the surface normal (rad/s)."),
     model: str = typer.Option("exact", "--model", help="exact | simplified | euler."),
     plant: str = typer.Option("ideal", "--plant", help="ideal | realistic."),
     engine: str = typer.Option("accurate", "--engine", help="accurate (adaptive, events) | fast (fixed-step RK4)."),
-    dt: float = typer.Option(None, "--dt", help="Sample period (s), default 1 / rates.plant."),
+    dt: float = typer.Option(None, "--dt", callback=checked("time-step"),
+                             help="Sample period (s), default 1 / rates.plant."),
     out: Path = typer.Option(None, "--out", help="CSV file: t,x,y,z,vx,vy,s,energy (SI)."),
     quaternion: bool = typer.Option(False, "--quaternion", help="Add the orientation qw,qx,qy,qz to the CSV."),
     json_output: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
@@ -33,8 +38,12 @@ def free(
     from magman.dynamics import simulate
 
     platform = config.load(preset)
-    if not np.isfinite(duration) or duration <= 0 or duration > 3600:
-        raise MagmanError(f"--duration {duration}: must be in (0, 3600] s")
+    from .validation import check_simulation_size, free_motion_size
+
+    step = dt if dt is not None else 1.0 / platform.rates.plant
+    memory, disk = free_motion_size(duration, step, csv_columns=0 if out is None else 12)
+    check_simulation_size(f"simulate free for {duration:g} s every {step:g} s", memory=memory, disk=disk,
+                          folder=None if out is None else Path(out).parent)
     start = np.array([[*state, spin]], dtype=float)
     result = simulate(platform, start, duration, model=model, plant=plant, engine=engine, dt=dt)
     if out is not None:

@@ -12,6 +12,7 @@ from magman.errors import MagmanError
 
 from .groups import figures_app, simulate_app
 from .output import console, print_json, print_table
+from .validation import checked
 
 #: Metrics shown in the table, with their units (the JSON holds every metric).
 METRIC_UNITS: dict[str, str] = {
@@ -60,7 +61,7 @@ def simulate_scenario(
     save: bool = True,
 ) -> dict[str, Any]:
     """Run one scenario, write its run folder, print the metrics; returns the metrics."""
-    from magman.io import RunLog
+    from magman.io import RunLog, default_root
     from magman.loop.plant_options import parse_plant_options
     from magman.loop.runner import PlantMismatch
     from magman.loop.scenarios import ESTIMATORS, build_task, get_scenario, run_scenario
@@ -74,6 +75,12 @@ def simulate_scenario(
         raise MagmanError(f"--duration = {duration}: must be > 0 s")
     preset = preset or scenario.preset
     platform = config.load(preset)
+    from .validation import check_simulation_size, loop_log_bytes
+
+    planned = duration if duration is not None else scenario.duration
+    size = loop_log_bytes(scenario.prepare(platform), scenario.ball_count, planned)
+    check_simulation_size(f"simulate {name} for {planned:g} s", memory=2 * size, disk=size if save else 0.0,
+                          folder=out if out is not None else default_root())
     # With the renderer and detector in the loop the measurement noise is the detector's own.
     base = PlantMismatch(noise=0.0) if vision else scenario.mismatch
     mismatch = parse_plant_options(plant or [], base)
@@ -123,9 +130,10 @@ def _register(name: str, summary: str, default_preset: str, default_duration: fl
     def command(
         preset: str | None = typer.Option(None, "--preset",
                                           help=f"Preset name or platform TOML file (default {default_preset})."),
-        duration: float | None = typer.Option(None, "--duration",
+        duration: float | None = typer.Option(None, "--duration", callback=checked("duration"),
                                               help=f"Simulated time (s); default {default_duration:g}."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the start, the camera noise and the plant's bumps."),
+        seed: int = typer.Option(0, "--seed", callback=checked("seed"),
+                                 help="Seed of the start, the camera noise and the plant's bumps."),
         plant: list[str] = typer.Option(
             [], "--plant",
             help="Plant-side change key=value (repeatable): mass_scale, force_scale, b (kg/s), tilt_deg, "
@@ -162,7 +170,7 @@ _register_all()
 def thesis_ch5(
     out: Path = typer.Option(..., "--out", help="Folder for the PNG files and their captions."),
     preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the simulated run."),
+    seed: int = typer.Option(0, "--seed", callback=checked("seed"), help="Seed of the simulated run."),
     json_output: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
 ) -> None:
     """Thesis Figs. 5.3 (estimates vs true state) and 5.5 (phase portraits), plus the delay-compensated estimator."""

@@ -1,8 +1,26 @@
-"""Entry point of the `magman` command: wires the topic modules into one Typer app."""
+"""Entry point of the `magman` command: wires the topic modules into one Typer app.
+
+Exit statuses mean one thing each:
+
+==  =========================================================================================
+0   done (a `magman run` stopped by Ctrl-C or SIGTERM included: its log says "interrupted")
+1   the supervisor stopped `magman run` for a fault (the cause is printed and logged);
+    `magman surface check` uses it for a failed design check
+2   bad input: a one-line `error: ...` names the option, file or field and what is allowed
+3   an unexpected error inside magman: one line, and the path of a report with the traceback
+130 interrupted by Ctrl-C outside a supervised run
+==  =========================================================================================
+
+No traceback reaches the terminal: the full report goes to a file (:func:`write_crash_report`).
+"""
 
 from __future__ import annotations
 
+import os
 import sys
+import time
+import traceback
+from pathlib import Path
 
 from magman.errors import MagmanError
 
@@ -55,8 +73,54 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         if type(error).__name__ == "Abort":
             return 130
-        raise
+        if isinstance(error, OSError) and error.strerror:
+            # the environment refused (no space left, permission denied, read-only folder): bad input
+            where = f"{error.filename}: " if error.filename else ""
+            print(f"error: {where}{error.strerror}", file=sys.stderr)
+            return 2
+        return _internal_error(error, argv)
     return 0
+
+
+INTERNAL_ERROR = 3
+"""Exit status of an unexpected error (a bug): neither a supervisor fault (1) nor bad input (2)."""
+
+
+def crash_report_folder() -> Path:
+    """Where crash reports go: ``$MAGMAN_CACHE/crash-reports`` (default ``~/.cache/magman``)."""
+    root = os.environ.get("MAGMAN_CACHE")
+    return (Path(root) if root else Path.home() / ".cache" / "magman") / "crash-reports"
+
+
+def write_crash_report(error: BaseException, argv: list[str] | None) -> Path:
+    """Write the traceback, the command line and the versions to an owner-only file; return its path."""
+    import platform as python_platform
+
+    import magman
+
+    folder = crash_report_folder()
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    path = folder / f"magman-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.txt"
+    text = "".join([
+        f"command: {' '.join(sys.argv[:1] + list(sys.argv[1:] if argv is None else argv))}\n",
+        f"magman {magman.__version__}, Python {python_platform.python_version()}, {python_platform.platform()}\n",
+        f"time: {time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n\n",
+        *traceback.format_exception(type(error), error, error.__traceback__),
+    ])
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(descriptor, "w", encoding="utf-8") as handle:
+        handle.write(text)
+    return path
+
+
+def _internal_error(error: BaseException, argv: list[str] | None) -> int:
+    summary = " ".join(f"{type(error).__name__}: {error}".split())[:300]
+    try:
+        where = f"; full report in {write_crash_report(error, argv)}"
+    except OSError as failure:
+        where = f"; no report written ({failure.strerror or failure})"
+    print(f"internal error: {summary}{where}", file=sys.stderr)
+    return INTERNAL_ERROR
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from magman.errors import MagmanError
 
 from .groups import app, runs_app
 from .output import console, print_json, print_table
+from .validation import checked
 
 ROOT_HELP = "Folder of run folders (default $MAGMAN_RUNS or ./runs)."
 
@@ -38,21 +39,28 @@ def run_command(
                              "oscillate-natural, track-circle, track-eight, apex, sync2, sync3, swap."),
     coils: str = typer.Option("sim", "--coils", help="sim, or serial:PORT (e.g. serial:/dev/ttyACM0)."),
     camera: str = typer.Option("sim", "--camera", help="sim, a device (0, /dev/video0) or a video file."),
-    duration: float | None = typer.Option(None, "--duration", help="Wall-clock seconds (default: the task's)."),
+    duration: float | None = typer.Option(None, "--duration", callback=checked("wall-duration"),
+                                          help="Wall-clock seconds (default: the task's)."),
     out: Path | None = typer.Option(None, "--out", help=ROOT_HELP),
     preset: str | None = typer.Option(None, "--preset", help="Preset name or platform TOML file (default: the "
                                       "task's, filip2015 or filip2015-small-ball for several balls)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the task's start and the simulated camera."),
+    seed: int = typer.Option(0, "--seed", callback=checked("seed"),
+                             help="Seed of the task's start and the simulated camera."),
     estimator: str | None = typer.Option(None, "--estimator", help="adaptive (latency bank), delay (compensated), "
                                          "observer, reset; default as magman simulate."),
     plant: list[str] = typer.Option([], "--plant", help="Simulated-plant change key=value (as magman simulate)."),
-    region: float | None = typer.Option(None, "--region", help="Allowed radius of the ball centre (m)."),
-    frame_timeout: float = typer.Option(3.0, "--frame-timeout", help="Camera frame periods without a frame "
+    region: float | None = typer.Option(None, "--region", callback=checked("region"),
+                                        help="Allowed radius of the ball centre (m)."),
+    frame_timeout: float = typer.Option(3.0, "--frame-timeout", callback=checked("frame-timeout"),
+                                        help="Camera frame periods without a frame "
                                         "before the coils go off."),
-    rate: float | None = typer.Option(None, "--rate", help="Control rate (Hz; default the platform's, at most "
+    rate: float | None = typer.Option(None, "--rate", callback=checked("rate"),
+                                      help="Control rate (Hz; default the platform's, at most "
                                       "coils.max_rate for a serial board; a multiple of the camera rate)."),
-    spin: float | None = typer.Option(None, "--spin", help="Busy-wait before each deadline (s, default 0.0005)."),
-    reply_timeout: float = typer.Option(0.0025, "--reply-timeout", help="Serial reply timeout (s)."),
+    spin: float | None = typer.Option(None, "--spin", callback=checked("spin-wait"),
+                                      help="Busy-wait before each deadline (s, default 0.0005)."),
+    reply_timeout: float = typer.Option(0.0025, "--reply-timeout", callback=checked("reply-timeout"),
+                                        help="Serial reply timeout (s)."),
     realtime: bool = typer.Option(False, "--realtime", help="Ask for SCHED_FIFO priority and locked memory "
                                   "(needs privileges; reported in the metrics)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),

@@ -27,6 +27,7 @@ from magman.geometry.profiles import support_profile
 
 from .groups import surface_app
 from .output import console, print_json, print_table
+from .validation import checked
 
 THESIS_EXIT_SPEED = 0.75
 """Speed a ball gains from rest over one optimally excited row (thesis eq. 2.4), m/s."""
@@ -76,10 +77,14 @@ def _angles(text: str) -> list[float]:
 @surface_app.command("design")
 def design_command(
     preset: str = typer.Option("filip2015", "--preset", "-p", help="Preset name or platform TOML file."),
-    flat_radius: float = typer.Option(None, "--R", help="Flat-region radius R (m), e.g. 0.053."),
-    rim_radius: float = typer.Option(None, "--rs", help="Rim arc radius r_s (m), e.g. 0.1045."),
-    build_radius: float = typer.Option(None, "--rbuild", help="Largest printable radius r_build (m), e.g. 0.103."),
-    alpha_max_deg: float = typer.Option(None, "--alpha", help="Design r_s from the rim angle alpha_max (deg) instead."),
+    flat_radius: float = typer.Option(None, "--R", callback=checked("surface-radius"),
+                                      help="Flat-region radius R (m), e.g. 0.053."),
+    rim_radius: float = typer.Option(None, "--rs", callback=checked("rim-radius"),
+                                     help="Rim arc radius r_s (m), e.g. 0.1045."),
+    build_radius: float = typer.Option(None, "--rbuild", callback=checked("surface-radius"),
+                                       help="Largest printable radius r_build (m), e.g. 0.103."),
+    alpha_max_deg: float = typer.Option(None, "--alpha", callback=checked("angle"),
+                                        help="Design r_s from the rim angle alpha_max (deg) instead."),
     angles: str = typer.Option(",".join(f"{a:g}" for a in DEFAULT_TABLE_ANGLES_DEG), "--angles",
                                help="alpha_max values (deg) of the Table-2.1-like table."),
     json_output: bool = typer.Option(False, "--json", help="Print SI values as JSON."),
@@ -204,7 +209,7 @@ def design_checks(platform, spec, build_volume_mm) -> list[dict]:
 def check_command(
     source: str = typer.Argument(None, help="Preset name or platform TOML file (default: --preset)."),
     preset: str = typer.Option("filip2015", "--preset", "-p", help="Preset name or platform TOML file."),
-    wall_mm: float = typer.Option(2.0, "--wall", help="Shell wall thickness (mm)."),
+    wall_mm: float = typer.Option(2.0, "--wall", callback=checked("wall-mm"), help="Shell wall thickness (mm)."),
     build_volume: str = typer.Option(",".join(f"{v:g}" for v in ULTIMAKER2_BUILD_VOLUME_MM), "--build-volume",
                                      help="Printer build volume x,y,z (mm)."),
     json_output: bool = typer.Option(False, "--json", help="Print the checks as JSON."),
@@ -237,8 +242,10 @@ def check_command(
 def export_command(
     out: Path = typer.Option(..., "--out", "-o", help="Folder for the STL files (created)."),
     preset: str = typer.Option("filip2015", "--preset", "-p", help="Preset name or platform TOML file."),
-    wall_mm: float = typer.Option(2.0, "--wall", help="Shell wall thickness along the normal (mm)."),
-    link_length_mm: float = typer.Option(25.0, "--link-length", help="Peg centre distance of the link (mm)."),
+    wall_mm: float = typer.Option(2.0, "--wall", callback=checked("wall-mm"),
+                                  help="Shell wall thickness along the normal (mm)."),
+    link_length_mm: float = typer.Option(25.0, "--link-length", callback=checked("link-mm"),
+                                         help="Peg centre distance of the link (mm)."),
     pegs: str = typer.Option("opposite", "--pegs",
                              help="Link pegs on 'opposite' faces (thesis joint) or the 'same' face."),
     build_volume: str = typer.Option(",".join(f"{v:g}" for v in ULTIMAKER2_BUILD_VOLUME_MM), "--build-volume",

@@ -14,6 +14,7 @@ from magman.errors import MagmanError
 
 from .groups import figures_app, vision_app
 from .output import console, print_json
+from .validation import checked
 
 
 def _platform_and_camera(preset: str, camera_file: Path | None):
@@ -135,8 +136,9 @@ def calibrate_command(
     board: str = typer.Option("chessboard", "--board", help="Calibration target in --images: chessboard or charuco."),
     pattern: str = typer.Option("9x6", "--pattern", help="Inner corners of the chessboard, COLUMNSxROWS."),
     squares: str = typer.Option("7x5", "--squares", help="ChArUco board: squares COLUMNSxROWS."),
-    square: float = typer.Option(0.02, "--square", min=1e-4, help="Chessboard or ChArUco square size (m)."),
-    marker: float | None = typer.Option(None, "--marker", min=1e-5,
+    square: float = typer.Option(0.02, "--square", min=1e-4, callback=checked("board-square"),
+                                 help="Chessboard or ChArUco square size (m)."),
+    marker: float | None = typer.Option(None, "--marker", min=1e-5, callback=checked("board-marker"),
                                         help="ChArUco marker size (m); default 0.75 of the square."),
     dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="ChArUco ArUco dictionary (OpenCV name)."),
     markers: Path | None = typer.Option(None, "--markers",
@@ -219,11 +221,13 @@ report reprojection errors."""
 def charuco_board_command(
     out: Path = typer.Option(..., "--out", help="Image file to write (PNG), for printing."),
     squares: str = typer.Option("7x5", "--squares", help="Squares COLUMNSxROWS."),
-    square: float = typer.Option(0.03, "--square", min=1e-4, help="Square size (m) when printed at --dpi."),
-    marker: float | None = typer.Option(None, "--marker", min=1e-5,
+    square: float = typer.Option(0.03, "--square", min=1e-4, callback=checked("board-square"),
+                                 help="Square size (m) when printed at --dpi."),
+    marker: float | None = typer.Option(None, "--marker", min=1e-5, callback=checked("board-marker"),
                                         help="Marker size (m); default 0.75 of the square."),
     dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="ArUco dictionary (OpenCV name)."),
-    dpi: float = typer.Option(300.0, "--dpi", min=50.0, help="Print resolution (dots per inch)."),
+    dpi: float = typer.Option(300.0, "--dpi", min=50.0, callback=checked("dpi"),
+                              help="Print resolution (dots per inch)."),
 ) -> None:
     """Write a printable ChArUco board for `vision calibrate --board charuco` (check the printed square size)."""
     import cv2
@@ -248,10 +252,11 @@ def render_command(
     balls: int = typer.Option(1, "--balls", min=0, max=4, help="Balls per frame (colours blue, red, green, yellow)."),
     preset: str = typer.Option("filip2015", "--preset", help="Platform preset or TOML."),
     camera_file: Path | None = typer.Option(None, "--camera", help="Camera TOML (default: the preset's camera)."),
-    speed: float = typer.Option(0.0, "--speed", min=0.0,
+    speed: float = typer.Option(0.0, "--speed", min=0.0, callback=checked("speed"),
                                 help="Ball speed (m/s) in a random direction, for motion blur."),
-    noise: float = typer.Option(1.5, "--noise", min=0.0, help="Sensor noise (8-bit units)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of positions and noise."),
+    noise: float = typer.Option(1.5, "--noise", min=0.0, callback=checked("pixel-noise"),
+                                help="Sensor noise (8-bit units)."),
+    seed: int = typer.Option(0, "--seed", callback=checked("seed"), help="Seed of positions and noise."),
     json_output: bool = typer.Option(False, "--json", help="Print a JSON summary."),
 ) -> None:
     """Write synthetic frames of balls on the surface, with exact ground truth (pixel and world centres)."""
@@ -315,7 +320,7 @@ def evaluate_command(
                                             help="Camera TOML (default: the folder's camera.toml, else the preset's)."),
     count: int = typer.Option(20, "--count", min=1, help="Frames to render when no folder is given."),
     balls: int = typer.Option(2, "--balls", min=1, max=4, help="Balls per rendered frame when no folder is given."),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", callback=checked("seed")),
     json_output: bool = typer.Option(False, "--json", help="Print the statistics as JSON."),
 ) -> None:
     """Error statistics (px) of a detector and threshold set against ground truth or the Hough annotator."""

@@ -6,6 +6,7 @@ Layout of a run folder ``<root>/<YYYYmmdd-HHMMSS>-<name>/``::
     meta.json            software version, git commit, start/end time, command line, status, user meta
     channels/<c>.json    header of channel c: columns, dtype ("<f8"), record size in bytes
     channels/<c>.f64     records of channel c: little-endian float64, one row of len(columns) values each
+    channels/<c>.crc     the checksum index of c.f64: per written block (first row, rows, CRC-32)
     events.jsonl         one JSON object per line: {"t", "kind", "message", ...}
     metrics.json         summary numbers written by the run (``write_metrics``)
     <figure>.png         figures (``save_figure``)
@@ -18,6 +19,21 @@ that wakes every ``flush_interval``. Once ``os.write`` returns, the bytes live i
 loop). So after a crash every row older than about 2 * flush_interval <= 0.1 s is on disk. Records have a
 fixed size, so a reader simply ignores a partial trailing record; the JSON header is written (atomically,
 by rename) before the first data byte. Events are rare and go line-buffered straight to the kernel.
+
+Why the checksums (integrity). A run log is evidence: a reader must never hand back bytes that are not
+what the run wrote (a disk error, a truncated copy, bytes appended to a finished run) as if they were
+data. Every block handed to the kernel gets a 16-byte entry in ``<c>.crc``, written right after it:
+the block's first row, its row count and the CRC-32 of its bytes (``zlib.crc32``, about 1 GB/s: a
+tick's block of a few hundred bytes costs well under a microsecond, plus one small ``os.write``).
+:func:`open_run` checks every block against its entry, the entries against each other (contiguous
+from row 0) and, for a run that closed, the row counts against ``meta.json``'s ``rows``. Rows that
+fail are not returned; each problem is a :class:`Damage` naming the channel, the rows, the time
+range around them and why. ``open_run`` refuses a damaged run by default (``damaged="flag"``
+returns the verified rows and the list). Rows after the last entry of a run whose process died
+(it may have been killed between a block and its entry) are kept and flagged as unverified.
+
+A run's ``status`` in meta.json is ``running`` until the writer closes it; :func:`run_status` turns
+``running`` into ``killed`` when the writing process (pid and start time, on this host) is gone.
 """
 
 from __future__ import annotations
@@ -27,10 +43,12 @@ import math
 import os
 import platform as python_platform
 import re
+import struct
 import subprocess
 import sys
 import threading
 import time
+import zlib
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -49,6 +67,11 @@ DEFAULT_FLUSH_INTERVAL = 0.05
 
 RUNS_ROOT_ENV = "MAGMAN_RUNS"
 """Environment variable naming the default folder of run logs (else ``./runs``)."""
+
+CHECKSUM = "crc32-blocks"
+"""The channel header's ``checksum`` value when ``<c>.crc`` holds an entry per written block."""
+INDEX_ENTRY = struct.Struct("<QII")
+"""One entry of a channel's checksum index: first row, row count, CRC-32 of the block's bytes."""
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 
@@ -112,7 +135,7 @@ class Channel:
     """
 
     def __init__(self, folder: Path, name: str, columns: Sequence[str], *, flush_interval: float,
-                 buffer_rows: int = 1024):
+                 buffer_rows: int = 1024, checksums: bool = True):
         self.name = _check_name("channel", name)
         self.columns = tuple(str(c) for c in columns)
         if not self.columns:
@@ -128,8 +151,12 @@ class Channel:
             "dtype": RECORD_DTYPE.str,
             "record_bytes": RECORD_DTYPE.itemsize * self.width,
         }
+        if checksums:
+            header["checksum"] = CHECKSUM
         _write_atomic(folder / f"{name}.json", json.dumps(header, indent=1))
         self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        self._index_fd = (os.open(folder / f"{name}.crc", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+                          if checksums else -1)
         self._buffer = np.zeros((max(1, int(buffer_rows)), self.width), dtype=RECORD_DTYPE)
         self._count = 0
         self._rows_written = 0
@@ -161,7 +188,6 @@ class Channel:
                 raise MagmanError(f"channel {self.name!r}: the run log is closed")
             self._write_locked()
             self._write_bytes(np.ascontiguousarray(block))
-            self._rows_written += len(block)
 
     def flush(self) -> None:
         """Hand every buffered row to the kernel now."""
@@ -180,19 +206,29 @@ class Channel:
                 self._write_locked()
                 os.close(self._fd)
                 self._fd = -1
+                if self._index_fd >= 0:
+                    os.close(self._index_fd)
+                    self._index_fd = -1
 
     def _write_locked(self) -> None:
         if self._count:
             self._write_bytes(self._buffer[: self._count])
-            self._rows_written += self._count
             self._count = 0
         self._last_write = time.monotonic()
 
     def _write_bytes(self, block: np.ndarray) -> None:
-        view = memoryview(block).cast("B")
+        """Write the rows of ``block`` (C-contiguous), then their checksum entry."""
+        rows = len(block)
+        if not rows:
+            return
+        data = memoryview(block).cast("B")
+        view = data
         while len(view):
             written = os.write(self._fd, view)
             view = view[written:]
+        if self._index_fd >= 0:
+            os.write(self._index_fd, INDEX_ENTRY.pack(self._rows_written, rows, zlib.crc32(data)))
+        self._rows_written += rows
 
 
 class RunLog:
@@ -205,9 +241,11 @@ class RunLog:
     """
 
     def __init__(self, folder: Path, *, meta: dict[str, Any], flush_interval: float = DEFAULT_FLUSH_INTERVAL,
-                 background_flush: bool = True):
+                 background_flush: bool = True, checksums: bool = True):
         self.folder = Path(folder)
         self.flush_interval = float(flush_interval)
+        self.checksums = bool(checksums)
+        self._stop_logged = False
         self.channels: dict[str, Channel] = {}
         self._meta = meta
         self._metrics: dict[str, Any] = {}
@@ -226,7 +264,8 @@ class RunLog:
     @classmethod
     def create(cls, root: str | Path | None = None, name: str = "run", *, platform: Any = None,
                meta: dict[str, Any] | None = None, command: Sequence[str] | str | None = None,
-               flush_interval: float = DEFAULT_FLUSH_INTERVAL, background_flush: bool = True) -> RunLog:
+               flush_interval: float = DEFAULT_FLUSH_INTERVAL, background_flush: bool = True,
+               checksums: bool = True) -> RunLog:
         """Make ``root/<UTC stamp>-<name>/`` and write config.toml and meta.json into it.
 
         Parameters
@@ -240,6 +279,8 @@ class RunLog:
         background_flush : run a daemon thread that flushes idle channels (needed for the 0.1 s crash
             guarantee when a channel stops receiving rows); a real-time loop may instead call
             :meth:`flush_due` in its idle time and pass False.
+        checksums : write each channel's checksum index (see the module docstring); off only to measure
+            what it costs.
         """
         _check_name("run name", name)
         root = default_root() if root is None else Path(root)
@@ -276,7 +317,8 @@ class RunLog:
             info["platform"] = getattr(platform, "name", None)
         for key, value in (meta or {}).items():
             info[key] = value
-        return cls(folder, meta=info, flush_interval=flush_interval, background_flush=background_flush)
+        return cls(folder, meta=info, flush_interval=flush_interval, background_flush=background_flush,
+                   checksums=checksums)
 
     # -- writing ---------------------------------------------------------------------------------------
     def channel(self, name: str, columns: Sequence[str], *, buffer_rows: int = 1024) -> Channel:
@@ -289,7 +331,7 @@ class RunLog:
                     raise MagmanError(f"channel {name!r} already exists with columns {list(existing.columns)}")
                 return existing
             created = Channel(self.folder / "channels", name, columns, flush_interval=self.flush_interval,
-                              buffer_rows=buffer_rows)
+                              buffer_rows=buffer_rows, checksums=self.checksums)
             self.channels[name] = created
             return created
 
@@ -301,6 +343,8 @@ class RunLog:
             if self._events.closed:
                 return
             self._events.write(line)
+            if kind == "stop":
+                self._stop_logged = True
 
     def write_metrics(self, metrics: dict[str, Any]) -> None:
         """Merge ``metrics`` into metrics.json (rewritten atomically; NaN/inf become null)."""
@@ -347,6 +391,9 @@ class RunLog:
         """Flush and close everything; record the end time and status in meta.json. Idempotent."""
         if self._closed:
             return
+        if status == "interrupted" and not self._stop_logged:
+            # stopped before the loop could log its own stop (set-up, warm-up): say so in the events
+            self.event(time.monotonic() - self._start, "stop", error or "interrupted", cause="signal")
         self._closed = True
         self._stop.set()
         if self._flusher is not None:
@@ -386,15 +433,135 @@ class RunLog:
 
 
 # -- reading ---------------------------------------------------------------------------------------------
-def read_channel(folder: Path, name: str) -> dict[str, np.ndarray]:
-    """Columns of one channel as arrays; a partial trailing record (crash mid-write) is ignored."""
-    header = json.loads((folder / f"{name}.json").read_text())
+@dataclass(frozen=True)
+class Damage:
+    """Rows of a channel (or lines of the events) that failed a check, and the time range around them."""
+
+    channel: str
+    first: int
+    """First damaged row (0-based; for ``events`` the line number)."""
+    stop: int
+    """One past the last damaged row."""
+    reason: str
+    after: float | None = None
+    """Time of the last good row before the damage (None: from the start)."""
+    before: float | None = None
+    """Time of the first good row after it (None: to the end)."""
+    unverified: bool = False
+    """Rows kept but not covered by a checksum: the tail of a run whose process died mid-write."""
+
+    def time_range(self) -> str:
+        after = "the start" if self.after is None else f"t = {self.after:.4f} s"
+        before = "the end" if self.before is None else f"t = {self.before:.4f} s"
+        return f"between {after} and {before}"
+
+    def describe(self) -> str:
+        rows = "lines" if self.channel == "events" else "rows"
+        span = f"{rows} {self.first}-{self.stop - 1}" if self.stop - self.first > 1 else f"{rows[:-1]} {self.first}"
+        return f"{self.channel}: {span} ({self.time_range()}): {self.reason}"
+
+
+def _time_column(columns: Sequence[str]) -> int | None:
+    for name in ("t", "arrival"):
+        if name in columns:
+            return list(columns).index(name)
+    return None
+
+
+def _damage_times(table: np.ndarray, good: np.ndarray, column: int | None, first: int, stop: int
+                  ) -> tuple[float | None, float | None]:
+    if column is None:
+        return None, None
+    before_rows = np.flatnonzero(good[:first])
+    after_rows = np.flatnonzero(good[stop:])
+    after = float(table[before_rows[-1], column]) if len(before_rows) else None
+    before = float(table[stop + after_rows[0], column]) if len(after_rows) else None
+    return after, before
+
+
+def _channel_header(folder: Path, name: str) -> dict[str, Any]:
+    header = _read_json(folder / f"{name}.json", None)
+    columns = header.get("columns") if isinstance(header, dict) else None
+    if (not isinstance(columns, list) or not columns or not all(isinstance(c, str) for c in columns)
+            or header.get("dtype") != RECORD_DTYPE.str
+            or header.get("record_bytes") != RECORD_DTYPE.itemsize * len(columns)):
+        raise MagmanError(f"{folder / (name + '.json')}: not a channel header (columns, dtype \"<f8\", "
+                          "record_bytes); the channel cannot be read")
+    return header
+
+
+def _checked_blocks(raw: bytes, rows: int, record: int, index: bytes) -> tuple[np.ndarray, list[tuple[int, int, str]],
+                                                                             int]:
+    """Rows whose block matches its checksum entry; the failed spans; the rows covered by the index."""
+    good = np.zeros(rows, dtype=bool)
+    problems: list[tuple[int, int, str]] = []
+    covered = 0
+    for offset in range(0, len(index) - INDEX_ENTRY.size + 1, INDEX_ENTRY.size):
+        first, count, crc = INDEX_ENTRY.unpack_from(index, offset)
+        if first != covered or count == 0:
+            problems.append((covered, rows, "checksum index damaged (entries not contiguous)"))
+            return good, problems, rows
+        stop = first + count
+        if stop > rows:
+            if first < rows:
+                problems.append((first, rows, f"block of {count} rows cut short (file truncated)"))
+            problems.append((rows, stop, "rows missing (file truncated)"))
+            return good, problems, stop
+        if zlib.crc32(raw[first * record: stop * record]) == crc:
+            good[first:stop] = True
+        else:
+            problems.append((first, stop, "checksum mismatch"))
+        covered = stop
+    return good, problems, covered
+
+
+def read_channel(folder: Path, name: str, *, closed: bool = False, expected_rows: int | None = None
+                 ) -> tuple[dict[str, np.ndarray], list[Damage]]:
+    """Columns of one channel (only rows that pass the checks) and the damage found.
+
+    ``closed``: the run was closed by its writer, so every row must be covered by a checksum entry
+    and ``expected_rows`` (meta.json's count) must match. A partial trailing record (a crash
+    mid-write) carries no value and is ignored.
+    """
+    header = _channel_header(folder, name)
     columns = header["columns"]
+    width = len(columns)
+    record = int(header["record_bytes"])
     path = folder / f"{name}.f64"
-    raw = np.fromfile(path, dtype=np.dtype(header["dtype"])) if path.exists() else np.zeros(0)
-    rows = raw.size // len(columns)
-    table = raw[: rows * len(columns)].reshape(rows, len(columns))
-    return {column: np.ascontiguousarray(table[:, j]) for j, column in enumerate(columns)}
+    raw = path.read_bytes() if path.exists() else b""
+    rows = len(raw) // record
+    table = np.frombuffer(raw, dtype=RECORD_DTYPE, count=rows * width).reshape(rows, width)
+    damage: list[tuple[int, int, str, bool]] = []
+    if header.get("checksum") == CHECKSUM:
+        index_path = folder / f"{name}.crc"
+        index = index_path.read_bytes() if index_path.exists() else b""
+        good, problems, covered = _checked_blocks(raw, rows, record, index)
+        damage += [(first, stop, reason, False) for first, stop, reason in problems]
+        if covered < rows:
+            if closed:
+                damage.append((covered, rows, "rows without a checksum (written after the run closed?)", False))
+            else:
+                good[covered:rows] = True
+                damage.append((covered, rows, "not yet covered by a checksum (the writer stopped mid-block)", True))
+    else:  # a log from before the checksums: nothing to verify against
+        good = np.ones(rows, dtype=bool)
+        covered = rows
+    if closed and expected_rows is not None:
+        total = max(rows, covered)
+        if expected_rows > total:
+            damage.append((total, expected_rows, f"rows missing (meta.json records {expected_rows})", False))
+        elif expected_rows < rows:
+            extra = [(a, b) for a, b, _, _ in damage if b > expected_rows]
+            if not extra:
+                damage.append((expected_rows, rows, f"rows beyond the {expected_rows} meta.json records", False))
+            good[expected_rows:] = False
+    column = _time_column(columns)
+    found = []
+    for first, stop, reason, kept in sorted(damage):
+        after, before = _damage_times(table, good, column, min(first, rows), min(stop, rows))
+        found.append(Damage(name, first, stop, reason, after, before, unverified=kept))
+    kept_table = table[good]
+    return {c: np.ascontiguousarray(kept_table[:, j]) for j, c in enumerate(columns)}, found
 
 
 @dataclass
@@ -408,6 +575,8 @@ class Run:
     metrics: dict[str, Any]
     platform: Any = None
     figures: list[Path] = field(default_factory=list)
+    damage: list[Damage] = field(default_factory=list)
+    """What failed the checks (empty for an intact run); see :func:`open_run`."""
 
     @property
     def name(self) -> str:
@@ -415,8 +584,13 @@ class Run:
 
     @property
     def status(self) -> str:
-        """"finished", "failed", "interrupted", or "running" (which after the fact means it crashed)."""
-        return str(self.meta.get("status", "unknown"))
+        """"finished", "failed", "interrupted", "killed" (its process died) or "running"."""
+        return run_status(self.meta)
+
+    @property
+    def damaged(self) -> bool:
+        """Some data failed the checks (rows refused); an unverified tail alone does not count."""
+        return any(not d.unverified for d in self.damage)
 
     def table(self, channel: str) -> tuple[list[str], np.ndarray]:
         """(columns, (n, len(columns)) array) of a channel."""
@@ -425,51 +599,152 @@ class Run:
         return names, np.column_stack([columns[c] for c in names]) if names else np.zeros((0, 0))
 
 
+def _process_alive(pid: Any, started: Any) -> bool:
+    """Whether process ``pid`` exists, is not a zombie, and is the one that started at ``started`` (unix s)."""
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # exists, belongs to someone else
+    except OSError:
+        return False
+    try:  # Linux: state and start time of the process, to tell a reused pid apart
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        fields = stat[stat.rindex(")") + 2:].split()
+        if fields[0] in ("Z", "X"):
+            return False
+        boot = next(float(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
+                    if line.startswith("btime"))
+        process_start = boot + int(fields[19]) / os.sysconf("SC_CLK_TCK")
+        if isinstance(started, (int, float)) and process_start > started + 2.0:
+            return False  # a younger process has the pid now
+    except (OSError, ValueError, IndexError, StopIteration):
+        pass
+    return True
+
+
+def run_status(meta: dict[str, Any]) -> str:
+    """meta.json's status, with ``running`` turned into ``killed`` when its process is gone.
+
+    Only decided on the host that wrote the run (another host's pid means nothing here).
+    """
+    status = str(meta.get("status", "unknown"))
+    if status != "running" or meta.get("host") != python_platform.node():
+        return status
+    return "running" if _process_alive(meta.get("pid"), meta.get("start_unix")) else "killed"
+
+
 def _read_json(path: Path, default: Any) -> Any:
     try:
-        return json.loads(path.read_text())
+        return json.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
         return default
-    except json.JSONDecodeError as error:
-        raise MagmanError(f"{path}: not valid JSON ({error})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise MagmanError(f"{path}: damaged, not valid JSON ({error})") from None
+    except RecursionError:
+        raise MagmanError(f"{path}: damaged, nested too deeply") from None
+
+
+def read_events_checked(path: Path) -> tuple[list[dict[str, Any]], list[Damage]]:
+    """Events of a run and the lines that are not JSON objects (a half-written last line is skipped)."""
+    events: list[dict[str, Any]] = []
+    bad: list[int] = []
+    if not path.exists():
+        return events, []
+    lines = path.read_bytes().split(b"\n")
+    last = len(lines) - 1 if lines[-1] else len(lines) - 2  # the last line with content
+    times: list[float | None] = []
+    for number, line in enumerate(lines):
+        if not line:
+            continue
+        try:
+            event = json.loads(line.decode("utf-8"))
+            if not isinstance(event, dict):
+                raise ValueError
+        except (ValueError, UnicodeDecodeError, RecursionError):
+            if number != last:
+                bad.append(number)
+                times.append(None)
+            continue
+        events.append(event)
+        t = event.get("t")
+        times.append(float(t) if isinstance(t, (int, float)) and not isinstance(t, bool) else None)
+    damage = []
+    for number in bad:
+        position = [i for i, line in enumerate(lines) if line][:len(times)].index(number)
+        after = next((t for t in reversed(times[:position]) if t is not None), None)
+        before = next((t for t in times[position + 1:] if t is not None), None)
+        damage.append(Damage("events", number, number + 1, "not a JSON event line", after, before))
+    return events, damage
 
 
 def read_events(path: Path) -> list[dict[str, Any]]:
-    """Events of a run; a half-written last line (crash) is skipped."""
-    events: list[dict[str, Any]] = []
-    if not path.exists():
-        return events
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            events.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return events
+    """Events of a run; a half-written last line (crash) is skipped, so are damaged lines."""
+    return read_events_checked(path)[0]
 
 
-def open_run(folder: str | Path) -> Run:
-    """Read a run folder written by :class:`RunLog` (also one that is still running or crashed)."""
+def open_run(folder: str | Path, *, damaged: str = "refuse") -> Run:
+    """Read a run folder written by :class:`RunLog` (also one that is still running or crashed).
+
+    Every channel is checked (module docstring). ``damaged="refuse"`` (default) raises a
+    ``MagmanError`` listing each damaged channel, its rows and time range; ``damaged="flag"``
+    returns the rows that passed and the damage in ``Run.damage``.
+    """
+    if damaged not in ("refuse", "flag"):
+        raise ValueError(f"damaged = {damaged!r}: 'refuse' or 'flag'")
     folder = Path(folder)
     if not (folder / "meta.json").is_file():
         raise MagmanError(f"run = {str(folder)!r}: not a run folder (no meta.json)")
     meta = _read_json(folder / "meta.json", {})
+    if not isinstance(meta, dict):
+        raise MagmanError(f"{folder / 'meta.json'}: damaged, not a JSON object")
+    status = run_status(meta)
+    closed = status in ("finished", "failed", "interrupted")
+    expected = meta.get("rows") if isinstance(meta.get("rows"), dict) else {}
     channel_folder = folder / "channels"
     names = sorted(p.stem for p in channel_folder.glob("*.json")) if channel_folder.is_dir() else []
-    channels = {name: read_channel(channel_folder, name) for name in names}
+    channels = {}
+    damage: list[Damage] = []
+    for name in names:
+        rows = expected.get(name)
+        channels[name], found = read_channel(channel_folder, name, closed=closed,
+                                             expected_rows=rows if isinstance(rows, int) else None)
+        damage += found
+    if closed:
+        for name in sorted(set(expected) - set(names)):
+            damage.append(Damage(str(name), 0, int(expected[name] or 0) or 1, "channel missing (no header)"))
+    events, event_damage = read_events_checked(folder / "events.jsonl")
+    damage += event_damage
     platform = None
     if (folder / "config.toml").is_file():
         from magman import config
 
         platform = config.load(folder / "config.toml")
-    return Run(
+    run = Run(
         folder=folder,
         meta=meta,
         channels=channels,
-        events=read_events(folder / "events.jsonl"),
+        events=events,
         metrics=_read_json(folder / "metrics.json", {}),
         platform=platform,
         figures=sorted(folder.glob("*.png")),
+        damage=damage,
     )
+    if damaged == "refuse" and run.damaged:
+        raise MagmanError(damage_message(run))
+    return run
+
+
+def damage_message(run: Run, most: int = 4) -> str:
+    """One line naming the damaged channels, their rows and time ranges."""
+    refused = [d for d in run.damage if not d.unverified]
+    shown = "; ".join(d.describe() for d in refused[:most])
+    more = f"; and {len(refused) - most} more" if len(refused) > most else ""
+    return (f"run {run.folder.name} is damaged: {shown}{more} (`magman runs show` lists it; the files are left "
+            "as they are)")
 
 
 @dataclass(frozen=True)
@@ -493,14 +768,19 @@ def list_runs(root: str | Path | None = None) -> list[RunInfo]:
     infos = []
     for meta_path in root.glob("*/meta.json"):
         try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, json.JSONDecodeError):
+            meta = json.loads(meta_path.read_bytes().decode("utf-8"))
+        except OSError:
+            continue
+        except (ValueError, RecursionError):
+            meta = None
+        if not isinstance(meta, dict):
+            infos.append(RunInfo(meta_path.parent, meta_path.parent.name, "", "damaged", None, None))
             continue
         infos.append(RunInfo(
             folder=meta_path.parent,
             name=str(meta.get("name", meta_path.parent.name)),
             start_time=str(meta.get("start_time", "")),
-            status=str(meta.get("status", "unknown")),
+            status=run_status(meta),
             wall_duration=meta.get("wall_duration"),
             task=meta.get("task") or meta.get("scenario"),
         ))
