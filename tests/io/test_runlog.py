@@ -166,7 +166,8 @@ def test_kill_9_keeps_everything_but_the_last_tenth_of_a_second(tmp_path):
     assert process.returncode == -signal.SIGKILL
     last_appended_t, last_appended_i = np.fromfile(progress_path, dtype="<f8")
     run = open_run(folder)
-    assert run.status == "running"  # it never closed
+    assert run.status == "killed"  # it never closed, and its process is gone
+    assert run.meta["status"] == "running" and not run.damaged
     fast = run.channels["fast"]
     assert len(fast["t"]) > 100
     # Measured against the last row the writer appended (a busy machine may not have scheduled the
