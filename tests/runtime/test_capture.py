@@ -168,7 +168,8 @@ def test_magman_run_on_recorded_frames_and_the_emulated_board(scene, tmp_path, c
         cv2.imwrite(str(folder / f"frame{index:03d}.png"), frames[0])
     with EmulatedDevice(16, trace=tmp_path / "trace.jsonl") as device:
         code = main(["run", "--task", "regulate", "--coils", f"serial:{device.port}", "--camera", str(folder),
-                     "--duration", "20", "--reply-timeout", "0.1", "--out", str(tmp_path / "runs"), "--json"])
+                     "--duration", "20", "--rate", "45", "--reply-timeout", "0.022", "--out", str(tmp_path / "runs"),
+                     "--json"])
         trace = device.trace()
     metrics = json.loads(capsys.readouterr().out)
     assert code == 1 and metrics["fail_safe"] == "camera-timeout", metrics

@@ -99,7 +99,7 @@ def test_magman_run_with_the_serial_driver_on_the_emulated_board(tmp_path, capsy
 
     with EmulatedDevice(16, trace=tmp_path / "trace.jsonl", time_constant=0.001) as device:
         code = main(["run", "--task", "regulate", "--coils", f"serial:{device.port}", "--camera", "sim",
-                     "--duration", "0.6", "--frame-timeout", "1000", "--reply-timeout", "0.1",
+                     "--duration", "0.6", "--frame-timeout", "1000", "--rate", "45", "--reply-timeout", "0.022",
                      "--out", str(tmp_path / "runs"), "--json", "--seed", "1"])
         trace = device.trace()
     metrics = json.loads(capsys.readouterr().out)

@@ -17,7 +17,8 @@ from magman.runtime.emulator import EmulatedDevice
 def test_signal_stops_magman_run_with_the_coils_off(tmp_path, number):
     with EmulatedDevice(16, trace=tmp_path / "trace.jsonl") as device:
         command = [sys.executable, "-m", "magman", "run", "--task", "regulate", "--coils", f"serial:{device.port}",
-                   "--camera", "sim", "--duration", "120", "--frame-timeout", "1000", "--reply-timeout", "0.1",
+                   "--camera", "sim", "--duration", "120", "--frame-timeout", "1000", "--rate", "45",
+                   "--reply-timeout", "0.022",
                    "--out", str(tmp_path / "runs"), "--json"]
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
@@ -40,5 +41,7 @@ def test_signal_stops_magman_run_with_the_coils_off(tmp_path, number):
     assert metrics["fail_safe"] == "signal"
     run = open_run(list_runs(tmp_path / "runs")[-1].folder)
     assert any(e["kind"] == "fail-safe" and e["cause"] == "signal" for e in run.events)
+    assert run.status == "interrupted"
+    assert [e["cause"] for e in run.events if e["kind"] == "stop"] == ["signal"]
     offs = [e for e in trace if e["kind"] == "coils-off" and e["reason"] == "all-off" and e["time"] > sent]
     assert offs and offs[0]["time"] - sent < 0.1

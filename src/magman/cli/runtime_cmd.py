@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -61,15 +62,17 @@ def run_command(
                                       help="Busy-wait before each deadline (s, default 0.0005)."),
     reply_timeout: float = typer.Option(0.0025, "--reply-timeout", callback=checked("reply-timeout"),
                                         help="Serial reply timeout (s)."),
+    link_failure_limit: float = typer.Option(0.05, "--link-failure-limit", callback=checked("failure-rate"),
+                                             help="Largest share of serial commands without a valid, timely reply "
+                                                  "(over the last 100) before the coils go off."),
     realtime: bool = typer.Option(False, "--realtime", help="Ask for SCHED_FIFO priority and locked memory "
                                   "(needs privileges; reported in the metrics)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
 ) -> None:
     """Run a task on the wall clock: supervised (coils off on any fault), logged to a run folder."""
-    from magman.io import RunLog
+    from magman.io import default_root
     from magman.loop.plant_options import parse_plant_options
     from magman.loop.scenarios import ESTIMATORS, get_scenario
-    from magman.runtime import app as runtime_app
     from magman.runtime.driver import parse_coils_spec
     from magman.runtime.supervisor import SafetyLimits
 
@@ -96,25 +99,29 @@ def run_command(
 
         config.check_serial_coil_count(platform, MagmanProtocol.MAX_COILS)
     mismatch = parse_plant_options(plant, scenario.mismatch)
-    limits = SafetyLimits.for_platform(platform, frame_timeout_periods=frame_timeout)
-    if region is not None:
-        limits = SafetyLimits(region_radius=region, frame_timeout_periods=frame_timeout)
+    # bounded by the control and camera periods and the bowl (a serial board); refused with the option named
+    limits = SafetyLimits.checked(platform, region=region, frame_timeout=frame_timeout, reply_timeout=reply_timeout,
+                                  link_failure_rate=link_failure_limit, real_camera=camera != "sim",
+                                  hardware=parse_coils_spec(coils)[0] == "serial")
     meta = {"scenario": task, "seed": seed, "estimator": estimator, "mode": "wall-clock", "coils": coils,
             "camera": camera, "plant_mismatch": mismatch.as_dict(), "duration_requested": duration,
             "preset": preset, "ball_count": scenario.ball_count,
             "known_start": scenario.ball_count > 1 and camera == "sim"}
-    with RunLog.create(out, name=f"run-{task}", platform=platform, meta=meta) as log:
-        built = runtime_app.build(task, coils=coils, camera=camera, platform=platform, seed=seed,
-                                  estimator=estimator, mismatch=mismatch, log=log, limits=limits, spin=spin,
-                                  reply_timeout=reply_timeout, realtime_priority=realtime)
-        result = built.loop.run(duration)
-        log.flush()
-        metrics = dict(result.metrics)
-        metrics.update(runtime_app.task_metrics(built, log.folder, result))
-        log.write_metrics(metrics)
-        if built.simulator is not None and "escaped" in metrics:
-            _save_summary(log, built, task)
-        folder = log.folder
+    from .validation import check_simulation_size, loop_log_bytes
+
+    size = loop_log_bytes(platform, scenario.ball_count, duration)
+    check_simulation_size(f"run {task} for {duration:g} s", memory=size, disk=size,
+                          folder=out if out is not None else default_root())
+    terminate = signal.signal(signal.SIGTERM, _interrupt)  # until the supervisor takes the signals over
+    try:
+        result, metrics, folder = _run_logged(out, task, platform, meta, limits, coils=coils, camera=camera,
+                                              seed=seed, estimator=estimator, mismatch=mismatch, spin=spin,
+                                              reply_timeout=reply_timeout, realtime=realtime, duration=duration)
+    except KeyboardInterrupt:
+        console.print("interrupted before the loop started (the run folder says so)")
+        return
+    finally:
+        signal.signal(signal.SIGTERM, terminate)
     metrics["run_folder"] = str(folder)
     if json_output:
         print_json(metrics)
@@ -131,6 +138,36 @@ def run_command(
                           "--frame-timeout PERIODS tolerates longer gaps in a simulation")
     if result.cause not in (None, "signal"):
         raise SystemExit(1)  # (typer.Exit's status is lost by main() in non-standalone mode)
+
+
+def _interrupt(number: int, frame: Any) -> None:
+    raise KeyboardInterrupt(signal.Signals(number).name)
+
+
+def _run_logged(out: Path | None, task: str, platform: Any, meta: dict[str, Any], limits: Any, *, duration: float,
+                **options: Any) -> tuple[Any, dict[str, Any], Path]:
+    """The supervised run in its run folder: (session result, metrics, folder).
+
+    A stop by a signal, before the loop (set-up, warm-up) or in it, closes the log as interrupted
+    with its stop event.
+    """
+    from magman.io import RunLog
+    from magman.runtime import app as runtime_app
+
+    realtime = options.pop("realtime")
+    with RunLog.create(out, name=f"run-{task}", platform=platform, meta=meta) as log:
+        built = runtime_app.build(task, platform=platform, log=log, limits=limits, realtime_priority=realtime,
+                                  **options)
+        result = built.loop.run(duration)
+        log.flush()
+        metrics = dict(result.metrics)
+        metrics.update(runtime_app.task_metrics(built, log.folder, result))
+        log.write_metrics(metrics)
+        if built.simulator is not None and "escaped" in metrics:
+            _save_summary(log, built, task)
+        if result.cause == "signal":
+            log.close("interrupted", result.message)
+        return result, metrics, log.folder
 
 
 def with_control_rate(platform: Any, rate: float, *, serial: bool) -> Any:
@@ -243,7 +280,7 @@ def runs_show(
     """A run's metrics, channels (rows, rate), events and figures; --plot draws every channel."""
     from magman.io import open_run, resolve_run
 
-    loaded = open_run(resolve_run(run, root))
+    loaded = open_run(resolve_run(run, root), damaged="flag")  # shows what is damaged instead of refusing
     channels = {}
     for name, columns in loaded.channels.items():
         time_column = next((c for c in ("t", "arrival") if c in columns), None)
@@ -261,8 +298,9 @@ def runs_show(
         plot_channels(loaded).savefig(plot, dpi=110)
         figures.append(str(plot))
     if json_output:
-        print_json({"folder": str(loaded.folder), "meta": loaded.meta, "channels": channels,
-                    "metrics": loaded.metrics, "events": loaded.events, "figures": figures})
+        print_json({"folder": str(loaded.folder), "meta": loaded.meta, "status": loaded.status, "channels": channels,
+                    "metrics": loaded.metrics, "events": loaded.events, "figures": figures,
+                    "damage": [dict(vars(d)) for d in loaded.damage]})
         return
     meta = loaded.meta
     print_table(f"run {loaded.folder.name}", [
@@ -278,6 +316,10 @@ def runs_show(
     if notable:
         print_table("events", [(f"{e.get('t', float('nan')):.3f} s", e.get("kind"), e.get("message", ""))
                                for e in notable])
+    if loaded.damage:
+        print_table("damage (rows not returned unless unverified)",
+                    [(d.channel, f"{'lines' if d.channel == 'events' else 'rows'} {d.first}-{d.stop - 1}",
+                      f"{d.time_range()}: {d.reason}") for d in loaded.damage])
     for figure in figures:
         console.print(f"figure: {figure}")
 

@@ -38,7 +38,7 @@ OPTION_RANGES: dict[str, Range] = {
     "rate": Range(1.0, 100000.0, "Hz", expected="Hz", slips=KILO, slip_below=10.0),
     "spin-wait": Range(0.0, 0.01, "s", expected="seconds", slips=MILLI),
     "reply-timeout": Range(0.0, 1.0, "s", low_open=True, expected="seconds", slips=MILLI),
-    "frame-timeout": Range(1.0, 100.0, "frame periods", high_open=False),
+    "frame-timeout": Range(1.0, 1000.0, "frame periods"),
     "region": Range(0.0, 2.0, "m", low_open=True, expected="metres", slips=LENGTH_SLIPS),
     "failure-rate": Range(0.0, 1.0, "", low_open=True),
     "position": Range(-2.0, 2.0, "m", expected="metres", slips=LENGTH_SLIPS),
@@ -56,6 +56,10 @@ OPTION_RANGES: dict[str, Range] = {
     "dpi": Range(50.0, 4800.0, "dpi"),
     "speed": Range(0.0, 10.0, "m/s"),
     "pixel-noise": Range(0.0, 255.0, "8-bit units"),
+    "frames": Range(1, 10000),
+    "balls-per-image": Range(1, 16),
+    "rendered-balls": Range(0, 4),
+    "evaluated-balls": Range(1, 4),
 }
 """The allowed interval of each kind of command-line number (``docs/reliability.md`` lists them)."""
 

@@ -26,14 +26,9 @@ def _platform_and_camera(preset: str, camera_file: Path | None):
 
 
 def _read_image(path: Path):
-    import cv2
+    from magman.vision.image_files import read_image
 
-    if not path.is_file():
-        raise MagmanError(f"{path}: no such image")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise MagmanError(f"{path}: not a readable image")
-    return image
+    return read_image(path)
 
 
 def _table(title: str, rows: list[list[str]]) -> None:
@@ -59,7 +54,7 @@ def detect_command(
                                             help="Camera TOML (K, dist, R, t...); default: the preset's camera."),
     preset: str = typer.Option("filip2015", "--preset",
                                help="Platform preset or TOML (surface and ball radius for the world centre)."),
-    balls: int | None = typer.Option(None, "--balls", min=1, max=16,
+    balls: int | None = typer.Option(None, "--balls", callback=checked("balls-per-image"),
                                      help="At most this many balls per image (default 4)."),
     colors: str | None = typer.Option(None, "--colors",
                                       help="Comma-separated ball colours, one per ball (default: any of blue, red, "
@@ -136,9 +131,9 @@ def calibrate_command(
     board: str = typer.Option("chessboard", "--board", help="Calibration target in --images: chessboard or charuco."),
     pattern: str = typer.Option("9x6", "--pattern", help="Inner corners of the chessboard, COLUMNSxROWS."),
     squares: str = typer.Option("7x5", "--squares", help="ChArUco board: squares COLUMNSxROWS."),
-    square: float = typer.Option(0.02, "--square", min=1e-4, callback=checked("board-square"),
+    square: float = typer.Option(0.02, "--square", callback=checked("board-square"),
                                  help="Chessboard or ChArUco square size (m)."),
-    marker: float | None = typer.Option(None, "--marker", min=1e-5, callback=checked("board-marker"),
+    marker: float | None = typer.Option(None, "--marker", callback=checked("board-marker"),
                                         help="ChArUco marker size (m); default 0.75 of the square."),
     dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="ChArUco ArUco dictionary (OpenCV name)."),
     markers: Path | None = typer.Option(None, "--markers",
@@ -221,12 +216,12 @@ report reprojection errors."""
 def charuco_board_command(
     out: Path = typer.Option(..., "--out", help="Image file to write (PNG), for printing."),
     squares: str = typer.Option("7x5", "--squares", help="Squares COLUMNSxROWS."),
-    square: float = typer.Option(0.03, "--square", min=1e-4, callback=checked("board-square"),
+    square: float = typer.Option(0.03, "--square", callback=checked("board-square"),
                                  help="Square size (m) when printed at --dpi."),
-    marker: float | None = typer.Option(None, "--marker", min=1e-5, callback=checked("board-marker"),
+    marker: float | None = typer.Option(None, "--marker", callback=checked("board-marker"),
                                         help="Marker size (m); default 0.75 of the square."),
     dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="ArUco dictionary (OpenCV name)."),
-    dpi: float = typer.Option(300.0, "--dpi", min=50.0, callback=checked("dpi"),
+    dpi: float = typer.Option(300.0, "--dpi", callback=checked("dpi"),
                               help="Print resolution (dots per inch)."),
 ) -> None:
     """Write a printable ChArUco board for `vision calibrate --board charuco` (check the printed square size)."""
@@ -248,13 +243,15 @@ def charuco_board_command(
 @vision_app.command("render")
 def render_command(
     out: Path = typer.Option(..., "--out", help="Folder for frame_NNNN.png and truth.json."),
-    count: int = typer.Option(10, "--count", min=1, max=10000, help="Number of frames."),
-    balls: int = typer.Option(1, "--balls", min=0, max=4, help="Balls per frame (colours blue, red, green, yellow)."),
+    count: int = typer.Option(10, "--count", callback=checked("frames"),
+                               help="Number of frames."),
+    balls: int = typer.Option(1, "--balls", callback=checked("rendered-balls"),
+                               help="Balls per frame (colours blue, red, green, yellow)."),
     preset: str = typer.Option("filip2015", "--preset", help="Platform preset or TOML."),
     camera_file: Path | None = typer.Option(None, "--camera", help="Camera TOML (default: the preset's camera)."),
-    speed: float = typer.Option(0.0, "--speed", min=0.0, callback=checked("speed"),
+    speed: float = typer.Option(0.0, "--speed", callback=checked("speed"),
                                 help="Ball speed (m/s) in a random direction, for motion blur."),
-    noise: float = typer.Option(1.5, "--noise", min=0.0, callback=checked("pixel-noise"),
+    noise: float = typer.Option(1.5, "--noise", callback=checked("pixel-noise"),
                                 help="Sensor noise (8-bit units)."),
     seed: int = typer.Option(0, "--seed", callback=checked("seed"), help="Seed of positions and noise."),
     json_output: bool = typer.Option(False, "--json", help="Print a JSON summary."),
@@ -318,8 +315,10 @@ def evaluate_command(
     preset: str = typer.Option("filip2015", "--preset", help="Platform preset (ball radius, default camera)."),
     camera_file: Path | None = typer.Option(None, "--camera",
                                             help="Camera TOML (default: the folder's camera.toml, else the preset's)."),
-    count: int = typer.Option(20, "--count", min=1, help="Frames to render when no folder is given."),
-    balls: int = typer.Option(2, "--balls", min=1, max=4, help="Balls per rendered frame when no folder is given."),
+    count: int = typer.Option(20, "--count", callback=checked("frames"),
+                               help="Frames to render when no folder is given."),
+    balls: int = typer.Option(2, "--balls", callback=checked("evaluated-balls"),
+                               help="Balls per rendered frame when no folder is given."),
     seed: int = typer.Option(0, "--seed", callback=checked("seed")),
     json_output: bool = typer.Option(False, "--json", help="Print the statistics as JSON."),
 ) -> None:

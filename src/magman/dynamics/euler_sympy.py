@@ -9,9 +9,13 @@ The Lagrangian is T - m g f, the applied force F acts at P, and the rolling cons
 vector to the contact point, gives the two nonholonomic constraints (its x, y components).
 ``LagrangesMethod`` forms  M(q, qd) [qd, qdd, lambda] = forcing(q, qd); sympy's common
 subexpression elimination turns M and forcing into Python source that numba compiles. The
-source is written once to a cache folder (``$MAGMAN_CACHE`` or ``~/.cache/magman``), keyed by
-a hash of this derivation, the wrappers around it and the sympy version, so later runs skip the ~10 s
-derivation.
+source is written once to a cache folder (``generated/`` in ``$MAGMAN_CACHE`` or
+``~/.cache/magman``), keyed by a hash of this derivation, the wrappers around it and the sympy
+version, so later runs skip the ~10 s derivation. Since that file is code that gets imported, the
+folder is made owner-only (0o700), the file and a ``.sha256`` of its content owner-only (0o600);
+before import the folder and file must belong to the user and be writable by nobody else, and the
+content must match its hash (else it is derived and written again). The bytes checked are the
+bytes executed (no second read).
 
 State: (x, y, phi, theta, psi, xd, yd, phid, thetad, psid). The rotational block of M is
 J [[1, 0, cos(theta)], [0, 1, 0], [cos(theta), 0, 1]] (phi, theta, psi order), whose determinant
@@ -141,20 +145,60 @@ def generated_module():
 
     recipe = inspect.getsource(derive) + inspect.getsource(_generate_source) + _WRAPPERS
     key = hashlib.sha256((DERIVATION_VERSION + sp.__version__ + recipe).encode()).hexdigest()[:16]
-    folder = _cache_dir()
+    folder = _cache_dir() / "generated"  # a folder of its own: the cache root may have looser permissions
     path = folder / f"euler_zxz_{key}.py"
-    if not path.exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        source = _generate_source()
-        temporary = path.with_suffix(f".tmp{os.getpid()}")
-        temporary.write_text(source)
-        temporary.replace(path)
+    source = read_verified(path)
+    if source is None:
+        source = _generate_source().encode("utf-8")
+        write_private(path, source)
     spec = importlib.util.spec_from_file_location(f"magman_euler_zxz_{key}", path)
     module = importlib.util.module_from_spec(spec)
     # numba's on-disk cache finds the module again by name when it loads compiled code
     sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
+    exec(compile(source, str(path), "exec"), module.__dict__)
     return module
+
+
+def _private_folder(folder: Path) -> None:
+    """Make ``folder`` (0o700 when created) and check it belongs to us and nobody else may write to it."""
+    from magman.errors import MagmanError
+
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    info = folder.stat()
+    if info.st_uid != os.getuid() or info.st_mode & 0o022:
+        raise MagmanError(f"{folder}: the cache of generated code must belong to you and be writable by nobody "
+                          f"else (mode {info.st_mode & 0o777:o}); chmod go-w it or set MAGMAN_CACHE")
+
+
+def write_private(path: Path, content: bytes) -> None:
+    """Write generated code owner-only (0o600), with its SHA-256 next to it, each atomically."""
+    _private_folder(path.parent)
+    digest = hashlib.sha256(content).hexdigest().encode("ascii")
+    for target, data in ((path.with_suffix(".sha256"), digest), (path, content)):
+        temporary = target.with_name(f".{target.name}.tmp{os.getpid()}")
+        descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(descriptor, "wb") as handle:
+            handle.write(data)
+        os.replace(temporary, target)
+
+
+def read_verified(path: Path) -> bytes | None:
+    """The content of generated code if it is ours, private, and matches its SHA-256; None otherwise."""
+    _private_folder(path.parent)
+    try:
+        descriptor = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    except OSError:
+        return None
+    with os.fdopen(descriptor, "rb") as handle:
+        info = os.fstat(handle.fileno())
+        if info.st_uid != os.getuid() or info.st_mode & 0o077:
+            return None  # not written by write_private: derive it again
+        content = handle.read()
+    try:
+        expected = path.with_suffix(".sha256").read_bytes().strip()
+    except OSError:
+        return None
+    return content if hashlib.sha256(content).hexdigest().encode("ascii") == expected else None
 
 
 _WRAPPERS = '''

@@ -64,6 +64,9 @@ class MeasuredCurrentPlantDriver(SimulatedCoilDriver):
     def close(self) -> None:
         self.inner.close()
 
+    def link_counts(self) -> dict[str, int]:
+        return self.inner.link_counts()
+
 
 @dataclass
 class Built:

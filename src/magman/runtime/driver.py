@@ -72,6 +72,10 @@ class CoilDriver(ABC):
         """Switch the coils off and release the device."""
         self.all_off()
 
+    def link_counts(self) -> dict[str, int]:
+        """What the link saw that a reply cannot tell (a serial driver: rejected frames, late replies)."""
+        return {}
+
     def __enter__(self) -> CoilDriver:
         return self.open()
 
@@ -206,6 +210,8 @@ class SerialCoilDriver(CoilDriver):
         self._sequence = 0
         self.replies = 0
         self.timeouts = 0
+        self.late_replies = 0
+        """Replies that arrived after their command's timeout (found while waiting for a later one)."""
         self.last_write = math.nan
         """``time.monotonic()`` when the latest command had been handed to the port."""
 
@@ -281,7 +287,10 @@ class SerialCoilDriver(CoilDriver):
                 raise LinkError(f"read from {self.port} failed: {error}") from None
             for body in self._receiver.feed(data):
                 reply = self.protocol.decode_reply(body)
-                if reply is None or reply.sequence != sequence:
+                if reply is None:
+                    continue
+                if reply.sequence != sequence:
+                    self.late_replies += 1
                     continue  # a late answer to an earlier command
                 self.replies += 1
                 round_trip = time.monotonic() - start
@@ -301,6 +310,10 @@ class SerialCoilDriver(CoilDriver):
     def crc_errors(self) -> int:
         """Reply frames rejected for a bad CRC so far (since open)."""
         return self._receiver.crc_errors
+
+    def link_counts(self) -> dict[str, int]:
+        return {"crc": int(self._receiver.crc_errors), "late": int(self.late_replies),
+                "discarded_bytes": int(getattr(self._receiver, "discarded_bytes", 0))}
 
 
 def parse_coils_spec(spec: str) -> tuple[str, str | None]:

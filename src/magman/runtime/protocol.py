@@ -19,7 +19,13 @@ With K = 16: 40-byte command, 41-byte reply. At 1 Mbit/s (USB CDC is faster stil
 
 The device answers every valid command with one reply. A receiver hunts for the sync bytes, reads the
 header, waits for the whole frame and checks the CRC; on a bad CRC or an impossible header it drops the
-first sync byte and hunts again, so it resynchronizes after any garbage.
+first sync byte and hunts again, so it resynchronizes after any garbage. While it waits for the rest of
+a frame, it also looks for a complete valid frame starting later in what it holds: if there is one,
+the frame it waited for was truncated (a byte lost on the line, a sender that restarted), and the
+later frame is taken at once. So a short frame after a truncated long one, the 10-byte all-off after a
+cut 40-byte command above all, is never held back waiting for bytes that may not come. (A complete
+frame hidden inside the payload of a longer one would need the sync pair, a plausible header and a
+matching CRC-16 by chance: about one in 65 536 of the rare payloads that contain a sync pair.)
 
 Another firmware's protocol is a new subclass of :class:`CoilProtocol` (encode the command, decode the
 reply, and for the emulator the reverse), nothing else in the driver changes.
@@ -122,6 +128,8 @@ class FrameReceiver:
         self.buffer = bytearray()
         self.crc_errors = 0
         self.discarded_bytes = 0
+        self.truncated_frames = 0
+        """Frames abandoned because a complete valid frame started inside them (see the module docstring)."""
 
     def feed(self, data: bytes) -> list[bytes]:
         """Add received bytes; return the payloads (bytes after sync, without CRC) of complete valid frames."""
@@ -147,16 +155,44 @@ class FrameReceiver:
                 del buffer[:1]
                 continue
             if len(buffer) < length:
-                return frames
-            body = bytes(buffer[len(sync): length - 2])
-            (received_crc,) = struct.unpack_from("<H", buffer, length - 2)
-            if crc16_ccitt_false(body) != received_crc:
+                later = self._complete_frame_after(1)
+                if later is None:
+                    return frames
+                self.truncated_frames += 1
+                self.discarded_bytes += later
+                del buffer[:later]
+                continue
+            if not self._valid_at(0, length):
                 self.crc_errors += 1
                 self.discarded_bytes += 1
                 del buffer[:1]
                 continue
-            frames.append(body)
+            frames.append(bytes(buffer[len(sync): length - 2]))
             del buffer[:length]
+
+    def _length_at(self, start: int) -> int | None:
+        """Length of the frame whose sync starts at ``start`` (None: header incomplete or impossible)."""
+        header_start = start + len(self.sync)
+        if len(self.buffer) < header_start + self.header_size:
+            return None
+        length = self.frame_length(bytes(self.buffer[header_start: header_start + self.header_size]))
+        return None if length is None or length > self.max_frame else length
+
+    def _valid_at(self, start: int, length: int) -> bool:
+        buffer = self.buffer
+        (received_crc,) = struct.unpack_from("<H", buffer, start + length - 2)
+        return crc16_ccitt_false(buffer[start + len(self.sync): start + length - 2]) == received_crc
+
+    def _complete_frame_after(self, offset: int) -> int | None:
+        """Start of the first complete, valid frame at or after ``offset``, or None."""
+        buffer, sync = self.buffer, self.sync
+        start = buffer.find(sync, offset)
+        while start >= 0:
+            length = self._length_at(start)
+            if length is not None and start + length <= len(buffer) and self._valid_at(start, length):
+                return start
+            start = buffer.find(sync, start + 1)
+        return None
 
 
 class CoilProtocol(ABC):

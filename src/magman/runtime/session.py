@@ -388,9 +388,15 @@ class WallClockExecutor:
                 "realtime_priority": self.loop.priority_raised,
                 "memory_locked": self.loop.memory_locked,
                 **{f"timing_{key}": value for key, value in timing.as_dict().items()},
+                **supervisor.link_metrics(self.driver.link_counts()),
             },
         )
         if self.log is not None:
+            link = {key[5:]: value for key, value in result.metrics.items() if key.startswith("link_")}
+            if link["failures"] or link.get("crc") or link.get("late"):
+                self.log.event(self.loop.now(), "link-health", f"{link['failures']} of {link['commands']} commands "
+                               f"without a valid reply, {link.get('crc', 0)} frames with a bad CRC, "
+                               f"{link.get('late', 0)} late replies", **link)
             self.log.event(self.loop.now(), "stop", supervisor.message or "duration reached",
                            cause=supervisor.cause, coils_off_confirmed=bool(off.ok))
             self.log.write_metrics(result.metrics)

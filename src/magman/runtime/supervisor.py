@@ -14,11 +14,23 @@ out-of-region      measured ball centre farther than ``region_radius`` from the 
 divergence         estimate (propagated back to the frame time) farther than ``divergence``
                    (10 mm) from the measurement for ``divergence_frames`` (3) frames, or NaN
 exception          any block raised
-link               ``link_failures`` (2) consecutive commands without a valid reply, or the
-                   port failed
+link               ``link_failures`` (2) consecutive commands without a valid reply, more than
+                   ``link_failure_rate`` (5 %) of the last ``link_window`` (100) commands without
+                   one (a degraded link that fails every other reply), or the port failed
 device-error       the board reported an error status bit (overcurrent, temperature, ...)
 signal             SIGINT (Ctrl-C) or SIGTERM
 =================  ==========================================================================
+
+The limits themselves are bounded (:meth:`SafetyLimits.checked`, used by ``magman run``) so that none
+can switch a check off or leave the supervisor blind for long: the region at most the reach of the
+ball centre on the bowl (a larger one never trips), the camera timeout at most
+``MAX_FRAME_TIMEOUT_PERIODS`` (5) frame periods with a real camera, the serial reply timeout at most
+one control period (with two consecutive failures tripping, the supervisor is blind for at most two
+control periods against a hung board).
+
+Link health: every failed reply is counted by kind (timeout, CRC error, late reply, device status) in
+``link_counts`` and logged as a ``link-fault`` event (the first ``LINK_EVENTS`` of them, then one in a
+hundred), so a degraded link shows in the run's metrics and events, not only when it trips.
 
 Every exit path also ends with the coils off: the session's ``try/finally``, the ``atexit`` hook
 registered by :meth:`install`, and, if the host dies outright, the board's own 50 ms watchdog.
@@ -30,10 +42,18 @@ import atexit
 import math
 import signal
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 from .protocol import STATUS_ERROR_MASK, describe_status
+
+MIN_REGION = 0.001
+"""Smallest allowed region radius (m)."""
+MAX_FRAME_TIMEOUT_PERIODS = 5.0
+"""Longest camera timeout with a real camera, in frame periods (111 ms at 45 Hz)."""
+LINK_EVENTS = 20
+"""Link faults logged one by one; after these, one event in a hundred (the counts are complete)."""
+LINK_FAULT_KINDS = ("timeout", "crc", "late", "status", "other")
 
 CAUSES = ("camera-timeout", "ball-lost", "out-of-region", "divergence", "exception", "link", "device-error",
           "signal")
@@ -50,6 +70,44 @@ class SafetyLimits:
     divergence: float = 0.01
     divergence_frames: int = 3
     link_failures: int = 2
+    link_failure_rate: float = 0.05
+    """Largest share of the last ``link_window`` commands that may go without a valid reply."""
+    link_window: int = 100
+
+    @classmethod
+    def checked(cls, platform: Any, *, region: float | None = None, frame_timeout: float = 3.0,
+                reply_timeout: float | None = None, link_failure_rate: float = 0.05, real_camera: bool = True,
+                hardware: bool = True) -> SafetyLimits:
+        """Limits for ``platform`` from the command line's values, refused (one line naming the option) when
+        one would switch a check off or blind the supervisor.
+
+        ``region`` (m, default 0.98 of the reach) in [1 mm, the reach of the ball centre on this bowl];
+        ``frame_timeout`` (camera periods) in [1, 5] with a real camera (``real_camera``); ``reply_timeout``
+        (s) at most one control period with a serial board (``hardware``). A simulated side has nothing
+        to protect, so there the wide ranges of the command line stand (a busy test machine may need them).
+        """
+        from magman.errors import MagmanError
+        from magman.geometry.profiles import centre_profile
+
+        reach = float(centre_profile(platform.surface, platform.ball.radius).rho_max)
+        control_period = 1.0 / float(platform.rates.control)
+        if region is not None and not MIN_REGION <= region <= reach:
+            raise MagmanError(f"--region = {region:g}: must be in [{MIN_REGION:g}, {reach:.4g}] m: the ball centre "
+                              f"reaches {reach * 1e3:.1f} mm from the axis on this bowl, a larger region never trips")
+        if real_camera and not 1.0 <= frame_timeout <= MAX_FRAME_TIMEOUT_PERIODS:
+            frame_period = 1.0 / float(platform.camera.rate)
+            longest = MAX_FRAME_TIMEOUT_PERIODS * frame_period * 1e3
+            raise MagmanError(f"--frame-timeout = {frame_timeout:g}: must be in [1, {MAX_FRAME_TIMEOUT_PERIODS:g}] "
+                              f"camera periods with a real camera (at most {longest:.0f} ms at "
+                              f"{platform.camera.rate:g} Hz without seeing the ball)")
+        if hardware and reply_timeout is not None and not 0 < reply_timeout <= control_period * (1 + 1e-9):
+            raise MagmanError(f"--reply-timeout = {reply_timeout:g}: must be in (0, {control_period:.4g}] s, at most "
+                              f"one control period at {platform.rates.control:g} Hz (two missed replies in a row then "
+                              "trip within two periods); a slower board needs a lower --rate")
+        if not 0 < link_failure_rate <= 1:
+            raise MagmanError(f"--link-failure-limit = {link_failure_rate:g}: must be in (0, 1]")
+        limits = cls.for_platform(platform, frame_timeout_periods=frame_timeout, link_failure_rate=link_failure_rate)
+        return limits if region is None else replace(limits, region_radius=float(region))
 
     @classmethod
     def for_platform(cls, platform: Any, *, margin: float = 0.98, **changes: Any) -> SafetyLimits:
@@ -105,6 +163,12 @@ class Supervisor:
         self._lost = 0
         self._diverged = 0
         self._link_failures = 0
+        window = max(1, int(self.limits.link_window))
+        self._link_outcomes = bytearray(window)
+        self._link_recent = 0
+        self._link_sent = 0
+        self.link_counts: dict[str, int] = {"commands": 0, "failures": 0, **{kind: 0 for kind in LINK_FAULT_KINDS}}
+        """Commands checked and failed replies by kind (``crc``: rejected frames counted by the driver)."""
         self._estimate_started = False
         self._pending_signal: str | None = None
         self._previous_handlers: dict[int, Any] = {}
@@ -237,19 +301,58 @@ class Supervisor:
         return self.tripped
 
     def check_reply(self, t: float, reply: Any) -> bool:
-        """Check the driver's answer to this tick's command."""
+        """Check the driver's answer to this tick's command; count it in the link's health."""
         if self.tripped:
             return True
+        failed = not reply.ok
+        self._count_link(t, reply, failed)
         if reply.status >= 0 and reply.status & STATUS_ERROR_MASK:
             self.trip(t, "device-error", f"coil driver reports {describe_status(reply.status)}")
-        elif not reply.ok:
+        elif failed:
             self._link_failures += 1
-            if self._link_failures >= self.limits.link_failures:
+            limits = self.limits
+            window = len(self._link_outcomes)
+            if self._link_failures >= limits.link_failures:
                 self.trip(t, "link", f"coil driver: {reply.error or 'no valid reply'} "
                           f"({self._link_failures} in a row)")
+            elif self._link_recent > limits.link_failure_rate * window:
+                self.trip(t, "link", f"coil driver: {self._link_recent} of the last {min(self._link_sent, window)} "
+                          f"commands without a valid reply (allowed {limits.link_failure_rate:.0%} of {window}); "
+                          f"latest: {reply.error or 'no valid reply'}")
         else:
             self._link_failures = 0
         return self.tripped
+
+    def _count_link(self, t: float, reply: Any, failed: bool) -> None:
+        counts = self.link_counts
+        outcomes = self._link_outcomes
+        slot = self._link_sent % len(outcomes)
+        self._link_recent += int(failed) - outcomes[slot]
+        outcomes[slot] = int(failed)
+        self._link_sent += 1
+        counts["commands"] += 1
+        if not failed:
+            return
+        counts["failures"] += 1
+        error = reply.error or ""
+        kind = ("timeout" if error.startswith("timeout") else "status" if error.startswith("status")
+                else "other")
+        counts[kind] += 1
+        failures = counts["failures"]
+        if self.log is not None and (failures <= LINK_EVENTS or failures % 100 == 0):
+            seen_by_driver = getattr(self.driver, "link_counts", dict)()
+            self.log.event(t, "link-fault", error or "no valid reply", kind=kind, failures=failures,
+                           commands=counts["commands"], **seen_by_driver)
+
+    def link_metrics(self, driver_counts: dict[str, int] | None = None) -> dict[str, Any]:
+        """The link's health for the run's metrics: counts, and the share of commands that failed."""
+        counts = dict(self.link_counts)
+        for key, value in (driver_counts or {}).items():
+            counts[key] = value  # the driver sees CRC errors and late replies the supervisor cannot
+        commands = counts["commands"]
+        metrics: dict[str, Any] = {f"link_{key}": value for key, value in counts.items()}
+        metrics["link_failure_share"] = counts["failures"] / commands if commands else 0.0
+        return metrics
 
     def check_exception(self, t: float, where: str, error: BaseException) -> bool:
         """A block raised: trip (the loop then ends)."""

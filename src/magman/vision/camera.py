@@ -22,7 +22,6 @@ A camera file is TOML with the keys of :class:`magman.config.Camera`: ``K`` (3x3
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
@@ -116,13 +115,12 @@ class CameraModel:
     @classmethod
     def load(cls, path: str | Path) -> CameraModel:
         """Read a camera TOML file (top-level keys or a ``[camera]`` table); ConfigError if invalid."""
+        from magman.config.loader import read_toml_file
+
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: no such camera file") from None
-        except tomllib.TOMLDecodeError as error:
-            raise ConfigError(f"{path}: not valid TOML ({error})") from None
+        if not path.exists():
+            raise ConfigError(f"{path}: no such camera file")
+        data = read_toml_file(path)  # the platform files' guards: size, UTF-8, TOML, nesting
         if "camera" in data and isinstance(data["camera"], dict):
             data = data["camera"]
         return cls.from_config(_validated(data, str(path)))

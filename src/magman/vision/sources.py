@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from magman.errors import MagmanError
 
 from .camera import CameraModel
+from .image_files import read_image
 from .render import RenderedFrame, Renderer
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -72,7 +73,10 @@ class ImageFolderSource(FrameSource):
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise MagmanError(f"{self.folder}: not a folder")
-        self.paths = sorted(p for p in self.folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        self.paths = sorted(p for p in self.folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+        if not self.paths:
+            raise MagmanError(f"{self.folder}: no image files ({', '.join(IMAGE_SUFFIXES)}) in the folder, "
+                              "so no frames")
         self.rate = float(rate)
         self.times = times
         self.index = 0
@@ -82,9 +86,7 @@ class ImageFolderSource(FrameSource):
         if self.index >= len(self.paths):
             return None
         path = self.paths[self.index]
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if image is None:
-            raise MagmanError(f"{path}: not a readable image")
+        image = read_image(path)  # a truncated or corrupt file is refused, not analysed
         t = self.times[self.index] if self.times is not None else self.index / self.rate
         frame = Frame(image, t, self.index, str(path))
         self.index += 1
@@ -104,9 +106,17 @@ class VideoFileSource(FrameSource):
         self.fps = self.capture.get(cv2.CAP_PROP_FPS) or 0.0
         self.index = 0
         self.name = str(self.path)
+        ok, image = self.capture.read()  # a video without a single frame is refused here, not in a loop
+        if not ok or image is None or image.size == 0:
+            self.capture.release()
+            raise MagmanError(f"{self.path}: the video has no frames that can be decoded")
+        self._first: NDArray[np.uint8] | None = image
 
     def read(self) -> Frame | None:
-        ok, image = self.capture.read()
+        if self._first is not None:
+            ok, image, self._first = True, self._first, None
+        else:
+            ok, image = self.capture.read()
         if not ok:
             return None
         position = self.capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
