@@ -82,7 +82,8 @@ def make_loop(script, device, log, link_failures, frame_timeout):
     # machine the emulator process, or this one, may not be scheduled for tens of milliseconds, which is
     # not the fault under test.
     driver = SerialCoilDriver(device.port, COILS, reply_timeout=0.1)
-    limits = SafetyLimits.for_platform(platform, link_failures=link_failures, frame_timeout_periods=frame_timeout)
+    limits = SafetyLimits.for_platform(platform, link_failures=link_failures, frame_timeout_periods=frame_timeout,
+                                       link_failure_rate=1.0 if link_failures > 1000 else 0.05)
     return WallClockExecutor(platform, driver, [*sensing, *control], rate=RATE, frame_rate=45.0, limits=limits, log=log)
 
 

@@ -98,6 +98,10 @@ def run_command(
         from magman.runtime.protocol import MagmanProtocol
 
         config.check_serial_coil_count(platform, MagmanProtocol.MAX_COILS)
+    if camera != "sim" and Path(camera).exists():  # a folder or video without frames: refused before the run
+        from magman.runtime.capture import open_frame_source
+
+        open_frame_source(camera, platform).close()
     mismatch = parse_plant_options(plant, scenario.mismatch)
     # bounded by the control and camera periods and the bowl (a serial board); refused with the option named
     limits = SafetyLimits.checked(platform, region=region, frame_timeout=frame_timeout, reply_timeout=reply_timeout,

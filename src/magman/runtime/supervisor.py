@@ -341,7 +341,7 @@ class Supervisor:
         failures = counts["failures"]
         if self.log is not None and (failures <= LINK_EVENTS or failures % 100 == 0):
             seen_by_driver = getattr(self.driver, "link_counts", dict)()
-            self.log.event(t, "link-fault", error or "no valid reply", kind=kind, failures=failures,
+            self.log.event(t, "link-fault", error or "no valid reply", fault=kind, failures=failures,
                            commands=counts["commands"], **seen_by_driver)
 
     def link_metrics(self, driver_counts: dict[str, int] | None = None) -> dict[str, Any]:
