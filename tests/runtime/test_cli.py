@@ -107,12 +107,13 @@ def test_magman_run_with_the_serial_driver_on_the_emulated_board(tmp_path, capsy
     run = open_run(metrics["run_folder"])
     driver, coils = run.channels["driver"], run.channels["coils"]
     assert np.all(driver["ok"] == 1.0) and len(driver["t"]) == metrics["timing_ticks"]
-    # The board measured what the allocator asked for (through the coils' 1 ms lag).
+    # The board measured what the allocator asked for: a reply comes a fraction of the coils' 1 ms lag
+    # after its command, so it shows the current settled on the previous command (22 ms at 45 Hz).
     commanded = np.column_stack([coils[f"u{k}"] for k in range(16)]) * 0.42
     measured = np.column_stack([driver[f"i{k}"] for k in range(16)])
     assert np.max(commanded) > 0.05
     assert np.all((measured >= -1e-4) & (measured <= 0.42 + 1e-4))
-    assert np.corrcoef(commanded.ravel(), measured.ravel())[0, 1] > 0.9
+    assert np.corrcoef(commanded[:-1].ravel(), measured[1:].ravel())[0, 1] > 0.9
     assert trace[-1]["kind"] == "coils-off"
 
 

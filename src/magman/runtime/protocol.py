@@ -23,7 +23,9 @@ first sync byte and hunts again, so it resynchronizes after any garbage. While i
 a frame, it also looks for a complete valid frame starting later in what it holds: if there is one,
 the frame it waited for was truncated (a byte lost on the line, a sender that restarted), and the
 later frame is taken at once. So a short frame after a truncated long one, the 10-byte all-off after a
-cut 40-byte command above all, is never held back waiting for bytes that may not come. (A complete
+cut 40-byte command above all, is never held back waiting for bytes that may not come. Likewise a
+complete frame is dropped when a complete valid frame starts inside it and ends after it: genuine
+frames never overlap, so the first was cut and the next frame's bytes happened to complete it. (A complete
 frame hidden inside the payload of a longer one would need the sync pair, a plausible header and a
 matching CRC-16 by chance: about one in 65 536 of the rare payloads that contain a sync pair.)
 
@@ -167,6 +169,14 @@ class FrameReceiver:
                 self.discarded_bytes += 1
                 del buffer[:1]
                 continue
+            overlapping = self._complete_frame_after(1, before=length, beyond=length)
+            if overlapping is not None:
+                # Two genuine frames never overlap: this one was cut, and the bytes that completed its
+                # CRC belong to the frame that starts inside it.
+                self.truncated_frames += 1
+                self.discarded_bytes += overlapping
+                del buffer[:overlapping]
+                continue
             frames.append(bytes(buffer[len(sync): length - 2]))
             del buffer[:length]
 
@@ -183,15 +193,17 @@ class FrameReceiver:
         (received_crc,) = struct.unpack_from("<H", buffer, start + length - 2)
         return crc16_ccitt_false(buffer[start + len(self.sync): start + length - 2]) == received_crc
 
-    def _complete_frame_after(self, offset: int) -> int | None:
-        """Start of the first complete, valid frame at or after ``offset``, or None."""
+    def _complete_frame_after(self, offset: int, before: int | None = None, beyond: int = 0) -> int | None:
+        """Start of the first complete, valid frame at or after ``offset`` (and before ``before``) that ends
+        after ``beyond``, or None."""
         buffer, sync = self.buffer, self.sync
-        start = buffer.find(sync, offset)
+        start = buffer.find(sync, offset, len(buffer) if before is None else before + len(sync) - 1)
         while start >= 0:
             length = self._length_at(start)
-            if length is not None and start + length <= len(buffer) and self._valid_at(start, length):
+            end = start + length if length is not None else 0
+            if length is not None and beyond < end <= len(buffer) and self._valid_at(start, length):
                 return start
-            start = buffer.find(sync, start + 1)
+            start = buffer.find(sync, start + 1, len(buffer) if before is None else before + len(sync) - 1)
         return None
 
 
