@@ -14,8 +14,12 @@
 5. Allocation in the tick (``--coils sim --camera sim``, regulate, simulated clock): growth of the
    interpreter's allocated blocks over 1000 ticks after warm-up, and tracemalloc's transient peak per
    step of each control block. Peer: the same loop with an allocator that returns fresh arrays.
+6. Run-log checksums (a CRC-32 and an index entry per written block): the cost per control period of
+   logging a tick's rows (the channels of a one-ball serial run, flushed every tick as the wall-clock
+   loop does) with checksums on vs off (peer), and the 270 Hz loop's lateness with them on vs off,
+   alternating in the same run (target: no change beyond noise).
 
-Usage: python benchmarks/bench_runtime.py [--seconds S]
+Usage: python benchmarks/bench_runtime.py [--seconds S] [--only checksums]
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from magman.io import RunLog  # noqa: E402
 
 
 def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path, realtime: bool = False,
-                  task: str = "regulate") -> dict:
+                  task: str = "regulate", checksums: bool = True) -> dict:
     from magman.loop.scenarios import get_scenario
     from magman.runtime import app
 
@@ -51,7 +55,7 @@ def loop_lateness(rate: float, seconds: float, spin: float | None, root: Path, r
 
     # The benchmark measures timing: neither a stall nor a ball the stalls let escape may end the run early.
     limits = SafetyLimits(frame_timeout_periods=1e9, region_radius=None, divergence=1e9)
-    with RunLog.create(root, name=f"bench-{rate:.0f}", platform=platform) as log:
+    with RunLog.create(root, name=f"bench-{rate:.0f}", platform=platform, checksums=checksums) as log:
         built = app.build(task, coils="sim", camera="sim", platform=platform, seed=0, log=log, limits=limits,
                           spin=spin, install_signals=False, realtime_priority=realtime)
         result = built.loop.run(seconds)
@@ -158,6 +162,51 @@ def log_append(rows: int, root: Path) -> dict:
     return {"binary_us": binary * 1e6, "csv_us": csv * 1e6}
 
 
+TICK_CHANNELS = {"control": 11, "coils": 17, "driver": 20, "timing": 3}
+"""Columns of the channels a one-ball run writes every tick (camera and plant rows come less often)."""
+
+
+def log_tick_cost(ticks: int, root: Path, checksums: bool) -> float:
+    """Seconds per tick to append one row to each per-tick channel and flush (as the executor does)."""
+    rows = {name: np.random.default_rng(3).random(width) for name, width in TICK_CHANNELS.items()}
+    with RunLog.create(root, name="bench-checksums", background_flush=False, checksums=checksums) as log:
+        channels = {name: log.channel(name, [f"c{k}" for k in range(width)]) for name, width in TICK_CHANNELS.items()}
+        camera = log.channel("camera", [f"c{k}" for k in range(5)])
+        start = time.perf_counter()
+        for k in range(ticks):
+            for name, channel in channels.items():
+                channel.append(rows[name])
+            if k % 6 == 0:
+                camera.append(rows["timing"][:1].repeat(5))
+            log.flush()
+        return (time.perf_counter() - start) / ticks
+
+
+def checksum_figures(seconds: float, root: Path) -> None:
+    costs = {True: [], False: []}
+    for _ in range(5):  # alternating, so drifts of a shared machine hit both alike
+        for checksums in (True, False):
+            costs[checksums].append(log_tick_cost(20_000, root, checksums))
+    on, off = np.median(costs[True]) * 1e6, np.median(costs[False]) * 1e6
+    print(f"\nrun-log checksums, logging one tick (4 channels every tick, camera every 6th, flushed): on {on:.2f} us, "
+          f"off (peer) {off:.2f} us; checksums cost {on - off:.2f} us per control period = "
+          f"{(on - off) / 3704 * 100:.3f} % of the 270 Hz period (on / off = {on / off:.2f})")
+    print(f"{'checksums':>10} {'ticks':>6} {'median us':>10} {'p99 us':>9} {'max us':>9} {'work med':>9} {'missed':>7}")
+    rows = {True: [], False: []}
+    for _ in range(3):
+        for checksums in (True, False):
+            r = loop_lateness(270.0, seconds, None, root, checksums=checksums)
+            rows[checksums].append(r)
+            print(f"{'on' if checksums else 'off':>10} {r['ticks']:6d} {r['median_us']:10.1f} {r['p99_us']:9.0f} "
+                  f"{r['max_us']:9.0f} {r['work_median_us']:9.0f} {r['missed']:7d}", flush=True)
+    for key, label in (("median_us", "median"), ("p99_us", "p99"), ("work_median_us", "work median")):
+        on_value = np.median([r[key] for r in rows[True]])
+        off_value = np.median([r[key] for r in rows[False]])
+        spread = max(r[key] for r in rows[False]) - min(r[key] for r in rows[False])
+        print(f"270 Hz lateness {label}: on {on_value:.1f} us, off {off_value:.1f} us "
+              f"(off's own spread over its runs {spread:.1f} us)")
+
+
 def tick_allocation(root: Path, reuse: bool = True) -> dict:
     """Allocated-block growth over 1000 ticks and per-block median transient peaks (bytes) of the tick."""
     from magman.actuation import Allocator
@@ -176,11 +225,17 @@ def tick_allocation(root: Path, reuse: bool = True) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--only", choices=["checksums"], help="run one section only")
     args = parser.parse_args()
     load = os.getloadavg()
     print(f"cpus: {os.cpu_count()}, load average at start: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     with tempfile.TemporaryDirectory() as folder:
         root = Path(folder)
+        if args.only == "checksums":
+            checksum_figures(args.seconds, root)
+            load = os.getloadavg()
+            print(f"\nload average at end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+            return 0
         print(f"\nwall-clock loop, simulated coils + camera, task regulate, {args.seconds:.0f} s per row")
         header = (f"{'rate':>6} {'waiting':>12} {'ticks':>6} {'median us':>10} {'p99 us':>9} {'max us':>9} "
                   f"{'work med':>9} {'work p99':>9} {'missed':>7} {'overrun':>7} {'CPU':>5}")
@@ -232,6 +287,7 @@ def main() -> int:
               "transient peak per step, bytes (median): "
               + ", ".join(f"{name} {ours[name]:.0f}" for name in ("estimator", "controller", "allocator"))
               + f" (peer allocator {peer['allocator']:.0f}; one (16,) float array alone is 256)")
+        checksum_figures(args.seconds, root)
     load = os.getloadavg()
     print(f"\nload average at end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     return 0

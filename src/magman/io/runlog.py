@@ -22,15 +22,18 @@ by rename) before the first data byte. Events are rare and go line-buffered stra
 
 Why the checksums (integrity). A run log is evidence: a reader must never hand back bytes that are not
 what the run wrote (a disk error, a truncated copy, bytes appended to a finished run) as if they were
-data. Every block handed to the kernel gets a 16-byte entry in ``<c>.crc``, written right after it:
-the block's first row, its row count and the CRC-32 of its bytes (``zlib.crc32``, about 1 GB/s: a
-tick's block of a few hundred bytes costs well under a microsecond, plus one small ``os.write``).
+data. Every block handed to the kernel gets a 16-byte entry in ``<c>.crc``: the block's first row,
+its row count and the CRC-32 of its bytes (``zlib.crc32``, about 1 GB/s: a tick's block of a few
+hundred bytes costs well under a microsecond). The entries are collected and written like the rows,
+at most ``flush_interval`` after their block and at close, so a loop that writes a block per tick
+pays no extra system call per tick.
 :func:`open_run` checks every block against its entry, the entries against each other (contiguous
 from row 0) and, for a run that closed, the row counts against ``meta.json``'s ``rows``. Rows that
 fail are not returned; each problem is a :class:`Damage` naming the channel, the rows, the time
 range around them and why. ``open_run`` refuses a damaged run by default (``damaged="flag"``
 returns the verified rows and the list). Rows after the last entry of a run whose process died
-(it may have been killed between a block and its entry) are kept and flagged as unverified.
+(the last ``flush_interval`` or so of blocks, whose entries were still pending) are kept and
+flagged as unverified.
 
 A run's ``status`` in meta.json is ``running`` until the writer closes it; :func:`run_status` turns
 ``running`` into ``killed`` when the writing process (pid and start time, on this host) is gone.
@@ -157,6 +160,8 @@ class Channel:
         self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         self._index_fd = (os.open(folder / f"{name}.crc", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
                           if checksums else -1)
+        self._index = bytearray()
+        self._last_index_write = time.monotonic()
         self._buffer = np.zeros((max(1, int(buffer_rows)), self.width), dtype=RECORD_DTYPE)
         self._count = 0
         self._rows_written = 0
@@ -196,8 +201,9 @@ class Channel:
                 self._write_locked()
 
     def flush_if_due(self, now: float) -> None:
-        """Write buffered rows if the oldest unwritten data may be older than ``flush_interval``."""
-        if self._count and now - self._last_write >= self.flush_interval:
+        """Write buffered rows (and checksum entries) if the oldest unwritten may be older than ``flush_interval``."""
+        if (self._count and now - self._last_write >= self.flush_interval) or (
+                self._index and now - self._last_index_write >= self.flush_interval):
             self.flush()
 
     def close(self) -> None:
@@ -207,6 +213,7 @@ class Channel:
                 os.close(self._fd)
                 self._fd = -1
                 if self._index_fd >= 0:
+                    self._write_index()
                     os.close(self._index_fd)
                     self._index_fd = -1
 
@@ -214,7 +221,10 @@ class Channel:
         if self._count:
             self._write_bytes(self._buffer[: self._count])
             self._count = 0
-        self._last_write = time.monotonic()
+        now = time.monotonic()
+        self._last_write = now
+        if self._index and now - self._last_index_write >= self.flush_interval:
+            self._write_index()
 
     def _write_bytes(self, block: np.ndarray) -> None:
         """Write the rows of ``block`` (C-contiguous), then their checksum entry."""
@@ -227,8 +237,17 @@ class Channel:
             written = os.write(self._fd, view)
             view = view[written:]
         if self._index_fd >= 0:
-            os.write(self._index_fd, INDEX_ENTRY.pack(self._rows_written, rows, zlib.crc32(data)))
+            self._index += INDEX_ENTRY.pack(self._rows_written, rows, zlib.crc32(data))
         self._rows_written += rows
+
+    def _write_index(self) -> None:
+        """Hand the pending checksum entries to the kernel (every ``flush_interval``, and on close)."""
+        view = memoryview(self._index)
+        while len(view):
+            view = view[os.write(self._index_fd, view):]
+        del view
+        self._index.clear()
+        self._last_index_write = time.monotonic()
 
 
 class RunLog:
