@@ -45,3 +45,25 @@ def test_signal_stops_magman_run_with_the_coils_off(tmp_path, number):
     assert [e["cause"] for e in run.events if e["kind"] == "stop"] == ["signal"]
     offs = [e for e in trace if e["kind"] == "coils-off" and e["reason"] == "all-off" and e["time"] > sent]
     assert offs and offs[0]["time"] - sent < 0.1
+
+
+def test_a_signal_during_set_up_or_warm_up_is_recorded_as_interrupted(tmp_path):
+    # SIGTERM as soon as the run folder exists: the loop is still being built or warming up
+    command = [sys.executable, "-m", "magman", "run", "--task", "regulate", "--duration", "60",
+               "--frame-timeout", "1000", "--out", str(tmp_path / "runs"), "--json"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list(tmp_path.glob("runs/*/meta.json")):
+            assert process.poll() is None, process.stderr.read()
+            time.sleep(0.01)
+        process.send_signal(signal.SIGTERM)
+        out, err = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 0 and "Traceback" not in err, err
+    run = open_run(list_runs(tmp_path / "runs")[-1].folder)
+    assert run.status == "interrupted"
+    stops = [e for e in run.events if e["kind"] == "stop"]
+    assert len(stops) == 1 and stops[0]["cause"] == "signal"

@@ -31,6 +31,9 @@ def _timing_rows(metrics: dict[str, Any]) -> list[tuple[str, Any, str]]:
         ("CPU share", metrics.get("timing_cpu_share"), ""),
         ("fail-safe", metrics.get("fail_safe") or "none", metrics.get("fail_safe_message") or ""),
     ]
+    if "link_crc" in metrics:  # a serial board: the link's health
+        rows.append(("link failures", f"{metrics.get('link_failures', 0)} of {metrics.get('link_commands', 0)}",
+                     f"CRC errors {metrics['link_crc']}, late replies {metrics.get('link_late', 0)}"))
     return rows
 
 
@@ -122,7 +125,7 @@ def run_command(
                                               seed=seed, estimator=estimator, mismatch=mismatch, spin=spin,
                                               reply_timeout=reply_timeout, realtime=realtime, duration=duration)
     except KeyboardInterrupt:
-        console.print("interrupted before the loop started (the run folder says so)")
+        console.print("interrupted (the run folder records it)")
         return
     finally:
         signal.signal(signal.SIGTERM, terminate)
@@ -255,7 +258,7 @@ def runs_list(
     root: Path | None = typer.Option(None, "--root", help=ROOT_HELP),
     json_output: bool = typer.Option(False, "--json", help="Print the list as JSON."),
 ) -> None:
-    """Run folders, oldest first: name, start, status (running = still going, or crashed)."""
+    """Run folders, oldest first: name, start, status (running, finished, failed, interrupted, killed)."""
     from rich.table import Table
 
     from magman.io import default_root, list_runs
