@@ -122,3 +122,16 @@ def test_the_limits_follow_the_rate_and_the_bowl():
         SafetyLimits.checked(platform, reply_timeout=0.02)
     SafetyLimits.checked(platform, reply_timeout=0.02, hardware=False)  # the simulated coils: nothing to blind
     SafetyLimits.checked(platform, frame_timeout=1000, real_camera=False)
+
+
+def test_late_replies_and_crc_errors_are_counted_by_the_driver(tmp_path):
+    with EmulatedDevice(COILS, trace=tmp_path / "trace.jsonl", corrupt_every=3) as device:
+        driver = SerialCoilDriver(device.port, COILS, reply_timeout=1e-5).open()
+        first = driver.send(np.full(COILS, 0.2))  # the board cannot answer within 10 us
+        assert not first.ok and first.error == "timeout"
+        driver.reply_timeout = 0.5
+        second = driver.send(np.full(COILS, 0.2))  # the late answer to the first arrives first
+        assert second.ok and driver.link_counts()["late"] == 1
+        third = driver.send(np.full(COILS, 0.2))  # the emulator corrupts every third reply
+        assert not third.ok and driver.link_counts()["crc"] == 1
+        driver.close()
