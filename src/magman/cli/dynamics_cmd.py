@@ -12,12 +12,14 @@ from magman import config
 from magman.errors import MagmanError
 
 from .groups import figures_app, simulate_app
+from .number_lists import fixed_count
 from .output import console, print_json, print_table
 
 
 @simulate_app.command("free")
 def free(
-    state: tuple[float, float, float, float] = typer.Option(..., "--state", help="Initial X Y VX VY (m, m/s)."),
+    state: tuple[float, float, float, float] = typer.Option(..., "--state", help="Initial X Y VX VY (m, m/s).",
+                                                            parser=fixed_count(4, "X Y VX VY (m, m/s)")),
     duration: float = typer.Option(..., "--duration", help="Simulated time (s)."),
     preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
     spin: float = typer.Option(0.0, "--spin", help="Initial spin s about the surface normal (rad/s)."),

@@ -13,37 +13,46 @@ from magman.errors import MagmanError
 from .groups import figures_app, simulate_app
 from .output import console, print_json, print_table
 
-#: Metrics shown in the table, with their units (the JSON holds every metric).
-METRIC_UNITS: dict[str, str] = {
-    "escaped": "",
-    "steady_time": "s",
-    "speed_mean": "m/s",
-    "speed_std": "m/s",
-    "amplitude": "m",
-    "period": "s",
-    "cross_rms": "m",
-    "track_rms": "m",
-    "track_max": "m",
-    "settle_time": "s",
-    "apex_error": "m",
-    "apex_mean": "m",
-    "coil_mean": "",
-    "coil_max": "",
-    "frames_dropped": "",
-    "success": "",
-    "sync_time": "s",
-    "phase_error_deg": "deg",
-    "held_time": "s",
-    "collisions": "",
-    "min_distance": "m",
-    "final_error": "m",
-    "estimate_rms": "m",
-}
-
-
 def metrics_rows(metrics: dict[str, Any]) -> list[tuple[str, Any, str]]:
-    """(name, value, unit) rows of the metrics worth showing to a person."""
-    return [(name, metrics[name], unit) for name, unit in METRIC_UNITS.items() if name in metrics]
+    """(name, value, unit) rows of the metrics worth showing to a person, in display units."""
+    from magman.quantities import metric_rows
+
+    return metric_rows(metrics)
+
+
+def unscored_reasons(metrics: dict[str, Any], *, settle_time: float = 0.0, states_finite: bool = True) -> list[str]:
+    """Why the run's headline metrics are NaN, one reason each (empty when the run could be scored)."""
+    from magman.quantities import unmeasured
+
+    missing = unmeasured(metrics)
+    if not missing:
+        return []
+    duration = metrics.get("duration")
+    if not states_finite:
+        return [f"{', '.join(missing)} NaN: the simulated states became non-finite (an implausible platform? "
+                "`magman config check FILE`)"]
+    reasons = []
+    for name in missing:
+        if name in ("track_rms", "apex_error") and duration is not None and duration <= settle_time:
+            reasons.append(f"{name} NaN: the run ({duration:g} s) ended before the settle time ({settle_time:g} s); "
+                           f"give --duration > {settle_time:g}")
+        elif name in ("steady_time", "speed_mean"):
+            reasons.append(f"{name} NaN: the oscillation never held its reference speed for 3 passes in "
+                           f"{duration:g} s; run longer (--duration) or look at summary.png")
+        elif name == "apex_error":
+            reasons.append("apex_error NaN: no climb above 1 mm on the launch side after the settle time")
+        else:
+            reasons.append(f"{name} NaN: no samples to score it on")
+    return reasons
+
+
+def report_unscored(reasons: list[str]) -> None:
+    """Print why a run could not be scored and end the command with exit status 1."""
+    import sys
+
+    for reason in reasons:
+        print(f"error: {reason}", file=sys.stderr)
+    raise SystemExit(1)
 
 
 def simulate_scenario(
@@ -99,7 +108,17 @@ def simulate_scenario(
         print_table(f"{name} on {preset} (seed {seed})", metrics_rows(metrics))
         if folder is not None:
             console.print(f"run folder: {folder}")
+    reasons = unscored_reasons(metrics, settle_time=result.task.settle_time,
+                               states_finite=_finite(result.record.channels.get("plant", {})))
+    if reasons:
+        report_unscored(reasons)
     return metrics
+
+
+def _finite(columns: dict) -> bool:
+    import numpy as np
+
+    return all(bool(np.all(np.isfinite(values))) for values in columns.values())
 
 
 def _summary_figure(result, scenario, preset: str, seed: int):

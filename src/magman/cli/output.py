@@ -1,4 +1,4 @@
-"""Shared output helpers: JSON for scripts, rich tables for people."""
+"""Shared output helpers: JSON for scripts, rich tables for people (display units: docs/display.md)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from rich.console import Console
 from rich.table import Table
 
 from magman.io.runlog import plain
+from magman.quantities import metric_rows
 
 console = Console()
 
@@ -22,16 +23,28 @@ def print_json(value: Any) -> None:
     print(to_json(value))
 
 
+def titled_table(title: str, **options: Any) -> Table:
+    """A rich table whose title stays on one line when it fits the terminal (the table widens to it)."""
+    return Table(title=title, min_width=min(len(title) + 2, console.width), **options)
+
+
 def print_table(title: str, rows: list[tuple[str, Any, str]]) -> None:
-    """A two-column table of (name, value, unit) rows."""
-    table = Table(title=title)
+    """A three-column table of (quantity, value, unit) rows; an empty unit shows as "-" (a plain number)."""
+    table = titled_table(title)
     table.add_column("quantity")
-    table.add_column("value", justify="right")
+    table.add_column("value", justify="right", overflow="fold")
     table.add_column("unit")
     for name, value, unit in rows:
-        if isinstance(value, float):
+        if isinstance(value, bool):
+            text = "yes" if value else "no"
+        elif isinstance(value, float):
             text = f"{value:.4g}"
         else:
             text = str(value)
-        table.add_row(name, text, unit)
+        table.add_row(name, text, unit or "-")
     console.print(table)
+
+
+def print_metrics(title: str, metrics: dict[str, Any], *, every: bool = False) -> None:
+    """The metric table of a run, in display units from the one metric schema (magman.quantities)."""
+    print_table(title, metric_rows(metrics, every=every))

@@ -12,23 +12,24 @@ from magman import config
 from magman.errors import MagmanError
 
 from .groups import app, runs_app
-from .output import console, print_json, print_table
+from .output import console, print_json, print_metrics, print_table, titled_table
 
 ROOT_HELP = "Folder of run folders (default $MAGMAN_RUNS or ./runs)."
 
 
+#: Timing metrics of a wall-clock run shown to people (metrics.json holds them all, SI).
+TIMING_SHOWN = ("timing_ticks", "timing_lateness_median", "timing_lateness_p99", "timing_lateness_max",
+                "timing_work_median", "timing_work_p99", "timing_missed", "timing_overruns", "timing_cpu_share")
+
+
 def _timing_rows(metrics: dict[str, Any]) -> list[tuple[str, Any, str]]:
-    us = 1e6
-    rows = [("ticks", metrics.get("timing_ticks"), "")]
-    for key in ("lateness_median", "lateness_p99", "lateness_max", "work_median", "work_p99"):
-        value = metrics.get(f"timing_{key}")
-        rows.append((key.replace("_", " "), None if value is None else value * us, "us"))
-    rows += [
-        ("missed slots", metrics.get("timing_missed"), ""),
-        ("overruns", metrics.get("timing_overruns"), ""),
-        ("CPU share", metrics.get("timing_cpu_share"), ""),
-        ("fail-safe", metrics.get("fail_safe") or "none", metrics.get("fail_safe_message") or ""),
-    ]
+    from magman.quantities import metric
+
+    rows = [(name.removeprefix("timing_").replace("_", " "), metric(name).text(metrics.get(name)),
+             metric(name).display) for name in TIMING_SHOWN]
+    rows.append(("fail-safe", metrics.get("fail_safe") or "none", "text"))
+    if metrics.get("fail_safe_message"):
+        rows.append(("fail-safe message", metrics["fail_safe_message"], "text"))
     return rows
 
 
@@ -99,7 +100,10 @@ def run_command(
         built = runtime_app.build(task, coils=coils, camera=camera, platform=platform, seed=seed,
                                   estimator=estimator, mismatch=mismatch, log=log, limits=limits, spin=spin,
                                   reply_timeout=reply_timeout, realtime_priority=realtime)
-        result = built.loop.run(duration)
+        from .live import LiveStatus
+
+        with LiveStatus(built.loop, duration):
+            result = built.loop.run(duration)
         log.flush()
         metrics = dict(result.metrics)
         metrics.update(runtime_app.task_metrics(built, log.folder, result))
@@ -123,6 +127,12 @@ def run_command(
                           "--frame-timeout PERIODS tolerates longer gaps in a simulation")
     if result.cause not in (None, "signal"):
         raise SystemExit(1)  # (typer.Exit's status is lost by main() in non-standalone mode)
+    if result.cause is None and "escaped" in metrics:
+        from .loop_cmd import report_unscored, unscored_reasons
+
+        reasons = unscored_reasons(metrics, settle_time=built.task.settle_time)
+        if reasons:
+            report_unscored(reasons)
 
 
 def with_control_rate(platform: Any, rate: float, *, serial: bool) -> Any:
@@ -194,11 +204,9 @@ def replay_command(
     if json_output:
         print_json(metrics)
     else:
-        units = {"estimate_difference_rms": "m", "force_difference_rms": "N", "logged_position_error_rms": "m",
-                 "replay_position_error_rms": "m", "logged_velocity_error_rms": "m/s",
-                 "replay_velocity_error_rms": "m/s", "estimate_difference_max": "m"}
-        print_table(f"replay of {source.folder.name}", [(k, v, units.get(k, ""))
-                                                        for k, v in metrics.items() if k != "replay_of"])
+        shown = {k: v for k, v in metrics.items() if k not in ("replay_of", "run_folder")}
+        print_metrics(f"replay of {source.folder.name}", shown, every=True)
+        console.print(f"run folder: {folder}")
 
 
 @runs_app.command("list")
@@ -207,8 +215,6 @@ def runs_list(
     json_output: bool = typer.Option(False, "--json", help="Print the list as JSON."),
 ) -> None:
     """Run folders, oldest first: name, start, status (running = still going, or crashed)."""
-    from rich.table import Table
-
     from magman.io import default_root, list_runs
 
     runs = list_runs(root)
@@ -216,12 +222,16 @@ def runs_list(
         print_json([{"folder": str(r.folder), "name": r.name, "start_time": r.start_time, "status": r.status,
                      "wall_duration": r.wall_duration, "task": r.task} for r in runs])
         return
-    table = Table(title=f"runs in {root or default_root()}")
-    for column in ("folder", "start (UTC)", "task", "status", "wall s"):
-        table.add_column(column)
+    # The folder name is what one types next (runs show NAME): it wraps, it is never cut; the task is
+    # part of the name, the JSON form has it as a field.
+    table = titled_table(f"runs in {root or default_root()}")
+    table.add_column("folder", overflow="fold", ratio=1)
+    table.add_column("start (UTC)", no_wrap=True)
+    table.add_column("status", no_wrap=True)
+    table.add_column("wall s", justify="right", no_wrap=True)
     for r in runs:
         duration = "" if r.wall_duration is None else f"{r.wall_duration:.1f}"
-        table.add_row(r.folder.name, r.start_time[:19], r.task or "", r.status, duration)
+        table.add_row(r.folder.name, r.start_time[:19].replace("T", " "), r.status, duration)
     console.print(table)
 
 
@@ -229,10 +239,12 @@ def runs_list(
 def runs_show(
     run: str = typer.Argument(..., help="Run folder, its name under --root, a unique part of it, or 'latest'."),
     root: Path | None = typer.Option(None, "--root", help=ROOT_HELP),
-    plot: Path | None = typer.Option(None, "--plot", help="Also write a PNG with every channel against time."),
-    json_output: bool = typer.Option(False, "--json", help="Print meta, channels and metrics as JSON."),
+    plot: bool = typer.Option(False, "--plot", help="Also draw every channel against time: channels.png in the run "
+                              "folder (or --plot-to)."),
+    plot_to: Path | None = typer.Option(None, "--plot-to", help="Where --plot writes its PNG (implies --plot)."),
+    json_output: bool = typer.Option(False, "--json", help="Print meta, channels and metrics (SI) as JSON."),
 ) -> None:
-    """A run's metrics, channels (rows, rate), events and figures; --plot draws every channel."""
+    """A run's metrics (display units), channels (rows, rate), events and figures; --plot draws every channel."""
     from magman.io import open_run, resolve_run
 
     loaded = open_run(resolve_run(run, root))
@@ -246,24 +258,27 @@ def runs_show(
             rate = (rows - 1) / span if span > 0 else None
         channels[name] = {"rows": rows, "rate_hz": rate, "columns": list(columns)}
     figures = [str(p) for p in loaded.figures]
-    if plot is not None:
+    if plot or plot_to is not None:
         from magman.io.plots import plot_channels
 
-        plot.parent.mkdir(parents=True, exist_ok=True)
-        plot_channels(loaded).savefig(plot, dpi=110)
-        figures.append(str(plot))
+        target = plot_to if plot_to is not None else loaded.folder / "channels.png"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        plot_channels(loaded).savefig(target, dpi=110)
+        if str(target) not in figures:
+            figures.append(str(target))
     if json_output:
         print_json({"folder": str(loaded.folder), "meta": loaded.meta, "channels": channels,
                     "metrics": loaded.metrics, "events": loaded.events, "figures": figures})
         return
     meta = loaded.meta
     print_table(f"run {loaded.folder.name}", [
-        ("status", loaded.status, ""), ("start", meta.get("start_time", ""), "UTC"),
+        ("folder", str(loaded.folder), "path"), ("status", loaded.status, "text"),
+        ("start", meta.get("start_time", ""), "UTC"),
         ("command", meta.get("command", ""), ""), ("magman", meta.get("magman_version", ""), ""),
         ("git commit", (meta.get("git_commit") or "")[:12], ""), ("platform", meta.get("platform", ""), ""),
     ])
     if loaded.metrics:
-        print_table("metrics", [(k, v, "") for k, v in loaded.metrics.items() if not isinstance(v, (dict, list))])
+        print_metrics("metrics (metrics.json holds them in SI)", loaded.metrics, every=True)
     print_table("channels", [(name, f"{c['rows']} rows", "" if c["rate_hz"] is None else f"{c['rate_hz']:.1f} Hz")
                              for name, c in channels.items()])
     notable = [e for e in loaded.events if e.get("kind") not in ("start", "stop")][:20]

@@ -511,7 +511,8 @@ def resolve_run(spec: str | Path, root: str | Path | None = None, *, skip_replay
     """A run folder from a path, a folder name under ``root``, a unique substring of one, or ``latest``.
 
     ``skip_replays``: ``latest`` means the newest run that is not itself a replay (``magman replay
-    latest`` twice replays the same run, not the first replay).
+    latest`` twice replays the same run, not the first replay), and a substring that matches a run
+    and its replays means the run; a replay named by its path or full folder name is still found.
     """
     path = Path(spec)
     if (path / "meta.json").is_file():
@@ -524,7 +525,10 @@ def resolve_run(spec: str | Path, root: str | Path | None = None, *, skip_replay
         candidates = [r for r in runs if not (skip_replays and r.name.startswith("replay-"))]
         if candidates:
             return candidates[-1].folder
-    matches = [info.folder for info in runs if str(spec) in info.folder.name]
+    found = [info for info in runs if str(spec) in info.folder.name]
+    if skip_replays and any(not info.name.startswith("replay-") for info in found):
+        found = [info for info in found if not info.name.startswith("replay-")]
+    matches = [info.folder for info in found]
     if len(matches) == 1:
         return matches[0]
     if len(matches) > 1:
