@@ -230,8 +230,11 @@ def metric_rows(metrics: dict[str, Any], *, every: bool = False) -> list[tuple[s
     return rows
 
 
-def metric_summary(metrics: dict[str, Any], names: tuple[str, ...] | None = None) -> str:
-    """``steady_time 1.67 s, speed_mean 243 mm/s, ...``: the shown metrics on one line (figure titles)."""
+def metric_summary(metrics: dict[str, Any], names: tuple[str, ...] | None = None, width: int = 0) -> str:
+    """``steady_time 1.67 s, speed_mean 243 mm/s, ...``: the shown metrics (figure titles).
+
+    ``width`` > 0 breaks the text into lines of at most that many characters, between metrics only.
+    """
     chosen = names or tuple(n for n, m in METRICS.items() if m.shown and n in metrics)
     parts = []
     for name in chosen:
@@ -241,7 +244,15 @@ def metric_summary(metrics: dict[str, Any], names: tuple[str, ...] | None = None
         unit = "" if entry.display in ("yes/no", "count") else (
             entry.display if entry.display == "%" else f" {entry.display}")
         parts.append(f"{name} {entry.text(metrics[name])}{unit}")
-    return ", ".join(parts)
+    if width <= 0:
+        return ", ".join(parts)
+    lines: list[str] = []
+    for part in parts:
+        if lines and len(lines[-1]) + 2 + len(part) <= width:
+            lines[-1] += ", " + part
+        else:
+            lines.append(part)
+    return ",\n".join(lines)
 
 
 def unmeasured(metrics: dict[str, Any]) -> list[str]:
