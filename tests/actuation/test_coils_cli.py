@@ -30,7 +30,7 @@ def test_profile_json_and_plot(capsys, tmp_path):
 def test_profile_readable_output(capsys):
     assert main(["coils", "profile"]) == 0
     out = capsys.readouterr().out
-    assert "peak force" in out and "0.71" in out
+    assert "peak force" in out and "710 mN" in out  # display units: mN (JSON stays N)
 
 
 def test_field_with_coils_on_and_with_a_pattern(capsys, tmp_path):

@@ -105,13 +105,13 @@ def profile_command(
     print_table(
         f"one coil of {platform.name} at i_max (flat, d = {model.height * 1e3:g} mm)",
         [
-            ("peak force", summary["peak_force"], "N"),
+            ("peak force", f"{summary['peak_force'] * 1e3:.0f}", "mN"),
             ("at distance", summary["peak_distance"] * 1e3, "mm"),
             ("closed form d / sqrt(5)", summary["peak_distance_closed_form"] * 1e3, "mm"),
-            ("thesis / physics.md", f"{THESIS_PEAK_FORCE} N at {THESIS_PEAK_DISTANCE * 1e3:g} mm", ""),
+            ("thesis / physics.md", f"{THESIS_PEAK_FORCE * 1e3:.0f} mN at {THESIS_PEAK_DISTANCE * 1e3:g} mm", "text"),
             ("w_max = f(i_max)^2", model.w_max, ""),
         ]
-        + [(f"|F| at {k}", v, "N") for k, v in table.items()],
+        + [(f"|F| at {k}", f"{v * 1e3:.1f}", "mN") for k, v in table.items()],
     )
     if plot is not None:
         console.print(f"plot written to {plot}")
@@ -161,9 +161,9 @@ def field_command(
         f"force field of {platform.name} on the flat",
         [
             ("coils on (index:u)", ", ".join(f"{k}:{v:.2f}" for k, v in enumerate(u) if v > 0) or "none", ""),
-            ("largest |F| over the flat", summary["peak_force"], "N"),
+            ("largest |F| over the flat", f"{summary['peak_force'] * 1e3:.1f}", "mN"),
             ("at (x, y)", f"({gx[peak] * 1e3:.1f}, {gy[peak] * 1e3:.1f})", "mm"),
-            ("F at the centre (x, y)", f"({centre[0]:.4f}, {centre[1]:.4f})", "N"),
+            ("F at the centre (x, y)", f"({centre[0] * 1e3:.1f}, {centre[1] * 1e3:.1f})", "mN"),
             ("total excitation", summary["total_excitation"], ""),
         ],
     )

@@ -77,35 +77,39 @@ def force_field_grid(platform, u, extent: float | None = None, samples: int = 81
     return gx, gy, force
 
 
-def plot_force_field(platform, u, title: str | None = None, samples: int = 81) -> Figure:
-    """Force field of an excitation pattern over the flat: |F| colour map, streamlines, the coils.
+def plot_force_field(platform, u, title: str | None = None, samples: int = 201) -> Figure:
+    """Force field of an excitation pattern over the flat: smooth |F| map (mN), streamlines, the coils.
 
-    Coils are drawn as circles of radius r_c, filled by their excitation u_k.
+    The coils are outlines only, so the field under them stays visible: switched-on coils drawn
+    thick with their excitation written beside the index, the others thin and dashed.
     """
     u = np.asarray(u, dtype=float)
     gx, gy, force = force_field_grid(platform, u, samples=samples)
-    magnitude = np.linalg.norm(force, axis=-1)
-    fig = Figure(figsize=(7.2, 6.2))
+    magnitude = np.linalg.norm(force, axis=-1) * 1e3
+    fig = Figure(figsize=(7.4, 6.4), layout="constrained")
     ax = fig.subplots()
-    image = ax.pcolormesh(gx * 1e3, gy * 1e3, magnitude, shading="auto", cmap="magma")
+    extent = (gx.min() * 1e3, gx.max() * 1e3, gy.min() * 1e3, gy.max() * 1e3)
+    image = ax.imshow(magnitude, origin="lower", extent=extent, cmap="magma", interpolation="bilinear",
+                      vmin=0.0)
     if magnitude.max() > 0:
-        ax.streamplot(gx * 1e3, gy * 1e3, force[..., 0], force[..., 1], color="white", density=1.3, linewidth=0.6,
-                      arrowsize=0.8)
+        ax.streamplot(gx * 1e3, gy * 1e3, force[..., 0], force[..., 1], color=(1, 1, 1, 0.6), density=1.2,
+                      linewidth=0.5, arrowsize=0.7)
     r_c = platform.coils.radius * 1e3
     for k, ((cx, cy), level) in enumerate(zip(np.asarray(platform.coil_positions) * 1e3, u)):
-        ax.add_patch(Circle((cx, cy), r_c, facecolor=(0.2, 0.6, 1.0, 0.1 + 0.6 * level), edgecolor="cyan", lw=0.8))
-        ax.text(cx - 0.6 * r_c, cy + 0.6 * r_c, str(k), ha="center", va="center", color="cyan", fontsize=7)
-        if level > 0:
-            ax.text(cx, cy, f"u={level:.2f}", ha="center", va="center", color="white", fontsize=7)
+        on = level > 0
+        ax.add_patch(Circle((cx, cy), r_c, fill=False, edgecolor="cyan" if on else (0.6, 0.8, 1.0, 0.5),
+                            lw=1.6 if on else 0.6, ls="-" if on else "--"))
+        label = f"{k}: u {level:.2f}" if on else str(k)
+        ax.text(cx - 0.95 * r_c, cy + 0.95 * r_c, label, ha="left", va="top", color="cyan", fontsize=7,
+                fontweight="bold" if on else "normal")
     ax.add_patch(Circle((0, 0), platform.surface.flat_radius * 1e3, fill=False, color="grey", ls=":", lw=0.8))
-    ax.set_xlim(gx.min() * 1e3, gx.max() * 1e3)
-    ax.set_ylim(gy.min() * 1e3, gy.max() * 1e3)
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
     ax.set_aspect("equal")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
-    ax.set_title(title or "force on the ball (flat, z = d)")
-    fig.colorbar(image, ax=ax, label="|F| (N)")
-    fig.tight_layout()
+    ax.set_title(title or "force on the ball (flat, z = d)", fontsize=10)
+    fig.colorbar(image, ax=ax, label="|F| horizontal force on the ball (mN)")
     return fig
 
 

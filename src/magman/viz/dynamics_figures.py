@@ -1,7 +1,7 @@
 """Figures of the ball dynamics: the thesis's chapter-3 figures 3.2, 3.3 and 3.5, re-made with this model.
 
 Initial conditions follow the thesis: r_c = 12.5 mm (coil radius), positions 7 r_c (on the rim)
-and 3 r_c (on the flat), velocities in cm/s, Euler angles (pi/4, pi/4, pi/4).
+and 3 r_c (on the flat), velocities in mm/s, Euler angles (pi/4, pi/4, pi/4).
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from magman.dynamics import simulate
+
+from .style import legend_above
 
 R_C = 0.0125  # thesis "r_c": the coil radius
 
@@ -31,7 +33,7 @@ def figure_3_2(platform) -> tuple[Figure, str]:
     """Responses to initial conditions: release on the rim at rest, and an oblique start on the flat."""
     cases = [
         ("release at x = 7 r_c, at rest", [[7 * R_C, 0.0, 0.0, 0.0, 0.0]], 2.0),
-        ("x = 3 r_c, v = (20, 5) cm/s", [[3 * R_C, 0.0, 0.20, 0.05, 0.0]], 10.0),
+        ("x = 3 r_c, v = (200, 50) mm/s", [[3 * R_C, 0.0, 0.20, 0.05, 0.0]], 10.0),
     ]
     fig = Figure(figsize=(12, 10), layout="constrained")
     axes = fig.subplots(3, 2)
@@ -44,22 +46,29 @@ def figure_3_2(platform) -> tuple[Figure, str]:
         ax.plot(t, exact.states[:, 0, 0] * 1e3, label="x")
         ax.plot(t, exact.states[:, 0, 1] * 1e3, label="y")
         ax.set_ylabel("position (mm)")
-        ax.set_title(f"({'ab'[column]}) {label}")
-        ax.legend(loc="upper right")
+        ax.set_title(f"({'ab'[column]}) {label}", loc="right", fontsize=10)
+        legend_above(ax, fontsize=8)
         ax = axes[1, column]
         angles = np.unwrap(result.euler_angles, axis=0)
         for k, name in enumerate(("phi", "theta", "psi")):
             ax.plot(t, angles[:, k], label=name)
         ax.set_ylabel("Euler angles ZXZ (rad)")
-        ax.set_title(f"({'cd'[column]}) orientation (sympy Euler-angle model)")
-        ax.legend(loc="upper right")
+        ax.set_title(f"({'cd'[column]}) orientation (sympy Euler-angle model)", loc="right", fontsize=10)
+        legend_above(ax, fontsize=8)
         ax = axes[2, column]
-        ax.plot(t, exact.states[:, 0, 2] * 1e2, label="vx (cm/s)")
-        ax.plot(t, exact.states[:, 0, 3] * 1e2, label="vy (cm/s)")
-        ax.plot(t, exact.states[:, 0, 4], label="s = omega . n (rad/s)")
+        ax.plot(t, exact.states[:, 0, 2] * 1e3, label="vx")
+        ax.plot(t, exact.states[:, 0, 3] * 1e3, label="vy")
+        ax.set_ylabel("velocity (mm/s)")
+        spin_axis = ax.twinx()  # the spin is another quantity: its own axis, in its own colour
+        spin_axis.plot(t, exact.states[:, 0, 4], color="C2", lw=0.9, label="spin s = omega . n")
+        spin_axis.set_ylabel("spin s (rad/s)", color="C2")
+        spin_axis.tick_params(axis="y", colors="C2")
+        bottom, top = spin_axis.get_ylim()
+        spin_axis.set_ylim(min(bottom, -1.0), max(top, 1.0))
+        ax.plot([], [], color="C2", label="spin s (right axis)")
         ax.set_xlabel("t (s)")
-        ax.set_title(f"({'ef'[column]}) velocities and spin")
-        ax.legend(loc="upper right")
+        ax.set_title(f"({'ef'[column]}) velocities and spin", loc="right", fontsize=10)
+        legend_above(ax, fontsize=8)
         gap = float(np.max(np.abs(result.states[..., :2] - exact.states[..., :2])))
         theta = result.euler_angles[:, 1]
         notes.append(f"{label}: theta in ({theta.min():.3f}, {theta.max():.3f}) rad, Euler vs exact model "
@@ -67,7 +76,7 @@ def figure_3_2(platform) -> tuple[Figure, str]:
     caption = (
         "Thesis Fig. 3.2 re-made: responses to initial conditions (ideal plant, no coil force). Left: the ball "
         "released at rest on the rim at 7 r_c = 87.5 mm oscillates radially through the centre, its spin s stays 0. "
-        "Right: started at 3 r_c with v = (20, 5) cm/s it never passes the centre; the spin changes only on the rim. "
+        "Right: started at 3 r_c with v = (200, 50) mm/s it never passes the centre; the spin changes only on the rim. "
         "Positions and velocities from the exact five-state model; Euler angles from the thesis's ZXZ "
         "Lagrange-d'Alembert model derived with sympy, started at (pi/4, pi/4, pi/4). " + "; ".join(notes) + "."
     )
@@ -87,16 +96,18 @@ def figure_3_3(platform) -> tuple[Figure, str]:
     inner = rho.min()
     angle = np.linspace(0, 2 * np.pi, 200)
     ax_top.plot(inner * np.cos(angle), inner * np.sin(angle), "r--", lw=0.8, label=f"never crossed: {inner:.1f} mm")
-    ax_top.legend(loc="upper right", fontsize=8)
-    ax_top.set_title("(a) top view, 30 s")
+    legend_above(ax_top, ncol=3, fontsize=8)
+    ax_top.set_title("(a) top view, 30 s", loc="right", fontsize=10)
     ax_rho.plot(result.t, rho, lw=0.6)
-    ax_rho.axhline(platform.surface.flat_radius * 1e3, color="k", ls=":", lw=0.8)
+    ax_rho.axhline(platform.surface.flat_radius * 1e3, color="k", ls=":", lw=0.8,
+                   label=f"join R = {platform.surface.flat_radius * 1e3:g} mm")
+    legend_above(ax_rho, fontsize=8)
     ax_rho.set_xlabel("t (s)")
     ax_rho.set_ylabel("rho (mm)")
-    ax_rho.set_title("(b) distance from the axis")
+    ax_rho.set_title("(b) distance from the axis", loc="right", fontsize=10)
     drift = float(np.ptp(result.energy[:, 0]) / result.energy[0, 0])
     caption = (
-        "Thesis Fig. 3.3 re-made: 30 s of undamped motion from x = 3 r_c, v = (20, 5) cm/s (exact model, fast RK4 "
+        "Thesis Fig. 3.3 re-made: 30 s of undamped motion from x = 3 r_c, v = (200, 50) mm/s (exact model, fast RK4 "
         f"engine at 1 ms). The top view is a star-shaped curve whose pattern rotates; the ball never enters the circle "
         f"of radius {inner:.1f} mm (angular momentum L is constant on the flat and restored after every rim pass). "
         f"Relative energy variation over the run: {drift:.1e}."
@@ -121,19 +132,19 @@ def figure_3_5(platform) -> tuple[Figure, str]:
         ax.set_xlabel("t (s)")
         ax.set_ylabel("position (mm)")
         label = "0" if spin == 0 else ("+10 pi" if spin > 0 else "-10 pi")
-        ax.set_title(f"({'ace'[row]}) omega_z0 = {label} rad/s")
-        ax.legend(loc="upper right", fontsize=8)
+        ax.set_title(f"({'ace'[row]}) omega_z0 = {label} rad/s", loc="right", fontsize=10)
+        legend_above(ax, fontsize=8)
         ax = axes[row, 1]
         ax.plot(exact.states[:, 0, 0] * 1e3, exact.states[:, 0, 1] * 1e3, lw=0.8, label="exact")
         ax.plot(simplified.states[:, 0, 0] * 1e3, simplified.states[:, 0, 1] * 1e3, "--", lw=0.8, label="simplified")
         _rim_circles(ax, platform, exact.system)
-        ax.legend(loc="upper right", fontsize=8)
-        ax.set_title(f"({'bdf'[row]}) top view")
+        legend_above(ax, fontsize=8)
+        ax.set_title(f"({'bdf'[row]}) top view", loc="right", fontsize=10)
         gap = float(np.max(np.hypot(*(exact.states[:, 0, :2] - simplified.states[:, 0, :2]).T)))
         notes.append(f"omega_z0 = {label}: largest distance between the models {gap * 1e3:.2f} mm")
     caption = (
         "Thesis Fig. 3.5 re-made: exact five-state model vs the simplified model (s = 0, point of inertance 7/5 m) "
-        "from x = 3 r_c, v = (20, 10) cm/s over 4 s. With no initial spin they differ by a fraction of a millimetre "
+        "from x = 3 r_c, v = (200, 100) mm/s over 4 s. With no initial spin they differ by a fraction of a millimetre "
         "after the first oblique rim passes (the exact model acquires spin there); an initial spin of +10 pi rad/s "
         "makes the turns on the rim sharper and -10 pi rad/s smoother, and the trajectories part by centimetres. "
         + "; ".join(notes) + "."

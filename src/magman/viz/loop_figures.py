@@ -5,18 +5,12 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
+from .style import legend_above
+
 
 def _flat_circle(ax, radius_mm: float, **style) -> None:
     angle = np.linspace(0, 2 * np.pi, 200)
     ax.plot(radius_mm * np.cos(angle), radius_mm * np.sin(angle), **style)
-
-
-def legend_above(ax, **options) -> None:
-    """The axis's legend in a row above it, off the data."""
-    handles, labels = ax.get_legend_handles_labels()
-    if handles:
-        ax.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.0, 1.0), frameon=False, fontsize=7,
-                  ncol=options.pop("ncol", min(len(handles), 4)), borderaxespad=0.2, handlelength=1.6, **options)
 
 
 def plot_run_summary(record, platform, *, title: str = "", reference=None, metrics=None) -> Figure:
@@ -197,7 +191,8 @@ def plot_fig_5_3(record, platform, *, window: tuple[float, float] | None = None)
             ax.grid(alpha=0.3)
             ax.set_title(f"({'abcd'[2 * row + column]}) {label}, {'one transition' if row == 0 else 'close-up'}",
                          fontsize=9)
-    axes[0, 0].legend(fontsize=7, loc="best")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside upper center", ncol=3, fontsize=8, frameon=False)
     errors = estimation_errors(record)
     late = t >= 6.0
     rms = {name: float(np.sqrt(np.nanmean(e[late] ** 2))) for name, e in errors.items()}
@@ -218,7 +213,7 @@ def plot_estimation_errors(record) -> tuple[Figure, str]:
     """Position error of each estimator and of the held measurement over the run."""
     t = record.channels["control"]["t"]
     errors = estimation_errors(record)
-    fig = Figure(figsize=(11, 4), layout="constrained")
+    fig = Figure(figsize=(11, 4.4), layout="constrained")
     ax = fig.subplots()
     late = t >= 6.0
     rms = {}
@@ -227,15 +222,17 @@ def plot_estimation_errors(record) -> tuple[Figure, str]:
         label = ESTIMATOR_LABELS.get(name, "measurement held since arrival")
         ax.plot(t, error * 1e3, lw=0.7, label=f"{label}: RMS {1e3 * rms[name]:.2f} mm")
     ax.set_yscale("log")
-    ax.set_ylim(1e-2, 1e2)
+    positive = np.concatenate([e[np.isfinite(e) & (e > 0)] for e in errors.values()]) * 1e3
+    # the axis spans the data (the best estimator's error dips far below the others': no clipping)
+    ax.set_ylim(0.5 * np.percentile(positive, 0.2), 2.0 * positive.max())
     ax.set_xlabel("t (s)")
     ax.set_ylabel("|position error| (mm)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    legend_above(ax, ncol=2, fontsize=8)
     caption = (
         "Delay compensation (not in the thesis): position error of the three estimators and of the raw held "
         "measurement during oscillate-natural. The held measurement is about one latency plus the hold old, so at "
-        "24 cm/s it lags by several millimetres; the thesis's estimators extrapolate between frames but still carry "
+        "240 mm/s it lags by several millimetres; the thesis's estimators extrapolate between frames but still carry "
         "the camera delay; the delay-compensated estimator removes it. RMS after 6 s: "
         + ", ".join(f"{name} {1e3 * value:.2f} mm" for name, value in rms.items()) + "."
     )
@@ -305,28 +302,28 @@ def plot_fig_5_5(platform, *, drag: float = 0.1) -> tuple[Figure, str]:
     cases = [
         ("(a) no control, b = 0.1 kg/s", None, 12.0),
         ("(b) thesis: F = sign(v) F_m, F_m = 0.025 N", lambda: NaturalOscillation(platform, mode="thesis"), 40.0),
-        ("(c) energy pumping to 24 cm/s (default)", lambda: NaturalOscillation(platform), 25.0),
+        ("(c) energy pumping to 240 mm/s (default)", lambda: NaturalOscillation(platform), 25.0),
     ]
     cycles = {}
     for ax, (title, make, duration) in zip(axes, cases):
         controllers = None if make is None else [make() for _ in starts]
         t, xs, vs = radial_responses(platform, controllers, starts=starts, duration=duration, drag=drag)
         for index, (x0, v0) in enumerate(starts):
-            ax.plot(xs[:, index] * 1e3, vs[:, index] * 1e2, lw=0.7, color=f"C{index}", alpha=0.8)
-            ax.plot(x0 * 1e3, v0 * 1e2, "o", color=f"C{index}", ms=3)
+            ax.plot(xs[:, index] * 1e3, vs[:, index] * 1e3, lw=0.7, color=f"C{index}", alpha=0.8)
+            ax.plot(x0 * 1e3, v0 * 1e3, "o", color=f"C{index}", ms=3)
         if make is not None:
             last = t >= t[-1] - 2.5
             cycles[title] = (xs[last, 0], vs[last, 0])
         if title in cycles:
             x, v = cycles[title]
-            ax.plot(x * 1e3, v * 1e2, color="green", lw=2.5, alpha=0.6, label="limit cycle")
-            ax.legend(fontsize=8, loc="lower right")
+            ax.plot(x * 1e3, v * 1e3, color="green", lw=2.5, alpha=0.6, label="limit cycle")
+            legend_above(ax, fontsize=8)
         ax.axvspan(-R * 1e3, R * 1e3, color="blue", alpha=0.05)
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("x (mm)")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("v_x (cm/s)")
+    axes[0].set_ylabel("v_x (mm/s)")
     speeds = {k: float(np.max(np.abs(v[np.abs(x) < R]))) for k, (x, v) in cycles.items() if np.any(np.abs(x) < R)}
     caption = (
         "Thesis Fig. 5.5 reproduced: phase portraits of motion along x through the centre (y = 0 held ideally), "
@@ -335,10 +332,10 @@ def plot_fig_5_5(platform, *, drag: float = 0.1) -> tuple[Figure, str]:
         "every trajectory ends at rest (v = 0) somewhere on the flat: a line of fixed points. (b) The thesis's "
         "natural-oscillation controller pushes with F_m = 0.025 N in the direction of motion: the fixed points are "
         "gone and all trajectories approach one limit cycle (green, flat-region speed up to "
-        f"{100 * speeds.get(cases[1][0], float('nan')):.1f} cm/s; the thesis's estimate F_m / b = 25 cm/s assumes the "
-        "push acts all the way, here it stops at the flat's edge). (c) The energy-pumping controller "
-        "used here (integral action on the energy error) places the limit cycle at the commanded 24 cm/s whatever "
-        f"the real drag (peak flat speed {100 * speeds.get(cases[2][0], float('nan')):.1f} cm/s). Markers: starts."
+        f"{1000 * speeds.get(cases[1][0], float('nan')):.0f} mm/s; the thesis's estimate F_m / b = 250 mm/s assumes "
+        "the push acts all the way, here it stops at the flat's edge). (c) The energy-pumping controller "
+        "used here (integral action on the energy error) places the limit cycle at the commanded 240 mm/s whatever "
+        f"the real drag (peak flat speed {1000 * speeds.get(cases[2][0], float('nan')):.0f} mm/s). Markers: starts."
     )
     return fig, caption
 

@@ -15,6 +15,8 @@ from matplotlib.figure import Figure
 from magman.geometry import centre_profile, support_profile
 from magman.vision import CameraModel, cast_to_plane, cast_to_surface, thesis_rim_correction
 
+from .style import legend_above
+
 
 def rim_errors(platform, camera: CameraModel | None = None, samples: int = 200, azimuth: float = 0.0) -> dict:
     """Errors (m) along a meridian at ``azimuth`` of: plane homography, homography + eq. 4.8, exact ray cast.
@@ -53,7 +55,7 @@ def figure_4_1(platform) -> tuple[Figure, str]:
     camera = CameraModel.from_config(platform.camera)
     data = rim_errors(platform, camera, samples=400)
     support = support_profile(platform.surface)
-    fig = Figure(figsize=(11, 4.4))
+    fig = Figure(figsize=(11, 4.8), layout="constrained")
     ax_scene, ax_error = fig.subplots(1, 2)
     rho_s = np.linspace(0, support.rho_max, 300)
     ax_scene.plot(rho_s * 1e3, (support.height(rho_s) - platform.ball.radius) * 1e3, "k-", lw=1,
@@ -72,12 +74,12 @@ def figure_4_1(platform) -> tuple[Figure, str]:
     ax_error.plot(data["rho"] * 1e3, np.abs(data["plane"][:, 2] - data["true"][:, 2]) * 1e3,
                   label="vertical (height lost)")
     ax_error.plot(data["rho"] * 1e3, data["plane_error"] * 1e3, "k--", label="total")
-    ax_error.axvline(platform.surface.flat_radius * 1e3, color="grey", lw=0.8)
     ax_error.set(xlabel="rho (mm)", ylabel="error (mm)", title="(b) homography error (eqs. 4.3-4.4)")
+    ax_error.axvline(platform.surface.flat_radius * 1e3, color="grey", lw=0.8, label="edge of the flat")
     for ax in (ax_scene, ax_error):
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8, loc="upper left")
-    fig.tight_layout()
+        ax.title.set_fontsize(10)
+        legend_above(ax, ncol=2, fontsize=8)
     rim = data["rho"] > platform.surface.flat_radius
     caption = (
         f"Thesis Fig. 4.1: the plane homography's error for a ball centre on the rim, camera on the axis "
@@ -95,21 +97,22 @@ def figure_4_2(platform) -> tuple[Figure, str]:
     tilted = misaligned_camera(platform)
     on_axis = rim_errors(platform, axis_camera, samples=400)
     off_axis = rim_errors(platform, tilted, samples=400)
-    fig = Figure(figsize=(11, 4.4))
+    fig = Figure(figsize=(11, 4.8), layout="constrained")
     ax_axis, ax_tilt = fig.subplots(1, 2)
-    floor = 1e-7  # mm, for the log axis
+    floor = 1e-7  # mm, for the log axis: smaller errors are drawn on it (and the legend says so)
     for ax, data, title in (
         (ax_axis, on_axis, "(a) camera on the axis (thesis assumption)"),
         (ax_tilt, off_axis, "(b) camera 10 mm off the axis, tilted 2 deg"),
     ):
         ax.semilogy(data["rho"] * 1e3, np.maximum(data["plane_error"] * 1e3, floor), label="homography")
         ax.semilogy(data["rho"] * 1e3, np.maximum(data["thesis_error"] * 1e3, floor), label="homography + eq. 4.8")
-        ax.semilogy(data["rho"] * 1e3, np.maximum(data["exact_error"] * 1e3, floor), label="exact ray cast")
-        ax.axvline(platform.surface.flat_radius * 1e3, color="grey", lw=0.8)
-        ax.set(xlabel="rho (mm)", ylabel="3-D error of the ball centre (mm)", title=title, ylim=(floor, 30))
+        ax.semilogy(data["rho"] * 1e3, np.maximum(data["exact_error"] * 1e3, floor), lw=2.5,
+                    label=f"exact ray cast (< {floor:g} mm: on the axis)")
+        ax.axvline(platform.surface.flat_radius * 1e3, color="grey", lw=0.8, label="edge of the flat")
+        ax.set(xlabel="rho (mm)", ylabel="3-D error of the ball centre (mm)", title=title, ylim=(0.7 * floor, 30))
+        ax.title.set_fontsize(10)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
+        legend_above(ax, ncol=2, fontsize=8)
     rim = on_axis["rho"] > platform.surface.flat_radius
     caption = (
         "Thesis Fig. 4.2 and beyond: error of the reconstructed ball centre along a meridian. On the axis the "
@@ -134,15 +137,19 @@ def figure_blob_bias(platform) -> tuple[Figure, str]:
     offset = np.linalg.norm(blob - camera.project(true), axis=-1)
     naive = np.linalg.norm(cast_to_surface(camera, blob, profile) - true, axis=-1)
     corrected = np.linalg.norm(cast_to_surface(camera, blob, profile, ball_radius=platform.ball.radius) - true, axis=-1)
-    fig = Figure(figsize=(6, 4.2))
-    ax = fig.subplots()
-    ax.plot(rho * 1e3, offset, label="blob centroid - image of centre (px)")
-    ax.plot(rho * 1e3, naive * 1e3 * 10, label="world error casting the centroid (mm x 10)")
-    ax.plot(rho * 1e3, corrected * 1e3 * 10, label="with the perspective correction (mm x 10)")
-    ax.set(xlabel="rho (mm)", title="Perspective offset of a sphere's image")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig = Figure(figsize=(10, 4.2), layout="constrained")
+    ax_image, ax_world = fig.subplots(1, 2, sharex=True)
+    ax_image.plot(rho * 1e3, offset, color="C0")
+    ax_image.set(xlabel="rho (mm)", ylabel="blob centroid - image of the centre (px)",
+                 title="(a) offset in the image")
+    ax_world.plot(rho * 1e3, naive * 1e3, color="C1", label="casting the centroid")
+    ax_world.plot(rho * 1e3, corrected * 1e3, color="C2", label="with the perspective correction")
+    ax_world.set(xlabel="rho (mm)", ylabel="world error of the ball centre (mm)", title="(b) error in the world")
+    for ax in (ax_image, ax_world):
+        ax.grid(True, alpha=0.3)
+        ax.title.set_fontsize(10)
+    legend_above(ax_world, ncol=2, fontsize=8)
+    fig.suptitle("Perspective offset of a sphere's image", fontsize=11)
     caption = (
         f"A sphere's image is an ellipse whose centroid lies outward of the centre's image: {offset.max():.2f} px at "
         f"the rim for the {platform.ball.radius * 1e3:.0f} mm ball. Casting the centroid's ray errs by up to "
