@@ -29,9 +29,11 @@ def free(
     dt: float = typer.Option(None, "--dt", help="Sample period (s), default 1 / rates.plant."),
     out: Path = typer.Option(None, "--out", help="CSV file: t,x,y,z,vx,vy,s,energy (SI)."),
     quaternion: bool = typer.Option(False, "--quaternion", help="Add the orientation qw,qx,qy,qz to the CSV."),
+    plot: Path = typer.Option(None, "--plot", help="Also write the path, position and speed figure here (PNG)."),
+    root: Path = typer.Option(None, "--root", help="Folder of run folders (default $MAGMAN_RUNS or ./runs)."),
     json_output: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
-    """Free motion of one ball on the surface, coils off."""
+    """Free motion of one ball on the surface, coils off. Writes a run folder (plant channel, summary.png)."""
     from magman.dynamics import simulate
 
     platform = config.load(preset)
@@ -46,25 +48,53 @@ def free(
     summary["initial_state"] = start[0]
     if out is not None:
         summary["csv"] = str(out)
+    summary["run_folder"] = str(_save_run(root, platform, result, summary, plot))
+    if plot is not None:
+        summary["plot"] = str(plot)
     if json_output:
         print_json(summary)
         return
     final = result.states[-1, 0]
     z = float(result.positions3[-1, 0, 2])
     rows = [
-        ("model / plant / engine", f"{model} / {plant} / {engine}", ""),
-        ("samples", len(result.t), ""),
-        ("final x, y, z", f"{final[0]:.5f}, {final[1]:.5f}, {z:.5f}", "m"),
-        ("final vx, vy", f"{final[2]:.4f}, {final[3]:.4f}", "m/s"),
+        ("model / plant / engine", f"{model} / {plant} / {engine}", "text"),
+        ("samples", len(result.t), "count"),
+        ("final x, y, z", f"{final[0] * 1e3:.2f}, {final[1] * 1e3:.2f}, {z * 1e3:.2f}", "mm"),
+        ("final vx, vy", f"{final[2] * 1e3:.1f}, {final[3] * 1e3:.1f}", "mm/s"),
         ("final spin s", float(final[4]), "rad/s"),
         ("energy start / end", f"{result.energy[0, 0]:.6g} / {result.energy[-1, 0]:.6g}", "J"),
         ("escaped",
-         f"{bool(result.escaped[0])}" + (f" at t = {result.escape_time[0]:.4f} s" if result.escaped[0] else ""), ""),
+         ("yes" if result.escaped[0] else "no") + (f" at t = {result.escape_time[0]:.3f} s" if result.escaped[0]
+                                                   else ""), "yes/no"),
         ("max slip ratio (demand / mu_s)", float(result.max_slip_ratio[0]), ""),
     ]
     if out is not None:
-        rows.append(("CSV", str(out), ""))
+        rows.append(("CSV (SI)", str(out), "path"))
     print_table("free motion", rows)
+    console.print(f"run folder: {summary['run_folder']}")
+    if plot is not None:
+        console.print(f"plot written to {plot}")
+
+
+def _save_run(root, platform, result, summary: dict, plot: Path | None) -> Path:
+    """The free motion's run folder: a ``plant`` channel (SI), metrics.json, summary.png (and --plot)."""
+    from magman.io import RunLog
+    from magman.viz.dynamics_figures import plot_free_motion
+
+    points = result.positions3[:, 0]
+    meta = {"scenario": "free", "model": result.model, "plant": result.plant, "engine": result.engine,
+            "initial_state": summary["initial_state"]}
+    with RunLog.create(root, name="free", platform=platform, meta=meta) as log:
+        columns = ("t", "x", "y", "vx", "vy", "s", "z", "energy")
+        data = np.column_stack([result.t, *result.states[:, 0, :].T, points[:, 2], result.energy[:, 0]])
+        log.channel("plant", columns).extend(data)
+        log.write_metrics({k: v for k, v in summary.items() if k not in ("events", "final_states")})
+        figure = plot_free_motion(platform, result, title=f"free motion on {platform.name} ({result.model} model)")
+        log.save_figure(figure, "summary")
+        if plot is not None:
+            plot.parent.mkdir(parents=True, exist_ok=True)
+            figure.savefig(plot, dpi=120)
+        return log.folder
 
 
 def _write_csv(path: Path, result, quaternion: bool) -> None:
@@ -95,8 +125,11 @@ def thesis_ch3(
     """Thesis Figs. 3.2 (responses), 3.3 (long-term star-shaped path), 3.5 (exact vs simplified, spin +-10 pi)."""
     from magman.viz.dynamics_figures import write_thesis_ch3
 
+    from .progress import progress_bar
+
     platform = config.load(preset)
-    written = write_thesis_ch3(platform, out)
+    with progress_bar("thesis chapter 3 figures") as report:
+        written = write_thesis_ch3(platform, out, progress=report)
     if json_output:
         print_json({"files": [str(p) for p in written]})
     else:

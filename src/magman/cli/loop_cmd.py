@@ -91,9 +91,12 @@ def simulate_scenario(
             "plant_mismatch": mismatch.as_dict(), "preset": preset, "ball_count": scenario.ball_count,
             "duration_requested": duration if duration is not None else scenario.duration}
     run = dict(duration=duration, seed=seed, mismatch=mismatch, estimator=estimator, vision=vision, task=task)
+    from .progress import progress_bar
+
     if save:
         with RunLog.create(out, name=name, platform=scenario.prepare(platform), meta=meta) as log:
-            result = run_scenario(name, platform, log=log, **run)
+            with progress_bar(f"simulating {name}") as report:
+                result = run_scenario(name, platform, log=log, progress=report, **run)
             log.save_figure(_summary_figure(result, scenario, preset, seed), "summary")
             folder = log.folder
     else:
@@ -187,8 +190,11 @@ def thesis_ch5(
     """Thesis Figs. 5.3 (estimates vs true state) and 5.5 (phase portraits), plus the delay-compensated estimator."""
     from magman.viz.loop_figures import write_thesis_ch5
 
+    from .progress import progress_bar
+
     platform = config.load(preset)
-    written = write_thesis_ch5(platform, out, seed=seed)
+    with progress_bar("thesis chapter 5 figures") as report:
+        written = write_thesis_ch5(platform, out, seed=seed, progress=report)
     if json_output:
         print_json({"files": [str(p) for p in written]})
     else:

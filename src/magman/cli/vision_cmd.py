@@ -421,7 +421,10 @@ def thesis_ch4(
     """Thesis Figs. 4.1 (homography error on the rim) and 4.2 (eq. 4.8 correction), plus the exact ray cast."""
     from magman.viz.vision_figures import write_thesis_ch4
 
-    written = write_thesis_ch4(config.load(preset), out)
+    from .progress import progress_bar
+
+    with progress_bar("thesis chapter 4 figures") as report:
+        written = write_thesis_ch4(config.load(preset), out, progress=report)
     if json_output:
         print_json({"files": [str(p) for p in written]})
     else:

@@ -155,16 +155,54 @@ def figure_3_5(platform) -> tuple[Figure, str]:
 FIGURES = {"fig3_2": figure_3_2, "fig3_3": figure_3_3, "fig3_5": figure_3_5}
 
 
-def write_thesis_ch3(platform, out: Path) -> list[Path]:
-    """Write fig3_2.png, fig3_3.png, fig3_5.png and a caption .txt next to each; returns the paths."""
+def write_thesis_ch3(platform, out: Path, progress=None) -> list[Path]:
+    """Write fig3_2.png, fig3_3.png, fig3_5.png and a caption .txt next to each; returns the paths.
+
+    ``progress(fraction)`` after each figure.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, make in FIGURES.items():
+    for index, (name, make) in enumerate(FIGURES.items()):
         fig, caption = make(platform)
+        if progress is not None:
+            progress((index + 1) / len(FIGURES))
         png = out / f"{name}.png"
         fig.savefig(png, dpi=110)
         text = out / f"{name}.txt"
         text.write_text(caption + "\n")
         written += [png, text]
     return written
+
+
+def plot_free_motion(platform, result, title: str = "free motion") -> Figure:
+    """One ball's free motion: the path over the bowl, x and y against t, speed and the spin."""
+    from .style import legend_above
+
+    xy = result.states[:, 0, :2] * 1e3
+    t = result.t
+    fig = Figure(figsize=(12, 6.2), layout="constrained")
+    axes = fig.subplot_mosaic([["path", "position"], ["path", "speed"]], gridspec_kw={"width_ratios": [1.0, 1.4]})
+    ax_path, ax_position, ax_speed = axes["path"], axes["position"], axes["speed"]
+    ax_path.plot(xy[:, 0], xy[:, 1], lw=0.7, label="path")
+    ax_path.plot(xy[0, 0], xy[0, 1], "o", ms=4, color="C0", label="start")
+    _rim_circles(ax_path, platform, result.system)
+    legend_above(ax_path, ncol=2)
+    ax_position.plot(t, xy[:, 0], label="x")
+    ax_position.plot(t, xy[:, 1], label="y")
+    ax_position.set_ylabel("position (mm)")
+    ax_position.grid(alpha=0.3)
+    legend_above(ax_position)
+    ax_speed.sharex(ax_position)
+    ax_speed.plot(t, np.hypot(result.states[:, 0, 2], result.states[:, 0, 3]) * 1e3, label="|v|")
+    ax_speed.set_ylabel("speed (mm/s)")
+    ax_speed.set_xlabel("t (s)")
+    ax_speed.grid(alpha=0.3)
+    spin = ax_speed.twinx()
+    spin.plot(t, result.states[:, 0, 4], color="C2", lw=0.8)
+    spin.set_ylabel("spin s (rad/s)", color="C2")
+    spin.tick_params(axis="y", colors="C2")
+    ax_speed.plot([], [], color="C2", label="spin s (right axis)")
+    legend_above(ax_speed)
+    fig.suptitle(title, fontsize=10)
+    return fig

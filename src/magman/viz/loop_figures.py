@@ -116,7 +116,7 @@ def held_measurements(camera: dict, times: np.ndarray) -> np.ndarray:
     return held
 
 
-def estimation_run(platform, *, duration: float = 12.0, seed: int = 0, mismatch=None):
+def estimation_run(platform, *, duration: float = 12.0, seed: int = 0, mismatch=None, progress=None):
     """oscillate-natural with the delay-compensated estimator in the loop and the thesis's two watched.
 
     Returns (record, task); channels ``control`` (delay), ``estimate_observer``, ``estimate_reset``.
@@ -132,7 +132,7 @@ def estimation_run(platform, *, duration: float = 12.0, seed: int = 0, mismatch=
         options=StackOptions(estimator="delay"),
         watched_estimators={"observer": PredictionObserver(platform), "reset": ResetModelEstimator(platform)},
     )
-    return loop.run(duration), task
+    return loop.run(duration, progress=progress), task
 
 
 def estimation_errors(record) -> dict[str, np.ndarray]:
@@ -340,19 +340,26 @@ def plot_fig_5_5(platform, *, drag: float = 0.1) -> tuple[Figure, str]:
     return fig, caption
 
 
-def write_thesis_ch5(platform, out, *, seed: int = 0, duration: float = 12.0) -> list:
-    """Write fig5_3_estimates.png, fig5_3_errors.png, fig5_5_phase_portraits.png (+ .txt captions) into ``out``."""
+def write_thesis_ch5(platform, out, *, seed: int = 0, duration: float = 12.0, progress=None) -> list:
+    """Write fig5_3_estimates.png, fig5_3_errors.png, fig5_5_phase_portraits.png (+ .txt captions) into ``out``.
+
+    ``progress(fraction)``: called as the simulation and the figures get done.
+    """
+    report = progress or (lambda fraction: None)
     from pathlib import Path
 
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    record, _ = estimation_run(platform, duration=duration, seed=seed)
+    record, _ = estimation_run(platform, duration=duration, seed=seed, progress=lambda f: report(0.6 * f))
     written = []
-    for stem, (fig, caption) in (
-        ("fig5_3_estimates", plot_fig_5_3(record, platform)),
-        ("fig5_3_errors", plot_estimation_errors(record)),
-        ("fig5_5_phase_portraits", plot_fig_5_5(platform)),
-    ):
+    figures = (
+        ("fig5_3_estimates", lambda: plot_fig_5_3(record, platform)),
+        ("fig5_3_errors", lambda: plot_estimation_errors(record)),
+        ("fig5_5_phase_portraits", lambda: plot_fig_5_5(platform)),
+    )
+    for index, (stem, make) in enumerate(figures):
+        fig, caption = make()
+        report(0.6 + 0.4 * (index + 1) / len(figures))
         png = folder / f"{stem}.png"
         fig.savefig(png, dpi=120)
         (folder / f"{stem}.txt").write_text(caption + "\n")

@@ -159,14 +159,20 @@ def figure_blob_bias(platform) -> tuple[Figure, str]:
     return fig, caption
 
 
-def write_thesis_ch4(platform, out: str | Path) -> list[Path]:
-    """Write fig4_1, fig4_2 and fig4_blob_bias as PNG with a caption .txt each; returns the paths."""
+def write_thesis_ch4(platform, out: str | Path, progress=None) -> list[Path]:
+    """Write fig4_1, fig4_2 and fig4_blob_bias as PNG with a caption .txt each; returns the paths.
+
+    ``progress(fraction)`` after each figure.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, make in (("fig4_1_homography_error", figure_4_1), ("fig4_2_correction", figure_4_2),
-                       ("fig4_blob_bias", figure_blob_bias)):
+    figures = (("fig4_1_homography_error", figure_4_1), ("fig4_2_correction", figure_4_2),
+               ("fig4_blob_bias", figure_blob_bias))
+    for index, (name, make) in enumerate(figures):
         fig, caption = make(platform)
+        if progress is not None:
+            progress((index + 1) / len(figures))
         png = out / f"{name}.png"
         fig.savefig(png, dpi=130)
         (out / f"{name}.txt").write_text(caption + "\n")
