@@ -226,8 +226,10 @@ def check_command(
             table.add_column(column)
         colours = {"pass": "green", "warn": "yellow", "fail": "red"}
         for c in checks:
-            table.add_row(c["check"], f"[{colours[c['status']]}]{c['status']}[/]", f"{c['value']:.4g}",
-                          f"{c['limit']:.4g}", c["unit"], c["detail"])
+            # lengths in mm for people (the JSON keeps each check's own unit field)
+            scale, unit = (1e3, "mm") if c["unit"] == "m" else (1.0, c["unit"])
+            table.add_row(c["check"], f"[{colours[c['status']]}]{c['status']}[/]", f"{c['value'] * scale:.4g}",
+                          f"{c['limit'] * scale:.4g}", unit, c["detail"])
         console.print(table)
     if failed:
         raise SystemExit(1)

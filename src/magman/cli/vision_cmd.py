@@ -66,9 +66,12 @@ def detect_command(
     thresholds: str = typer.Option("default", "--thresholds",
                                    help="Colour threshold preset: default, permissive, strict."),
     detector: str = typer.Option("tracker", "--detector", help="tracker (fast sub-pixel) or thesis (row/column sums)."),
-    json_output: bool = typer.Option(False, "--json", help="Print JSON: one object per image."),
+    annotate: Path | None = typer.Option(None, "--annotate",
+                                         help="Write each image with its detections and world positions drawn: "
+                                              "a PNG file (one image) or a folder (several)."),
+    json_output: bool = typer.Option(False, "--json", help="Print JSON (SI: x, y, z in m): one object per image."),
 ) -> None:
-    """Find balls in images: pixel centre (u, v) and world ball centre (x, y, z in m) on the centre surface."""
+    """Find balls in images: pixel centre (u, v) and world ball centre on the centre surface (table: mm)."""
     from magman.geometry import centre_profile
     from magman.vision import cast_to_surface, detect_balls
     from magman.vision.detection import thesis_detect
@@ -101,6 +104,9 @@ def detect_command(
             "balls": [{k: v for k, v in d.as_dict().items() if k in ("color", "u", "v", "x", "y", "z", "quality")}
                       for d in found],
         })
+        if annotate is not None:
+            results[-1]["annotated"] = str(_write_annotated(image, results[-1]["balls"], path, annotate,
+                                                            several=len(images) > 1))
     if json_output:
         print_json(results)
         return
@@ -109,6 +115,39 @@ def detect_command(
                  f"{b['z'] * 1e3:.2f}", f"{b['quality']:.2f}"]
                 for b in result["balls"]]
         _table(result["image"], [["colour", "u px", "v px", "x mm", "y mm", "z mm", "quality"], *rows])
+        if "annotated" in result:
+            console.print(f"annotated: {result['annotated']}")
+
+
+def _label(canvas, text: str, origin: tuple[int, int], scale: float) -> None:
+    """White text on a dark box (readable on the white bowl and the dark background alike)."""
+    import cv2
+
+    font, size, thickness = cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale, max(1, int(scale))
+    (width, height), base = cv2.getTextSize(text, font, size, thickness)
+    x, y = origin
+    cv2.rectangle(canvas, (x - 3, y - height - 4), (x + width + 3, y + base + 2), (40, 40, 40), -1)
+    cv2.putText(canvas, text, (x, y), font, size, (255, 255, 255), thickness, cv2.LINE_AA)
+
+
+def _write_annotated(image, balls: list[dict], source: Path, target: Path, *, several: bool) -> Path:
+    """The image with a circle, a cross and "colour x, y mm" at every detection; returns the file written."""
+    import cv2
+
+    path = target / f"{source.stem}_detections.png" if several or target.is_dir() else target
+    path.parent.mkdir(parents=True, exist_ok=True)
+    canvas = image.copy()
+    scale = max(1.0, canvas.shape[1] / 800.0)
+    for ball in balls:
+        centre = (int(round(ball["u"])), int(round(ball["v"])))
+        cv2.drawMarker(canvas, centre, (255, 255, 255), cv2.MARKER_CROSS, int(12 * scale), max(1, int(scale)))
+        cv2.circle(canvas, centre, int(18 * scale), (255, 255, 255), max(1, int(scale)))
+        text = f"{ball['color']} ({ball['x'] * 1e3:.1f}, {ball['y'] * 1e3:.1f}) mm"
+        _label(canvas, text, (centre[0] + int(22 * scale), centre[1] - int(8 * scale)), scale)
+    _label(canvas, f"{len(balls)} ball(s); world = ball centre on the centre surface", (8, int(22 * scale)), scale)
+    if not cv2.imwrite(str(path), canvas):
+        raise MagmanError(f"--annotate {path}: could not write the image (unknown extension?)")
+    return path
 
 
 def _grid(text: str, name: str, what: str, minimum: int) -> tuple[int, int]:
