@@ -10,9 +10,13 @@ from magman.errors import MagmanError
 
 
 def test_simulate_writes_a_complete_run_folder(tmp_path, capsys):
+    # 0.5 s ends before regulate's 3 s settle time: the run folder is complete, but the run cannot be
+    # scored (track_rms is NaN), so the command says why and exits 1
     assert main(["simulate", "regulate", "--duration", "0.5", "--seed", "3", "--out", str(tmp_path), "--json",
-                 "--plant", "mass_scale=1.1", "--plant", "noise=0.0005"]) == 0
-    metrics = json.loads(capsys.readouterr().out)
+                 "--plant", "mass_scale=1.1", "--plant", "noise=0.0005"]) == 1
+    captured = capsys.readouterr()
+    assert "track_rms NaN" in captured.err and "settle time (3 s)" in captured.err
+    metrics = json.loads(captured.out)
     for key in ("escaped", "track_rms", "coil_mean", "coil_max", "run_folder"):
         assert key in metrics
     (folder,) = tmp_path.iterdir()
@@ -52,6 +56,10 @@ def test_plant_options_parse_every_key():
 
 
 def test_demo_prints_the_metrics_table(tmp_path, capsys):
-    assert main(["demo", "--duration", "1.0", "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
+    # 1 s is too short to reach a steady oscillation: the table is printed, then exit 1 with the reason
+    assert main(["demo", "--duration", "1.0", "--out", str(tmp_path)]) == 1
+    captured = capsys.readouterr()
+    out = captured.out
     assert "oscillate-natural" in out and "coil_mean" in out and "escaped" in out
+    assert "mm/s" in out and "%" in out  # display units from the metric schema
+    assert "steady_time NaN" in captured.err

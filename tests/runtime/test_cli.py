@@ -26,7 +26,7 @@ def test_runs_list_show_export(tmp_path, logged_run, capsys):
     listing = json.loads(capsys.readouterr().out)
     assert [r["name"] for r in listing] == ["logged"] and listing[0]["status"] == "finished"
     plot = tmp_path / "plot.png"
-    assert main(["runs", "show", "logged", "--root", str(tmp_path), "--json", "--plot", str(plot)]) == 0
+    assert main(["runs", "show", "logged", "--root", str(tmp_path), "--json", "--plot-to", str(plot)]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert shown["channels"]["plant"]["rows"] == 100
     assert shown["channels"]["plant"]["rate_hz"] == pytest.approx(270.0)

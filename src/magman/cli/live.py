@@ -2,8 +2,8 @@
 
 A daemon thread reads the executor's board a few times a second and rewrites one line on stderr;
 the real-time loop does not wait for it (it only reads floats the tick writes). On a terminal the
-line is redrawn in place; when stderr is not a terminal (a log file, a test) nothing is drawn but
-the one-line note that Ctrl-C is safe.
+line is redrawn in place, after a one-line note that Ctrl-C is safe; when stderr is not a terminal
+(a log file, a script) nothing is drawn.
 """
 
 from __future__ import annotations
@@ -54,8 +54,8 @@ class LiveStatus:
         self._drawn = 0
 
     def __enter__(self) -> LiveStatus:
-        print("Ctrl-C stops the run safely: the coils go off, the run folder is kept.", file=self.stream)
         if getattr(self.stream, "isatty", lambda: False)():
+            print("Ctrl-C stops the run safely: the coils go off, the run folder is kept.", file=self.stream)
             self._thread = threading.Thread(target=self._draw, name="magman-status", daemon=True)
             self._thread.start()
         return self

@@ -128,11 +128,14 @@ def run_command(
     if result.cause not in (None, "signal"):
         raise SystemExit(1)  # (typer.Exit's status is lost by main() in non-standalone mode)
     if result.cause is None and "escaped" in metrics:
-        from .loop_cmd import report_unscored, unscored_reasons
+        # The task metrics of a wall-clock run say why they are NaN; the exit status stays the
+        # supervisor's (a run on the real coils is judged by its faults, not by the simulated task).
+        import sys
 
-        reasons = unscored_reasons(metrics, settle_time=built.task.settle_time)
-        if reasons:
-            report_unscored(reasons)
+        from .loop_cmd import unscored_reasons
+
+        for reason in unscored_reasons(metrics, settle_time=built.task.settle_time):
+            print(f"note: {reason}", file=sys.stderr)
 
 
 def with_control_rate(platform: Any, rate: float, *, serial: bool) -> Any:

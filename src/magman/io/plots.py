@@ -129,7 +129,7 @@ def coil_heat_map(fig, ax, t, values, label: str = "excitation u (% of i_max)", 
     extent = (float(t[0]), float(t[-1]) if len(t) > 1 else float(t[0]) + 1.0, -0.5, count - 0.5)
     image = ax.imshow(values.T, aspect="auto", origin="lower", extent=extent, interpolation="nearest",
                       cmap="viridis", vmin=-top if signed else 0.0, vmax=top)
-    ax.set_ylabel("coil k", fontsize=8)
+    ax.set_ylabel("coil k (index)", fontsize=8)
     ax.set_yticks(range(0, count, max(1, count // 8)))
     fig.colorbar(image, ax=ax, label=label, pad=0.01, fraction=0.04)
     return image

@@ -36,7 +36,7 @@ def figure_3_2(platform) -> tuple[Figure, str]:
         ("x = 3 r_c, v = (200, 50) mm/s", [[3 * R_C, 0.0, 0.20, 0.05, 0.0]], 10.0),
     ]
     fig = Figure(figsize=(12, 10), layout="constrained")
-    axes = fig.subplots(3, 2)
+    axes = fig.subplots(3, 2, sharex="col")
     notes = []
     for column, (label, start, duration) in enumerate(cases):
         result = simulate(platform, start, duration, model="euler", dt=2e-3)
