@@ -179,6 +179,8 @@ METRICS: dict[str, Metric] = {
         _m("realtime_priority", "bool", "SCHED_FIFO priority was granted", "yes/no", 0, shown=False),
         _m("memory_locked", "bool", "the process memory was locked", "yes/no", 0, shown=False),
         # replays
+        _m("ball_count", "count", "balls on the platform", "count", 0, shown=False),
+        _m("frames", "count", "camera frames replayed", "count", 0, shown=False),
         _m("estimate_difference_rms", "m", "RMS of replayed minus logged estimates", "mm", 3, shown=False),
         _m("estimate_difference_max", "m", "largest replayed minus logged estimate", "mm", 3, shown=False),
         _m("force_difference_rms", "N", "RMS of replayed minus logged commanded forces", "mN", 2, shown=False),
@@ -223,7 +225,7 @@ def metric_rows(metrics: dict[str, Any], *, every: bool = False) -> list[tuple[s
         if isinstance(value, str) and entry.unit == "SI":
             rows.append((name, value or "-", "text"))
             continue
-        if entry.unit == "SI" and isinstance(value, float):
+        if entry.unit == "SI" and isinstance(value, (int, float)) and not isinstance(value, bool):
             rows.append((name, f"{value:.4g}", "SI"))
             continue
         rows.append((name, entry.text(value), entry.display))

@@ -510,8 +510,9 @@ def list_runs(root: str | Path | None = None) -> list[RunInfo]:
 def resolve_run(spec: str | Path, root: str | Path | None = None, *, skip_replays: bool = False) -> Path:
     """A run folder from a path, a folder name under ``root``, a unique substring of one, or ``latest``.
 
-    ``skip_replays``: ``latest`` means the newest run that is not itself a replay (``magman replay
-    latest`` twice replays the same run, not the first replay), and a substring that matches a run
+    ``skip_replays`` (what ``magman replay`` asks for): ``latest`` means the newest closed-loop run
+    that is not itself a replay (``magman replay latest`` twice replays the same run, not the first
+    replay; a free-motion run has no camera frames to replay), and a substring that matches a run
     and its replays means the run; a replay named by its path or full folder name is still found.
     """
     path = Path(spec)
@@ -522,7 +523,7 @@ def resolve_run(spec: str | Path, root: str | Path | None = None, *, skip_replay
         return root / str(spec)
     runs = list_runs(root)
     if str(spec) in ("latest", "last"):
-        candidates = [r for r in runs if not (skip_replays and r.name.startswith("replay-"))]
+        candidates = [r for r in runs if not (skip_replays and (r.name.startswith("replay-") or r.task == "free"))]
         if candidates:
             return candidates[-1].folder
     found = [info for info in runs if str(spec) in info.folder.name]
