@@ -809,8 +809,10 @@ def list_runs(root: str | Path | None = None) -> list[RunInfo]:
 def resolve_run(spec: str | Path, root: str | Path | None = None, *, skip_replays: bool = False) -> Path:
     """A run folder from a path, a folder name under ``root``, a unique substring of one, or ``latest``.
 
-    ``skip_replays``: ``latest`` means the newest run that is not itself a replay (``magman replay
-    latest`` twice replays the same run, not the first replay).
+    ``skip_replays`` (what ``magman replay`` asks for): ``latest`` means the newest closed-loop run
+    that is not itself a replay (``magman replay latest`` twice replays the same run, not the first
+    replay; a free-motion run has no camera frames to replay), and a substring that matches a run
+    and its replays means the run; a replay named by its path or full folder name is still found.
     """
     path = Path(spec)
     if (path / "meta.json").is_file():
@@ -820,10 +822,13 @@ def resolve_run(spec: str | Path, root: str | Path | None = None, *, skip_replay
         return root / str(spec)
     runs = list_runs(root)
     if str(spec) in ("latest", "last"):
-        candidates = [r for r in runs if not (skip_replays and r.name.startswith("replay-"))]
+        candidates = [r for r in runs if not (skip_replays and (r.name.startswith("replay-") or r.task == "free"))]
         if candidates:
             return candidates[-1].folder
-    matches = [info.folder for info in runs if str(spec) in info.folder.name]
+    found = [info for info in runs if str(spec) in info.folder.name]
+    if skip_replays and any(not info.name.startswith("replay-") for info in found):
+        found = [info for info in found if not info.name.startswith("replay-")]
+    matches = [info.folder for info in found]
     if len(matches) == 1:
         return matches[0]
     if len(matches) > 1:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
+from .style import legend_above
+
 
 def _flat_circle(ax, radius_mm: float, **style) -> None:
     angle = np.linspace(0, 2 * np.pi, 200)
@@ -12,7 +14,7 @@ def _flat_circle(ax, radius_mm: float, **style) -> None:
 
 
 def plot_run_summary(record, platform, *, title: str = "", reference=None, metrics=None) -> Figure:
-    """Four panels of one run: x, y vs t; the path in the plane; speed; coil excitation.
+    """One run at a glance: x, y and speed vs t; the path in the plane; force; the coils as a heat map.
 
     Parameters
     ----------
@@ -21,77 +23,78 @@ def plot_run_summary(record, platform, *, title: str = "", reference=None, metri
     reference : (N, 2) array, optional
         Reference positions at the plant sample times (tracking scenarios).
     metrics : dict, optional
-        Printed in the title block.
+        The shown metrics, in display units (magman.quantities), under the title.
     """
+    from magman.io.plots import coil_heat_map
+    from magman.quantities import metric_summary
+
     plant = record.channels["plant"]
     control = record.channels["control"]
     coils = record.channels["coils"]
     camera = record.channels["camera"]
     t = plant["t"]
-    fig = Figure(figsize=(12, 8), layout="constrained")
-    axes = fig.subplots(2, 2)
-    ax_time, ax_plane = axes[0]
-    ax_speed, ax_coils = axes[1]
+    fig = Figure(figsize=(12, 9.5), layout="constrained")
+    axes = fig.subplot_mosaic([["position", "path"], ["speed", "path"], ["force", "coils"]],
+                              gridspec_kw={"width_ratios": [1.25, 1.0]})
+    ax_time, ax_plane, ax_speed, ax_force, ax_coils = (axes[k] for k in ("position", "path", "speed", "force",
+                                                                          "coils"))
+    for ax in (ax_speed, ax_force):
+        ax.sharex(ax_time)
 
     ax_time.plot(t, plant["x"] * 1e3, label="x (true)", lw=1.0)
     ax_time.plot(t, plant["y"] * 1e3, label="y (true)", lw=1.0)
     ax_time.plot(camera["arrival"], camera["x"] * 1e3, ".", ms=2, label="x measured (at arrival)")
     if reference is not None:
-        ax_time.plot(t, reference[:, 0] * 1e3, "k--", lw=0.7, label="x ref")
-        ax_time.plot(t, reference[:, 1] * 1e3, "k:", lw=0.7, label="y ref")
-    ax_time.set_xlabel("t (s)")
+        ax_time.plot(t, reference[:, 0] * 1e3, "k--", lw=0.7, label="x reference")
+        ax_time.plot(t, reference[:, 1] * 1e3, "k:", lw=0.7, label="y reference")
     ax_time.set_ylabel("position (mm)")
-    ax_time.legend(fontsize=7, loc="upper right")
     ax_time.grid(alpha=0.3)
+    legend_above(ax_time, ncol=5)
 
     flat = platform.surface.flat_radius * 1e3
     rim = platform.surface.build_radius * 1e3
-    _flat_circle(ax_plane, flat, color="grey", lw=0.8, ls="--")
-    _flat_circle(ax_plane, rim, color="grey", lw=0.8)
+    _flat_circle(ax_plane, flat, color="grey", lw=0.8, ls="--", label=f"flat R = {flat:g} mm")
+    _flat_circle(ax_plane, rim, color="grey", lw=0.8, label=f"rim edge {rim:g} mm")
+    coil_xy = platform.coil_positions * 1e3
+    ax_plane.plot(coil_xy[:, 0], coil_xy[:, 1], "s", mfc="none", color="orange", ms=5, label="coil centres")
     ax_plane.plot(plant["x"] * 1e3, plant["y"] * 1e3, lw=0.8, label="true path")
     if reference is not None:
         ax_plane.plot(reference[:, 0] * 1e3, reference[:, 1] * 1e3, "k--", lw=0.7, label="reference")
-    coil_xy = platform.coil_positions * 1e3
-    ax_plane.plot(coil_xy[:, 0], coil_xy[:, 1], "s", color="orange", ms=4, alpha=0.5, label="coils")
+    ax_plane.plot(plant["x"][0] * 1e3, plant["y"][0] * 1e3, "o", color="C0", ms=4, label="start")
     ax_plane.set_aspect("equal")
     ax_plane.set_xlabel("x (mm)")
     ax_plane.set_ylabel("y (mm)")
-    ax_plane.legend(fontsize=7, loc="upper right")
+    legend_above(ax_plane, ncol=3)
 
     speed = np.hypot(plant["vx"], plant["vy"])
-    ax_speed.plot(t, speed * 1e2, lw=0.8, label="|v| true")
-    ax_speed.plot(control["t"], np.hypot(control["vx_est"], control["vy_est"]) * 1e2, lw=0.6, alpha=0.7,
+    ax_speed.plot(t, speed * 1e3, lw=0.8, label="|v| true")
+    ax_speed.plot(control["t"], np.hypot(control["vx_est"], control["vy_est"]) * 1e3, lw=0.6, alpha=0.7,
                   label="|v| estimated")
-    ax_speed.set_xlabel("t (s)")
-    ax_speed.set_ylabel("speed (cm/s)")
+    ax_speed.set_ylabel("speed (mm/s)")
     ax_speed.grid(alpha=0.3)
-    ax_speed.legend(fontsize=7, loc="upper right")
+    legend_above(ax_speed)
 
-    u = np.column_stack([coils[name] for name in coils if name != "t"]) if len(coils) > 1 else np.zeros((0, 0))
-    if u.size:
-        ax_coils.plot(coils["t"], u.mean(axis=1), lw=0.8, label="mean excitation")
-        ax_coils.plot(coils["t"], u.max(axis=1), lw=0.5, alpha=0.7, label="max excitation")
-    force = np.hypot(control["fx_desired"], control["fy_desired"])
-    twin = ax_coils.twinx()
-    twin.plot(control["t"], force * 1e3, color="k", lw=0.4, alpha=0.5)
-    twin.set_ylabel("|F desired| (mN)")
-    ax_coils.set_ylim(0, 1.05)
+    ax_force.plot(control["t"], np.hypot(control["fx_desired"], control["fy_desired"]) * 1e3, lw=0.6,
+                  label="|F| desired")
+    if "fx_applied" in control:
+        ax_force.plot(control["t"], np.hypot(control["fx_applied"], control["fy_applied"]) * 1e3, lw=0.6,
+                      alpha=0.8, label="|F| applied (allocated)")
+    ax_force.set_xlabel("t (s)")
+    ax_force.set_ylabel("force (mN)")
+    ax_force.grid(alpha=0.3)
+    legend_above(ax_force)
+
+    names = sorted((n for n in coils if n != "t"), key=lambda n: int(n[1:]) if n[1:].isdigit() else 0)
+    if names:
+        coil_heat_map(fig, ax_coils, coils["t"], np.column_stack([coils[n] for n in names]) * 100.0)
     ax_coils.set_xlabel("t (s)")
-    ax_coils.set_ylabel("excitation u")
-    ax_coils.legend(fontsize=7, loc="upper left")
+    ax_coils.set_title("coil excitation (k = row * columns + column)", fontsize=8, loc="left")
 
     text = title
     if metrics:
-        shown = [f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in metrics.items()
-                 if isinstance(v, (int, float, bool)) and k in SUMMARY_KEYS]
-        text = f"{title}\n" + ", ".join(shown)
+        text = f"{title}\n{metric_summary(metrics, width=150)}"
     fig.suptitle(text, fontsize=9)
     return fig
-
-
-#: Metrics printed in the summary figure's title.
-SUMMARY_KEYS = ("escaped", "steady_time", "speed_mean", "speed_std", "cross_rms", "track_rms", "apex_error",
-                "coil_mean", "coil_max")
 
 
 # --- thesis chapter 5 --------------------------------------------------------------------------------
@@ -113,7 +116,7 @@ def held_measurements(camera: dict, times: np.ndarray) -> np.ndarray:
     return held
 
 
-def estimation_run(platform, *, duration: float = 12.0, seed: int = 0, mismatch=None):
+def estimation_run(platform, *, duration: float = 12.0, seed: int = 0, mismatch=None, progress=None):
     """oscillate-natural with the delay-compensated estimator in the loop and the thesis's two watched.
 
     Returns (record, task); channels ``control`` (delay), ``estimate_observer``, ``estimate_reset``.
@@ -129,7 +132,7 @@ def estimation_run(platform, *, duration: float = 12.0, seed: int = 0, mismatch=
         options=StackOptions(estimator="delay"),
         watched_estimators={"observer": PredictionObserver(platform), "reset": ResetModelEstimator(platform)},
     )
-    return loop.run(duration), task
+    return loop.run(duration, progress=progress), task
 
 
 def estimation_errors(record) -> dict[str, np.ndarray]:
@@ -188,7 +191,8 @@ def plot_fig_5_3(record, platform, *, window: tuple[float, float] | None = None)
             ax.grid(alpha=0.3)
             ax.set_title(f"({'abcd'[2 * row + column]}) {label}, {'one transition' if row == 0 else 'close-up'}",
                          fontsize=9)
-    axes[0, 0].legend(fontsize=7, loc="best")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside upper center", ncol=3, fontsize=8, frameon=False)
     errors = estimation_errors(record)
     late = t >= 6.0
     rms = {name: float(np.sqrt(np.nanmean(e[late] ** 2))) for name, e in errors.items()}
@@ -209,7 +213,7 @@ def plot_estimation_errors(record) -> tuple[Figure, str]:
     """Position error of each estimator and of the held measurement over the run."""
     t = record.channels["control"]["t"]
     errors = estimation_errors(record)
-    fig = Figure(figsize=(11, 4), layout="constrained")
+    fig = Figure(figsize=(11, 4.4), layout="constrained")
     ax = fig.subplots()
     late = t >= 6.0
     rms = {}
@@ -218,15 +222,17 @@ def plot_estimation_errors(record) -> tuple[Figure, str]:
         label = ESTIMATOR_LABELS.get(name, "measurement held since arrival")
         ax.plot(t, error * 1e3, lw=0.7, label=f"{label}: RMS {1e3 * rms[name]:.2f} mm")
     ax.set_yscale("log")
-    ax.set_ylim(1e-2, 1e2)
+    positive = np.concatenate([e[np.isfinite(e) & (e > 0)] for e in errors.values()]) * 1e3
+    # the axis spans the data (the best estimator's error dips far below the others': no clipping)
+    ax.set_ylim(0.5 * np.percentile(positive, 0.2), 2.0 * positive.max())
     ax.set_xlabel("t (s)")
     ax.set_ylabel("|position error| (mm)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    legend_above(ax, ncol=2, fontsize=8)
     caption = (
         "Delay compensation (not in the thesis): position error of the three estimators and of the raw held "
         "measurement during oscillate-natural. The held measurement is about one latency plus the hold old, so at "
-        "24 cm/s it lags by several millimetres; the thesis's estimators extrapolate between frames but still carry "
+        "240 mm/s it lags by several millimetres; the thesis's estimators extrapolate between frames but still carry "
         "the camera delay; the delay-compensated estimator removes it. RMS after 6 s: "
         + ", ".join(f"{name} {1e3 * value:.2f} mm" for name, value in rms.items()) + "."
     )
@@ -296,28 +302,28 @@ def plot_fig_5_5(platform, *, drag: float = 0.1) -> tuple[Figure, str]:
     cases = [
         ("(a) no control, b = 0.1 kg/s", None, 12.0),
         ("(b) thesis: F = sign(v) F_m, F_m = 0.025 N", lambda: NaturalOscillation(platform, mode="thesis"), 40.0),
-        ("(c) energy pumping to 24 cm/s (default)", lambda: NaturalOscillation(platform), 25.0),
+        ("(c) energy pumping to 240 mm/s (default)", lambda: NaturalOscillation(platform), 25.0),
     ]
     cycles = {}
     for ax, (title, make, duration) in zip(axes, cases):
         controllers = None if make is None else [make() for _ in starts]
         t, xs, vs = radial_responses(platform, controllers, starts=starts, duration=duration, drag=drag)
         for index, (x0, v0) in enumerate(starts):
-            ax.plot(xs[:, index] * 1e3, vs[:, index] * 1e2, lw=0.7, color=f"C{index}", alpha=0.8)
-            ax.plot(x0 * 1e3, v0 * 1e2, "o", color=f"C{index}", ms=3)
+            ax.plot(xs[:, index] * 1e3, vs[:, index] * 1e3, lw=0.7, color=f"C{index}", alpha=0.8)
+            ax.plot(x0 * 1e3, v0 * 1e3, "o", color=f"C{index}", ms=3)
         if make is not None:
             last = t >= t[-1] - 2.5
             cycles[title] = (xs[last, 0], vs[last, 0])
         if title in cycles:
             x, v = cycles[title]
-            ax.plot(x * 1e3, v * 1e2, color="green", lw=2.5, alpha=0.6, label="limit cycle")
-            ax.legend(fontsize=8, loc="lower right")
+            ax.plot(x * 1e3, v * 1e3, color="green", lw=2.5, alpha=0.6, label="limit cycle")
+            legend_above(ax, fontsize=8)
         ax.axvspan(-R * 1e3, R * 1e3, color="blue", alpha=0.05)
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("x (mm)")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("v_x (cm/s)")
+    axes[0].set_ylabel("v_x (mm/s)")
     speeds = {k: float(np.max(np.abs(v[np.abs(x) < R]))) for k, (x, v) in cycles.items() if np.any(np.abs(x) < R)}
     caption = (
         "Thesis Fig. 5.5 reproduced: phase portraits of motion along x through the centre (y = 0 held ideally), "
@@ -326,27 +332,34 @@ def plot_fig_5_5(platform, *, drag: float = 0.1) -> tuple[Figure, str]:
         "every trajectory ends at rest (v = 0) somewhere on the flat: a line of fixed points. (b) The thesis's "
         "natural-oscillation controller pushes with F_m = 0.025 N in the direction of motion: the fixed points are "
         "gone and all trajectories approach one limit cycle (green, flat-region speed up to "
-        f"{100 * speeds.get(cases[1][0], float('nan')):.1f} cm/s; the thesis's estimate F_m / b = 25 cm/s assumes the "
-        "push acts all the way, here it stops at the flat's edge). (c) The energy-pumping controller "
-        "used here (integral action on the energy error) places the limit cycle at the commanded 24 cm/s whatever "
-        f"the real drag (peak flat speed {100 * speeds.get(cases[2][0], float('nan')):.1f} cm/s). Markers: starts."
+        f"{1000 * speeds.get(cases[1][0], float('nan')):.0f} mm/s; the thesis's estimate F_m / b = 250 mm/s assumes "
+        "the push acts all the way, here it stops at the flat's edge). (c) The energy-pumping controller "
+        "used here (integral action on the energy error) places the limit cycle at the commanded 240 mm/s whatever "
+        f"the real drag (peak flat speed {1000 * speeds.get(cases[2][0], float('nan')):.0f} mm/s). Markers: starts."
     )
     return fig, caption
 
 
-def write_thesis_ch5(platform, out, *, seed: int = 0, duration: float = 12.0) -> list:
-    """Write fig5_3_estimates.png, fig5_3_errors.png, fig5_5_phase_portraits.png (+ .txt captions) into ``out``."""
+def write_thesis_ch5(platform, out, *, seed: int = 0, duration: float = 12.0, progress=None) -> list:
+    """Write fig5_3_estimates.png, fig5_3_errors.png, fig5_5_phase_portraits.png (+ .txt captions) into ``out``.
+
+    ``progress(fraction)``: called as the simulation and the figures get done.
+    """
+    report = progress or (lambda fraction: None)
     from pathlib import Path
 
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    record, _ = estimation_run(platform, duration=duration, seed=seed)
+    record, _ = estimation_run(platform, duration=duration, seed=seed, progress=lambda f: report(0.6 * f))
     written = []
-    for stem, (fig, caption) in (
-        ("fig5_3_estimates", plot_fig_5_3(record, platform)),
-        ("fig5_3_errors", plot_estimation_errors(record)),
-        ("fig5_5_phase_portraits", plot_fig_5_5(platform)),
-    ):
+    figures = (
+        ("fig5_3_estimates", lambda: plot_fig_5_3(record, platform)),
+        ("fig5_3_errors", lambda: plot_estimation_errors(record)),
+        ("fig5_5_phase_portraits", lambda: plot_fig_5_5(platform)),
+    )
+    for index, (stem, make) in enumerate(figures):
+        fig, caption = make()
+        report(0.6 + 0.4 * (index + 1) / len(figures))
         png = folder / f"{stem}.png"
         fig.savefig(png, dpi=120)
         (folder / f"{stem}.txt").write_text(caption + "\n")
