@@ -122,7 +122,7 @@ def run_command(
                           folder=out if out is not None else default_root())
     terminate = signal.signal(signal.SIGTERM, _interrupt)  # until the supervisor takes the signals over
     try:
-        result, metrics, folder = _run_logged(out, task, platform, meta, limits, coils=coils, camera=camera,
+        result, metrics, folder, task_spec = _run_logged(out, task, platform, meta, limits, coils=coils, camera=camera,
                                               seed=seed, estimator=estimator, mismatch=mismatch, spin=spin,
                                               reply_timeout=reply_timeout, realtime=realtime, duration=duration)
     except KeyboardInterrupt:
@@ -153,7 +153,7 @@ def run_command(
 
         from .loop_cmd import unscored_reasons
 
-        for reason in unscored_reasons(metrics, settle_time=built.task.settle_time):
+        for reason in unscored_reasons(metrics, settle_time=task_spec.settle_time):
             print(f"note: {reason}", file=sys.stderr)
 
 
@@ -162,8 +162,8 @@ def _interrupt(number: int, frame: Any) -> None:
 
 
 def _run_logged(out: Path | None, task: str, platform: Any, meta: dict[str, Any], limits: Any, *, duration: float,
-                **options: Any) -> tuple[Any, dict[str, Any], Path]:
-    """The supervised run in its run folder: (session result, metrics, folder).
+                **options: Any) -> tuple[Any, dict[str, Any], Path, Any]:
+    """The supervised run in its run folder: (session result, metrics, folder, the task).
 
     A stop by a signal, before the loop (set-up, warm-up) or in it, closes the log as interrupted
     with its stop event.
@@ -187,7 +187,7 @@ def _run_logged(out: Path | None, task: str, platform: Any, meta: dict[str, Any]
             _save_summary(log, built, task)
         if result.cause == "signal":
             log.close("interrupted", result.message)
-        return result, metrics, log.folder
+        return result, metrics, log.folder, built.task
 
 
 def with_control_rate(platform: Any, rate: float, *, serial: bool) -> Any:
