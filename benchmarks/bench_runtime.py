@@ -193,8 +193,9 @@ def checksum_figures(seconds: float, root: Path) -> None:
           f"{(on - off) / 3704 * 100:.3f} % of the 270 Hz period (on / off = {on / off:.2f})")
     print(f"{'checksums':>10} {'ticks':>6} {'median us':>10} {'p99 us':>9} {'max us':>9} {'work med':>9} {'missed':>7}")
     rows = {True: [], False: []}
-    for _ in range(3):
-        for checksums in (True, False):
+    loop_lateness(270.0, seconds, None, root)  # first-run effects (caches, page faults) in neither column
+    for pair in range(3):
+        for checksums in ((True, False) if pair % 2 == 0 else (False, True)):
             r = loop_lateness(270.0, seconds, None, root, checksums=checksums)
             rows[checksums].append(r)
             print(f"{'on' if checksums else 'off':>10} {r['ticks']:6d} {r['median_us']:10.1f} {r['p99_us']:9.0f} "
