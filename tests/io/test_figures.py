@@ -48,10 +48,11 @@ def check_figure(fig, *, legends_off_data: bool = True) -> None:
         xlabels = [a.get_xlabel() for a in shared] + [ax.get_xlabel()]
         assert any(UNIT.search(x) for x in xlabels), f"x axis without a unit: {xlabels} ({ax.get_title()!r})"
         ylabel = ax.get_ylabel()
+        ylabels = [a.get_ylabel() for a in ax.get_shared_y_axes().get_siblings(ax)] + [ylabel]
         if _text_ticks(ax):
             assert ylabel, "a status strip names its signal"
         else:
-            assert UNIT.search(ylabel), f"y axis without a unit: {ylabel!r} ({ax.get_title(loc='left')!r})"
+            assert any(UNIT.search(y) for y in ylabels), f"y axis without a unit: {ylabel!r} ({ax.get_title()!r})"
         twins = [a for a in axes if a is not ax and a.bbox.bounds == ax.bbox.bounds]
         for twin in twins:
             if twin.get_ylabel() and UNIT.search(twin.get_ylabel()) and twin.get_ylabel() != ylabel:

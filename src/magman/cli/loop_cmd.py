@@ -133,7 +133,9 @@ def _summary_figure(result, scenario, preset: str, seed: int):
         from magman.loop.multiball_metrics import run_view
         from magman.viz.multiball_figures import run_figure
 
-        return run_figure(run_view(scenario.name, seed, platform, result.task, result.record))
+        view = run_view(scenario.name, seed, platform, result.task, result.record)
+        view.metrics = {**result.metrics, **view.metrics}
+        return run_figure(view)
     from magman.viz.loop_figures import plot_run_summary
 
     t = result.record.channels["plant"]["t"]

@@ -165,6 +165,7 @@ def _save_summary(log: Any, built: Any, task: str) -> None:
         record.summaries = {"plant": {"contacts": int(built.simulator.contacts),
                                       "min_distance": float(built.simulator.min_distance)}}
         view = run_view(task, int(run.meta.get("seed", 0)), built.platform, built.task, record)
+        view.metrics = {**run.metrics, **view.metrics}
         log.save_figure(run_figure(view), "summary")
         return
     t = run.channels["plant"]["t"]
