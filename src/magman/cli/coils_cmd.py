@@ -202,13 +202,13 @@ def performance_command(
     if json_output:
         print_json(summary)
         return
-    from rich.table import Table
+    from .output import titled_table
 
-    table = Table(title=f"ball of {platform.ball.mass * 1e3:g} g from rest over the optimally excited array "
+    table = titled_table(f"ball of {platform.ball.mass * 1e3:g} g from rest over the optimally excited array "
                         f"({platform.name}): coils on while the ball approaches them")
-    for column in ("path", "coils", "exit speed (m/s)", "energy check (m/s)", "climbs (mm)",
-                   "start far behind (m/s)", "time (s)"):
-        table.add_column(column, justify="right")
+    # exit speed, the same from the energy balance, climb height, exit speed from a start far behind, time
+    for column in ("path", "coils", "exit speed (m/s)", "by energy (m/s)", "climb (mm)", "far start (m/s)", "time (s)"):
+        table.add_column(column, justify="right", overflow="fold")  # a coil list wraps, it is never cut
     for p in passes:
         table.add_row(p.path, ",".join(map(str, p.coils)), f"{p.exit_speed:.3f}", f"{p.energy_speed:.3f}",
                       f"{p.climb_height * 1e3:.1f}", f"{p.speed_bound:.3f}", f"{p.duration:.3f}")

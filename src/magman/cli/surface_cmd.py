@@ -102,9 +102,9 @@ def design_command(
     if json_output:
         print_json({**summary, "table": table, "plot": None if plot is None else str(plot)})
         return
-    from rich.table import Table
+    from .output import titled_table
 
-    rows = Table(title=f"bowl dimensions for several alpha_max (R = {surface.flat_radius * 1e3:g} mm, "
+    rows = titled_table(f"bowl dimensions for several alpha_max (R = {surface.flat_radius * 1e3:g} mm, "
                        f"r_build = {surface.build_radius * 1e3:g} mm)")
     for column in ("alpha_max (deg)", "R (mm)", "r_s (mm)", "h_max (mm)", "v_max (cm/s)"):
         rows.add_column(column, justify="right")
@@ -219,9 +219,9 @@ def check_command(
     if json_output:
         print_json({"platform": platform.name, "ok": not failed, "checks": checks})
     else:
-        from rich.table import Table
+        from .output import titled_table
 
-        table = Table(title=f"surface checks of {platform.name}")
+        table = titled_table(f"surface checks of {platform.name}")
         for column in ("check", "status", "value", "limit", "unit", "why"):
             table.add_column(column)
         colours = {"pass": "green", "warn": "yellow", "fail": "red"}

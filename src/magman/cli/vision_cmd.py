@@ -37,9 +37,9 @@ def _read_image(path: Path):
 
 def _table(title: str, rows: list[list[str]]) -> None:
     """A table whose first row is the header (the shared print_table has fixed columns)."""
-    from rich.table import Table
+    from .output import titled_table
 
-    table = Table(title=title)
+    table = titled_table(title)
     for index, name in enumerate(rows[0]):
         table.add_column(name, justify="left" if index == 0 else "right")
     for row in rows[1:]:
