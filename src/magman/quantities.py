@@ -91,6 +91,8 @@ class Metric:
 
     def text(self, value: Any) -> str:
         """The value as a person reads it, without the unit: ``0.50``, ``yes``, ``n/a`` for NaN/None."""
+        if self.unit == "text":
+            return str(value) if value not in (None, "") else "none"
         if value is None:
             return "n/a"
         if isinstance(value, bool):
@@ -173,11 +175,15 @@ METRICS: dict[str, Metric] = {
         _m("timing_overruns", "count", "steps whose work ran past the next deadline", "count", 0, shown=False),
         _m("timing_cpu_share", "1", "CPU time of the process per wall-clock time", "%", 0, shown=False),
         _m("timing_work_share", "1", "work time per wall-clock time", "%", 0, shown=False),
+        _m("fail_safe", "text", "what switched the coils off (none: the run ended by its duration)", "text", 0,
+           shown=False),
+        _m("fail_safe_message", "text", "the supervisor's reason, in words", "text", 0, shown=False),
         _m("fail_safe_time", "s", "when the supervisor switched the coils off", "s", 3, shown=False),
         _m("fail_safe_off_latency", "s", "from the fault to all coils off", "ms", 2, shown=False),
         _m("final_all_off_ok", "bool", "every coil read back off at the end", "yes/no", 0, shown=False),
         _m("realtime_priority", "bool", "SCHED_FIFO priority was granted", "yes/no", 0, shown=False),
         _m("memory_locked", "bool", "the process memory was locked", "yes/no", 0, shown=False),
+        _m("seed", "count", "seed of the start, the camera noise and the plant's bumps", "count", 0, shown=False),
         # replays
         _m("ball_count", "count", "balls on the platform", "count", 0, shown=False),
         _m("frames", "count", "camera frames replayed", "count", 0, shown=False),

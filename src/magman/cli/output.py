@@ -48,3 +48,13 @@ def print_table(title: str, rows: list[tuple[str, Any, str]]) -> None:
 def print_metrics(title: str, metrics: dict[str, Any], *, every: bool = False) -> None:
     """The metric table of a run, in display units from the one metric schema (magman.quantities)."""
     print_table(title, metric_rows(metrics, every=every))
+
+
+def print_rows(title: str, header: list[str], rows: list[list[str]]) -> None:
+    """A table with its own columns: ``header`` names them (units in parentheses), the first left-aligned."""
+    table = titled_table(title)
+    for index, name in enumerate(header):
+        table.add_column(name, justify="left" if index == 0 else "right", overflow="fold")
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)

@@ -12,7 +12,7 @@ from magman import config
 from magman.errors import MagmanError
 
 from .groups import app, runs_app
-from .output import console, print_json, print_metrics, print_table, titled_table
+from .output import console, print_json, print_metrics, print_rows, print_table, titled_table
 
 ROOT_HELP = "Folder of run folders (default $MAGMAN_RUNS or ./runs)."
 
@@ -278,17 +278,19 @@ def runs_show(
     print_table(f"run {loaded.folder.name}", [
         ("folder", str(loaded.folder), "path"), ("status", loaded.status, "text"),
         ("start", meta.get("start_time", ""), "UTC"),
-        ("command", meta.get("command", ""), ""), ("magman", meta.get("magman_version", ""), ""),
-        ("git commit", (meta.get("git_commit") or "")[:12], ""), ("platform", meta.get("platform", ""), ""),
+        ("command", meta.get("command", ""), "text"), ("magman", meta.get("magman_version", ""), "version"),
+        ("git commit", (meta.get("git_commit") or "")[:12], "text"), ("platform", meta.get("platform", ""), "text"),
     ])
     if loaded.metrics:
         print_metrics("metrics (metrics.json holds them in SI)", loaded.metrics, every=True)
-    print_table("channels", [(name, f"{c['rows']} rows", "" if c["rate_hz"] is None else f"{c['rate_hz']:.1f} Hz")
-                             for name, c in channels.items()])
+    print_rows("channels", ["channel", "rows", "rate (Hz)"],
+               [[name, str(c["rows"]), "" if c["rate_hz"] is None else f"{c['rate_hz']:.1f}"]
+                for name, c in channels.items()])
     notable = [e for e in loaded.events if e.get("kind") not in ("start", "stop")][:20]
     if notable:
-        print_table("events", [(f"{e.get('t', float('nan')):.3f} s", e.get("kind"), e.get("message", ""))
-                               for e in notable])
+        print_rows("events", ["t (s)", "kind", "message"],
+                   [[f"{e.get('t', float('nan')):.3f}", str(e.get("kind")), str(e.get("message", ""))]
+                    for e in notable])
     for figure in figures:
         console.print(f"figure: {figure}")
 

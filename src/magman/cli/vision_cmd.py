@@ -13,7 +13,7 @@ from magman import config
 from magman.errors import MagmanError
 
 from .groups import figures_app, vision_app
-from .output import console, print_json
+from .output import console, print_json, print_rows
 
 
 def _platform_and_camera(preset: str, camera_file: Path | None):
@@ -36,15 +36,8 @@ def _read_image(path: Path):
 
 
 def _table(title: str, rows: list[list[str]]) -> None:
-    """A table whose first row is the header (the shared print_table has fixed columns)."""
-    from .output import titled_table
-
-    table = titled_table(title)
-    for index, name in enumerate(rows[0]):
-        table.add_column(name, justify="left" if index == 0 else "right")
-    for row in rows[1:]:
-        table.add_row(*row)
-    console.print(table)
+    """A table whose first row is the header."""
+    print_rows(title, rows[0], rows[1:])
 
 
 def _colors(text: str | None) -> list[str] | None:
