@@ -224,7 +224,7 @@ def plot_estimation_errors(record) -> tuple[Figure, str]:
     ax.set_yscale("log")
     positive = np.concatenate([e[np.isfinite(e) & (e > 0)] for e in errors.values()]) * 1e3
     # the axis spans the data (the best estimator's error dips far below the others': no clipping)
-    ax.set_ylim(0.5 * np.percentile(positive, 0.2), 2.0 * positive.max())
+    ax.set_ylim(max(0.8 * positive.min(), 1e-3), 2.0 * positive.max())  # 1 um: below any camera's resolution
     ax.set_xlabel("t (s)")
     ax.set_ylabel("|position error| (mm)")
     ax.grid(alpha=0.3, which="both")
