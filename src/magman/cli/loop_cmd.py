@@ -58,12 +58,14 @@ def simulate_scenario(
     estimator: str | None = None,
     vision: bool = False,
     save: bool = True,
+    stack: list[str] | None = None,
 ) -> dict[str, Any]:
     """Run one scenario, write its run folder, print the metrics; returns the metrics."""
     from magman.io import RunLog
     from magman.loop.plant_options import parse_plant_options
     from magman.loop.runner import PlantMismatch
     from magman.loop.scenarios import ESTIMATORS, build_task, get_scenario, run_scenario
+    from magman.loop.stack_options import parse_stack_options
 
     scenario = get_scenario(name)
     if estimator is not None and estimator not in ESTIMATORS:
@@ -77,11 +79,15 @@ def simulate_scenario(
     # With the renderer and detector in the loop the measurement noise is the detector's own.
     base = PlantMismatch(noise=0.0) if vision else scenario.mismatch
     mismatch = parse_plant_options(plant or [], base)
+    stack_options = parse_stack_options(stack or [], scenario.stack)
     task = build_task(name, platform, seed)  # user errors (an unreachable path) before any run folder exists
     meta = {"scenario": name, "seed": seed, "estimator": estimator or scenario.stack.estimator,
             "plant_mismatch": mismatch.as_dict(), "preset": preset, "ball_count": scenario.ball_count,
             "duration_requested": duration if duration is not None else scenario.duration}
-    run = dict(duration=duration, seed=seed, mismatch=mismatch, estimator=estimator, vision=vision, task=task)
+    if stack:
+        meta["stack"] = list(stack)
+    run = dict(duration=duration, seed=seed, mismatch=mismatch, estimator=estimator, vision=vision, task=task,
+               stack=stack_options)
     if save:
         with RunLog.create(out, name=name, platform=scenario.prepare(platform), meta=meta) as log:
             result = run_scenario(name, platform, log=log, **run)
@@ -140,9 +146,14 @@ def _register(name: str, summary: str, default_preset: str, default_duration: fl
         vision: bool = typer.Option(False, "--vision",
                                     help="Render frames and run the real detector in the loop (slow; noise "
                                          "defaults to 0)."),
+        stack: list[str] = typer.Option(
+            [], "--stack",
+            help="Control-stack change key=value (repeatable): estimator, estimator_order, lead, barrier_rate, "
+                 "association_gate, rim_heights.",
+        ),
     ) -> None:
         simulate_scenario(name, preset=preset, duration=duration, seed=seed, plant=plant, out=out,
-                          json_output=json_output, estimator=estimator, vision=vision)
+                          json_output=json_output, estimator=estimator, vision=vision, stack=stack)
 
     command.__doc__ = f"Closed loop: {summary}. Writes a run folder (signals, config, metrics.json, summary.png)."
     simulate_app.command(name)(command)

@@ -1,0 +1,223 @@
+"""The study driver: plans the episodes still to run, hands batches to Dask, writes the rows as they come.
+
+Executors:
+
+* ``local=0``: in this process, one batch after the other (debugging, profiling);
+* ``local=N``: a ``distributed.LocalCluster`` of N worker processes with one thread each (the
+  kernels are single-threaded numba; threads would only share the GIL);
+* ``scheduler="tcp://host:8786"``: an existing Dask cluster (workers started with ``dask worker``,
+  dask-jobqueue, Kubernetes; docs/studies.md).
+
+Batches: Dask's cost per task is about a millisecond on the scheduler plus a round trip, so each
+task carries enough episodes for about :data:`BATCH_SECONDS` of work, sized from the episodes'
+measured wall times (the first tasks carry one episode each, until there is a measurement). At
+most :data:`IN_FLIGHT_PER_WORKER` batches per worker are submitted at a time: the driver's memory
+does not grow with the study's size, and a worker that joins gets work at once.
+
+A worker that dies costs only its tasks: the scheduler runs them again elsewhere (its
+``allowed-failures`` decides how often before a task counts as the killer). The driver writes
+each returned batch once (:class:`~magman.studies.store.StudyFolder`), so a batch computed twice
+still gives one row per episode.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from itertools import islice
+from pathlib import Path
+
+from magman.errors import MagmanError
+
+from .episodes import plan
+from .spec import StudySpec
+from .store import StudyFolder
+from .worker import run_batch
+
+#: Work per task (s): at least about 0.5 s, so the engine's cost stays in the per-mille.
+BATCH_SECONDS = 1.0
+#: Batches submitted per worker at any time.
+IN_FLIGHT_PER_WORKER = 2
+#: Rows are written at least this often (s); a killed driver re-runs at most this much work.
+FLUSH_SECONDS = 10.0
+
+
+@dataclass
+class StudyRun:
+    """What one ``run_study`` call did."""
+
+    total: int
+    already: int
+    ran: int = 0
+    errors: int = 0
+    wall: float = 0.0
+    episode_seconds: float = 0.0
+    batches: int = 0
+    workers: int = 0
+    batch_sizes: list[int] = field(default_factory=list)
+
+
+class BatchSizer:
+    """Episodes per batch from the measured episode times: about ``target`` seconds of work each."""
+
+    def __init__(self, target: float = BATCH_SECONDS, window: int = 64):
+        self.target = target
+        self.times: deque[float] = deque(maxlen=window)
+
+    def observe(self, rows) -> None:
+        self.times.extend(float(r["wall_time"]) for r in rows)
+
+    def size(self, remaining: int, workers: int) -> int:
+        if not self.times:
+            return 1
+        per_episode = max(statistics.median(self.times), 1e-4)
+        size = math.ceil(self.target / per_episode)
+        # the last batches stay small enough that every worker has some (no one worker finishing alone)
+        share = max(1, remaining // max(2 * workers, 1))
+        return max(1, min(size, share, 10_000))
+
+
+def _batches(pairs: Iterator[tuple[int, int]], count: int) -> list[tuple[int, int]]:
+    return list(islice(pairs, count))
+
+
+class _Writer:
+    """Collects returned rows and writes them as part files at least every ``FLUSH_SECONDS``."""
+
+    def __init__(self, folder: StudyFolder, flush_seconds: float):
+        self.folder, self.flush_seconds = folder, flush_seconds
+        self.rows: list[dict] = []
+        self.last = time.monotonic()
+
+    def add(self, rows: list[dict]) -> None:
+        self.rows.extend(rows)
+        if time.monotonic() - self.last >= self.flush_seconds or len(self.rows) >= 5000:
+            self.flush()
+
+    def flush(self) -> None:
+        self.folder.append(self.rows)
+        self.rows = []
+        self.last = time.monotonic()
+
+
+def run_study(spec: StudySpec, spec_text: str, out: Path, *, local: int | None = None, scheduler: str | None = None,
+              seeds: int | None = None, progress: Callable[[int, int], None] | None = None,
+              flush_seconds: float = FLUSH_SECONDS, client=None) -> StudyRun:
+    """Run the episodes of ``spec`` that ``out`` does not hold yet; returns counts and times.
+
+    ``progress(done, total)`` after every returned batch. ``client``: an existing
+    ``distributed.Client`` (tests, notebooks); otherwise one is made from ``local`` / ``scheduler``
+    and closed at the end. Interrupted (Ctrl-C, an error), the rows returned so far are written.
+    """
+    if seeds is not None and seeds < 1:
+        raise MagmanError(f"--seeds {seeds}: must be >= 1")
+    folder = StudyFolder.for_spec(out, spec, spec_text)
+    done = folder.done_keys()
+    total = spec.seed_count(seeds) * len(spec.cells)
+    todo = plan(spec, seeds, done)
+    count, cells = spec.seed_count(seeds), len(spec.cells)
+    already = sum(1 for key in done if (key >> 32) < cells and (key & 0xFFFFFFFF) < count)
+    summary = StudyRun(total=total, already=already)
+    spec_json = json.dumps(spec.model_dump(mode="json"))
+    writer = _Writer(folder, flush_seconds)
+    sizer = BatchSizer()
+    remaining = total - already
+    started = time.perf_counter()
+    if progress:
+        progress(already, total)
+
+    def finished(rows: list[dict]) -> None:
+        nonlocal remaining
+        writer.add(rows)
+        sizer.observe(rows)
+        summary.ran += len(rows)
+        summary.errors += sum(1 for r in rows if r.get("error"))
+        summary.episode_seconds += sum(float(r["wall_time"]) for r in rows)
+        remaining -= len(rows)
+        if progress:
+            progress(already + summary.ran, total)
+
+    try:
+        if local == 0 and client is None:
+            summary.workers = 1
+            while batch := _batches(todo, sizer.size(remaining, 1)):
+                summary.batch_sizes.append(len(batch))
+                finished(run_batch(spec_json, batch))
+        else:
+            _run_distributed(spec_json, todo, sizer, summary, finished, local=local, scheduler=scheduler,
+                             client=client, remaining=lambda: remaining)
+    finally:
+        writer.flush()
+        summary.wall = time.perf_counter() - started
+    summary.batches = len(summary.batch_sizes)
+    folder.merge()
+    return summary
+
+
+def _client(local: int | None, scheduler: str | None):
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except OSError as error:
+            raise MagmanError(f"--scheduler {scheduler}: cannot connect ({error})") from None
+    workers = local if local is not None else default_workers()
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def default_workers() -> int:
+    import os
+
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+def _run_distributed(spec_json, todo, sizer, summary, finished, *, local, scheduler, client, remaining) -> None:
+    from distributed import as_completed
+
+    own = client is None
+    cluster = None
+    if own:
+        client, cluster = _client(local, scheduler)
+    try:
+        def workers() -> int:
+            return max(1, len(client.scheduler_info().get("workers", {})))
+
+        summary.workers = workers()
+        pending = as_completed()
+        in_flight = 0
+
+        def submit() -> bool:
+            nonlocal in_flight
+            batch = _batches(todo, sizer.size(remaining(), summary.workers))
+            if not batch:
+                return False
+            summary.batch_sizes.append(len(batch))
+            # pure=False: a batch submitted again after a resume is new work, never a cached result
+            pending.add(client.submit(run_batch, spec_json, batch, pure=False))
+            in_flight += 1
+            return True
+
+        for _ in range(IN_FLIGHT_PER_WORKER * summary.workers):
+            if not submit():
+                break
+        for future in pending:
+            in_flight -= 1
+            rows = future.result()  # a task that killed several workers raises KilledWorker here
+            future.release()
+            finished(rows)
+            if len(summary.batch_sizes) % 16 == 0:  # a cluster may grow or shrink while it runs
+                summary.workers = workers()
+            while in_flight < IN_FLIGHT_PER_WORKER * summary.workers and submit():
+                pass
+    finally:
+        if own:
+            client.close()
+            if cluster is not None:
+                cluster.close()
