@@ -17,7 +17,7 @@ coils_app = _group("Coil force model: profiles, force fields, performance.")
 simulate_app = _group("Simulations: free motion and closed-loop scenarios.")
 figures_app = _group("Reproduce the thesis's figures (and what it could not show).")
 vision_app = _group("Camera calibration, ball detection and evaluation.")
-study_app = _group("Batches of seeded simulations with summary tables and histograms.")
+study_app = _group("Studies: Monte-Carlo runs and parameter sweeps of any scenario on Dask, with reports.")
 runs_app = _group("Run logs: list, show, export.")
 
 app.add_typer(config_app, name="config")

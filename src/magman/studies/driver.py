@@ -167,6 +167,10 @@ def _client(local: int | None, scheduler: str | None):
             return Client(scheduler, timeout="20s"), None
         except OSError as error:
             raise MagmanError(f"--scheduler {scheduler}: cannot connect ({error})") from None
+    import logging
+
+    # A worker still busy when the cluster closes is killed after a few seconds: not worth a warning.
+    logging.getLogger("distributed.nanny").setLevel(logging.ERROR)
     workers = local if local is not None else default_workers()
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
     return Client(cluster), cluster

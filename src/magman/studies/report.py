@@ -80,9 +80,14 @@ def short(name: str) -> str:
 
 def cell_label(spec: StudySpec, cell: int) -> str:
     values = spec.cells[cell]
-    parts = [f"{key} {format_value('plant.' + key, v)}" for key, v in values["plant"].items()]
+    parts = [values["label"]] if values.get("label") else []
+    grid_keys = set(spec.grid.plant) | set(spec.grid.stack)
+    if parts:  # a labelled case: its label, then the grid values
+        values = {"plant": {k: v for k, v in values["plant"].items() if k in grid_keys},
+                  "stack": {k: v for k, v in values["stack"].items() if k in grid_keys}}
+    parts += [f"{key} {format_value('plant.' + key, v)}" for key, v in values["plant"].items()]
     parts += [f"{key} {format_value('stack.' + key, v)}" for key, v in values["stack"].items()]
-    return ", ".join(parts) or "all"
+    return ", ".join(parts) or "nominal"
 
 
 def report_metrics(spec: StudySpec, columns) -> list[str]:
@@ -220,7 +225,7 @@ def _bins(values: np.ndarray, count: int = 8) -> list[np.ndarray]:
     """Masks of quantile bins of a drawn parameter."""
     edges = np.unique(np.quantile(values, np.linspace(0, 1, count + 1)))
     index = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, len(edges) - 2)
-    return [index == i for i in range(len(edges) - 1)]
+    return [mask for mask in (index == i for i in range(len(edges) - 1)) if mask.any()]
 
 
 def trend_figure(data: StudyData, parameter: str, metrics: list[str]):

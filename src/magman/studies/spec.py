@@ -16,6 +16,8 @@ the control stack's (fixed or as grids), and the success criteria::
     mass_scale = [0.8, 1.0, 1.2]
     [grid.stack]                       # control-stack options (the keys of --stack)
     estimator = ["adaptive", "delay"]
+    [[cases]]                          # or listed combinations (one at a time), each times the grids
+    plant = {force_scale = 0.8}
     [distributions.plant]              # drawn per episode
     latency = {uniform = [0.026, 0.045]}
 
@@ -167,6 +169,14 @@ class Sweep(_Model):
         return grids
 
 
+class Case(_Model):
+    """One explicitly listed combination (``[[cases]]``): one-at-a-time variants that are no full grid."""
+
+    label: str = ""
+    plant: dict[str, Scalar] = Field(default_factory=dict)
+    stack: dict[str, Scalar | None] = Field(default_factory=dict)
+
+
 class Distributions(_Model):
     plant: dict[str, Distribution] = Field(default_factory=dict)
 
@@ -204,6 +214,7 @@ class StudySpec(_Model):
     plant: dict[str, Scalar] = Field(default_factory=dict)
     stack: dict[str, Scalar | None] = Field(default_factory=dict)
     grid: Sweep = Sweep()
+    cases: list[Case] = Field(default_factory=list)
     distributions: Distributions = Distributions()
     criteria: list[Criterion] = Field(default_factory=list)
     report: ReportOptions = ReportOptions()
@@ -235,6 +246,9 @@ class StudySpec(_Model):
                 parse_plant_options([_item(key, v) for v in values])
             for key, values in self.grid.stack.items():
                 parse_stack_options([_item(key, v) for v in values])
+            for case in self.cases:
+                parse_plant_options([_item(k, v) for k, v in case.plant.items()])
+                parse_stack_options([_item(k, v) for k, v in case.stack.items()])
             for key, distribution in self.distributions.plant.items():
                 if key in ("plant", "timestamped"):
                     raise MagmanError(f"distributions.plant.{key}: not a number (use a grid)")
@@ -248,6 +262,15 @@ class StudySpec(_Model):
         for key in self.grid.stack:
             if key in self.stack:
                 raise ValueError(f"stack key {key!r} is both fixed and a grid")
+        for case in self.cases:
+            for key in case.plant:
+                if key in swept or key in self.plant:
+                    raise ValueError(f"cases: plant key {key!r} is also fixed, a grid or a distribution")
+            for key in case.stack:
+                if key in self.grid.stack or key in self.stack:
+                    raise ValueError(f"cases: stack key {key!r} is also fixed or a grid")
+        if len({json.dumps([c.plant, c.stack], sort_keys=True) for c in self.cases}) != len(self.cases):
+            raise ValueError("cases: two cases are the same")
         exposure = platform.camera.exposure
         latencies = [self.plant.get("latency"), *self.grid.plant.get("latency", [])]
         if "latency" in self.distributions.plant:
@@ -262,20 +285,22 @@ class StudySpec(_Model):
     # ------------------------------------------------------------------ derived
     @cached_property
     def cells(self) -> list[dict[str, dict[str, Any]]]:
-        """Every grid cell: {"plant": {key: value}, "stack": {key: value}} (one empty cell without grids)."""
+        """Every cell: {"plant": {key: value}, "stack": {key: value}}: each case (or one empty case) combined
+        with every combination of the grids, the case outermost."""
         keys = [("plant", k) for k in self.grid.plant] + [("stack", k) for k in self.grid.stack]
         values = [self.grid.plant[k] for k in self.grid.plant] + [self.grid.stack[k] for k in self.grid.stack]
         cells = []
-        for combination in product(*values):
-            cell: dict[str, dict[str, Any]] = {"plant": {}, "stack": {}}
-            for (side, key), value in zip(keys, combination):
-                cell[side][key] = value
-            cells.append(cell)
+        for case in self.cases or [Case()]:
+            for combination in product(*values):
+                cell: dict[str, Any] = {"plant": dict(case.plant), "stack": dict(case.stack), "label": case.label}
+                for (side, key), value in zip(keys, combination):
+                    cell[side][key] = value
+                cells.append(cell)
         return cells
 
     @property
     def swept(self) -> list[str]:
-        """Column names of the swept parameters (grids and distributions)."""
+        """Column names of the swept parameters: grids and distributions (cases are compared cell by cell)."""
         return ([f"plant.{k}" for k in self.grid.plant] + [f"stack.{k}" for k in self.grid.stack]
                 + [f"plant.{k}" for k in self.distributions.plant])
 

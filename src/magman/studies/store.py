@@ -97,15 +97,19 @@ class StudyFolder:
         return load_spec(self.root / "spec.toml")
 
     # ------------------------------------------------------------ files
-    def _files(self) -> list[Path]:
-        """The result files that count: merged files, and parts no merged file lists."""
-        merged = sorted(self.results.glob("merged-*.parquet"))
+    def _covered(self) -> set[str]:
+        """Names of the parts that merged files already hold."""
         covered: set[str] = set()
-        for path in merged:
+        for path in self.results.glob("merged-*.parquet"):
             metadata = pq.read_schema(path).metadata or {}
             covered.update(json.loads(metadata.get(MERGED_PARTS, b"[]")))
+        return covered
+
+    def _files(self) -> list[Path]:
+        """The result files that count: merged files, and parts no merged file lists."""
+        covered = self._covered()
         parts = [p for p in sorted(self.results.glob("part-*.parquet")) if p.name not in covered]
-        return merged + parts
+        return sorted(self.results.glob("merged-*.parquet")) + parts
 
     def append(self, rows: list[dict[str, Any]]) -> Path | None:
         """Write ``rows`` as one new part file (whole or not at all)."""
@@ -133,6 +137,10 @@ class StudyFolder:
 
     def merge(self) -> Path | None:
         """Merge the current part files into one (see the module docstring); returns the merged file."""
+        covered = self._covered()
+        for stale in self.results.glob("part-*.parquet"):  # left by a kill between merging and deleting
+            if stale.name in covered:
+                stale.unlink(missing_ok=True)
         parts = [p for p in self._files() if p.name.startswith("part-")]
         if len(parts) < 2:
             return None
