@@ -45,6 +45,8 @@ BATCH_SECONDS = 1.0
 IN_FLIGHT_PER_WORKER = 2
 #: Rows are written at least this often (s); a killed driver re-runs at most this much work.
 FLUSH_SECONDS = 10.0
+#: Part files are merged every this many (a week-long study stays a few hundred files).
+MERGE_EVERY = 200
 
 
 @dataclass
@@ -93,6 +95,7 @@ class _Writer:
         self.folder, self.flush_seconds = folder, flush_seconds
         self.rows: list[dict] = []
         self.last = time.monotonic()
+        self.parts = 0
 
     def add(self, rows: list[dict]) -> None:
         self.rows.extend(rows)
@@ -100,7 +103,10 @@ class _Writer:
             self.flush()
 
     def flush(self) -> None:
-        self.folder.append(self.rows)
+        if self.folder.append(self.rows) is not None:
+            self.parts += 1
+            if self.parts % MERGE_EVERY == 0:
+                self.folder.merge()
         self.rows = []
         self.last = time.monotonic()
 
