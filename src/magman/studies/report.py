@@ -347,6 +347,27 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines
 
 
+def _tables(header: list[str], rows: list[list[str]], width: int = 80) -> list[str]:
+    """Markdown tables of at most ``width`` characters a line: the first column repeated, the others split."""
+    def line_width(columns):
+        return max(len("| " + " | ".join(r[c] for c in columns) + " |") for r in [header, *rows])
+
+    groups, current = [], []
+    for column in range(1, len(header)):
+        if current and line_width([0, *current, column]) > width:
+            groups.append(current)
+            current = []
+        current.append(column)
+    if current:
+        groups.append(current)
+    lines: list[str] = []
+    for group in groups:
+        if lines:
+            lines.append("")
+        lines += _table([header[0], *(header[c] for c in group)], [[r[0], *(r[c] for c in group)] for r in rows])
+    return lines
+
+
 def write_report(root: Path, out: Path | None = None) -> Path:
     """Write the report of study folder ``root`` into ``out`` (default ``root/report``); returns report.md."""
     import matplotlib
@@ -412,7 +433,7 @@ def write_report(root: Path, out: Path | None = None) -> Path:
                     worst = v.max() if worse_direction(spec, metric) == "high" else v.min()
                     row.append(f"{format_value(metric, float(np.median(v)))} / {format_value(metric, float(worst))}")
                 metric_rows.append(row)
-            lines += _table(["cell", *metrics], metric_rows)
+            lines += _tables(["cell", *metrics], metric_rows)
     for title, name in figures:
         lines += ["", f"## {title[0].upper() + title[1:]}", "", f"![{title}]({name})"]
     worst = worst_cases(data)
