@@ -113,12 +113,13 @@ class _Writer:
 
 def run_study(spec: StudySpec, spec_text: str, out: Path, *, local: int | None = None, scheduler: str | None = None,
               seeds: int | None = None, progress: Callable[[int, int], None] | None = None,
-              flush_seconds: float = FLUSH_SECONDS, client=None) -> StudyRun:
+              flush_seconds: float = FLUSH_SECONDS, client=None, worker: Callable = run_batch) -> StudyRun:
     """Run the episodes of ``spec`` that ``out`` does not hold yet; returns counts and times.
 
     ``progress(done, total)`` after every returned batch. ``client``: an existing
-    ``distributed.Client`` (tests, notebooks); otherwise one is made from ``local`` / ``scheduler``
-    and closed at the end. Interrupted (Ctrl-C, an error), the rows returned so far are written.
+    ``distributed.Client`` (tests, notebooks, dask-jobqueue); otherwise one is made from ``local`` /
+    ``scheduler`` and closed at the end. ``worker``: the batch function (default :func:`run_batch`;
+    the same signature for instrumented or synthetic work). Interrupted (Ctrl-C, an error), the rows returned so far are written.
     """
     if seeds is not None and seeds < 1:
         raise MagmanError(f"--seeds {seeds}: must be >= 1")
@@ -153,9 +154,9 @@ def run_study(spec: StudySpec, spec_text: str, out: Path, *, local: int | None =
             summary.workers = 1
             while batch := _batches(todo, sizer.size(remaining, 1)):
                 summary.batch_sizes.append(len(batch))
-                finished(run_batch(spec_json, batch))
+                finished(worker(spec_json, batch))
         else:
-            _run_distributed(spec_json, todo, sizer, summary, finished, local=local, scheduler=scheduler,
+            _run_distributed(worker, spec_json, todo, sizer, summary, finished, local=local, scheduler=scheduler,
                              client=client, remaining=lambda: remaining)
     finally:
         writer.flush()
@@ -188,7 +189,7 @@ def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
-def _run_distributed(spec_json, todo, sizer, summary, finished, *, local, scheduler, client, remaining) -> None:
+def _run_distributed(worker, spec_json, todo, sizer, summary, finished, *, local, scheduler, client, remaining) -> None:
     from distributed import as_completed
 
     own = client is None
@@ -210,7 +211,7 @@ def _run_distributed(spec_json, todo, sizer, summary, finished, *, local, schedu
                 return False
             summary.batch_sizes.append(len(batch))
             # pure=False: a batch submitted again after a resume is new work, never a cached result
-            pending.add(client.submit(run_batch, spec_json, batch, pure=False))
+            pending.add(client.submit(worker, spec_json, batch, pure=False))
             in_flight += 1
             return True
 

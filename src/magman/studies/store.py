@@ -144,11 +144,20 @@ class StudyFolder:
         parts = [p for p in self._files() if p.name.startswith("part-")]
         if len(parts) < 2:
             return None
-        table = pa.concat_tables([pq.read_table(p) for p in parts], promote_options="permissive")
-        metadata = dict(table.schema.metadata or {})
+        # one part in memory at a time: the schema is unified from the footers first
+        schema = pa.unify_schemas([pq.read_schema(p) for p in parts], promote_options="permissive")
+        metadata = dict(schema.metadata or {})
         metadata[MERGED_PARTS] = json.dumps([p.name for p in parts]).encode()
+        schema = schema.with_metadata(metadata)
         path = self.results / f"merged-{time.time_ns():020d}-{uuid.uuid4().hex[:8]}.parquet"
-        _write_table(table.replace_schema_metadata(metadata), path)
+        temporary = path.with_name(f".{path.name}.tmp")
+        with pq.ParquetWriter(temporary, schema) as writer:
+            for part in parts:
+                table = pq.read_table(part)
+                columns = [table.column(f.name).cast(f.type) if f.name in table.column_names
+                           else pa.nulls(table.num_rows, f.type) for f in schema]
+                writer.write_table(pa.Table.from_arrays(columns, schema=schema))
+        os.replace(temporary, path)
         for part in parts:
             part.unlink(missing_ok=True)
         return path
