@@ -32,6 +32,11 @@ def _cells_table(title: str, cells) -> None:
     console.print(table)
 
 
+def _cells_json(cells) -> list[dict]:
+    return [{"cell": c.label, "episodes": c.episodes, "passed": c.passed, "wilson_low": c.low,
+             "wilson_high": c.high} for c in cells]
+
+
 @study_app.command("check")
 def check_command(
     spec_file: Path = typer.Argument(..., help="Study spec (TOML), e.g. studies/sync2-nominal.toml."),
@@ -73,6 +78,7 @@ def run_command(
         raise MagmanError(f"--local {local}: must be >= 0")
     spec, text = _spec(spec_file)
     out = out or Path(f"study-{spec.name}")
+    StudyFolder.for_spec(out, spec, text)  # another study's folder is refused before anything starts
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
     with Progress(*columns, console=console, transient=json_output, disable=json_output) as bar:
@@ -95,8 +101,7 @@ def run_command(
         print_json({"out": str(out), "total": outcome.total, "already": outcome.already, "ran": outcome.ran,
                     "errors": outcome.errors, "wall_s": outcome.wall, "episode_s": outcome.episode_seconds,
                     "workers": outcome.workers, "batches": outcome.batches,
-                    "cells": [{"cell": c.label, "episodes": c.episodes, "passed": c.passed, "wilson_low": c.low,
-                               "wilson_high": c.high} for c in cells]})
+                    "cells": _cells_json(cells)})
         return
     _cells_table(f"{spec.name}: {data.count} episodes ({outcome.ran} now, {outcome.already} before)", cells)
     if outcome.errors:
@@ -119,8 +124,7 @@ def report_command(
     cells = data.cells()
     if json_output:
         print_json({"report": str(path), "episodes": data.count,
-                    "cells": [{"cell": c.label, "episodes": c.episodes, "passed": c.passed,
-                               "wilson_low": c.low, "wilson_high": c.high} for c in cells]})
+                    "cells": _cells_json(cells)})
         return
     _cells_table(f"{data.spec.name}: {data.count} episodes", cells)
     console.print(f"report: {path}")
