@@ -103,3 +103,16 @@ def test_simulate_command_carries_every_value_exactly():
     assert command.startswith("magman simulate oscillate-natural --preset filip2015 --duration 0.4 ")
     assert f"--seed {item.seed}" in command and "--plant mass_scale=1.1" in command
     assert f"--plant latency={item.plant['latency']!r}" in command
+
+
+def test_stack_items_parse_like_the_plant_items():
+    from magman.loop.stack import StackOptions
+    from magman.loop.stack_options import parse_stack_options
+
+    options = parse_stack_options(["estimator=delay", "lead=0.25", "barrier_rate=none", "rim_heights=true"],
+                                  StackOptions(barrier_rate=12.0))
+    assert options == StackOptions(estimator="delay", lead=0.25, barrier_rate=None, rim_heights=True)
+    for bad, message in [("lead=-1", "must be in [0"), ("gate=1", "unknown key"), ("lead", "expected key=value"),
+                         ("estimator_order=backwards", "allowed predict-correct")]:
+        with pytest.raises(MagmanError, match=message.replace("[", r"\[")):
+            parse_stack_options([bad])

@@ -119,7 +119,8 @@ def run_study(spec: StudySpec, spec_text: str, out: Path, *, local: int | None =
     ``progress(done, total)`` after every returned batch. ``client``: an existing
     ``distributed.Client`` (tests, notebooks, dask-jobqueue); otherwise one is made from ``local`` /
     ``scheduler`` and closed at the end. ``worker``: the batch function (default :func:`run_batch`;
-    the same signature for instrumented or synthetic work). Interrupted (Ctrl-C, an error), the rows returned so far are written.
+    the same signature for instrumented or synthetic work). Interrupted (Ctrl-C, an error), the rows
+    returned so far are written.
     """
     if seeds is not None and seeds < 1:
         raise MagmanError(f"--seeds {seeds}: must be >= 1")
