@@ -242,7 +242,11 @@ class Plant(_Frozen):
     eddy_damping: real(0, 10, "kg/s", expected="kg/s", slips=MILLI) = 0.0
     """Eddy-current damping, kg/s per unit of total excitation."""
     static_friction: real(0, 2, "", low_open=True) = 0.3
-    """mu_s for the slip check."""
+    """mu_s: the ball rolls while the friction it needs is at most mu_s times the normal load."""
+    kinetic_friction: real(0, 2, "", low_open=True) = 0.25
+    """mu_k <= mu_s: the Coulomb friction while the ball slides (docs/physics.md §6a)."""
+    sliding: bool = True
+    """The realistic plant lets the ball slide when friction runs out (the ideal plant only on request)."""
     tilt_deg: real(0, 10, "deg", high_open=True) = 0.2
     tilt_azimuth_deg: real(-360, 360, "deg") = 30.0
     unevenness: length(0, 0.005) = 0.0002
@@ -254,6 +258,22 @@ class Plant(_Frozen):
     attraction_range: length(1e-5, 0.1) = 0.005
     """Gap over which the mutual attraction decays (m)."""
     seed: integer(0, 2**63 - 1) = 0
+
+    @model_validator(mode="after")
+    def _friction_order(self) -> Plant:
+        if self.kinetic_friction > self.static_friction:
+            raise ValueError(f"kinetic_friction = {self.kinetic_friction}: must be at most "
+                             f"static_friction = {self.static_friction} (Coulomb friction: mu_k <= mu_s)")
+        return self
+
+
+class Allocation(_Frozen):
+    """Settings of the force allocation that belong to the platform, not to one controller."""
+
+    no_slip_cap: bool = True
+    """Cap the requested force so the ball keeps rolling (status "slip-capped" when it binds)."""
+    no_slip_margin: real(0, 1, "", low_open=True) = 0.9
+    """Fraction of the friction limit mu_s N the cap allows (the rest covers model error)."""
 
 
 class Platform(_Frozen):
@@ -267,6 +287,7 @@ class Platform(_Frozen):
     camera: Camera = Camera()
     rates: Rates = Rates()
     plant: Plant = Plant()
+    allocation: Allocation = Allocation()
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Platform:
