@@ -18,9 +18,8 @@ vectorized:
 
 A step that would cross the join or the rim is refused (``good`` 0, the state kept) and redone
 by the general event-handling step (:func:`.episode.step_episode`) through :func:`store_ball` /
-:func:`load_ball`. A sliding phase would be handled the same way: the column step covers rolling
-only, and a ball whose friction demand exceeds mu_s leaves the columns for the general step
-(refused like a crossing), so the columns need no phase flag and no angular velocity.
+:func:`load_ball`. A plant that can slide never takes the column step (:func:`lean_case`), so the
+columns need no phase flag and no angular velocity.
 """
 
 from __future__ import annotations
@@ -92,10 +91,11 @@ def lean_ball(ball, kind, par):
 
 def lean_case(profiles, bumps, env, ball) -> bool:
     """True when the lean column step applies: analytic profiles, no unevenness, coils off, no
-    dissipation, and all balls alike (every row of ``ball`` equal: one profile, one mass, ...)."""
+    dissipation, no sliding, and all balls alike (every row of ``ball`` equal: one profile, one mass, ...)."""
     rows = ball.reshape(-1, ball.shape[-1])
     return (not np.any(profiles.kind == ex.KIND_TABLE) and len(bumps) == 0 and env[ex.ENV_COIL_MODE] == 0
             and env[ex.ENV_DRAG] == 0 and env[ex.ENV_ROLLING] == 0 and env[ex.ENV_PULL] == 0
+            and env[ex.ENV_SLIDING] == 0
             and (len(rows) == 0 or bool(np.all(rows == rows[0]))))
 
 

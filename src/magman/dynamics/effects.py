@@ -23,7 +23,9 @@ The *realistic* plant switches on, with the values of ``platform.plant``:
   mutual attraction ``A exp(-gap / range)`` between balls (``attraction``, ``attraction_range``).
 
 The slip check (friction demand |N_t| / N.n against ``static_friction``) is reported for both
-plants; it never changes the motion (the model always rolls).
+plants. With ``sliding`` (the realistic plant's default, ``plant.sliding``; the ideal plant only
+when asked) a ball whose demand exceeds mu_s slides under kinetic friction ``kinetic_friction``
+until its contact point comes to rest (:mod:`.sliding`).
 """
 
 from __future__ import annotations
@@ -60,9 +62,13 @@ class PlantEffects:
     attraction_range: float
     static_friction: float
     bumps: np.ndarray  # (J, 4)
+    kinetic_friction: float = 0.0
+    sliding: bool = False  # the ball slides when friction runs out (docs/physics.md §6a)
 
     @classmethod
-    def from_platform(cls, platform, plant: str = "realistic") -> PlantEffects:
+    def from_platform(cls, platform, plant: str = "realistic", sliding: bool | None = None) -> PlantEffects:
+        """The effects of ``plant``; ``sliding`` None: the realistic plant slides as ``plant.sliding`` says,
+        the ideal one never; True / False switch it on or off for either."""
         if plant not in PLANTS:
             raise MagmanError(f"plant = {plant!r}: must be one of {', '.join(PLANTS)}")
         p = platform.plant
@@ -81,6 +87,8 @@ class PlantEffects:
                 attraction_range=p.attraction_range,
                 static_friction=p.static_friction,
                 bumps=np.zeros((0, 4)),
+                kinetic_friction=p.kinetic_friction,
+                sliding=bool(sliding) if sliding is not None else False,
             )
         tilt = math.radians(p.tilt_deg)
         azimuth = math.radians(p.tilt_azimuth_deg)
@@ -100,6 +108,8 @@ class PlantEffects:
             attraction_range=p.attraction_range,
             static_friction=p.static_friction,
             bumps=unevenness_bumps(p.unevenness, p.unevenness_wavelength, p.seed),
+            kinetic_friction=p.kinetic_friction,
+            sliding=p.sliding if sliding is None else bool(sliding),
         )
 
     def env(self, *, model: str = "exact", coil_height: float, excitation_sum: float = 0.0,
@@ -119,6 +129,8 @@ class PlantEffects:
         env[ex.ENV_MODEL] = {"exact": 0.0, "simplified": 1.0}[model]
         env[ex.ENV_MU_S] = self.static_friction
         env[ex.ENV_ROLLING_SPEED] = ROLLING_FADE_SPEED
+        env[ex.ENV_SLIDING] = 1.0 if self.sliding else 0.0
+        env[ex.ENV_MU_K] = self.kinetic_friction
         return env
 
 

@@ -6,10 +6,11 @@ The fixed-step kernels cannot build Python objects, so each episode appends rows
     t, kind code, ball, other ball (or -1), detail
 
 with the kind codes ``EVENT_*`` below and the detail the impact speed (collision), the escape
-speed (escaped), the radial speed (wall) or the friction demand / mu_s (slip). An episode that
+speed (escaped), the radial speed (wall), the friction demand / mu_s (slip: reported; slide: the
+ball starts sliding) or the speed at which a sliding ball grips again (grip). An episode that
 fills its ``MAX_EVENTS`` rows keeps counting, so the count tells how many were lost.
 :func:`events_from_buffer` decodes the buffer on the Python side; both directions of the format
-live in this module so that a new kind of event (a ball starting to slide, a ball gripping again)
+live in this module so that a new kind of event
 is one code, one branch in the decoder and the calls that record it.
 
 :class:`EventLog` groups what a fixed-step run reports per episode besides its states (the event
@@ -26,8 +27,9 @@ import numpy as np
 
 from .exact import jit
 
-EVENT_ESCAPED, EVENT_COLLISION, EVENT_WALL, EVENT_SLIP = 1.0, 2.0, 3.0, 4.0
-EVENT_NAMES = {EVENT_ESCAPED: "escaped", EVENT_COLLISION: "collision", EVENT_WALL: "wall", EVENT_SLIP: "slip"}
+EVENT_ESCAPED, EVENT_COLLISION, EVENT_WALL, EVENT_SLIP, EVENT_SLIDE, EVENT_GRIP = 1.0, 2.0, 3.0, 4.0, 5.0, 6.0
+EVENT_NAMES = {EVENT_ESCAPED: "escaped", EVENT_COLLISION: "collision", EVENT_WALL: "wall", EVENT_SLIP: "slip",
+               EVENT_SLIDE: "slide", EVENT_GRIP: "grip"}
 EVENT_FIELDS = 5  # t, kind, ball, other ball (or -1), detail
 MAX_EVENTS = 256  # rows per episode
 
@@ -57,7 +59,7 @@ def record_event(log, e, t, kind_code, b, other, detail):
 
 @dataclass(frozen=True)
 class PlantEvent:
-    """Something discrete that happened to a ball: kind "escaped", "collision", "wall" or "slip"."""
+    """Something discrete that happened to a ball: kind "escaped", "collision", "wall", "slip", "slide", "grip"."""
 
     t: float
     kind: str
@@ -80,8 +82,10 @@ def events_from_buffer(buffer, counts, ball_of) -> list[PlantEvent]:
                 detail = {"other": ball_of(e, int(row[3])), "closing_speed": float(row[4])}
             elif kind == "escaped":
                 detail = {"speed": float(row[4])}
-            elif kind == "slip":
+            elif kind in ("slip", "slide"):
                 detail = {"ratio": float(row[4])}
+            elif kind == "grip":
+                detail = {"speed": float(row[4])}
             else:
                 detail = {"radial_speed": float(row[4])}
             events.append(PlantEvent(float(row[0]), kind, ball, detail))

@@ -56,7 +56,9 @@ ENV_ATTRACTION_RANGE = 11  # decay length of the attraction (m)
 ENV_MODEL = 12  # 0 exact, 1 simplified (s = 0)
 ENV_MU_S = 13  # static friction coefficient for the slip check
 ENV_ROLLING_SPEED = 14  # speed below which the rolling resistance fades linearly (m/s)
-ENV_SIZE = 16
+ENV_SLIDING = 15  # 1: the ball slides when friction runs out (sliding.py), 0: it always rolls
+ENV_MU_K = 16  # kinetic friction coefficient while sliding
+ENV_SIZE = 17
 
 KIND_FLAT, KIND_ARC, KIND_TABLE = 0, 1, 2
 PROF_R, PROF_ARC, PROF_RHO_MAX, PROF_Z0, PROF_BOUNDARY, PROF_STEP = 0, 1, 2, 3, 4, 5

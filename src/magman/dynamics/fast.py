@@ -34,9 +34,12 @@ step loops, taking an array out of a namedtuple costs a pair of atomic reference
 the loops unpack their groups once (see :func:`_lone_chunk_kernel` for what else their speed
 depends on).
 
-A sliding phase adds a per-ball phase: the lone step and the column step refuse a sliding ball
-like a crossing (the general step takes it, see :mod:`.episode`), and the per-sample outputs grow
-by a field of :class:`Saved`; the grouping keeps the signatures as they are.
+Sliding (:mod:`.sliding`, on when the environment's ``ENV_SLIDING`` is set): the batch carries a
+row per ball (``Batch.slide``: phase, angular velocity, friction work). The lean column step never
+sees it (:func:`.column_step.lean_case` is False for a sliding plant). The general lone step lists
+a sliding ball, or one whose friction demand at the step's start exceeds mu_s, like a crossing,
+and :func:`lone_slide_step` takes it out of the loop; so the rolling loop pays one compare per
+ball-step. Episodes of several balls step their sliding balls apart (:func:`_episode_sliding_step`).
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ from . import exact as ex
 from .column_step import LEAN_CHUNK, lean_ball, lean_case, load_ball, new_columns, store_ball, uniform_step
 from .episode import Episode, collide, episode_derivative, new_work, slip_ratio, step_episode
 from .events import EVENT_FIELDS, MAX_EVENTS, EventLog
+from .sliding import SLIDE_PHASE, SLIDE_SIZE, SLIDE_WORK, slide_advance, sliding_energy, start_sliding
 from .exact import (
     STATE_SIZE,
     ball_energy,
@@ -86,6 +90,7 @@ class Batch(NamedTuple):
     env: np.ndarray
     coils: np.ndarray
     weights: np.ndarray  # (E, K)
+    slide: np.ndarray  # (E, B, SLIDE_SIZE) sliding phase and angular velocity of each ball (sliding.py)
 
 
 class Saved(NamedTuple):
@@ -95,6 +100,8 @@ class Saved(NamedTuple):
     energy: np.ndarray
     slip: np.ndarray  # friction demand / mu_s (only with record_contact)
     load: np.ndarray  # normal load N.n (only with record_contact)
+    sliding: np.ndarray  # 1.0 while the ball slides, else 0.0
+    work: np.ndarray  # friction work of the sliding phases so far (J, <= 0)
 
 
 @ex.inline_jit
@@ -130,7 +137,11 @@ def _lone_step_kernel(general: bool):
         ``rho`` (last - first,) carries each ball's |(x, y)| from step to step; a ball whose step
         would cross the join or the rim keeps its state and is listed in ``crossing``.
         """
-        ball, kind, par, table, bumps, _, coils, weights = batch
+        ball, kind, par, table, bumps, env, coils, weights, slide = batch
+        # a sliding ball, or one whose friction demand exceeds mu_s at the step's start (the first
+        # stage computes it), is listed like a crossing: the sliding stepper takes it
+        sliding = env[ex.ENV_SLIDING] > 0.5
+        mu_s = env[ex.ENV_MU_S]
         half = 0.5 * dt
         sixth = dt / 6.0
         crossings = 0
@@ -144,8 +155,13 @@ def _lone_step_kernel(general: bool):
             branch = branch_at(rho[e - first], x, y, vx, vy, kind, par, p)
             # classical RK4 (the same arithmetic as episode.rk4_step), stages written out
             a0, a1 = vx, vy
-            a2, a3, a4, _, _, _ = point_derivative(x, y, vx, vy, s, kind, par, table, p, bumps, coils, weights, e,
-                                                   m, rb, k, scale, environment, 0.0, 0.0, 0.0, branch, general)
+            a2, a3, a4, load, tangential, _ = point_derivative(x, y, vx, vy, s, kind, par, table, p, bumps, coils,
+                                                               weights, e, m, rb, k, scale, environment, 0.0, 0.0,
+                                                               0.0, branch, general)
+            if sliding and (slide[e, 0, SLIDE_PHASE] > 0.5 or tangential > mu_s * load):
+                crossing[crossings] = e
+                crossings += 1
+                continue
             b0, b1 = vx + half * a2, vy + half * a3
             b2, b3, b4, _, _, _ = point_derivative(x + half * a0, y + half * a1, b0, b1, s + half * a4, kind, par,
                                                    table, p, bumps, coils, weights, e, m, rb, k, scale,
@@ -186,12 +202,34 @@ _lone_step_general = _lone_step_kernel(True)  # the lean case has its own column
 
 @nb.njit(cache=True, error_model="numpy")
 def _redo_crossings(states, active, rho, crossing, crossings, first, t, dt, batch, log):
-    """Redo with the general step the steps from t of the lone balls listed in ``crossing`` (they cross something)."""
+    """Redo the steps from t of the lone balls listed in ``crossing``: with the general step (they cross
+    something), or with the sliding stepper (they slide, or start to)."""
     work = new_work(1)
     for i in range(crossings):
         e = crossing[i]
-        step_episode(states[e], t, dt, episode_of(batch, e), active[e], work, log, e)
+        model = episode_of(batch, e)
+        if batch.env[ex.ENV_SLIDING] > 0.5:
+            lone_slide_step(states[e], batch.slide[e], t, dt, model, active[e], work, log, e)
+        else:
+            step_episode(states[e], t, dt, model, active[e], work, log, e)
         rho[e - first] = math.sqrt(states[e, 0, 0] ** 2 + states[e, 0, 1] ** 2)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def lone_slide_step(st, slide, t, dt, model, active, work, log, e):
+    """One step of a lone ball (``st`` (1, STATE_SIZE)) on a sliding plant: it slides if it does or starts to
+    (friction demand above mu_s at t), rolls otherwise; a grip hands the rest of the step to the rolling step."""
+    if slide[0, SLIDE_PHASE] < 0.5:
+        episode_derivative(st, model, active, work, work.k1)
+        ratio = slip_ratio(work.diag[0, ex.DIAG_NORMAL_LOAD], work.diag[0, ex.DIAG_TANGENTIAL], model.env[ex.ENV_MU_S])
+        if active[0] and ratio > 1.0:
+            start_sliding(st, slide, 0, model, t, log, e, ratio)
+    if slide[0, SLIDE_PHASE] > 0.5 and active[0]:
+        left = slide_advance(st, slide, 0, t, dt, model, active, log, e)
+        if left > 0.0 and active[0]:
+            step_episode(st, t + dt - left, left, model, active, work, log, e)
+    else:
+        step_episode(st, t, dt, model, active, work, log, e)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -228,8 +266,8 @@ def _lone_chunk_kernel(general: bool):
 
     def lone_chunk(states, active, schedule, batch, saved, log, first, last):
         t0, dt, n_steps, save_every, record_contact = schedule
-        ball, kind, par, table, bumps, env, coils, weights = batch
-        states_out, energy_out, slip_out, load_out = saved
+        ball, kind, par, table, bumps, env, coils, weights, slide = batch
+        states_out, energy_out, slip_out, load_out, sliding_out, work_out = saved
         environment = environment_scalars(env)
         mu_s = env[ex.ENV_MU_S]
         n = last - first
@@ -273,7 +311,13 @@ def _lone_chunk_kernel(general: bool):
                     for c in range(STATE_SIZE):
                         states_out[slot, e, 0, c] = states[e, 0, c]
                     z, fx, fy, _, _, _ = surface_point(kind, par, table, p, bumps, x, y, branch, general)
-                    energy_out[slot, e, 0] = point_energy(x, y, vx, vy, s, z, fx, fy, m, rb, k, environment)
+                    phase = slide[e, 0, SLIDE_PHASE]
+                    if general and phase > 0.5:
+                        energy_out[slot, e, 0] = sliding_energy(states[e], slide[e], 0, episode_of(batch, e))
+                    else:
+                        energy_out[slot, e, 0] = point_energy(x, y, vx, vy, s, z, fx, fy, m, rb, k, environment)
+                    sliding_out[slot, e, 0] = phase
+                    work_out[slot, e, 0] = slide[e, 0, SLIDE_WORK]
                     if record_contact:
                         if active[e, 0]:
                             _, _, _, load, tangential, _ = point_derivative(
@@ -327,20 +371,27 @@ def run_episode(states, active, touching, schedule, batch, saved, log, e):
     Each step is the general :func:`.episode.step_episode`, then the ball-ball impacts.
     """
     t0, dt, n_steps, save_every, record_contact = schedule
-    _, kind, par, table, bumps, env, _, _ = batch
-    states_out, energy_out, slip_out, load_out = saved
+    _, kind, par, table, bumps, env, _, _, slides = batch
+    states_out, energy_out, slip_out, load_out, sliding_out, work_out = saved
     mu_s = env[ex.ENV_MU_S]
+    sliding = env[ex.ENV_SLIDING] > 0.5
     count = states.shape[1]
     st = states[e]
     act = active[e]
+    slide = slides[e]
     model = episode_of(batch, e)
     balls = model.ball
     work = new_work(count)
     branches, diag = work.branches, work.diag
+    held = np.zeros(count, dtype=np.bool_)
     slot = 0
     for step in range(n_steps + 1):
         if step > 0:
-            step_episode(st, t0 + (step - 1) * dt, dt, model, act, work, log, e)
+            t = t0 + (step - 1) * dt
+            if sliding:
+                _episode_sliding_step(st, slide, held, t, dt, model, act, work, log, e)
+            else:
+                step_episode(st, t, dt, model, act, work, log, e)
             if count > 1:
                 collide(st, model, act, touching[e], t0 + step * dt, branches, log, e)
         if step % save_every == 0:
@@ -349,8 +400,13 @@ def run_episode(states, active, touching, schedule, batch, saved, log, e):
                 branches[b] = branch_of(st[b, 0], st[b, 1], st[b, 2], st[b, 3], kind, par, p)
                 for c in range(STATE_SIZE):
                     states_out[slot, e, b, c] = st[b, c]
-                energy_out[slot, e, b] = ball_energy(st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], balls, b, kind,
-                                                     par, table, bumps, env, branches[b])
+                if slide[b, SLIDE_PHASE] > 0.5:
+                    energy_out[slot, e, b] = sliding_energy(st, slide, b, model)
+                else:
+                    energy_out[slot, e, b] = ball_energy(st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], balls, b,
+                                                         kind, par, table, bumps, env, branches[b])
+                sliding_out[slot, e, b] = slide[b, SLIDE_PHASE]
+                work_out[slot, e, b] = slide[b, SLIDE_WORK]
             if record_contact:
                 episode_derivative(st, model, act, work, work.k1)
                 for b in range(count):
@@ -358,6 +414,53 @@ def run_episode(states, active, touching, schedule, batch, saved, log, e):
                     load_out[slot, e, b] = load
                     slip_out[slot, e, b] = slip_ratio(load, diag[b, ex.DIAG_TANGENTIAL], mu_s) if act[b] else 0.0
             slot += 1
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _episode_sliding_step(st, slide, held, t, dt, model, act, work, log, e):
+    """One step of an episode of several balls on a sliding plant.
+
+    The rolling balls take the general step together while the sliding ones are held (inactive);
+    each sliding ball is then advanced alone by the sliding stepper (the balls' mutual attraction
+    is left out of that step), a grip handing the rest of its step to the rolling step of that
+    ball alone. After the step a rolling ball whose friction demand exceeds mu_s (the last RK4
+    stage's diagnostics) starts sliding.
+    """
+    count = st.shape[0]
+    any_held = False
+    for b in range(count):
+        held[b] = act[b] and slide[b, SLIDE_PHASE] > 0.5
+        if held[b]:
+            act[b] = False
+            any_held = True
+    step_episode(st, t, dt, model, act, work, log, e)
+    if any_held:
+        for b in range(count):
+            if held[b]:
+                act[b] = True
+        for b in range(count):
+            if not held[b]:
+                continue
+            left = slide_advance(st, slide, b, t, dt, model, act, log, e)
+            if left > 0.0 and act[b]:
+                _roll_alone(st, b, t + dt - left, left, model, act, log, e)
+    mu_s = model.env[ex.ENV_MU_S]
+    for b in range(count):
+        if act[b] and not held[b] and slide[b, SLIDE_PHASE] < 0.5:
+            ratio = slip_ratio(work.diag[b, ex.DIAG_NORMAL_LOAD], work.diag[b, ex.DIAG_TANGENTIAL], mu_s)
+            if ratio > 1.0:
+                start_sliding(st, slide, b, model, t + dt, log, e, ratio)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _roll_alone(st, b, t, h, model, act, log, e):
+    """Roll ball b of an episode alone for h (the rest of a step after its grip); its events keep its number."""
+    alone = Episode(model.ball[b : b + 1], model.kind, model.par, model.table, model.bumps, model.env, model.coils,
+                    model.weights, model.w_row)
+    first = log.event_count[e]
+    step_episode(st[b : b + 1], t, h, alone, act[b : b + 1], new_work(1), log, e)
+    for n in range(first, min(log.event_count[e], log.events.shape[1])):
+        log.events[e, n, 2] = b
 
 
 def _episodes_kernel(parallel: bool):
@@ -384,26 +487,30 @@ def new_outputs(slots: int, episodes: int, count: int, record_contact: bool = Tr
     """Zeroed output buffers of a run saving ``slots`` samples of E episodes of B balls."""
     contact_shape = (slots, episodes, count) if record_contact else (1, 1, 1)
     saved = Saved(np.empty((slots, episodes, count, STATE_SIZE)), np.empty((slots, episodes, count)),
-                  np.zeros(contact_shape), np.zeros(contact_shape))
+                  np.zeros(contact_shape), np.zeros(contact_shape), np.zeros((slots, episodes, count)),
+                  np.zeros((slots, episodes, count)))
     log = EventLog(np.zeros((episodes, MAX_EVENTS, EVENT_FIELDS)), np.zeros(episodes, dtype=np.int64),
                    np.zeros(episodes, dtype=np.int64), np.full(episodes, np.inf))
     return saved, log
 
 
 def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, profiles, bumps, env, coils, weights,
-                   *, record_contact=True, parallel=None):
+                   *, record_contact=True, parallel=None, slide=None):
     """Run the fast engine in place on ``states`` (E, B, STATE_SIZE); returns the saved arrays and events.
 
     ``active`` (E, B) bool (False: escaped), ``touching`` (E, B, B) bool; ``ball`` (E, B, BALL_SIZE);
     ``weights`` (E, K). Saves the initial state and every ``save_every``-th step. Returns a dict with
     states (S, E, B, STATE_SIZE), energy (S, E, B), slip (S, E, B) (friction demand / mu_s), load
     (S, E, B) (normal load N.n), events (E, M, EVENT_FIELDS), event_count (E,), contacts (E,),
-    min_distance (E,).
+    min_distance (E,), sliding (S, E, B) (1.0 while sliding), work (S, E, B) (friction work so far).
+    ``slide`` (E, B, SLIDE_SIZE): the balls' sliding rows, carried from call to call (default: all rolling).
     """
     episodes, count = states.shape[:2]
+    if slide is None:
+        slide = np.zeros((episodes, count, SLIDE_SIZE))
     saved, log = new_outputs(n_steps // save_every + 1, episodes, count, record_contact)
     schedule = (float(t0), float(dt), int(n_steps), int(save_every), bool(record_contact))
-    batch = tuple(Batch(ball, profiles.kind, profiles.par, profiles.table, bumps, env, coils, weights))
+    batch = tuple(Batch(ball, profiles.kind, profiles.par, profiles.table, bumps, env, coils, weights, slide))
     use_parallel = episodes >= 64 if parallel is None else parallel
     if count == 1:
         kernel = run_lone_balls[not lean_case(profiles, bumps, env, ball)][bool(use_parallel)]

@@ -5,8 +5,9 @@ The closed loop holds the coil weights constant over each control period and cal
 RK4 kernel (the same one as ``simulate(engine="fast")``), keeps the balls' states, and reports
 what happened as :class:`PlantEvent` objects: "escaped" (a ball left the rim; its state is frozen
 from then on, never NaN), "collision" (two balls came into contact), "wall" (a bounce on the
-bumper of a flat board) and "slip" (the friction the rolling constraint demands rose above
-mu_s times the normal load; the model keeps rolling, the event only reports it).
+bumper of a flat board), "slip" (the friction the rolling constraint demands rose above mu_s
+times the normal load), and on a plant that slides (the realistic one by default) "slide" (the
+ball starts sliding) and "grip" (it rolls again).
 """
 
 from __future__ import annotations
@@ -20,13 +21,16 @@ from magman.errors import MagmanError
 from .episode import Episode, episode_diagnostics
 from .events import PlantEvent, events_from_buffer
 from .plant_layout import PlantArenas, advance_plant_packed, output_fields, plant_fields
+from .orientation import angular_velocity
 from .results import centre_points
+from .sliding import SLIDE_PHASE, SLIDE_WORK, SLIDE_WX, SLIDE_WZ, sliding_energy
 from .system import PackedSystem, validate_states
 
 # attributes of PlantSimulator that are views of its packed fields (attribute -> field)
 _FIELD_ATTRIBUTES = {"_w": "w", "_states": "states", "_active": "active", "_ball": "ball", "_touching": "touching",
                      "_slipping": "slipping", "_states_out": "states_out", "_slip_out": "slip_out",
-                     "_load_out": "load_out", "_event_buffer": "events", "_event_count": "event_count"}
+                     "_load_out": "load_out", "_event_buffer": "events", "_event_count": "event_count",
+                     "_slide": "slide", "_sliding_out": "sliding_out"}
 
 
 class PlantSimulator:
@@ -40,11 +44,13 @@ class PlantSimulator:
     plant : "realistic" (``platform.plant`` effects) or "ideal"
     dt : internal step (default 1 / platform.rates.plant)
     seed : seed of the unevenness; None (default) keeps ``platform.plant.seed`` (0 in the presets)
+    sliding : None (default): the realistic plant slides as ``platform.plant.sliding`` says, the ideal
+        one never; True / False switch sliding on or off for either plant
     """
 
     def __init__(self, platform, initial_states, *, model: str = "exact", plant: str = "realistic",
                  dt: float | None = None,
-                 seed: int | None = None):
+                 seed: int | None = None, sliding: bool | None = None):
         if model not in ("exact", "simplified"):
             raise MagmanError(f"model = {model!r}: the plant simulator runs 'exact' or 'simplified'")
         states = np.array(initial_states, dtype=float)
@@ -52,7 +58,7 @@ class PlantSimulator:
         if seed is not None and seed != platform.plant.seed:
             platform = platform.model_copy(update={"plant": platform.plant.model_copy(update={"seed": int(seed)})})
         self.platform = platform
-        self.system = PackedSystem.build(platform, count, plant=plant, model=model)
+        self.system = PackedSystem.build(platform, count, plant=plant, model=model, sliding=sliding)
         states = validate_states(self.system, states)
         if model == "simplified":
             states[:, 4] = 0.0
@@ -119,11 +125,37 @@ class PlantSimulator:
         return ~self._active[0].copy()
 
     def energy(self) -> np.ndarray:
-        """Mechanical energy of each ball (J)."""
+        """Mechanical energy of each ball (J), the whole angular velocity of a sliding ball included."""
         p = self.system.profiles
         model = Episode(self._ball[0], p.kind, p.par, p.table, self.system.effects.bumps, self.system.env(),
                         self.system.coils, np.zeros((1, self._coil_count)), 0)
-        return episode_diagnostics(self._states[0], model, self._active[0])[0]
+        energy = episode_diagnostics(self._states[0], model, self._active[0])[0]
+        for b in np.nonzero(self.sliding)[0]:
+            energy[b] = sliding_energy(self._states[0], self._slide[0], int(b), model)
+        return energy
+
+    @property
+    def sliding(self) -> np.ndarray:
+        """(B,) bool: the ball slides now."""
+        return self._slide[0, :, SLIDE_PHASE] > 0.5
+
+    @property
+    def last_sliding(self) -> np.ndarray:
+        """(B,) bool: the ball slid at the end of the last advance (as ``sliding``)."""
+        return self._sliding_out[self._last_step, 0] > 0.5
+
+    @property
+    def omega(self) -> np.ndarray:
+        """(B, 3) angular velocity (rad/s, world frame): the integrated one while sliding, else the rolling one."""
+        omega = angular_velocity(self.system, self._states[0])
+        sliding = self.sliding
+        omega[sliding] = self._slide[0, sliding, SLIDE_WX : SLIDE_WZ + 1]
+        return omega
+
+    @property
+    def friction_work(self) -> np.ndarray:
+        """(B,) work of the kinetic friction over all sliding phases so far (J, <= 0)."""
+        return self._slide[0, :, SLIDE_WORK].copy()
 
     @property
     def last_slip_ratio(self) -> np.ndarray:

@@ -11,9 +11,8 @@ four scalars.
 
 The field names, their arena and their order are the ``*_FIELDS`` tuples below; the kernel's row
 numbers are derived from them, so adding a field is one name here and one array in
-:func:`plant_fields`. A sliding phase adds its per-ball state that way (the phase flags to the bool
-arena, the angular velocity of sliding balls to the float arena) and reads them in the kernel by
-name; nothing outside this module knows where a field lives.
+:func:`plant_fields` (the sliding rows ``slide`` and the per-step ``sliding_out`` / ``work_out``
+were added that way); nothing outside this module knows where a field lives.
 """
 
 from __future__ import annotations
@@ -29,13 +28,15 @@ from . import exact as ex
 from .events import EVENT_FIELDS, EVENT_SLIP, MAX_EVENTS, EventLog, record_event
 from .exact import STATE_SIZE, jit
 from .fast import Batch, Saved, Schedule, general_lone_chunk, run_fixed_step_serial
+from .sliding import SLIDE_SIZE
 
 FLOAT_FIELDS = ("w", "env_coils_on", "env_coils_off", "states", "min_distance", "events", "ball", "par", "table",
-                "bumps", "coils", "states_out", "energy_out", "slip_out", "load_out")
+                "bumps", "coils", "slide", "states_out", "energy_out", "slip_out", "load_out", "sliding_out",
+                "work_out")
 INT_FIELDS = ("event_count", "contacts", "kind")
 FLAG_FIELDS = ("active", "touching", "slipping")
 ARENAS = ((FLOAT_FIELDS, np.float64), (INT_FIELDS, np.int64), (FLAG_FIELDS, np.bool_))
-OUTPUT_FIELDS = ("states_out", "energy_out", "slip_out", "load_out")  # sized by the steps of one advance
+OUTPUT_FIELDS = ("states_out", "energy_out", "slip_out", "load_out", "sliding_out", "work_out")  # sized by the steps of one advance
 
 # the kernel's row of each field in the stacked table (float fields, then int, then bool)
 _ROW = {name: row for row, name in enumerate(FLOAT_FIELDS + INT_FIELDS + FLAG_FIELDS)}
@@ -47,8 +48,9 @@ def _rows(*names: str) -> tuple[int, ...]:
 
 _W, _ENV_ON, _ENV_OFF, _STATES, _MIN_DISTANCE, _EVENTS = _rows("w", "env_coils_on", "env_coils_off", "states",
                                                                "min_distance", "events")
-_BALL, _PAR, _TABLE, _BUMPS, _COILS = _rows("ball", "par", "table", "bumps", "coils")
-_STATES_OUT, _ENERGY_OUT, _SLIP_OUT, _LOAD_OUT = _rows("states_out", "energy_out", "slip_out", "load_out")
+_BALL, _PAR, _TABLE, _BUMPS, _COILS, _SLIDE = _rows("ball", "par", "table", "bumps", "coils", "slide")
+_STATES_OUT, _ENERGY_OUT, _SLIP_OUT, _LOAD_OUT, _SLIDING_OUT, _WORK_OUT = _rows(
+    "states_out", "energy_out", "slip_out", "load_out", "sliding_out", "work_out")
 _EVENT_COUNT, _CONTACTS, _KIND = _rows("event_count", "contacts", "kind")
 _ACTIVE, _TOUCHING, _SLIPPING = _rows("active", "touching", "slipping")
 
@@ -66,6 +68,7 @@ def plant_fields(system, states: np.ndarray) -> dict[str, np.ndarray]:
         "events": np.zeros((1, MAX_EVENTS, EVENT_FIELDS)),
         "ball": system.ball.reshape(1, count, ex.BALL_SIZE),
         "par": profiles.par, "table": profiles.table, "bumps": system.effects.bumps, "coils": system.coils,
+        "slide": np.zeros((1, count, SLIDE_SIZE)),
         "event_count": np.zeros(1, dtype=np.int64), "contacts": np.zeros(1, dtype=np.int64), "kind": profiles.kind,
         "active": np.ones((1, count), dtype=np.bool_),
         "touching": np.zeros((1, count, count), dtype=np.bool_),
@@ -77,7 +80,8 @@ def output_fields(count: int, steps: int) -> dict[str, np.ndarray]:
     """The per-step outputs for advances of up to ``steps`` steps (every step and the start are saved)."""
     slots = steps + 1
     return {"states_out": np.zeros((slots, 1, count, STATE_SIZE)), "energy_out": np.zeros((slots, 1, count)),
-            "slip_out": np.zeros((slots, 1, count)), "load_out": np.zeros((slots, 1, count))}
+            "slip_out": np.zeros((slots, 1, count)), "load_out": np.zeros((slots, 1, count)),
+            "sliding_out": np.zeros((slots, 1, count)), "work_out": np.zeros((slots, 1, count))}
 
 
 class PlantArenas:
@@ -144,9 +148,10 @@ def advance_plant_packed(weights, floats, ints, flags, table, eddy_drag, t0, dt,
     schedule = Schedule(t0, dt, n_steps, 1, True)
     batch = Batch(field3(floats, table, _BALL), field1(ints, table, _KIND), field2(floats, table, _PAR),
                   field3(floats, table, _TABLE), field2(floats, table, _BUMPS), env, field2(floats, table, _COILS),
-                  w_buffer)
+                  w_buffer, field3(floats, table, _SLIDE))
     saved = Saved(field4(floats, table, _STATES_OUT), field3(floats, table, _ENERGY_OUT),
-                  field3(floats, table, _SLIP_OUT), field3(floats, table, _LOAD_OUT))
+                  field3(floats, table, _SLIP_OUT), field3(floats, table, _LOAD_OUT),
+                  field3(floats, table, _SLIDING_OUT), field3(floats, table, _WORK_OUT))
     count = states.shape[1]
     # One ball: the chunk kernel itself (the batch entry point run_lone_balls rebuilds its namedtuples
     # from plain tuples, ~70 ns per step more here). Several: the batch entry point, not the episode

@@ -35,7 +35,9 @@ class SimulationResult:
     t (N,) s; states (N, B, 5); energy (N, B) J (mechanical energy incl. tilt and unevenness);
     normal_load (N, B) N; slip_ratio (N, B) = friction demand |N_t| / (mu_s N.n), > 1 means the
     ball would slip (1e6 when the normal load is not positive: lift-off); escaped (B,) bool;
-    escape_time (B,) (NaN if never); events (list of PlantEvent); contacts, min_distance (m).
+    escape_time (B,) (NaN if never); events (list of PlantEvent); contacts, min_distance (m);
+    sliding (N, B) bool (the ball slides at that sample; all False on a plant that does not slide);
+    friction_work (N, B) J, the kinetic friction's work over the sliding phases so far (<= 0).
     The Euler-angle model also gives euler_angles (N, 3) (ZXZ phi, theta, psi) and euler_info
     (evaluations, success, message, min_abs_sin_theta).
     """
@@ -56,6 +58,14 @@ class SimulationResult:
     system: PackedSystem = field(repr=False)
     euler_angles: np.ndarray | None = field(default=None, repr=False)
     euler_info: dict | None = None
+    sliding: np.ndarray | None = field(default=None, repr=False)
+    friction_work: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.sliding is None:
+            self.sliding = np.zeros(self.energy.shape, dtype=bool)
+        if self.friction_work is None:
+            self.friction_work = np.zeros(self.energy.shape)
 
     @property
     def positions3(self) -> np.ndarray:
@@ -91,6 +101,8 @@ class SimulationResult:
             "escaped": self.escaped,
             "escape_time": self.escape_time,
             "max_slip_ratio": self.max_slip_ratio,
+            "sliding_time": self.sliding.sum(axis=0) * (float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0),
+            "friction_work": self.friction_work[-1],
             "contacts": self.contacts,
             "min_distance": self.min_distance,
             "events": [{"t": e.t, "kind": e.kind, "ball": e.ball, **e.detail} for e in self.events],

@@ -83,7 +83,8 @@ class PackedSystem:
     ball_profiles: tuple[Profile, ...] = field(default=())
 
     @classmethod
-    def build(cls, platform, ball_count: int, *, plant: str = "realistic", model: str = "exact") -> PackedSystem:
+    def build(cls, platform, ball_count: int, *, plant: str = "realistic", model: str = "exact",
+              sliding: bool | None = None) -> PackedSystem:
         configured = platform.balls
         extra = {configured[-1].radius} if ball_count > len(configured) else set()
         radii = sorted({b.radius for b in configured[:ball_count]} | extra)
@@ -94,7 +95,7 @@ class PackedSystem:
             ball[b] = _ball_row(configured[b], platform, index)
         if ball_count > len(configured):
             ball[len(configured) :] = _ball_row(configured[-1], platform, index)
-        effects = PlantEffects.from_platform(platform, plant)
+        effects = PlantEffects.from_platform(platform, plant, sliding)
         coil_model = CoilModel.from_platform(platform)
         per_ball = tuple(profile_list[int(i)] for i in ball[:, ex.BALL_PROFILE])
         return cls(
