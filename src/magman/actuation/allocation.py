@@ -28,7 +28,7 @@ coil gives all coils off and status ``"off-surface"``. Nothing in here raises fo
 arrays of the wrong shape raise ``ValueError`` (a programming error, not data).
 
 Statuses: ``"optimal"``, ``"saturated"``, ``"relaxed"`` (a soft constraint had to be violated,
-``constraint_slack`` > 0), ``"infeasible"`` (hard constraints that no excitation satisfies: coils
+``constraint_slack`` > 0), ``"slip-capped"`` (the no-slip cap scaled a request down, ``no_slip``), ``"infeasible"`` (hard constraints that no excitation satisfies: coils
 off), ``"solver-failed"`` (DAQP did not converge: coils off), ``"invalid-input"``, ``"off-surface"``.
 
 Solver paths
@@ -64,6 +64,7 @@ from .coils import CoilModel
 from .daqp_direct import DirectQP, DirectQPFamily, c_interface_available
 from .daqp_paths import solve_full_qp
 from .hot_path import PROBLEM_ROWS, arena_layout, index_layout, solve_constrained_rows, solve_unconstrained
+from .no_slip import CAP_ITERATIONS, NoSlipCap
 from .problem import (
     CODE_OK,
     CODE_STATUS,
@@ -131,6 +132,10 @@ class Allocator:
         Every :meth:`solve` returns the same :class:`AllocationResult` object, its arrays
         overwritten in place: no allocation per call (a real-time tick), for callers that are done
         with a result before the next solve (copy what you keep). Default False: fresh arrays.
+    no_slip : bool
+        Cap the requests so that every ball keeps rolling (:mod:`magman.actuation.no_slip`, with
+        ``platform.allocation.no_slip_margin``); status "slip-capped" where the cap binds. The
+        control stack sets it from ``platform.allocation.no_slip_cap``. Default False.
     """
 
     def __init__(
@@ -148,6 +153,7 @@ class Allocator:
         force_limit: float | None = None,
         use_c_interface: bool = True,
         reuse_results: bool = False,
+        no_slip: bool = False,
     ):
         if int(ball_count) < 1:
             raise ValueError(f"ball_count = {ball_count}: must be >= 1")
@@ -249,6 +255,9 @@ class Allocator:
             self._excitation[0], self._excitation[1], self._excitation[2], self._pairs[0], "optimal",
             self._pairs[1], math.nan, 0, self._excluded, _NO_SLACK,
         )
+        self.no_slip = (NoSlipCap(self.platform, self.coil_positions, self.scale, self.model.height,
+                                  platform.allocation.no_slip_margin) if no_slip else None)
+        self._requested = np.zeros((B, 2))
 
     def reset(self) -> None:
         """Forget the previous optimum's active sets: the next solve starts cold (as a new Allocator).
@@ -285,8 +294,31 @@ class Allocator:
         """Excitations for desired ``forces`` (B, 2) N on balls at ``positions`` (B, 2) m.
 
         ``heights`` (B,) are the ball-centre heights above the coil plane (default d, the flat).
-        Never raises for bad numbers: see the module docstring for the statuses.
+        Never raises for bad numbers: see the module docstring for the statuses. With the no-slip
+        cap, a request that would make a ball slide is scaled down (status "slip-capped").
         """
+        result = self._solve_once(positions, forces, constraints, heights)
+        if self.no_slip is None or not result.ok:
+            return result
+        p = self._as_pairs(positions, "positions")
+        requested = self._requested
+        requested[...] = self._as_pairs(forces, "forces")
+        capped = False
+        for _ in range(CAP_ITERATIONS):
+            factors = self.no_slip.factors(p, heights, result.w, result.force)
+            if np.all(factors >= 1.0 - 1e-9):
+                break
+            capped = True
+            requested *= factors[:, None]
+            result = self._solve_once(p, requested, constraints, heights)
+            if not result.ok:
+                return result
+        if capped:
+            result.status = "slip-capped"
+        return result
+
+    def _solve_once(self, positions, forces, constraints, heights) -> AllocationResult:
+        """One solve of the allocation QP (:meth:`solve` without the no-slip cap)."""
         p = self._as_pairs(positions, "positions")
         F = self._as_pairs(forces, "forces")
         if heights is not None or self._custom_heights:

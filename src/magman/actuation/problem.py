@@ -54,10 +54,11 @@ from .coils import CoilModel
 
 Array = NDArray[np.float64]
 
-STATUSES = ("optimal", "saturated", "relaxed", "infeasible", "solver-failed", "invalid-input", "off-surface")
+STATUSES = ("optimal", "saturated", "relaxed", "slip-capped", "infeasible", "solver-failed", "invalid-input",
+            "off-surface")
 """Every value ``AllocationResult.status`` can take."""
 
-USABLE_STATUSES = frozenset({"optimal", "saturated", "relaxed"})
+USABLE_STATUSES = frozenset({"optimal", "saturated", "relaxed", "slip-capped"})
 """Statuses whose excitation is the QP's answer (all others: every coil off)."""
 
 DEFAULT_ACTIVATION_PENALTY = 1e-5  # N^2 per fully excited coil

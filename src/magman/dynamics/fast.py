@@ -54,7 +54,7 @@ from . import exact as ex
 from .column_step import LEAN_CHUNK, lean_ball, lean_case, load_ball, new_columns, store_ball, uniform_step
 from .episode import Episode, collide, episode_derivative, new_work, slip_ratio, step_episode
 from .events import EVENT_FIELDS, MAX_EVENTS, EventLog
-from .sliding import SLIDE_PHASE, SLIDE_SIZE, SLIDE_WORK, slide_advance, sliding_energy, start_sliding
+from .sliding import SLIDE_PHASE, SLIDE_SIZE, SLIDE_WORK, SLIDE_WX, slide_advance, sliding_energy, start_sliding
 from .exact import (
     STATE_SIZE,
     ball_energy,
@@ -102,6 +102,7 @@ class Saved(NamedTuple):
     load: np.ndarray  # normal load N.n (only with record_contact)
     sliding: np.ndarray  # 1.0 while the ball slides, else 0.0
     work: np.ndarray  # friction work of the sliding phases so far (J, <= 0)
+    omega: np.ndarray  # (S, E, B, 3) angular velocity of a sliding ball (zero while it rolls)
 
 
 @ex.inline_jit
@@ -267,7 +268,7 @@ def _lone_chunk_kernel(general: bool):
     def lone_chunk(states, active, schedule, batch, saved, log, first, last):
         t0, dt, n_steps, save_every, record_contact = schedule
         ball, kind, par, table, bumps, env, coils, weights, slide = batch
-        states_out, energy_out, slip_out, load_out, sliding_out, work_out = saved
+        states_out, energy_out, slip_out, load_out, sliding_out, work_out, omega_out = saved
         environment = environment_scalars(env)
         mu_s = env[ex.ENV_MU_S]
         n = last - first
@@ -318,6 +319,8 @@ def _lone_chunk_kernel(general: bool):
                         energy_out[slot, e, 0] = point_energy(x, y, vx, vy, s, z, fx, fy, m, rb, k, environment)
                     sliding_out[slot, e, 0] = phase
                     work_out[slot, e, 0] = slide[e, 0, SLIDE_WORK]
+                    for c in range(3):
+                        omega_out[slot, e, 0, c] = slide[e, 0, SLIDE_WX + c] if phase > 0.5 else 0.0
                     if record_contact:
                         if active[e, 0]:
                             _, _, _, load, tangential, _ = point_derivative(
@@ -372,7 +375,7 @@ def run_episode(states, active, touching, schedule, batch, saved, log, e):
     """
     t0, dt, n_steps, save_every, record_contact = schedule
     _, kind, par, table, bumps, env, _, _, slides = batch
-    states_out, energy_out, slip_out, load_out, sliding_out, work_out = saved
+    states_out, energy_out, slip_out, load_out, sliding_out, work_out, omega_out = saved
     mu_s = env[ex.ENV_MU_S]
     sliding = env[ex.ENV_SLIDING] > 0.5
     count = states.shape[1]
@@ -407,6 +410,8 @@ def run_episode(states, active, touching, schedule, batch, saved, log, e):
                                                          kind, par, table, bumps, env, branches[b])
                 sliding_out[slot, e, b] = slide[b, SLIDE_PHASE]
                 work_out[slot, e, b] = slide[b, SLIDE_WORK]
+                for c in range(3):
+                    omega_out[slot, e, b, c] = slide[b, SLIDE_WX + c] if slide[b, SLIDE_PHASE] > 0.5 else 0.0
             if record_contact:
                 episode_derivative(st, model, act, work, work.k1)
                 for b in range(count):
@@ -488,7 +493,7 @@ def new_outputs(slots: int, episodes: int, count: int, record_contact: bool = Tr
     contact_shape = (slots, episodes, count) if record_contact else (1, 1, 1)
     saved = Saved(np.empty((slots, episodes, count, STATE_SIZE)), np.empty((slots, episodes, count)),
                   np.zeros(contact_shape), np.zeros(contact_shape), np.zeros((slots, episodes, count)),
-                  np.zeros((slots, episodes, count)))
+                  np.zeros((slots, episodes, count)), np.zeros((slots, episodes, count, 3)))
     log = EventLog(np.zeros((episodes, MAX_EVENTS, EVENT_FIELDS)), np.zeros(episodes, dtype=np.int64),
                    np.zeros(episodes, dtype=np.int64), np.full(episodes, np.inf))
     return saved, log
@@ -502,7 +507,8 @@ def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, 
     ``weights`` (E, K). Saves the initial state and every ``save_every``-th step. Returns a dict with
     states (S, E, B, STATE_SIZE), energy (S, E, B), slip (S, E, B) (friction demand / mu_s), load
     (S, E, B) (normal load N.n), events (E, M, EVENT_FIELDS), event_count (E,), contacts (E,),
-    min_distance (E,), sliding (S, E, B) (1.0 while sliding), work (S, E, B) (friction work so far).
+    min_distance (E,), sliding (S, E, B) (1.0 while sliding), work (S, E, B) (friction work so far), omega
+    (S, E, B, 3) (angular velocity of sliding balls, zero for rolling ones).
     ``slide`` (E, B, SLIDE_SIZE): the balls' sliding rows, carried from call to call (default: all rolling).
     """
     episodes, count = states.shape[:2]

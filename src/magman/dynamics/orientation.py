@@ -38,10 +38,12 @@ def angular_velocity(system, states: np.ndarray) -> np.ndarray:
     return np.cross(n, v) / radius[:, None] + states[..., 4:5] * n
 
 
-def integrate_orientation(system, t: np.ndarray, states: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+def integrate_orientation(system, t: np.ndarray, states: np.ndarray, initial: np.ndarray | None = None,
+                          omega: np.ndarray | None = None) -> np.ndarray:
     """Unit quaternions (N, B, 4), (w, x, y, z), along samples ``states`` (N, B, 5) at times ``t`` (N,).
 
-    ``initial`` (B, 4) (w, x, y, z), normalized here; default the identity.
+    ``initial`` (B, 4) (w, x, y, z), normalized here; default the identity. ``omega`` (N, B, 3): the
+    angular velocities (default the rolling ones of the states; a sliding ball's are its own).
     ``Rotation.from_quat(q, scalar_first=True)`` turns the result back into rotations.
     """
     count = states.shape[1]
@@ -49,7 +51,7 @@ def integrate_orientation(system, t: np.ndarray, states: np.ndarray, initial: np
         orientation = Rotation.identity(count)
     else:
         orientation = Rotation.from_quat(np.asarray(initial, dtype=float).reshape(count, 4), scalar_first=True)
-    omega = angular_velocity(system, states)
+    omega = angular_velocity(system, states) if omega is None else np.asarray(omega, dtype=float)
     turns = Rotation.from_rotvec(0.5 * (omega[:-1] + omega[1:]) * np.diff(t)[:, None, None])
     out = np.empty(states.shape[:2] + (4,))
     out[0] = orientation.as_quat(scalar_first=True)

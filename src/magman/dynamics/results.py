@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .events import PlantEvent
-from .orientation import integrate_orientation
+from .orientation import angular_velocity, integrate_orientation
 from .system import PackedSystem
 
 
@@ -37,7 +37,9 @@ class SimulationResult:
     ball would slip (1e6 when the normal load is not positive: lift-off); escaped (B,) bool;
     escape_time (B,) (NaN if never); events (list of PlantEvent); contacts, min_distance (m);
     sliding (N, B) bool (the ball slides at that sample; all False on a plant that does not slide);
-    friction_work (N, B) J, the kinetic friction's work over the sliding phases so far (<= 0).
+    friction_work (N, B) J, the kinetic friction's work over the sliding phases so far (<= 0);
+    sliding_omega (N, B, 3) the integrated angular velocity of sliding samples (zero elsewhere; see
+    :attr:`omega` for every sample).
     The Euler-angle model also gives euler_angles (N, 3) (ZXZ phi, theta, psi) and euler_info
     (evaluations, success, message, min_abs_sin_theta).
     """
@@ -60,6 +62,7 @@ class SimulationResult:
     euler_info: dict | None = None
     sliding: np.ndarray | None = field(default=None, repr=False)
     friction_work: np.ndarray | None = field(default=None, repr=False)
+    sliding_omega: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.sliding is None:
@@ -73,6 +76,14 @@ class SimulationResult:
         return centre_points(self.system, self.states)
 
     @property
+    def omega(self) -> np.ndarray:
+        """Angular velocity (N, B, 3), rad/s, world frame: the rolling one, or the integrated one while sliding."""
+        omega = angular_velocity(self.system, self.states)
+        if self.sliding_omega is not None and self.sliding.any():
+            omega[self.sliding] = self.sliding_omega[self.sliding]
+        return omega
+
+    @property
     def max_slip_ratio(self) -> np.ndarray:
         return self.slip_ratio.max(axis=0)
 
@@ -82,7 +93,7 @@ class SimulationResult:
         Each rotates body coordinates into world coordinates; ``initial`` (B, 4) in the same order
         (default the identity). For drawing only: see :func:`.orientation.integrate_orientation`.
         """
-        return integrate_orientation(self.system, self.t, self.states, initial)
+        return integrate_orientation(self.system, self.t, self.states, initial, self.omega)
 
     def summary(self) -> dict:
         final = self.states[-1]

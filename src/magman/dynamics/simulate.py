@@ -168,7 +168,7 @@ def _simulate_fast(system, states0, slide0, n_steps, dt, weights_at, varying, in
                              system.coils, np.tile(w, (episodes, 1)), slide=slide)
         saved_states = out["states"]
         energy, slip, load = out["energy"], out["slip"], out["load"]
-        sliding, work = out["sliding"], out["work"]
+        sliding, work, omega = out["sliding"], out["work"], out["omega"]
         events = events_from_buffer(out["events"], out["event_count"], ball_of)
         contacts = int(out["contacts"].sum())
         min_distance = float(out["min_distance"].min())
@@ -180,6 +180,7 @@ def _simulate_fast(system, states0, slide0, n_steps, dt, weights_at, varying, in
         load = np.zeros_like(energy)
         sliding = np.zeros_like(energy)
         work = np.zeros_like(energy)
+        omega = np.zeros(energy.shape + (3,))
         events = []
         contacts = 0
         min_distance = np.inf
@@ -197,7 +198,7 @@ def _simulate_fast(system, states0, slide0, n_steps, dt, weights_at, varying, in
                 slot += 1
             for row, sample in stores:
                 for series, name in ((saved_states, "states"), (energy, "energy"), (slip, "slip"), (load, "load"),
-                                     (sliding, "sliding"), (work, "work")):
+                                     (sliding, "sliding"), (work, "work"), (omega, "omega")):
                     series[row] = out[name][sample]
             events += events_from_buffer(out["events"], out["event_count"], ball_of)
             contacts += int(out["contacts"].sum())
@@ -213,7 +214,7 @@ def _simulate_fast(system, states0, slide0, n_steps, dt, weights_at, varying, in
             escape_time[ev.ball] = ev.t
     return SimulationResult(t, merged, _merge(energy), _merge(load), slip_ratio, escaped, escape_time, events, contacts,
                             min_distance, system.model, system.effects.name, "fast", system,
-                            sliding=_merge(sliding) > 0.5, friction_work=_merge(work))
+                            sliding=_merge(sliding) > 0.5, friction_work=_merge(work), sliding_omega=_merge(omega))
 
 
 def _merge(array):
@@ -294,7 +295,7 @@ def _simulate_accurate(system, states0, slide0, n_steps, dt, weights_at, varying
             escape_time[ev.ball] = ev.t
     return SimulationResult(t_eval, states, energy, load, slip, escaped, escape_time, events, contacts, min_distance,
                             system.model, system.effects.name, "accurate", system, sliding=sliding,
-                            friction_work=work)
+                            friction_work=work, sliding_omega=omega)
 
 
 def _sliding_energy(system: PackedSystem, states: np.ndarray, omega: np.ndarray) -> np.ndarray:

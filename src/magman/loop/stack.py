@@ -117,7 +117,8 @@ def control_blocks(platform, controller, *, ball_count: int | None = None, optio
         EstimatorBlock(estimators, period, associator=associator, initial_positions=initial_positions,
                        order=options.estimator_order),
         ControllerBlock(controller, period, ball_count=B),
-        AllocatorBlock(Allocator(platform, B, reuse_results=True), period, lead=options.lead, heights=heights,
+        AllocatorBlock(Allocator(platform, B, reuse_results=True, no_slip=platform.allocation.no_slip_cap), period,
+                       lead=options.lead, heights=heights,
                        barrier=barrier),
     ]
     blocks[1:1] = [EstimatorBlock(other, period, name=f"estimator_{name}", output=f"estimate_{name}")
