@@ -11,12 +11,23 @@ Targets: >= 20 M ball-steps/s for the 10 000 batch on 2 cores, one 10 s trajecto
 
 Closed loop: ``PlantSimulator.advance(1/270, weights)`` for one ball on the realistic plant (about
 4 plant steps; target <= 20 us per call, median), and the same on the ideal plant.
+
+Sliding (physics.md §6a): the rolling-only figures (10 000 batch on 2 threads, one 10 s
+trajectory, the realistic advance, which now slides when friction runs out) are measured again in a
+subprocess on an untouched checkout given by ``--baseline SRC`` (its ``src`` folder) in the same
+run, and the ratio printed (target: within 5 %). Then the cost of a sliding step and of a
+transition: 1000 lone balls on the level board, ideal plant with sliding on, one thread, rolling
+throughout / sliding throughout / gripping once half-way.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -78,7 +89,78 @@ def best_of(repeats, function):
     return min(times), result
 
 
+def rolling_figures(repeats: int = 3) -> dict[str, float]:
+    """The rolling-only figures of this checkout: batch 10 000 (M ball-steps/s, 2 threads), one 10 s
+    trajectory (ms), realistic and ideal advance (us, median). Uses only the API older checkouts have."""
+    platform = config.load("filip2015")
+    system = PackedSystem.build(platform, 10_000, plant="ideal")
+    initial = starts(10_000, seed=10_000)
+    kernel_run(system, initial[:128], STEPS // 10)
+    batch, _ = best_of(repeats, lambda: kernel_run(system, initial, STEPS))
+    one = starts(1, seed=1)
+    simulate(platform, one, 0.01, engine="fast", dt=DT)
+    single, _ = best_of(repeats, lambda: simulate(platform, one, DURATION, engine="fast", dt=DT))
+    return {"batch": 10_000 * STEPS / batch / 1e6, "single": single * 1e3,
+            "advance_realistic": advance_timing(platform, "realistic")[0],
+            "advance_ideal": advance_timing(platform, "ideal")[0]}
+
+
+def baseline_figures(source: str) -> dict[str, float]:
+    """:func:`rolling_figures` of the checkout whose package sources are in ``source``, in a subprocess."""
+    code = (f"import sys, json; sys.path.insert(0, {str(Path(__file__).parent)!r}); "
+            "import bench_dynamics; print(json.dumps(bench_dynamics.rolling_figures()))")
+    env = {**os.environ, "PYTHONPATH": source}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def sliding_costs(count: int = 1000, steps: int = 400) -> dict[str, float]:
+    """ns per ball-step on one thread: rolling / sliding throughout, and the extra of one grip per ball."""
+    from magman.dynamics.sliding import SLIDE_PHASE, SLIDE_SIZE
+
+    platform = config.load("flat")
+    rng = np.random.default_rng(3)
+    speed = rng.uniform(0.02, 0.05, count)
+    angle = rng.uniform(0, 2 * np.pi, count)
+    initial = np.column_stack([np.zeros((count, 2)), speed * np.cos(angle), speed * np.sin(angle),
+                               np.zeros(count)])
+    figures = {}
+    # mu_k such that every ball grips at step steps / 2: t* = 2 v / (7 mu_k g); the plant's friction is
+    # per platform, so the grip case uses each ball's speed scaled to the one mu_k
+    for case in ("rolling", "sliding", "grip"):
+        mu = 0.001 if case == "sliding" else 2 * 0.05 / (7 * 9.81 * (steps / 2) * DT)
+        case_platform = config.replace(platform, plant={"static_friction": max(mu, 1e-3), "kinetic_friction": mu})
+        system = PackedSystem.build(case_platform, count, plant="ideal", sliding=True)
+        env = system.env(0.0, np.zeros(16))
+        states = initial.copy()
+        if case == "grip":
+            states[:, 2:4] *= 0.05 / speed[:, None]  # all at 5 cm/s: all grip at the same step
+        ball = system.ball.reshape(count, 1, -1).copy()
+
+        def run(states=states, ball=ball, system=system, env=env, case=case):
+            slide = np.zeros((count, 1, SLIDE_SIZE))
+            if case != "rolling":
+                slide[:, 0, SLIDE_PHASE] = 1.0  # launched without spin: omega = 0
+            return run_fixed_step(states.reshape(count, 1, 5).copy(), np.ones((count, 1), dtype=bool),
+                                  np.zeros((count, 1, 1), dtype=bool), 0.0, DT, steps, steps, ball, system.profiles,
+                                  system.effects.bumps, env, system.coils, np.zeros((count, 16)),
+                                  record_contact=False, parallel=False, slide=slide)
+
+        run()
+        elapsed, out = best_of(3, run)
+        figures[case] = elapsed * 1e9 / (count * steps)
+        if case == "grip":
+            grips = int(np.count_nonzero(out["event_count"]))
+            figures["grips"] = grips
+    # one grip per ball: half the steps slide, half roll, plus the transition
+    figures["transition"] = (figures["grip"] - 0.5 * (figures["rolling"] + figures["sliding"])) * steps
+    return figures
+
+
 def main() -> None:
+    baseline_source = None
+    if "--baseline" in sys.argv:
+        baseline_source = sys.argv[sys.argv.index("--baseline") + 1]
     platform = config.load("filip2015")
     print(f"numba threads: {numba.config.NUMBA_NUM_THREADS}, {STEPS} steps of {DT * 1e3:g} ms, "
           f"load average {os.getloadavg()[0]:.1f}")
@@ -154,6 +236,20 @@ def main() -> None:
     ideal = advance_timing(platform, "ideal")
     print(f"PlantSimulator.advance(1/270 s, w), one ball: realistic plant median {realistic[0]:.1f} us (min "
           f"{realistic[1]:.1f}), ideal plant median {ideal[0]:.1f} us (min {ideal[1]:.1f}) (target <= 20 us)")
+    costs = sliding_costs()
+    print(f"sliding, 1000 lone balls on the level board, one thread: rolling {costs['rolling']:.0f} ns per "
+          f"ball-step, sliding {costs['sliding']:.0f} ns ({costs['sliding'] / costs['rolling']:.1f}x), one grip "
+          f"(transition, located by regula falsi) {costs['transition'] / 1e3:.1f} us extra "
+          f"({costs['grips']} of 1000 balls gripped)")
+    if baseline_source:
+        ours = rolling_figures()
+        theirs = baseline_figures(baseline_source)
+        print(f"rolling-only against the baseline {baseline_source} (same run, best of 3 / median):")
+        for key, unit, higher in (("batch", "M ball-steps/s", True), ("single", "ms", False),
+                                  ("advance_realistic", "us", False), ("advance_ideal", "us", False)):
+            ratio = ours[key] / theirs[key] if higher else theirs[key] / ours[key]
+            print(f"  {key:18}: {ours[key]:8.2f} vs {theirs[key]:8.2f} {unit}: speed ratio {ratio:.3f} "
+                  f"({'within' if ratio >= 0.95 else 'OUTSIDE'} 5 %)")
     print(f"RESULT dynamics advance {realistic[0]:.1f} us (target 20)")
     print(f"RESULT dynamics batch10000 {rates[10_000] / 1e6:.2f} Mball-steps/s (target 20), "
           f"single {api_time * 1e3:.1f} ms "

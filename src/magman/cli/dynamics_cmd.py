@@ -25,7 +25,13 @@ def free(
     plant: str = typer.Option("ideal", "--plant", help="ideal | realistic."),
     engine: str = typer.Option("accurate", "--engine", help="accurate (adaptive, events) | fast (fixed-step RK4)."),
     dt: float = typer.Option(None, "--dt", help="Sample period (s), default 1 / rates.plant."),
-    out: Path = typer.Option(None, "--out", help="CSV file: t,x,y,z,vx,vy,s,energy (SI)."),
+    omega: tuple[float, float, float] = typer.Option(
+        (None, None, None), "--omega", help="Initial angular velocity WX WY WZ (rad/s, world frame); default the "
+        "rolling one. One that makes the contact point move starts the ball sliding.", show_default=False),
+    sliding: bool = typer.Option(None, "--sliding/--no-sliding",
+                                 help="Let the ball slide when friction runs out (default: on for the realistic "
+                                      "plant, off for the ideal one).", show_default=False),
+    out: Path = typer.Option(None, "--out", help="CSV file: t,x,y,z,vx,vy,s,energy,sliding (SI; sliding 0/1)."),
     quaternion: bool = typer.Option(False, "--quaternion", help="Add the orientation qw,qx,qy,qz to the CSV."),
     json_output: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
@@ -36,7 +42,9 @@ def free(
     if not np.isfinite(duration) or duration <= 0 or duration > 3600:
         raise MagmanError(f"--duration {duration}: must be in (0, 3600] s")
     start = np.array([[*state, spin]], dtype=float)
-    result = simulate(platform, start, duration, model=model, plant=plant, engine=engine, dt=dt)
+    initial_omega = None if omega is None or omega[0] is None else np.array([omega], dtype=float)
+    result = simulate(platform, start, duration, model=model, plant=plant, engine=engine, dt=dt, sliding=sliding,
+                      omega=initial_omega)
     if out is not None:
         _write_csv(out, result, quaternion)
     summary = result.summary()
@@ -59,6 +67,9 @@ def free(
         ("escaped",
          f"{bool(result.escaped[0])}" + (f" at t = {result.escape_time[0]:.4f} s" if result.escaped[0] else ""), ""),
         ("max slip ratio (demand / mu_s)", float(result.max_slip_ratio[0]), ""),
+        ("sliding (time, slides / grips)", f"{1e3 * float(summary['sliding_time'][0]):.1f} ms, "
+         f"{sum(e.kind == 'slide' for e in result.events)} / {sum(e.kind == 'grip' for e in result.events)}", ""),
+        ("friction work while sliding", f"{1e3 * float(result.friction_work[-1, 0]):.4g}", "mJ"),
     ]
     if out is not None:
         rows.append(("CSV", str(out), ""))
@@ -70,8 +81,9 @@ def _write_csv(path: Path, result, quaternion: bool) -> None:
     if path.parent and not path.parent.exists():
         raise MagmanError(f"--out {path}: folder {path.parent} does not exist")
     points = result.positions3[:, 0]
-    columns = ["t", "x", "y", "z", "vx", "vy", "s", "energy"]
-    data = [result.t, points[:, 0], points[:, 1], points[:, 2], *result.states[:, 0, 2:5].T, result.energy[:, 0]]
+    columns = ["t", "x", "y", "z", "vx", "vy", "s", "energy", "sliding"]
+    data = [result.t, points[:, 0], points[:, 1], points[:, 2], *result.states[:, 0, 2:5].T, result.energy[:, 0],
+            result.sliding[:, 0].astype(float)]
     if quaternion:
         q = result.quaternions()[:, 0]
         columns += ["qw", "qx", "qy", "qz"]
@@ -81,7 +93,7 @@ def _write_csv(path: Path, result, quaternion: bool) -> None:
         writer = csv.writer(handle)
         writer.writerow(columns)
         for row in table:
-            writer.writerow([repr(float(v)) for v in row])
+            writer.writerow([repr(float(v)) if c != "sliding" else str(int(v)) for c, v in zip(columns, row)])
 
 
 @figures_app.command("thesis-ch3")
@@ -95,6 +107,24 @@ def thesis_ch3(
 
     platform = config.load(preset)
     written = write_thesis_ch3(platform, out)
+    if json_output:
+        print_json({"files": [str(p) for p in written]})
+    else:
+        for path in written:
+            console.print(str(path))
+
+
+@figures_app.command("sliding")
+def sliding_figure(
+    out: Path = typer.Option(..., "--out", help="Folder for the PNG file and its caption."),
+    preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
+    json_output: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
+) -> None:
+    """A slide-then-roll trajectory: the level-plane closed form, a slide up the rim, the energy budget."""
+    from magman.viz.sliding_figures import write_sliding
+
+    platform = config.load(preset)
+    written = write_sliding(platform, out)
     if json_output:
         print_json({"files": [str(p) for p in written]})
     else:

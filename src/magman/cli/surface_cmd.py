@@ -173,6 +173,7 @@ def design_checks(platform, spec, build_volume_mm) -> list[dict]:
     add("observed slip", "pass" if design.alpha_max_deg <= THESIS_OBSERVED_SLIP_ANGLE_DEG else "warn",
         design.alpha_max_deg, THESIS_OBSERVED_SLIP_ANGLE_DEG, "deg",
         "the thesis saw the ball lose rolling contact above about 30 deg on the first bowl")
+    checks.extend(slide_onset_checks(platform))
     support = support_profile(surface)
     smallest_radius = smallest_curvature_radius(support, surface.flat_radius)
     for index, ball in enumerate(platform.balls):
@@ -200,6 +201,34 @@ def design_checks(platform, spec, build_volume_mm) -> list[dict]:
     return checks
 
 
+def slide_onset_checks(platform) -> list[dict]:
+    """The slide onset of the design from the plant's own rolling model (magman.dynamics.onset)."""
+    from magman.dynamics.onset import slide_onset
+
+    onset = slide_onset(platform)
+    checks = []
+    if platform.surface.kind != "flat":
+        if onset.rim_rho is None:
+            checks.append({"check": "slide onset on the rim", "status": "pass", "value": platform.surface.alpha_max_deg
+                           if platform.surface.alpha_max_deg is not None else math.degrees(onset.limit_angle),
+                           "limit": math.degrees(onset.limit_angle), "unit": "deg",
+                           "detail": "a ball at rest rolls everywhere on the rim (the model's friction demand "
+                                     f"stays below mu_s = {onset.static_friction:g})"})
+        else:
+            checks.append({"check": "slide onset on the rim", "status": "fail",
+                           "value": math.degrees(onset.rim_angle), "limit": math.degrees(onset.limit_angle),
+                           "unit": "deg",
+                           "detail": f"a ball at rest slides from rho = {1e3 * onset.rim_rho:.1f} mm (centre "
+                                     f"{1e3 * onset.rim_height:.1f} mm up) where the slope reaches "
+                                     f"{math.degrees(onset.rim_angle):.1f} deg"})
+    checks.append({"check": "coil force at slide onset", "status": "pass" if onset.coil_ratio <= 1.0 else "fail",
+                   "value": onset.coil_force, "limit": onset.slide_force, "unit": "N",
+                   "detail": f"one coil fully on pulls {onset.coil_force:.3g} N at {1e3 * onset.coil_distance:.1f} mm "
+                             f"from its axis; there the ball would slide from {onset.slide_force:.3g} N "
+                             f"(friction demand {onset.coil_ratio:.2f} of mu_s N, 3-D coil law)"})
+    return checks
+
+
 @surface_app.command("check")
 def check_command(
     source: str = typer.Argument(None, help="Preset name or platform TOML file (default: --preset)."),
@@ -207,12 +236,14 @@ def check_command(
     wall_mm: float = typer.Option(2.0, "--wall", help="Shell wall thickness (mm)."),
     build_volume: str = typer.Option(",".join(f"{v:g}" for v in ULTIMAKER2_BUILD_VOLUME_MM), "--build-volume",
                                      help="Printer build volume x,y,z (mm)."),
+    rim_radius: float = typer.Option(None, "--rs", help="Rim arc radius r_s (m) instead of the platform's, e.g. "
+                                     "0.05 for the thesis's first bowl."),
     json_output: bool = typer.Option(False, "--json", help="Print the checks as JSON."),
 ) -> None:
-    """Design checks: slip limit vs alpha_max, ball vs rim curvature, build volume. Exit 1 if one fails."""
+    """Design checks: slip limit and slide onset, ball vs rim curvature, build volume. Exit 1 if one fails."""
     from magman.geometry.parts import ShellSpec
 
-    platform = config.load(source or preset)
+    platform = _platform(source or preset, rim_radius=rim_radius)
     spec = ShellSpec(wall=_wall(wall_mm))
     checks = design_checks(platform, spec, _build_volume(build_volume))
     failed = any(c["status"] == "fail" for c in checks)

@@ -37,7 +37,9 @@ class SlideOnset:
     slide_force: float  # horizontal force at which the ball would start to slide there (N)
 
 
-def _diagnose(system, states, weights, coil_mode):
+def rest_slip_ratio(system, states, weights, coil_mode=2.0):
+    """Friction demand / mu_s (N,) of balls at ``states`` (N, 5) under ``weights`` (K,), ideal effects,
+    ``coil_mode`` 2 the 3-D coil law (1 planar), one ball at a time (:func:`.episode.episode_diagnostics`)."""
     p = system.profiles
     env = system.env(0.0, weights)
     env[ex.ENV_COIL_MODE] = coil_mode if np.any(weights) else 0.0
@@ -61,7 +63,7 @@ def slide_onset(platform, samples: int = 400) -> SlideOnset:
     rho = np.linspace(min(join, profile.rho_max), profile.rho_max, samples)
     states = np.zeros((samples, 5))
     states[:, 0] = rho
-    ratios = _diagnose(system, states, np.zeros(system.coils.shape[0]), 0.0)
+    ratios = rest_slip_ratio(system, states, np.zeros(system.coils.shape[0]), 0.0)
     sliding = np.nonzero((ratios > 1.0) & (rho > join))[0]
     rim_rho = rim_angle = rim_height = None
     if len(sliding):
@@ -82,7 +84,7 @@ def slide_onset(platform, samples: int = 400) -> SlideOnset:
     states[:, 0] = system.coils[coil, 0] + distance
     states[:, 1] = system.coils[coil, 1]
     on_flat = np.hypot(states[:, 0], states[:, 1]) <= join
-    ratios = np.where(on_flat, _diagnose(system, states, weights, 2.0), 0.0)
+    ratios = np.where(on_flat, rest_slip_ratio(system, states, weights, 2.0), 0.0)
     j = int(np.argmax(ratios))
     matrix = system.coil_model.force_matrix_3d(states[j : j + 1, :2], np.array([system.coil_model.height]))[0]
     force = float(np.hypot(*(matrix[:2] @ weights)))

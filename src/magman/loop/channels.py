@@ -15,8 +15,9 @@ none for one ball (``x_est``), so one-ball logs keep their plain names.
 ``camera``   arrival, time, sequence, then x, y per detection slot (NaN where fewer balls were
              found): one row per delivered frame; rows are in the order the camera gave them
              (ball order with identities, detection order otherwise).
-``plant``    t, per ball (x, y, vx, vy, s, z): the true state, simulated plants only, at the time
-             the plant reports (end of the control period on the exact clock).
+``plant``    t, per ball (x, y, vx, vy, s, z, sliding): the true state, simulated plants only, at the
+             time the plant reports (end of the control period on the exact clock); ``sliding`` 1
+             while the ball slides (physics.md §6a), 0 while it rolls.
 ``barrier``  t, active: several balls only, whether the pair barrier shaped the allocation.
 """
 
@@ -24,7 +25,7 @@ from __future__ import annotations
 
 #: Column of ``control`` rows: per-ball quantities.
 CONTROL_BALL_COLUMNS = ("x_est", "y_est", "vx_est", "vy_est", "fx_desired", "fy_desired", "fx_applied", "fy_applied")
-PLANT_BALL_COLUMNS = ("x", "y", "vx", "vy", "s", "z")
+PLANT_BALL_COLUMNS = ("x", "y", "vx", "vy", "s", "z", "sliding")
 ESTIMATE_BALL_COLUMNS = ("x_est", "y_est", "vx_est", "vy_est")
 DETECTION_COLUMNS = ("x", "y")
 #: ``status`` when the allocator did not run (no estimate yet, or the loop switched the coils off).

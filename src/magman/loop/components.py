@@ -43,13 +43,13 @@ class PlantBlock(Block):
         How long the weights are held per step (the control period).
 
     Outputs ``plant_state`` (B, 5) and ``plant_time`` (the end of the step's period), ``escaped``
-    (B,). :meth:`centre_heights` gives the centre heights of recorded states (the run log's z
+    (B,), ``plant_sliding`` (B,) 1.0 for a ball sliding at the end of the step. :meth:`centre_heights` gives the centre heights of recorded states (the run log's z
     column) and :meth:`summary` the run's contacts, closest approach and events.
     """
 
     name = "plant"
     inputs = ("weights",)
-    outputs = ("plant_state", "plant_time", "escaped")
+    outputs = ("plant_state", "plant_time", "escaped", "plant_sliding")
 
     def __init__(self, make_simulator, period):
         self._make_simulator = make_simulator
@@ -78,7 +78,8 @@ class PlantBlock(Block):
         self._read_escaped()
 
     def initial_outputs(self):
-        return {"plant_state": self.simulator.states, "plant_time": self.simulator.t, "escaped": self.simulator.escaped}
+        return {"plant_state": self.simulator.states, "plant_time": self.simulator.t, "escaped": self.simulator.escaped,
+                "plant_sliding": self.simulator.sliding.astype(float)}
 
     def step(self, t, inputs):
         self._fresh = False
@@ -90,6 +91,7 @@ class PlantBlock(Block):
             self._read_escaped()
         published["plant_state"] = simulator.states
         published["plant_time"] = t + self._duration
+        published["plant_sliding"] = simulator.last_sliding.astype(float)
         return published
 
     def centre_heights(self, states: np.ndarray) -> np.ndarray:

@@ -18,8 +18,10 @@ from typing import Any
 import numba
 import numpy as np
 
-from .channels import (BARRIER_COLUMNS, camera_columns, coil_columns, control_columns, estimate_columns, plant_columns,
-                       status_code)
+from .channels import (BARRIER_COLUMNS, PLANT_BALL_COLUMNS, camera_columns, coil_columns, control_columns,
+                       estimate_columns, plant_columns, status_code)
+
+PLANT_WIDTH = len(PLANT_BALL_COLUMNS)  # columns per ball of a plant row
 
 
 class Table:
@@ -115,15 +117,16 @@ def _write_control(control, row, t, positions, velocities, desired, applied, sta
 
 
 @numba.njit(cache=True)
-def _write_plant(plant, row, t, state):
-    """A plant row: t, then (x, y, vx, vy, s, z) per ball (z filled later, in batches)."""
+def _write_plant(plant, row, t, state, sliding):
+    """A plant row: t, then (x, y, vx, vy, s, z, sliding) per ball (z filled later, in batches)."""
     plant[row, 0] = t
     column = 1
-    for b in range(min(state.shape[0], (plant.shape[1] - 1) // 6)):
+    for b in range(min(state.shape[0], (plant.shape[1] - 1) // PLANT_WIDTH)):
         for q in range(5):
             plant[row, column + q] = state[b, q]
         plant[row, column + 5] = np.nan
-        column += 6
+        plant[row, column + 6] = sliding[b] if b < sliding.shape[0] else 0.0
+        column += PLANT_WIDTH
 
 
 class LoopRecorder:
@@ -189,12 +192,14 @@ class LoopRecorder:
         self._no_measurement = Measurement(-1, np.nan, np.nan, np.full((B, 2), np.nan))
         self._no_estimate = Estimate.unknown(B)
         self._nan_forces = np.full((B, 2), np.nan)
+        self._rolling = np.zeros(B)  # the plant's sliding flags when it publishes none
         self._no_excitation = np.full(self.coil_count, np.nan)
         self._heights_done = 0
         if self.plant is not None and initial_board is not None and "plant_state" in initial_board:
             plant = tables["plant"]
             index = plant.next_index()
-            _write_plant(plant.data, index, t0, np.asarray(initial_board["plant_state"], dtype=float))
+            _write_plant(plant.data, index, t0, np.asarray(initial_board["plant_state"], dtype=float),
+                         np.asarray(initial_board.get("plant_sliding", self._rolling), dtype=float))
 
     # --- one control step ---------------------------------------------------------------------------------
     def record(self, t: float, board: dict) -> None:
@@ -221,7 +226,8 @@ class LoopRecorder:
         if self.plant is not None:
             plant = tables["plant"]
             index = plant.next_index()  # first: growing replaces plant.data
-            _write_plant(plant.data, index, board["plant_time"], board["plant_state"])
+            _write_plant(plant.data, index, board["plant_time"], board["plant_state"],
+                         board.get("plant_sliding", self._rolling))
         for name in self.watched:
             other = board[f"estimate_{name}"]
             line = tables[f"estimate_{name}"].row()
@@ -250,7 +256,7 @@ class LoopRecorder:
         start, end = self._heights_done, table.count
         if end > start:
             B = self.ball_count
-            block = table.data[start:end, 1:].reshape(end - start, B, 6)
+            block = table.data[start:end, 1:].reshape(end - start, B, PLANT_WIDTH)
             block[:, :, 5] = self.plant.centre_heights(block[:, :, :5])
         self._heights_done = end
 

@@ -1,0 +1,65 @@
+"""The no-slip cap of the allocation against the plant's own friction demand (physics.md §6a)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from magman import config
+from magman.actuation import Allocator
+from magman.dynamics.onset import rest_slip_ratio
+from magman.dynamics.system import PackedSystem
+
+
+def smooth_platform(mu_s=0.06):
+    return config.replace(config.load("filip2015"), plant={"static_friction": mu_s, "kinetic_friction": 0.8 * mu_s})
+
+
+def demand(platform, position, w):
+    """Friction demand / mu_s of a ball at rest at ``position`` under ``w``, 3-D coil law (the realistic plant's)."""
+    system = PackedSystem.build(platform, 1, plant="ideal")
+    state = np.zeros((1, 5))
+    state[0, :2] = position
+    return float(rest_slip_ratio(system, state, np.asarray(w, dtype=float), 2.0)[0])
+
+
+@pytest.mark.parametrize("position, force", [((0.02, 0.0125), (0.4, 0.0)), ((-0.01, 0.03), (-0.2, -0.35)),
+                                             ((0.0, 0.0), (0.0, 0.5))])
+def test_the_cap_keeps_the_ball_rolling_and_says_so(position, force):
+    platform = smooth_platform()
+    free = Allocator(platform, 1).solve([position], [force])
+    capped = Allocator(platform, 1, no_slip=True).solve([position], [force])
+    assert free.ok and demand(platform, position, free.w) > 1.0  # uncapped, this request makes the ball slide
+    assert capped.status == "slip-capped"
+    ratio = demand(platform, position, capped.w)
+    margin = platform.allocation.no_slip_margin
+    assert ratio <= margin * 1.02  # within the limit, the margin kept to the fixed point's accuracy
+    assert ratio >= 0.8 * margin  # and not far below it: the cap gives what friction allows
+    # the capped force points where the request did
+    direction = np.asarray(force) / np.linalg.norm(force)
+    applied = capped.force[0]
+    assert applied @ direction / np.linalg.norm(applied) > 0.95
+
+
+def test_a_request_friction_can_carry_is_left_alone():
+    platform = smooth_platform(0.3)
+    request = ([0.02, 0.0125], [0.3, 0.0])
+    free = Allocator(platform, 1).solve(*[[v] for v in request])
+    capped = Allocator(platform, 1, no_slip=True).solve(*[[v] for v in request])
+    assert capped.status == free.status == "optimal"
+    np.testing.assert_allclose(capped.w, free.w)
+
+
+def test_the_control_stack_takes_the_switch_from_the_platform():
+    from magman.control import PID  # noqa: F401 (the stack's import path)
+    from magman.loop.stack import control_blocks
+
+    class Hold:
+        def __call__(self, *args, **kwargs):
+            return np.zeros(2)
+
+    for switch in (True, False):
+        platform = config.replace(config.load("filip2015"), allocation={"no_slip_cap": switch})
+        blocks = control_blocks(platform, Hold())
+        allocator = [b for b in blocks if b.name == "allocator"][0].allocator
+        assert (allocator.no_slip is not None) == switch
