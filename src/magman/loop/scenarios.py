@@ -10,6 +10,7 @@
 ``sync2``              two balls on perpendicular axes, a quarter period apart (thesis §5.7)
 ``sync3``              three balls on axes 60 deg apart, a third of a period apart
 ``swap``               two balls exchange their positions without touching
+``identify``           excite one ball informatively on the flat for plant identification (``magman identify``)
 =====================  ===========================================================================
 
 A :class:`Scenario` builds a :class:`Task` (the controller and the start) from the nominal
@@ -212,6 +213,13 @@ def _apex(platform, rng) -> Task:
                 settle_time=0.0)
 
 
+def _identify(platform, rng) -> Task:
+    from magman.control.excitation import ExcitationController
+
+    controller = ExcitationController(platform, seed=int(rng.integers(0, 2**31)))
+    return Task(controller, _at_rest(random_flat_point(platform, rng, 0.3)), "identification")
+
+
 # --------------------------------------------------------------------------- several balls
 def multiball_platform(platform, ball_count: int):
     """``platform`` with ``ball_count`` balls and the multi-ball rates (35 / 210 / 1050 Hz)."""
@@ -305,6 +313,8 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("track-eight", "follow a figure eight (35 mm, period 5 s)", 20.0, _track(_eight)),
         Scenario("apex", f"launch the ball up the rim to a {1e3 * APEX_HEIGHT:.0f} mm apex, {APEX_SHOTS} shots", 30.0,
                  _apex),
+        Scenario("identify", "excite the ball on the flat for identification (steps, random force, coasting)",
+                 60.0, _identify),
         # The sync patterns' fly-bys (pairs >= 50 mm apart at up to 0.3-0.4 m/s relative speed, both balls
         # pulled toward the centre on the rim) meet the exponential barrier condition unaided for lam >= 8, so
         # at 12 the barrier stays idle on the pattern and acts only on real conflicts.
