@@ -19,6 +19,7 @@ COMMAND_MODULES = [
     "magman.cli.study_cmd",
     "magman.cli.runtime_cmd",
     "magman.cli.demo_cmd",
+    "magman.cli.identify_cmd",
 ]
 
 

@@ -116,7 +116,8 @@ def read_csv(path: str | Path, platform) -> MeasuredLog:
             values.append(value)
         t[n] = values[0]
         if n and not t[n] > t[n - 1]:
-            raise LogError(f"{shown}: row {line}, column t: {t[n]!r} s does not increase (previous {t[n - 1]!r} s)")
+            raise LogError(f"{shown}: row {line}, column t: {float(t[n])!r} s does not increase "
+                           f"(previous {float(t[n - 1])!r} s)")
         x, y = values[1], values[2]
         if math.isnan(x) != math.isnan(y):
             column = "y" if math.isnan(y) else "x"
