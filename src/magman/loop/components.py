@@ -324,6 +324,13 @@ class ControllerBlock(Block):
         self.controller.reset()
         self._force[:] = 0.0
 
+    def use_controller(self, controller) -> None:
+        """Drive the same balls with another controller from the next step (call between steps)."""
+        if int(getattr(controller, "ball_count", 1)) != self.ball_count:
+            raise ValueError(f"controller for {getattr(controller, 'ball_count', 1)} balls, block has {self.ball_count}")
+        self.controller = controller
+        self._update_into = getattr(controller, "update_into", None) if self.ball_count == 1 else None
+
     def initial_outputs(self):
         return {"force_desired": np.zeros((self.ball_count, 2))}
 

@@ -1,0 +1,107 @@
+"""The camera image the page shows: rendered frames in simulation and replay, the real frames on hardware.
+
+The image is made when a page asks for it (at most :data:`FRAME_RATE` new images per second for all
+pages together; pages asking in between get the cached JPEG), in the server's thread, never in the
+loop's. On it: each detection of the newest frame (circle) and each estimate (cross), projected with
+the camera model onto the ball-centre surface's height.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import cv2
+import numpy as np
+
+#: New camera images per second at most (rendering a 640 x 480 frame takes ~25 ms of CPU).
+FRAME_RATE = 4.0
+DETECTION_COLOUR = (40, 200, 40)  # BGR
+ESTIMATE_COLOUR = (30, 120, 255)
+
+
+class FrameKeeper:
+    """Wraps a frame locator (``locate(image) -> centres``) and keeps the newest real image it saw."""
+
+    def __init__(self, locate: Any):
+        self.locate = locate
+        self.image: np.ndarray | None = None
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        self.image = image
+        return self.locate(image)
+
+
+class CameraView:
+    """Images for the page from a state snapshot (``plant`` rows rendered) or from a :class:`FrameKeeper`."""
+
+    def __init__(self, platform: Any, camera: Any = None, keeper: FrameKeeper | None = None):
+        from magman.geometry import centre_profile
+        from magman.vision import CameraModel
+
+        self.platform = platform
+        self.camera = camera if camera is not None else CameraModel.from_config(platform.camera)
+        self.keeper = keeper
+        self.profile = centre_profile(platform.surface, platform.ball.radius)
+        self._lock = threading.Lock()
+        self._made = -1.0
+        self._jpeg: bytes | None = None
+        self._raw: np.ndarray | None = None
+
+    def _centres(self, xy: Any) -> np.ndarray:
+        xy = np.asarray([row[:2] for row in xy if row[0] is not None and np.isfinite(row[0]) and
+                         np.isfinite(row[1])], dtype=float).reshape(-1, 2)
+        z = self.profile.height_xy(xy) if len(xy) else np.zeros(0)
+        return np.column_stack([xy, z])
+
+    def raw(self, state: dict | None) -> np.ndarray:
+        """The bare image (BGR) for ``state``: the real camera's newest frame, else a rendered one."""
+        if self.keeper is not None and self.keeper.image is not None:
+            image = self.keeper.image
+            return image if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+        from magman.vision import render_frame
+
+        rows = (state or {}).get("plant") or []
+        centres = self._centres(rows) if rows else np.zeros((0, 3))
+        colours = [ball.color for ball in self.platform.balls][:len(centres)] or None
+        if len(centres) == 0:
+            centres = np.zeros((0, 3))
+        return render_frame(self.camera, self.platform.surface, centres, colours,
+                            ball_radius=self.platform.ball.radius, noise=1.0).image
+
+    def annotated(self, state: dict | None) -> np.ndarray:
+        image = self.raw(state).copy()
+        if not state:
+            return image
+        scale = max(1, image.shape[1] // 320)
+        for row in self._centres(state.get("meas") or []):
+            u, v = self.camera.project(row[None])[0]
+            radius = float(self.camera.sphere_pixel_radius(row[None], self.platform.ball.radius)[0])
+            cv2.circle(image, (int(round(u)), int(round(v))), int(round(radius)) + 3, DETECTION_COLOUR, scale,
+                       cv2.LINE_AA)
+        for row in self._centres([e[:2] for e in state.get("est") or []]):
+            u, v = self.camera.project(row[None])[0]
+            p, s = (int(round(u)), int(round(v))), 6 * scale
+            cv2.line(image, (p[0] - s, p[1]), (p[0] + s, p[1]), ESTIMATE_COLOUR, scale, cv2.LINE_AA)
+            cv2.line(image, (p[0], p[1] - s), (p[0], p[1] + s), ESTIMATE_COLOUR, scale, cv2.LINE_AA)
+        return image
+
+    def jpeg(self, state: dict | None, *, annotate: bool = True) -> bytes:
+        """The page's JPEG, remade at most :data:`FRAME_RATE` times per second."""
+        with self._lock:
+            now = time.monotonic()
+            if self._jpeg is not None and annotate and now - self._made < 1.0 / FRAME_RATE:
+                return self._jpeg
+            image = self.annotated(state) if annotate else self.raw(state)
+            ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])
+            data = encoded.tobytes()
+            if annotate:
+                self._jpeg, self._made = data, now
+            else:
+                self._raw = image
+            return data
+
+    def last_raw(self, state: dict | None) -> np.ndarray:
+        """The bare image the calibration works on (the one last shown unannotated, else a new one)."""
+        return self._raw if self._raw is not None else self.raw(state)
