@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "magman.cli.loop_cmd",
     "magman.cli.study_cmd",
     "magman.cli.runtime_cmd",
+    "magman.cli.dashboard_cmd",
     "magman.cli.demo_cmd",
 ]
 

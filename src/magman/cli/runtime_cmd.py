@@ -56,6 +56,10 @@ def run_command(
     realtime: bool = typer.Option(False, "--realtime", help="Ask for SCHED_FIFO priority and locked memory "
                                   "(needs privileges; reported in the metrics)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
+    dashboard: bool = typer.Option(False, "--dashboard", help="Serve the live page while the run goes "
+                                   "(magman dashboard's page: watch, steer, all coils off)."),
+    dashboard_host: str = typer.Option("127.0.0.1", "--dashboard-host", help="Address of the page's server."),
+    dashboard_port: int = typer.Option(8050, "--dashboard-port", help="TCP port of the page's server."),
 ) -> None:
     """Run a task on the wall clock: supervised (coils off on any fault), logged to a run folder."""
     from magman.io import RunLog
@@ -99,7 +103,10 @@ def run_command(
         built = runtime_app.build(task, coils=coils, camera=camera, platform=platform, seed=seed,
                                   estimator=estimator, mismatch=mismatch, log=log, limits=limits, spin=spin,
                                   reply_timeout=reply_timeout, realtime_priority=realtime)
-        result = built.loop.run(duration)
+        if dashboard:
+            result = _run_with_dashboard(built, task, duration, dashboard_host, dashboard_port)
+        else:
+            result = built.loop.run(duration)
         log.flush()
         metrics = dict(result.metrics)
         metrics.update(runtime_app.task_metrics(built, log.folder, result))
@@ -123,6 +130,31 @@ def run_command(
                           "--frame-timeout PERIODS tolerates longer gaps in a simulation")
     if result.cause not in (None, "signal"):
         raise SystemExit(1)  # (typer.Exit's status is lost by main() in non-standalone mode)
+
+
+def _run_with_dashboard(built: Any, task: str, duration: float, host: str, port: int) -> Any:
+    """The run with the dashboard's blocks attached and its page served until the run ends."""
+    from magman.dashboard import Hub
+    from magman.dashboard.frames import FrameKeeper
+    from magman.dashboard.live import attach
+
+    from .dashboard_cmd import start_server
+
+    hub = Hub(mode="run", host=host)
+    keeper = None
+    for block in built.loop.blocks:
+        capture = getattr(block, "capture", None)
+        if capture is not None:  # a real camera: the page shows its frames
+            keeper = capture.locate = FrameKeeper(capture.locate)
+    attached = attach(built.loop, hub.buffer, task=task, ball_count=built.task.ball_count)
+    built.loop = attached.executor
+    hub.attach_run(attached, built.platform, task, keeper)
+    server = start_server(hub, host, port)
+    console.print(f"dashboard at {server.url}" + (f"?token={hub.token}" if hub.token else ""))
+    try:
+        return attached.executor.run(duration)
+    finally:
+        server.stop()
 
 
 def with_control_rate(platform: Any, rate: float, *, serial: bool) -> Any:
@@ -169,6 +201,10 @@ def replay_command(
                                         "run's)."),
     out: Path | None = typer.Option(None, "--out", help="Where to write the replay's run folder (default --root)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
+    dashboard: bool = typer.Option(False, "--dashboard", help="Then serve the replay on the page (time slider, "
+                                   "play/pause, speed) until Ctrl-C."),
+    dashboard_host: str = typer.Option("127.0.0.1", "--dashboard-host", help="Address of the page's server."),
+    dashboard_port: int = typer.Option(8050, "--dashboard-port", help="TCP port of the page's server."),
 ) -> None:
     """Re-run estimator and controller on a run's logged measurements; writes a replay run folder."""
     from magman.io import RunLog, open_run, resolve_run
@@ -199,6 +235,14 @@ def replay_command(
                  "replay_velocity_error_rms": "m/s", "estimate_difference_max": "m"}
         print_table(f"replay of {source.folder.name}", [(k, v, units.get(k, ""))
                                                         for k, v in metrics.items() if k != "replay_of"])
+    if dashboard:
+        from magman.dashboard import Hub
+
+        from .dashboard_cmd import serve_until_interrupted, start_server
+
+        hub = Hub(mode="replay", host=dashboard_host)
+        hub.open_replay(open_run(folder))
+        serve_until_interrupted(start_server(hub, dashboard_host, dashboard_port), f"replay of {source.folder.name}")
 
 
 @runs_app.command("list")

@@ -213,6 +213,7 @@ class Hub:
             message.update(running=False, ended=None, replay=self.playback.status(), run=self.replay_name)
         message["path"] = None if steering is None or steering.path is None else steering.path.tolist()
         message["gains"] = None if steering is None else steering.current_gains()
+        message["geometry"] = self.geometry()
         return sanitize(message)
 
     def geometry(self) -> dict:
@@ -360,6 +361,10 @@ def create_app(hub: Hub):
     @app.get("/")
     def index():
         return FileResponse(static_dir() / "index.html", media_type="text/html")
+
+    @app.get("/favicon.ico")
+    def favicon():
+        return Response(status_code=204)
 
     @app.get("/api/info")
     def info():
