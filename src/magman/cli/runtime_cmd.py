@@ -72,6 +72,10 @@ def run_command(
     realtime: bool = typer.Option(False, "--realtime", help="Ask for SCHED_FIFO priority and locked memory "
                                   "(needs privileges; reported in the metrics)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
+    dashboard: bool = typer.Option(False, "--dashboard", help="Serve the live page while the run goes "
+                                   "(magman dashboard's page: watch, steer, all coils off)."),
+    dashboard_host: str = typer.Option("127.0.0.1", "--dashboard-host", help="Address of the page's server."),
+    dashboard_port: int = typer.Option(8050, "--dashboard-port", help="TCP port of the page's server."),
 ) -> None:
     """Run a task on the wall clock: supervised (coils off on any fault), logged to a run folder."""
     from magman.io import default_root
@@ -124,7 +128,8 @@ def run_command(
     try:
         result, metrics, folder, task_spec = _run_logged(out, task, platform, meta, limits, coils=coils, camera=camera,
                                               seed=seed, estimator=estimator, mismatch=mismatch, spin=spin,
-                                              reply_timeout=reply_timeout, realtime=realtime, duration=duration)
+                                              reply_timeout=reply_timeout, realtime=realtime, duration=duration,
+                                              dashboard=(dashboard_host, dashboard_port) if dashboard else None)
     except KeyboardInterrupt:
         console.print("interrupted (the run folder records it)")
         return
@@ -172,13 +177,17 @@ def _run_logged(out: Path | None, task: str, platform: Any, meta: dict[str, Any]
     from magman.runtime import app as runtime_app
 
     realtime = options.pop("realtime")
+    dashboard = options.pop("dashboard")
     with RunLog.create(out, name=f"run-{task}", platform=platform, meta=meta) as log:
         built = runtime_app.build(task, platform=platform, log=log, limits=limits, realtime_priority=realtime,
                                   **options)
-        from .live import LiveStatus
+        if dashboard is not None:
+            result = _run_with_dashboard(built, task, duration, *dashboard)
+        else:
+            from .live import LiveStatus
 
-        with LiveStatus(built.loop, duration):
-            result = built.loop.run(duration)
+            with LiveStatus(built.loop, duration):
+                result = built.loop.run(duration)
         log.flush()
         metrics = dict(result.metrics)
         metrics.update(runtime_app.task_metrics(built, log.folder, result))
@@ -188,6 +197,31 @@ def _run_logged(out: Path | None, task: str, platform: Any, meta: dict[str, Any]
         if result.cause == "signal":
             log.close("interrupted", result.message)
         return result, metrics, log.folder, built.task
+
+
+def _run_with_dashboard(built: Any, task: str, duration: float, host: str, port: int) -> Any:
+    """The run with the dashboard's blocks attached and its page served until the run ends."""
+    from magman.dashboard import Hub
+    from magman.dashboard.frames import FrameKeeper
+    from magman.dashboard.live import attach
+
+    from .dashboard_cmd import start_server
+
+    hub = Hub(mode="run", host=host)
+    keeper = None
+    for block in built.loop.blocks:
+        capture = getattr(block, "capture", None)
+        if capture is not None:  # a real camera: the page shows its frames
+            keeper = capture.locate = FrameKeeper(capture.locate)
+    attached = attach(built.loop, hub.buffer, task=task, ball_count=built.task.ball_count)
+    built.loop = attached.executor
+    hub.attach_run(attached, built.platform, task, keeper)
+    server = start_server(hub, host, port)
+    console.print(f"dashboard at {server.url}" + (f"?token={hub.token}" if hub.token else ""))
+    try:
+        return attached.executor.run(duration)
+    finally:
+        server.stop()
 
 
 def with_control_rate(platform: Any, rate: float, *, serial: bool) -> Any:
@@ -235,6 +269,10 @@ def replay_command(
                                         "run's)."),
     out: Path | None = typer.Option(None, "--out", help="Where to write the replay's run folder (default --root)."),
     json_output: bool = typer.Option(False, "--json", help="Print the metrics as JSON."),
+    dashboard: bool = typer.Option(False, "--dashboard", help="Then serve the replay on the page (time slider, "
+                                   "play/pause, speed) until Ctrl-C."),
+    dashboard_host: str = typer.Option("127.0.0.1", "--dashboard-host", help="Address of the page's server."),
+    dashboard_port: int = typer.Option(8050, "--dashboard-port", help="TCP port of the page's server."),
 ) -> None:
     """Re-run estimator and controller on a run's logged measurements; writes a replay run folder."""
     from magman.io import RunLog, open_run, resolve_run
@@ -263,6 +301,14 @@ def replay_command(
         shown = {k: v for k, v in metrics.items() if k not in ("replay_of", "run_folder")}
         print_metrics(f"replay of {source.folder.name}", shown, every=True)
         console.print(f"run folder: {folder}")
+    if dashboard:
+        from magman.dashboard import Hub
+
+        from .dashboard_cmd import serve_until_interrupted, start_server
+
+        hub = Hub(mode="replay", host=dashboard_host)
+        hub.open_replay(open_run(folder))
+        serve_until_interrupted(start_server(hub, dashboard_host, dashboard_port), f"replay of {source.folder.name}")
 
 
 @runs_app.command("list")
