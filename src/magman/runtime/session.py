@@ -388,7 +388,7 @@ class WallClockExecutor:
                 "realtime_priority": self.loop.priority_raised,
                 "memory_locked": self.loop.memory_locked,
                 **{f"timing_{key}": value for key, value in timing.as_dict().items()},
-                **supervisor.link_metrics(self.driver.link_counts()),
+                **supervisor.link_metrics(getattr(self.driver, "link_counts", dict)()),
             },
         )
         if self.log is not None:
