@@ -85,6 +85,9 @@ def run_command(
         task = bar.add_task(spec.name, total=None, rate="")
 
         def progress(done: int, total: int) -> None:
+            if bar.tasks[0].total is None:  # the episodes of earlier sessions do not count into the rate
+                bar.reset(task, total=total, completed=done, rate="")
+                return
             speed = bar.tasks[0].speed
             bar.update(task, completed=done, total=total, rate=f"{speed:.2f} ep/s" if speed else "")
 

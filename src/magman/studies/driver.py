@@ -39,8 +39,8 @@ from .spec import StudySpec
 from .store import StudyFolder
 from .worker import run_batch
 
-#: Work per task (s): at least about 0.5 s, so the engine's cost stays in the per-mille.
-BATCH_SECONDS = 1.0
+#: Work per task (s): at least about 0.5 s, so that the engine's cost per episode stays small.
+BATCH_SECONDS = 2.0
 #: Batches submitted per worker at any time.
 IN_FLIGHT_PER_WORKER = 2
 #: Rows are written at least this often (s); a killed driver re-runs at most this much work.
@@ -151,7 +151,9 @@ def run_study(spec: StudySpec, spec_text: str, out: Path, *, local: int | None =
             progress(already + summary.ran, total)
 
     try:
-        if local == 0 and client is None:
+        if remaining == 0:
+            pass  # nothing to run: no cluster started
+        elif local == 0 and client is None:
             summary.workers = 1
             while batch := _batches(todo, sizer.size(remaining, 1)):
                 summary.batch_sizes.append(len(batch))
