@@ -58,6 +58,7 @@ def simulate_scenario(
     estimator: str | None = None,
     vision: bool = False,
     save: bool = True,
+    controller: str | None = None,
 ) -> dict[str, Any]:
     """Run one scenario, write its run folder, print the metrics; returns the metrics."""
     from magman.io import RunLog
@@ -73,7 +74,7 @@ def simulate_scenario(
     if duration is not None and not duration > 0:
         raise MagmanError(f"--duration = {duration}: must be > 0 s")
     preset = preset or scenario.preset
-    platform = config.load(preset)
+    platform = with_controller(config.load(preset), controller)
     # With the renderer and detector in the loop the measurement noise is the detector's own.
     base = PlantMismatch(noise=0.0) if vision else scenario.mismatch
     mismatch = parse_plant_options(plant or [], base)
@@ -100,6 +101,20 @@ def simulate_scenario(
         if folder is not None:
             console.print(f"run folder: {folder}")
     return metrics
+
+
+#: ``--controller`` settings: the platform's [controller] section they stand for.
+CONTROLLERS = {"thesis": {"gains": "thesis", "oscillation": "thesis"},
+               "tuned": {"gains": "tuned", "oscillation": "energy"}}
+
+
+def with_controller(platform, controller: str | None):
+    """``platform`` with the [controller] section of ``--controller`` (None keeps the platform's own)."""
+    if controller is None:
+        return platform
+    if controller not in CONTROLLERS:
+        raise MagmanError(f"--controller = {controller!r}: allowed {', '.join(CONTROLLERS)}")
+    return config.replace(platform, controller=CONTROLLERS[controller])
 
 
 def _summary_figure(result, scenario, preset: str, seed: int):
@@ -140,9 +155,12 @@ def _register(name: str, summary: str, default_preset: str, default_duration: fl
         vision: bool = typer.Option(False, "--vision",
                                     help="Render frames and run the real detector in the loop (slow; noise "
                                          "defaults to 0)."),
+        controller: str | None = typer.Option(None, "--controller",
+                                              help="thesis (Tab. 5.1 PID gains, the thesis's natural-oscillation "
+                                                   "push) or tuned; default the platform's [controller] section."),
     ) -> None:
         simulate_scenario(name, preset=preset, duration=duration, seed=seed, plant=plant, out=out,
-                          json_output=json_output, estimator=estimator, vision=vision)
+                          json_output=json_output, estimator=estimator, vision=vision, controller=controller)
 
     command.__doc__ = f"Closed loop: {summary}. Writes a run folder (signals, config, metrics.json, summary.png)."
     simulate_app.command(name)(command)

@@ -256,6 +256,20 @@ class Plant(_Frozen):
     seed: integer(0, 2**63 - 1) = 0
 
 
+class Controller(_Frozen):
+    """Which controller settings the one-ball scenarios use.
+
+    ``gains``: ``tuned`` (default: the bandwidth-designed PIDs of the oscillation tasks, 10 rad/s
+    cross axis, 6 rad/s along the axis of the reference tracking) or ``thesis`` (the thesis's
+    Tab. 5.1 gains K_P 0.065 N/pitch, K_I 0.025, K_D 0.015, N 30, |F| <= 0.2 N, scaled by m / 110 g).
+    ``oscillation``: ``energy`` (default: the energy pump of ``oscillate-natural``) or ``thesis``
+    (the thesis's constant push sign(v) F_m, F_m = 0.025 N).
+    """
+
+    gains: Literal["tuned", "thesis"] = "tuned"
+    oscillation: Literal["energy", "thesis"] = "energy"
+
+
 class Platform(_Frozen):
     """A whole platform: what the controller and the simulator both need to know."""
 
@@ -267,6 +281,7 @@ class Platform(_Frozen):
     camera: Camera = Camera()
     rates: Rates = Rates()
     plant: Plant = Plant()
+    controller: Controller = Controller()
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Platform:

@@ -30,6 +30,11 @@ from magman.loop.camera import hermite_integral
 
 from .windows import Windows
 
+#: Run the engine's parallel lone-ball kernel (2 threads) instead of the serial one. Off by default:
+#: on a shared machine the parallel kernel's threads wait for each other and one call of a few hundred
+#: episodes x 4 steps took 3-40x longer than the serial kernel (measured under a load of 10 on 2 cores).
+PARALLEL = False
+
 
 @dataclass(frozen=True)
 class Variant:
@@ -73,7 +78,7 @@ def simulate_variants(windows: Windows, variants: list[Variant], ticks: int | No
         for j in range(ticks):
             result = run_fixed_step(states, active, touching, j * windows.tick, dt, steps, 1, ball, profiles, bumps,
                                     env, coils, np.ascontiguousarray(weights[j]), record_contact=False,
-                                    parallel=False)
+                                    parallel=PARALLEL)
             trajectory[1 + j * steps: 1 + (j + 1) * steps] = result["states"][1:, :, 0, :4]
         for slot, v in enumerate(members):
             out[v] = trajectory[:, slot * W:(slot + 1) * W]

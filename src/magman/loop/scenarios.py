@@ -162,11 +162,20 @@ def cross_axis_gains(platform, bandwidth: float = CROSS_BANDWIDTH):
     return PIDGains.from_bandwidth(inertance, bandwidth, damping=0.8, drag=platform.plant.viscous_drag)
 
 
+def task_gains(platform, bandwidth: float = CROSS_BANDWIDTH):
+    """The oscillation tasks' PID gains: ``cross_axis_gains`` or, with ``[controller] gains = "thesis"``, Tab. 5.1."""
+    if platform.controller.gains == "thesis":
+        from magman.control import PIDGains
+
+        return PIDGains.thesis(platform)
+    return cross_axis_gains(platform, bandwidth)
+
+
 def _oscillate_reference(platform, rng) -> Task:
     from magman.control.oscillation import ReferenceOscillation
 
-    controller = ReferenceOscillation(platform, TARGET_SPEED, 0.0, gains=cross_axis_gains(platform, ALONG_BANDWIDTH),
-                                      cross_gains=cross_axis_gains(platform))
+    controller = ReferenceOscillation(platform, TARGET_SPEED, 0.0, gains=task_gains(platform, ALONG_BANDWIDTH),
+                                      cross_gains=task_gains(platform))
     return Task(controller, _at_rest(random_flat_point(platform, rng)), "oscillation", 0.0, TARGET_SPEED,
                 settle_time=6.0)
 
@@ -174,7 +183,8 @@ def _oscillate_reference(platform, rng) -> Task:
 def _oscillate_natural(platform, rng) -> Task:
     from magman.control.oscillation import NaturalOscillation
 
-    controller = NaturalOscillation(platform, TARGET_SPEED, 0.0, cross_gains=cross_axis_gains(platform))
+    controller = NaturalOscillation(platform, TARGET_SPEED, 0.0, cross_gains=task_gains(platform),
+                                    mode=platform.controller.oscillation)
     return Task(controller, _at_rest(random_flat_point(platform, rng)), "oscillation", 0.0, TARGET_SPEED,
                 settle_time=6.0)
 
