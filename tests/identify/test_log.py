@@ -32,7 +32,7 @@ def test_csv_round_trip(tmp_path, platform):
     header = path.read_text().splitlines()[0]
     assert header == "t,x,y," + ",".join(f"i{k}" for k in range(16))
     back = read_csv(path, platform)
-    assert np.array_equal(back.t, log.t)
+    assert np.allclose(back.t, log.t, rtol=0, atol=1e-12)
     assert np.array_equal(back.currents, log.currents)
     assert np.array_equal(back.arrival, log.arrival)
     assert np.array_equal(back.positions, log.positions)
@@ -95,3 +95,16 @@ def test_parameters_apply_and_tilt_components(platform):
     assert current_values(changed, ("tilt_x", "tilt_y")) == pytest.approx([0.0, -0.3], abs=1e-12)
     with pytest.raises(MagmanError):
         resolve_fit([""])
+
+
+def test_missed_ticks_hold_the_previous_currents(tmp_path, platform):
+    log = _log(platform)
+    keep = np.ones(len(log.t), dtype=bool)
+    keep[[12, 13, 40]] = False  # ticks a loaded wall clock skipped
+    gappy = MeasuredLog(platform, log.t[keep], log.currents[keep], log.arrival, log.positions)
+    back = read_csv(write_csv(gappy, tmp_path / "gappy.csv"), platform)
+    assert np.allclose(back.t, log.t, atol=1e-12)
+    expected = log.currents.copy()
+    expected[[12, 13]] = log.currents[11]
+    expected[40] = log.currents[39]
+    assert np.array_equal(back.currents, expected)

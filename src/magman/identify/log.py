@@ -138,19 +138,22 @@ def read_csv(path: str | Path, platform) -> MeasuredLog:
         raise LogError(f"{shown}: {len(measured)} rows with x, y; a log needs measurements")
     index = np.array([m[0] for m in measured])
     positions = np.array([[m[1], m[2]] for m in measured])
-    _check_ticks(t, shown)
-    return MeasuredLog(platform, t, currents, t[index].copy(), positions, source=shown)
+    grid, held = uniform_ticks(t, currents)
+    return MeasuredLog(platform, grid, held, t[index].copy(), positions, source=shown)
 
 
-def _check_ticks(t: np.ndarray, source: str) -> None:
-    """The model holds the currents per tick with one step: the ticks must be (nearly) uniform."""
-    steps = np.diff(t)
-    tick = float(np.median(steps))
-    bad = np.nonzero(np.abs(steps - tick) > 0.25 * tick)[0]
-    if len(bad):
-        n = int(bad[0])
-        raise LogError(f"{source}: row {n + 3}, column t: tick spacing {steps[n]:.6g} s differs from the median "
-                       f"{tick:.6g} s by more than 25 % (one row per control tick expected)")
+def uniform_ticks(t: np.ndarray, currents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The currents on a uniform grid of the median tick from t[0], each held from its row until the next.
+
+    The model steps whole control ticks; a log of the wall clock misses ticks under load (the
+    previous currents then stayed on the coils) and jitters. Zero-order hold onto the grid keeps
+    what the coils carried.
+    """
+    tick = float(np.median(np.diff(t)))
+    count = int(np.floor((t[-1] - t[0]) / tick + 1e-6)) + 1
+    grid = t[0] + tick * np.arange(count)
+    rows = np.clip(np.searchsorted(t, grid + 1e-6 * tick, side="right") - 1, 0, len(t) - 1)
+    return grid, currents[rows]
 
 
 def write_csv(log: MeasuredLog, path: str | Path) -> Path:
@@ -209,8 +212,8 @@ def from_run(run) -> MeasuredLog:
     if plant is not None and "x" in plant and len(plant["t"]):
         truth = {"t": np.asarray(plant["t"]),
                  "states": np.column_stack([plant[c] for c in ("x", "y", "vx", "vy", "s")])}
-    _check_ticks(t, where)
-    return MeasuredLog(platform, t, currents, arrival[found], positions[found], source=where, truth=truth)
+    grid, held = uniform_ticks(t, currents)
+    return MeasuredLog(platform, grid, held, arrival[found], positions[found], source=where, truth=truth)
 
 
 def load_logs(runs=(), csv_files=(), *, preset: str | None = None, root=None) -> list[MeasuredLog]:
