@@ -69,6 +69,7 @@ def simulate_scenario(
     vision: bool = False,
     save: bool = True,
     stack: list[str] | None = None,
+    controller: str | None = None,
 ) -> dict[str, Any]:
     """Run one scenario, write its run folder, print the metrics; returns the metrics."""
     from magman.io import RunLog, default_root
@@ -85,7 +86,7 @@ def simulate_scenario(
     if duration is not None and not duration > 0:
         raise MagmanError(f"--duration = {duration}: must be > 0 s")
     preset = preset or scenario.preset
-    platform = config.load(preset)
+    platform = with_controller(config.load(preset), controller)
     from .validation import check_simulation_size, loop_log_bytes
 
     planned = duration if duration is not None else scenario.duration
@@ -137,6 +138,20 @@ def _finite(columns: dict) -> bool:
     return all(bool(np.all(np.isfinite(values))) for values in columns.values())
 
 
+#: ``--controller`` settings: the platform's [controller] section they stand for.
+CONTROLLERS = {"thesis": {"gains": "thesis", "oscillation": "thesis"},
+               "tuned": {"gains": "tuned", "oscillation": "energy"}}
+
+
+def with_controller(platform, controller: str | None):
+    """``platform`` with the [controller] section of ``--controller`` (None keeps the platform's own)."""
+    if controller is None:
+        return platform
+    if controller not in CONTROLLERS:
+        raise MagmanError(f"--controller = {controller!r}: allowed {', '.join(CONTROLLERS)}")
+    return config.replace(platform, controller=CONTROLLERS[controller])
+
+
 def _summary_figure(result, scenario, preset: str, seed: int):
     """The run's summary figure: the one-ball summary, or the several-ball paths, distances and phases."""
     from magman.loop.scenarios import reference_positions
@@ -183,9 +198,13 @@ def _register(name: str, summary: str, default_preset: str, default_duration: fl
             help="Control-stack change key=value (repeatable): estimator, estimator_order, lead, barrier_rate, "
                  "association_gate, rim_heights.",
         ),
+        controller: str | None = typer.Option(None, "--controller",
+                                              help="thesis (Tab. 5.1 PID gains, the thesis's natural-oscillation "
+                                                   "push) or tuned; default the platform's [controller] section."),
     ) -> None:
         simulate_scenario(name, preset=preset, duration=duration, seed=seed, plant=plant, out=out,
-                          json_output=json_output, estimator=estimator, vision=vision, stack=stack)
+                          json_output=json_output, estimator=estimator, vision=vision, stack=stack,
+                          controller=controller)
 
     command.__doc__ = f"Closed loop: {summary}. Writes a run folder (signals, config, metrics.json, summary.png)."
     simulate_app.command(name)(command)
