@@ -7,7 +7,6 @@ import time
 
 import cv2
 import numpy as np
-import pytest
 from fastapi.testclient import TestClient
 
 from magman.dashboard import Hub, StateBuffer, create_app

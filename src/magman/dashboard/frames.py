@@ -1,8 +1,12 @@
 """The camera image the page shows: rendered frames in simulation and replay, the real frames on hardware.
 
 The image is made when a page asks for it (at most :data:`FRAME_RATE` new images per second for all
-pages together; pages asking in between get the cached JPEG), in the server's thread, never in the
-loop's. On it: each detection of the newest frame (circle) and each estimate (cross), projected with
+pages together; pages asking in between get the cached JPEG), never in the loop's thread. A rendered
+frame costs ~25 ms of numpy work that holds the interpreter lock in pieces; in the loop's process that
+delayed ticks by milliseconds (measured: lateness median 0.2 us -> 350 us), so rendered frames are made
+in a separate worker process (:class:`RenderWorker`) and the server thread only waits for the bytes.
+Real frames (:class:`FrameKeeper`) are only annotated and encoded (OpenCV, which releases the lock).
+On the image: each detection of the newest frame (circle) and each estimate (cross), projected with
 the camera model onto the ball-centre surface's height.
 """
 
@@ -47,7 +51,6 @@ class CameraView:
         self._lock = threading.Lock()
         self._made = -1.0
         self._jpeg: bytes | None = None
-        self._raw: np.ndarray | None = None
 
     def _centres(self, xy: Any) -> np.ndarray:
         xy = np.asarray([row[:2] for row in xy if row[0] is not None and np.isfinite(row[0]) and
@@ -87,21 +90,59 @@ class CameraView:
             cv2.line(image, (p[0], p[1] - s), (p[0], p[1] + s), ESTIMATE_COLOUR, scale, cv2.LINE_AA)
         return image
 
-    def jpeg(self, state: dict | None, *, annotate: bool = True) -> bytes:
-        """The page's JPEG, remade at most :data:`FRAME_RATE` times per second."""
+    def encoded(self, state: dict | None) -> bytes:
+        ok, encoded = cv2.imencode(".jpg", self.annotated(state), [cv2.IMWRITE_JPEG_QUALITY, 80])
+        return encoded.tobytes()
+
+    def jpeg(self, state: dict | None, worker: RenderWorker | None = None) -> bytes:
+        """The page's JPEG (annotated), remade at most :data:`FRAME_RATE` times per second.
+
+        With a ``worker`` a rendered frame is made in its process; real frames are made here.
+        """
         with self._lock:
             now = time.monotonic()
-            if self._jpeg is not None and annotate and now - self._made < 1.0 / FRAME_RATE:
+            if self._jpeg is not None and now - self._made < 1.0 / FRAME_RATE:
                 return self._jpeg
-            image = self.annotated(state) if annotate else self.raw(state)
-            ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])
-            data = encoded.tobytes()
-            if annotate:
-                self._jpeg, self._made = data, now
-            else:
-                self._raw = image
+            real = self.keeper is not None and self.keeper.image is not None
+            data = worker.jpeg(state) if worker is not None and not real else self.encoded(state)
+            self._jpeg, self._made = data, now
             return data
 
-    def last_raw(self, state: dict | None) -> np.ndarray:
-        """The bare image the calibration works on (the one last shown unannotated, else a new one)."""
-        return self._raw if self._raw is not None else self.raw(state)
+
+
+_WORKER_VIEW: CameraView | None = None
+
+
+def _worker_start(platform: Any) -> None:
+    import os
+
+    global _WORKER_VIEW
+    try:  # pictures for people wait; the control loop's process must not
+        os.nice(10)
+    except OSError:
+        pass
+    _WORKER_VIEW = CameraView(platform)
+    _WORKER_VIEW.encoded(None)  # the renderer's background and first-call costs, before any page asks
+
+
+def _worker_jpeg(state: dict | None) -> bytes:
+    return _WORKER_VIEW.encoded(state)
+
+
+class RenderWorker:
+    """One process that renders and encodes the page's frames of ``platform`` (``spawn``: no inherited threads)."""
+
+    def __init__(self, platform: Any):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.platform = platform
+        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_worker_start, initargs=(platform,))
+        self.pool.submit(int, 0)  # start it now: importing and the first frame take seconds
+
+    def jpeg(self, state: dict | None, timeout: float = 60.0) -> bytes:
+        return self.pool.submit(_worker_jpeg, state).result(timeout)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)

@@ -105,6 +105,7 @@ class Hub:
         self.calibration_out = Path(calibration_out) if calibration_out is not None else Path("calibration")
         self._view: Any = None
         self._wizard: Any = None
+        self._worker: Any = None
         self.keeper: Any = None
 
     # -- sources ------------------------------------------------------------------------------------------
@@ -132,6 +133,22 @@ class Hub:
         if self._view is None:
             self._view = CameraView(self.platform, keeper=self.keeper)
         return self._view
+
+    @property
+    def worker(self) -> Any:
+        """The process that renders simulated camera frames (started on first use, remade for a new platform)."""
+        from .frames import RenderWorker
+
+        if self._worker is None or self._worker.platform is not self.platform:
+            if self._worker is not None:
+                self._worker.close()
+            self._worker = RenderWorker(self.platform)
+        return self._worker
+
+    def frame_jpeg(self) -> bytes:
+        view = self.view
+        real = view.keeper is not None and view.keeper.image is not None
+        return view.jpeg(self.latest(), None if real else self.worker)
 
     @property
     def wizard(self) -> Any:
@@ -342,6 +359,8 @@ class Hub:
             self.session.stop()
         if self.playback is not None:
             self.playback.close()
+        if self._worker is not None:
+            self._worker.close()
 
 
 def static_dir() -> Path:
@@ -373,7 +392,7 @@ def create_app(hub: Hub):
 
     @app.get("/api/frame.jpg")
     def frame():
-        return Response(hub.view.jpeg(hub.latest()), media_type="image/jpeg",
+        return Response(hub.frame_jpeg(), media_type="image/jpeg",
                         headers={"Cache-Control": "no-store"})
 
     # -- calibration ------------------------------------------------------------------------------------

@@ -326,8 +326,9 @@ class ControllerBlock(Block):
 
     def use_controller(self, controller) -> None:
         """Drive the same balls with another controller from the next step (call between steps)."""
-        if int(getattr(controller, "ball_count", 1)) != self.ball_count:
-            raise ValueError(f"controller for {getattr(controller, 'ball_count', 1)} balls, block has {self.ball_count}")
+        balls = int(getattr(controller, "ball_count", 1))
+        if balls != self.ball_count:
+            raise ValueError(f"controller for {balls} balls, block has {self.ball_count}")
         self.controller = controller
         self._update_into = getattr(controller, "update_into", None) if self.ball_count == 1 else None
 
