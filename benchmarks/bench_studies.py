@@ -58,7 +58,7 @@ def main(episodes: int = EPISODES) -> int:
         print(f"serial: {t_serial:.1f} s wall, episodes {serial.episode_seconds:.1f} s, "
               f"{serial.batches} batches; driver overhead {100 * (t_serial / serial.episode_seconds - 1):.2f} %")
         start = time.perf_counter()
-        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
         client = Client(cluster)
         client.run(_warm)
         print(f"LocalCluster(2) started and warmed in {time.perf_counter() - start:.1f} s (not counted)")

@@ -182,7 +182,7 @@ def _client(local: int | None, scheduler: str | None):
     # A worker still busy when the cluster closes is killed after a few seconds: not worth a warning.
     logging.getLogger("distributed.nanny").setLevel(logging.ERROR)
     workers = local if local is not None else default_workers()
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
     return Client(cluster), cluster
 
 
