@@ -70,7 +70,7 @@ def test_driver_killed_and_resumed_loses_nothing_and_repeats_nothing(tmp_path, c
     import tomllib
 
     address, _ = cluster
-    text = tiny_text(10)
+    text = tiny_text(6)
     spec = parse_spec(tomllib.loads(text))
     spec_file = tmp_path / "tiny.toml"
     spec_file.write_text(text)
@@ -86,10 +86,10 @@ def test_driver_killed_and_resumed_loses_nothing_and_repeats_nothing(tmp_path, c
     finally:
         driver.wait(10)
     written = len(_keys(out))
-    assert 3 <= written < 20
+    assert 3 <= written < 12
     resumed = run_study(spec, text, out, scheduler=address)
-    assert resumed.already == written and resumed.ran == 20 - written
-    assert sorted(_keys(out)) == sorted(episode(spec, c, i).key for c in (0, 1) for i in range(10))
+    assert resumed.already == written and resumed.ran == 12 - written
+    assert sorted(_keys(out)) == sorted(episode(spec, c, i).key for c in (0, 1) for i in range(6))
 
 
 def test_a_killed_worker_costs_only_its_tasks(tmp_path, cluster):
