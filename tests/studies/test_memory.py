@@ -19,7 +19,8 @@ def synthetic_batch(spec_text: str, pairs):
         row = {"key": (cell << 32) | index, "cell": cell, "seed_index": index, "seed": index * 7919,
                "plant.mass_scale": 0.9 + 0.2 * cell, "plant.latency": 0.03, "passed": index % 17 != 0,
                "error": "", "wall_time": 0.5, "magman_version": "0.1.0", "git_commit": "0" * 40, "host": "h",
-               "pid": 1, "spec_hash": spec_hash}
+               "pid": 1, "spec_hash": spec_hash,
+               "command": f"magman simulate oscillate-natural --preset filip2015 --duration 0.4 --seed {index}"}
         row.update({f"metric_{k}": float(index + k) for k in range(16)})
         rows.append(row)
     return rows

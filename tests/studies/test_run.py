@@ -46,13 +46,14 @@ def test_serial_episode_reruns_alone_with_its_command(tmp_path, capsys):
     assert sorted(r["key"] for r in rows) == sorted(episode(spec, c, i).key for c in (0, 1) for i in (0, 1))
     from magman.studies.metrics import KNOWN_METRICS
 
-    bookkeeping = {"key", "cell", "seed_index", "seed", "passed", "error", "wall_time", "magman_version",
+    bookkeeping = {"key", "cell", "seed_index", "seed", "passed", "error", "wall_time", "command", "magman_version",
                    "git_commit", "host", "pid", "spec_hash"}
     metrics = {c for c in table.column_names if c not in bookkeeping and not c.startswith(("plant.", "stack."))}
     assert metrics <= KNOWN_METRICS  # the names a spec may judge are the names the scenarios produce
     row = next(r for r in rows if r["cell"] == 1 and r["seed_index"] == 1)
     assert row["spec_hash"] == spec.spec_hash() and row["magman_version"] and row["passed"] in (True, False)
-    command = shlex.split(simulate_command(spec, episode(spec, 1, 1)))
+    assert row["command"] == simulate_command(spec, episode(spec, 1, 1))
+    command = shlex.split(row["command"])
     capsys.readouterr()
     assert main([*command[1:], "--json", "--out", str(tmp_path / "runs")]) == 0
     alone = json.loads(capsys.readouterr().out)

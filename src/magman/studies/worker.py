@@ -19,7 +19,7 @@ from typing import Any
 import magman
 from magman.errors import MagmanError
 
-from .episodes import Episode, episode
+from .episodes import Episode, episode, simulate_command
 from .metrics import flatten
 from .spec import StudySpec, parse_spec
 
@@ -74,6 +74,7 @@ def run_episode(spec: StudySpec, item: Episode) -> dict[str, Any]:
         row["passed"] = False
         row["error"] = str(error)
     row["wall_time"] = time.perf_counter() - started
+    row["command"] = simulate_command(spec, item)
     return row
 
 
