@@ -11,7 +11,7 @@ from magman.dynamics.onset import rest_slip_ratio
 from magman.dynamics.system import PackedSystem
 
 
-def smooth_platform(mu_s=0.06):
+def smooth_platform(mu_s=0.05):
     return config.replace(config.load("filip2015"), plant={"static_friction": mu_s, "kinetic_friction": 0.8 * mu_s})
 
 
@@ -32,9 +32,10 @@ def test_the_cap_keeps_the_ball_rolling_and_says_so(position, force):
     assert free.ok and demand(platform, position, free.w) > 1.0  # uncapped, this request makes the ball slide
     assert capped.status == "slip-capped"
     ratio = demand(platform, position, capped.w)
-    margin = platform.allocation.no_slip_margin
-    assert ratio <= margin * 1.02  # within the limit, the margin kept to the fixed point's accuracy
-    assert ratio >= 0.8 * margin  # and not far below it: the cap gives what friction allows
+    # the cap holds the demand to margin mu_k N (so that a ball that slid can grip again), in units of mu_s N
+    limit = platform.allocation.no_slip_margin * platform.plant.kinetic_friction / platform.plant.static_friction
+    assert ratio <= limit * 1.02  # within the limit, to the fixed point's accuracy
+    assert ratio >= 0.8 * limit  # and not far below it: the cap gives what friction allows
     # the capped force points where the request did
     direction = np.asarray(force) / np.linalg.norm(force)
     applied = capped.force[0]
@@ -43,7 +44,7 @@ def test_the_cap_keeps_the_ball_rolling_and_says_so(position, force):
 
 def test_a_request_friction_can_carry_is_left_alone():
     platform = smooth_platform(0.3)
-    request = ([0.02, 0.0125], [0.3, 0.0])
+    request = ([0.02, 0.0125], [0.15, 0.05])
     free = Allocator(platform, 1).solve(*[[v] for v in request])
     capped = Allocator(platform, 1, no_slip=True).solve(*[[v] for v in request])
     assert capped.status == free.status == "optimal"

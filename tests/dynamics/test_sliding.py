@@ -154,3 +154,15 @@ def test_sliding_defaults_and_refusals():
     rolling = simulate(platform, [[0.0, 0.0, 0.1, 0.0, 0.0]], 0.01, plant="ideal",
                        omega=[[0.0, 0.1 / platform.balls[0].radius, 2.0]])
     assert rolling.states[0, 0, 4] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("engine", ["fast", "accurate"])
+def test_at_rest_on_the_rim_the_ball_slides_beyond_the_slide_angle_only(engine):
+    platform = config.replace(config.load("filip2015"), plant={"static_friction": 0.06, "kinetic_friction": 0.048})
+    limit = math.atan(3.5 * 0.06)  # 11.9 deg
+    arc = platform.surface.rim_radius - platform.balls[0].radius
+    for angle, slides in ((limit + 0.02, True), (limit - 0.02, False)):
+        rho = platform.surface.flat_radius + arc * math.sin(angle)
+        result = simulate(platform, [[rho, 0.0, 0.0, 0.0, 0.0]], 0.02, plant="ideal", sliding=True, engine=engine)
+        assert bool(result.sliding.any()) == slides
+        assert [e.t for e in result.events if e.kind == "slide"] == ([0.0] if slides else [])

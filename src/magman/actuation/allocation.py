@@ -28,7 +28,8 @@ coil gives all coils off and status ``"off-surface"``. Nothing in here raises fo
 arrays of the wrong shape raise ``ValueError`` (a programming error, not data).
 
 Statuses: ``"optimal"``, ``"saturated"``, ``"relaxed"`` (a soft constraint had to be violated,
-``constraint_slack`` > 0), ``"slip-capped"`` (the no-slip cap scaled a request down, ``no_slip``), ``"infeasible"`` (hard constraints that no excitation satisfies: coils
+``constraint_slack`` > 0), ``"slip-capped"`` (the no-slip cap scaled a request down, ``no_slip``),
+``"infeasible"`` (hard constraints that no excitation satisfies: coils
 off), ``"solver-failed"`` (DAQP did not converge: coils off), ``"invalid-input"``, ``"off-surface"``.
 
 Solver paths

@@ -12,11 +12,15 @@ height (physics.md §3), which the allocation's own planar model does not contai
 
     N = m g cos(alpha) + P(w),    P(w) = |c| sum_k w_k z / (|p - c_k|^2 + z^2)^3.
 
-The cap asks that (k / (1 + k)) |F + G_t| <= margin mu_s N for the allocated force F (``margin`` a
-fraction below 1 for model error). The pull depends on the weights and the weights on the request,
+The cap asks that (k / (1 + k)) |F + G_t| <= margin mu_k N for the allocated force F (``margin`` a
+fraction below 1 for model error): mu_k <= mu_s rather than mu_s, because a ball that slides all the
+same (a disturbance, an estimate off by a millimetre near a coil) grips again only where kinetic
+friction can carry what rolling needs (a fast figure eight on the realistic plant with mu_s = 0.03
+slid 2.9 s of 8 with a cap at mu_s, 1.2 s with one at mu_k; without the effects the cap does not
+model, drag, rolling resistance, bumps and tilt, none). The pull depends on the weights and the weights on the request,
 so it is a fixed point: :class:`NoSlipCap` checks an allocation, and when a ball would slip the
 allocator scales that ball's request by the largest factor s in [0, 1] with
-(k / (1 + k)) |s F + G_t| = margin mu_s (m g cos(alpha) + s P) (the pull taken proportional to the
+(k / (1 + k)) |s F + G_t| = margin mu_k (m g cos(alpha) + s P) (the pull taken proportional to the
 force, as it is for a fixed set of coils) and solves again, a few times at most
 (:data:`CAP_ITERATIONS`); the result's status is then "slip-capped".
 """
@@ -59,17 +63,19 @@ def pull_and_force(positions, heights, w, coils, scale):
 
 
 class NoSlipCap:
-    """The rolling friction limit of each ball of an allocation (one Allocator's balls).
+    """The rolling friction limit of each ball of an allocation (one Allocator's balls), with mu = min(mu_s, mu_k).
 
     ``platform``: the platform with its balls (mass, radius, inertia factor, coil force scale),
-    ``plant.static_friction`` and the centre surfaces; ``margin`` the fraction of mu_s N allowed.
+    ``plant.static_friction`` and the centre surfaces; ``margin`` the fraction of mu N allowed.
     """
 
     def __init__(self, platform, coils: np.ndarray, scale: np.ndarray, coil_height: float, margin: float):
         balls = platform.balls
         self.mass = np.array([b.mass for b in balls])
         self.share = np.array([b.inertia_factor / (1.0 + b.inertia_factor) for b in balls])
-        self.mu_s = float(platform.plant.static_friction)
+        # the kinetic coefficient (<= mu_s): a ball that slid all the same grips again only where
+        # kinetic friction can carry what rolling needs
+        self.mu = float(min(platform.plant.static_friction, platform.plant.kinetic_friction))
         self.margin = float(margin)
         self.profiles = [centre_profile(platform.surface, b.radius) for b in balls]
         self.coils = np.ascontiguousarray(coils, dtype=float)
@@ -102,8 +108,8 @@ class NoSlipCap:
         pull = np.maximum(pull, 0.0)
         # gravity's tangential part, horizontal projection, downhill (inward on the bowl)
         gravity_t = -(self.mass * GRAVITY * np.sin(alpha) * np.cos(alpha))[:, None] * outward
-        limit0 = self.margin * self.mu_s * self.mass * GRAVITY * np.cos(alpha) / self.share
-        limit1 = self.margin * self.mu_s * pull / self.share
+        limit0 = self.margin * self.mu * self.mass * GRAVITY * np.cos(alpha) / self.share
+        limit1 = self.margin * self.mu * pull / self.share
         factors = np.ones(len(positions))
         for b in range(len(positions)):
             F, G = np.asarray(applied[b], dtype=float), gravity_t[b]

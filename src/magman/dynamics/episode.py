@@ -197,6 +197,25 @@ def _rho(st, b):
     return math.sqrt(st[b, 0] * st[b, 0] + st[b, 1] * st[b, 1])
 
 
+@inline_jit
+def falsi_point(a, ga, c, gc):
+    """The regula falsi point of the bracket [a, c] (values ga, gc), the midpoint if it falls outside."""
+    tau = (a * gc - c * ga) / (gc - ga)
+    return tau if (tau > a and tau < c) else 0.5 * (a + c)
+
+
+@inline_jit
+def illinois_update(tau, g, a, ga, c, gc, side):
+    """The bracket (a, ga, c, gc, side) after the point (tau, g), halving the stale end's value (Illinois)."""
+    if g * gc > 0.0:
+        if side == -1:
+            ga *= 0.5
+        return a, ga, tau, g, -1
+    if side == 1:
+        gc *= 0.5
+    return tau, g, c, gc, 1
+
+
 @jit
 def crossing_time(st, b, target, h, model, active, work):
     """Time tau in (0, h] at which ball b reaches rho = target, by Illinois regula falsi on RK4 sub-steps.
@@ -214,25 +233,12 @@ def crossing_time(st, b, target, h, model, active, work):
     side = 0
     tau = h
     for _ in range(CROSSING_ITERATIONS):
-        tau = (a * gc - c * ga) / (gc - ga)
-        if not (tau > a and tau < c):
-            tau = 0.5 * (a + c)
+        tau = falsi_point(a, ga, c, gc)
         rk4_step(st, tau, model, active, work)
         g = _rho(work.res, b) - target
         if abs(g) < 1e-13 or c - a < 1e-13:
             break
-        if g * gc > 0.0:
-            c = tau
-            gc = g
-            if side == -1:
-                ga *= 0.5
-            side = -1
-        else:
-            a = tau
-            ga = g
-            if side == 1:
-                gc *= 0.5
-            side = 1
+        a, ga, c, gc, side = illinois_update(tau, g, a, ga, c, gc, side)
     return tau
 
 

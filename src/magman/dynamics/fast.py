@@ -221,6 +221,8 @@ def lone_slide_step(st, slide, t, dt, model, active, work, log, e):
     """One step of a lone ball (``st`` (1, STATE_SIZE)) on a sliding plant: it slides if it does or starts to
     (friction demand above mu_s at t), rolls otherwise; a grip hands the rest of the step to the rolling step."""
     if slide[0, SLIDE_PHASE] < 0.5:
+        work.branches[0] = branch_of(st[0, 0], st[0, 1], st[0, 2], st[0, 3], model.kind, model.par,
+                                     int(model.ball[0, ex.BALL_PROFILE]))
         episode_derivative(st, model, active, work, work.k1)
         ratio = slip_ratio(work.diag[0, ex.DIAG_NORMAL_LOAD], work.diag[0, ex.DIAG_TANGENTIAL], model.env[ex.ENV_MU_S])
         if active[0] and ratio > 1.0:

@@ -36,7 +36,8 @@ FLOAT_FIELDS = ("w", "env_coils_on", "env_coils_off", "states", "min_distance", 
 INT_FIELDS = ("event_count", "contacts", "kind")
 FLAG_FIELDS = ("active", "touching", "slipping")
 ARENAS = ((FLOAT_FIELDS, np.float64), (INT_FIELDS, np.int64), (FLAG_FIELDS, np.bool_))
-OUTPUT_FIELDS = ("states_out", "energy_out", "slip_out", "load_out", "sliding_out", "work_out", "omega_out")  # sized by the steps of one advance
+# sized by the steps of one advance
+OUTPUT_FIELDS = ("states_out", "energy_out", "slip_out", "load_out", "sliding_out", "work_out", "omega_out")
 
 # the kernel's row of each field in the stacked table (float fields, then int, then bool)
 _ROW = {name: row for row, name in enumerate(FLOAT_FIELDS + INT_FIELDS + FLAG_FIELDS)}

@@ -43,6 +43,7 @@ import math
 import numpy as np
 
 from . import exact as ex
+from .episode import falsi_point, illinois_update
 from .events import EVENT_ESCAPED, EVENT_GRIP, EVENT_SLIDE, EVENT_WALL, record_event
 from .exact import branch_of, coil_force, inline_jit, jit, surface_point
 
@@ -206,25 +207,12 @@ def _locate(y, h, code, target, model, b, branch, rx, ry, rz, scratch):
     side = 0
     tau = h
     for _ in range(EVENT_ITERATIONS):
-        tau = (a * gc - c * ga) / (gc - ga)
-        if not (tau > a and tau < c):
-            tau = 0.5 * (a + c)
+        tau = falsi_point(a, ga, c, gc)
         _rk4(y, tau, model, b, branch, rx, ry, rz, k1, k2, k3, k4, tmp, res)
         g = _event_value(code, target, res, model, b, branch, rx, ry, rz)
         if abs(g) < 1e-15 or c - a < 1e-14:
             break
-        if g * gc > 0.0:
-            c = tau
-            gc = g
-            if side == -1:
-                ga *= 0.5
-            side = -1
-        else:
-            a = tau
-            ga = g
-            if side == 1:
-                gc *= 0.5
-            side = 1
+        a, ga, c, gc, side = illinois_update(tau, g, a, ga, c, gc, side)
     return tau
 
 

@@ -43,7 +43,8 @@ class PlantBlock(Block):
         How long the weights are held per step (the control period).
 
     Outputs ``plant_state`` (B, 5) and ``plant_time`` (the end of the step's period), ``escaped``
-    (B,), ``plant_sliding`` (B,) 1.0 for a ball sliding at the end of the step. :meth:`centre_heights` gives the centre heights of recorded states (the run log's z
+    (B,), ``plant_sliding`` (B,) 1.0 for a ball sliding at the end of the step.
+    :meth:`centre_heights` gives the centre heights of recorded states (the run log's z
     column) and :meth:`summary` the run's contacts, closest approach and events.
     """
 
