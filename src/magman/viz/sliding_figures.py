@@ -2,7 +2,9 @@
 
 (a) the level-plane closed form: launched sliding without spin, the centre slows at mu_k g while
 the friction torque spins the ball up; the contact point stops at t* = 2 v0 / (7 mu_k g) and the
-ball rolls on at 5/7 v0. (b)-(d) a ball thrown up the bowl's rim with backspin: its path coloured
+ball rolls on at 5/7 v0. (b)-(d) a ball struck with side spin on a smooth bowl (mu_s = 0.06,
+mu_k = 0.05): it swerves while it slides, then rolls straight on; up the rim it slides again where the
+slope passes the slide angle, grips and rolls back; its path coloured
 by phase, the contact point's slip speed |u| against the centre speed, and the energy against the
 start energy plus the friction's work (their difference is the integration error).
 """
@@ -19,8 +21,10 @@ from magman.dynamics import simulate
 
 GRAVITY = 9.81
 LEVEL_SPEED = 0.3  # m/s, launch speed on the level plane
-RIM_START = [[0.045, 0.01, 0.25, 0.05, 0.0]]  # on the flat, heading up the rim
-RIM_OMEGA = [[5.0, -20.0, 3.0]]  # rad/s: spinning backwards against the motion
+SWERVE_START = [[-0.045, -0.03, 0.25, 0.05, 0.0]]  # on the flat, heading across it
+SWERVE_OMEGA = [[20.0, 16.7, 0.0]]  # rad/s: the rolling omega (-3.3, 16.7, 0) plus side spin about x
+SWERVE_FRICTION = {"static_friction": 0.06, "kinetic_friction": 0.05}
+SWERVE_DURATION = 1.2
 
 
 def slip_speed(result) -> np.ndarray:
@@ -43,8 +47,9 @@ def slide_then_roll(platform) -> tuple[Figure, str]:
     mu_k = platform.plant.kinetic_friction
     level = simulate(config.load("flat"), [[0.0, 0.0, LEVEL_SPEED, 0.0, 0.0]], 0.08, plant="ideal", sliding=True,
                      omega=[[0.0, 0.0, 0.0]], engine="accurate", dt=5e-4)
-    rim = simulate(platform, RIM_START, 1.5, plant="ideal", sliding=True, omega=RIM_OMEGA, engine="accurate",
-                   dt=1e-3)
+    smooth = config.replace(platform, plant=SWERVE_FRICTION)
+    rim = simulate(smooth, SWERVE_START, SWERVE_DURATION, plant="ideal", sliding=True, omega=SWERVE_OMEGA,
+                   engine="accurate", dt=1e-3)
     fig = Figure(figsize=(12, 9), layout="constrained")
     axes = fig.subplots(2, 2)
 
@@ -77,7 +82,8 @@ def slide_then_roll(platform) -> tuple[Figure, str]:
     ax.set_aspect("equal")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
-    ax.set_title("(b) thrown up the rim with backspin: path (1.5 s)")
+    ax.set_title(f"(b) struck with side spin, mu_k = {SWERVE_FRICTION['kinetic_friction']:g}: path "
+                 f"({SWERVE_DURATION:g} s)")
     ax.legend(loc="lower left", fontsize=9)
 
     ax = axes[1, 0]
@@ -109,9 +115,13 @@ def slide_then_roll(platform) -> tuple[Figure, str]:
         f"(a) Level plane, v0 = {LEVEL_SPEED * 1e2:.0f} cm/s, no spin, mu_k = {mu_k:g}: grip at "
         f"{level_grip[0] * 1e3:.4f} ms (closed form {t_grip * 1e3:.4f} ms), then "
         f"{level.states[-1, 0, 2] * 1e2:.4f} cm/s (5/7 v0 = {5 / 7 * LEVEL_SPEED * 1e2:.4f} cm/s). "
-        f"(b)-(d) {platform.name}: start at ({RIM_START[0][0] * 1e3:.0f}, {RIM_START[0][1] * 1e3:.0f}) mm with "
-        f"v = ({RIM_START[0][2] * 1e2:.0f}, {RIM_START[0][3] * 1e2:.0f}) cm/s and omega = {RIM_OMEGA[0]} rad/s; "
-        f"slides for {1e3 * (grips[0] if grips else float('nan')):.1f} ms, friction work "
+        f"(b)-(d) {platform.name} with mu_s = {SWERVE_FRICTION['static_friction']:g}, mu_k = "
+        f"{SWERVE_FRICTION['kinetic_friction']:g}: start at ({SWERVE_START[0][0] * 1e3:.0f}, "
+        f"{SWERVE_START[0][1] * 1e3:.0f}) mm with v = ({SWERVE_START[0][2] * 1e2:.0f}, "
+        f"{SWERVE_START[0][3] * 1e2:.0f}) cm/s and omega = {SWERVE_OMEGA[0]} rad/s (side spin); "
+        f"slides {len(grips)} times (until {', '.join(f'{1e3 * g:.1f}' for g in grips)} ms; the second slide "
+        f"starts on the rim, where the slope passes atan((1 + k) / k mu_s) = "
+        f"{np.degrees(np.arctan(3.5 * SWERVE_FRICTION['static_friction'])):.1f} deg), friction work "
         f"{rim.friction_work[-1, 0] * 1e3:.3f} mJ; |E - E(0) - W| at most {balance:.1e} of |W|."
     )
     return fig, caption
