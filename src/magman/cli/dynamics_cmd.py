@@ -90,11 +90,13 @@ def thesis_ch3(
     preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
     json_output: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
 ) -> None:
-    """Thesis Figs. 3.2 (responses), 3.3 (long-term star-shaped path), 3.5 (exact vs simplified, spin +-10 pi)."""
+    """Thesis Figs. 3.2 (responses), 3.3 (star-shaped path), 3.4 (verification), 3.5 (exact vs simplified)."""
     from magman.viz.dynamics_figures import write_thesis_ch3
 
     platform = config.load(preset)
-    written = write_thesis_ch3(platform, out)
+    from magman.viz.thesis_results import write_ch3
+
+    written = write_thesis_ch3(platform, out) + write_ch3(platform, out)
     if json_output:
         print_json({"files": [str(p) for p in written]})
     else:

@@ -183,11 +183,13 @@ def thesis_ch5(
     seed: int = typer.Option(0, "--seed", help="Seed of the simulated run."),
     json_output: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
 ) -> None:
-    """Thesis Figs. 5.3 (estimates vs true state) and 5.5 (phase portraits), plus the delay-compensated estimator."""
+    """Thesis Figs. 5.3 (estimates), 5.4 (reference), 5.5 (phase portraits), 5.6 (experiments)."""
     from magman.viz.loop_figures import write_thesis_ch5
 
     platform = config.load(preset)
-    written = write_thesis_ch5(platform, out, seed=seed)
+    from magman.viz.thesis_results import write_ch5
+
+    written = write_thesis_ch5(platform, out, seed=seed) + write_ch5(platform, out)
     if json_output:
         print_json({"files": [str(p) for p in written]})
     else:

@@ -418,10 +418,13 @@ def thesis_ch4(
     preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
     json_output: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
 ) -> None:
-    """Thesis Figs. 4.1 (homography error on the rim) and 4.2 (eq. 4.8 correction), plus the exact ray cast."""
+    """Thesis Figs. 4.1 (homography error on the rim), 4.2 (correction), 4.4 (annotation errors), exact ray cast."""
     from magman.viz.vision_figures import write_thesis_ch4
 
-    written = write_thesis_ch4(config.load(preset), out)
+    from magman.viz.thesis_results import write_ch4
+
+    platform = config.load(preset)
+    written = write_thesis_ch4(platform, out) + write_ch4(platform, out)
     if json_output:
         print_json({"files": [str(p) for p in written]})
     else:
