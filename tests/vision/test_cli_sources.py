@@ -125,7 +125,7 @@ def test_calibrate_intrinsics_from_charuco_images(tmp_path, capsys):
 def test_figures_thesis_ch4(tmp_path, capsys):
     assert main(["figures", "thesis-ch4", "--out", str(tmp_path), "--json"]) == 0
     files = json.loads(capsys.readouterr().out)["files"]
-    assert len(files) == 6 and all((tmp_path / f).exists() or (tmp_path / f).is_absolute() for f in files)
+    assert len(files) == 8 and all((tmp_path / f).exists() or (tmp_path / f).is_absolute() for f in files)
     caption = (tmp_path / "fig4_2_correction.txt").read_text()
     assert "eq. 4.8" in caption and "exact ray cast" in caption
 

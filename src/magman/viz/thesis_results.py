@@ -182,7 +182,7 @@ def figure_5_6(platform, duration: float = 15.0) -> tuple[Figure, str]:
     return figure, caption
 
 
-def figure_4_4(platform, frames: int = 100) -> tuple[Figure, str]:
+def figure_4_4(platform, frames: int = 60) -> tuple[Figure, str]:
     from magman.geometry import centre_profile
     from magman.vision import BallTracker, CameraModel, Renderer
     from magman.vision.annotate import hough_annotate
@@ -208,7 +208,7 @@ def figure_4_4(platform, frames: int = 100) -> tuple[Figure, str]:
         a = annotation[0]
         d = found[0]
         kept.append((a[0], a[1], d.u - a[0], d.v - a[1]))
-        if len(examples) < 2 and n in (5, 40):
+        if len(examples) < 2 and n in (5, 25):
             examples.append((frame.image, a, d))
     data = np.array(kept)
     figure = Figure(figsize=(12, 9), layout="constrained")
