@@ -35,7 +35,7 @@ def _timing_rows(metrics: dict[str, Any]) -> list[tuple[str, Any, str]]:
 @app.command("run")
 def run_command(
     task: str = typer.Option("oscillate-natural", "--task", help="Scenario task: regulate, oscillate-reference, "
-                             "oscillate-natural, track-circle, track-eight, apex, sync2, sync3, swap."),
+                             "oscillate-natural, track-circle, track-eight, apex, identify, sync2, sync3, swap."),
     coils: str = typer.Option("sim", "--coils", help="sim, or serial:PORT (e.g. serial:/dev/ttyACM0)."),
     camera: str = typer.Option("sim", "--camera", help="sim, a device (0, /dev/video0) or a video file."),
     duration: float | None = typer.Option(None, "--duration", help="Wall-clock seconds (default: the task's)."),
