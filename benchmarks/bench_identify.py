@@ -61,16 +61,16 @@ def single_shooting(log):
     z0 = problem.join(theta0, guess_states(windows))
     low, high = problem.bounds()
     z0 = np.minimum(np.maximum(z0, low), high)
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     solution = least_squares(problem.residuals, z0, bounds=(low, high), method="trf", x_scale=1.0,
                              max_nfev=PEER_EVALUATIONS)
-    seconds = time.perf_counter() - started
+    seconds, cpu = time.perf_counter() - started, time.process_time() - cpu
     theta, _ = problem.split(solution.x)
     values = dict(zip(names, theta, strict=True))
     tilt, azimuth = parameters.tilt_polar(values["tilt_x"], values["tilt_y"])
     values.update(tilt_deg=tilt, tilt_azimuth_deg=azimuth)
     rms = fitting._rms_distance(solution.fun)
-    return seconds, solution, values, rms
+    return seconds, cpu, solution, values, rms
 
 
 def main() -> int:
@@ -80,22 +80,23 @@ def main() -> int:
     print(f"log: {log.duration:.1f} s, {len(log.arrival)} frames, {len(log.t)} control ticks; "
           f"engine kernel {'parallel' if simulation.PARALLEL else 'serial'}")
     identify([log], ["force_scale"], bootstrap=0, max_iterations=2)  # compile outside the timing
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     result = identify([log])
-    seconds = time.perf_counter() - started
+    seconds, cpu = time.perf_counter() - started, time.process_time() - cpu
     params = result.public_params()
     print(f"magman identify (multiple shooting, {result.windows.count} windows of {result.windows.duration:g} s): "
-          f"{seconds:.1f} s wall, {result.iterations} evaluations, converged {result.converged}, "
+          f"{seconds:.1f} s wall ({cpu:.1f} s CPU), {result.iterations} evaluations, converged {result.converged}, "
           f"RMS {1e3 * result.rms_before:.3f} -> {1e3 * result.rms_after:.3f} mm  (target <= 30 s)")
     report("magman", {k: v["value"] for k, v in params.items()}, {k: v["std"] for k, v in params.items()})
     print("  bootstrap / Jacobian std: " + ", ".join(
         f"{k} {v['bootstrap_std'] / v['std']:.2f}" for k, v in params.items()))
-    peer_seconds, solution, values, rms = single_shooting(log)
-    print(f"peer least_squares single shooting over the whole log: {peer_seconds:.1f} s wall, {solution.nfev} "
+    peer_seconds, peer_cpu, solution, values, rms = single_shooting(log)
+    print(f"peer least_squares single shooting over the whole log: {peer_seconds:.1f} s wall ({peer_cpu:.1f} s CPU), "
+          f"{solution.nfev} "
           f"evaluations, status {solution.status} ({solution.message}), RMS {1e3 * rms:.2f} mm")
     report("peer", values)
-    print(f"ratio: peer time / magman time = {peer_seconds / seconds:.2f}; magman RMS {1e3 * result.rms_after:.3f} mm "
-          f"vs peer {1e3 * rms:.2f} mm")
+    print(f"ratio: peer time / magman time = {peer_seconds / seconds:.2f} (CPU {peer_cpu / cpu:.2f}); "
+          f"magman RMS {1e3 * result.rms_after:.3f} mm vs peer {1e3 * rms:.2f} mm")
     return 0
 
 

@@ -15,7 +15,8 @@ experiment keeps the ball). The windows are independent shooting segments withou
 conditions, so a long log never has to be followed in one simulation (single shooting over a
 minute of a rolling ball diverges from any start) and the windows are exchangeable for the
 bootstrap. ``scipy.optimize.least_squares`` (trust region reflective, bounds) minimises the
-residuals; its Jacobian is computed here by forward differences in one batched simulation: the
+residuals (each step by LSMR on the sparse Jacobian: the dense one's SVD would cost far more than the
+simulations); its Jacobian is computed here by forward differences in one batched simulation: the
 start-state columns of all windows are perturbed at once (a window's residuals depend only on its
 own start state), each parameter by its own variant, the latency on the same trajectories.
 
@@ -37,6 +38,7 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.sparse import csr_matrix
 
 from . import parameters as pm
 from .simulation import Variant, camera_means, simulate_variants
@@ -306,21 +308,30 @@ class _Problem:
             variants.append(Variant(self.platform_of(moved), states))
         trajectories = simulate_variants(self.windows, variants)
         r0 = self._residual(trajectories[0], latency)
-        W = self.windows.count
         F = len(self.windows.window)
-        J = np.zeros((2 * F, self.p + 4 * W))
-        rows_w = np.repeat(self.windows.window, 2)
+        A = np.zeros((2 * F, self.p))  # parameter columns
+        B = np.zeros((2 * F, 4))  # each row's derivatives by its own window's start state
         for k in range(4):
-            column = (self._residual(trajectories[1 + k], latency) - r0) / (STATE_STEP[k] / STATE_SCALE[k])
-            J[np.arange(2 * F), self.p + 4 * rows_w + k] = column
+            B[:, k] = (self._residual(trajectories[1 + k], latency) - r0) / (STATE_STEP[k] / STATE_SCALE[k])
         for n, i in enumerate(self.plant_indices):
-            J[:, i] = (self._residual(trajectories[5 + n], latency) - r0) / PARAMETER_STEP
+            A[:, i] = (self._residual(trajectories[5 + n], latency) - r0) / PARAMETER_STEP
         if self.latency_index is not None:
             i = self.latency_index
-            J[:, i] = (self._residual(trajectories[0], latency + steps[i]) - r0) / PARAMETER_STEP
+            A[:, i] = (self._residual(trajectories[0], latency + steps[i]) - r0) / PARAMETER_STEP
         self._cache = (z.tobytes(), r0, trajectories[0])
+        self.blocks = (A, B)
         self.evaluations += 1
-        return J
+        return self.sparse(A, B)
+
+    def sparse(self, A: np.ndarray, B: np.ndarray):
+        """The Jacobian as a sparse matrix: dense parameter columns, a 4-column block per window."""
+        rows = A.shape[0]
+        rows_w = np.repeat(self.windows.window, 2)
+        state_columns = self.p + 4 * rows_w[:, None] + np.arange(4)[None, :]
+        row_index = np.concatenate([np.repeat(np.arange(rows), self.p), np.repeat(np.arange(rows), 4)])
+        column_index = np.concatenate([np.tile(np.arange(self.p), rows), state_columns.ravel()])
+        values = np.concatenate([A.ravel(), B.ravel()])
+        return csr_matrix((values, (row_index, column_index)), shape=(rows, self.p + 4 * self.windows.count))
 
     def bounds(self):
         low = np.full(self.p + 4 * self.windows.count, -np.inf)
@@ -333,17 +344,17 @@ class _Problem:
         return low, high
 
 
-def window_information(problem: _Problem, J: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-window Schur complements S_w (W, p, p) and gradients g_w (W, p) of the parameters (scaled units)."""
+def window_information(problem: _Problem, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-window Schur complements S_w (W, p, p) and gradients g_w (W, p) of the parameters (scaled units),
+    from the blocks of the last Jacobian."""
+    A_all, B_all = problem.blocks
     p, W = problem.p, problem.windows.count
     rows_w = np.repeat(problem.windows.window, 2)
     S = np.zeros((W, p, p))
     g = np.zeros((W, p))
     for w in range(W):
         rows = rows_w == w
-        A = J[rows, :p]
-        B = J[rows][:, p + 4 * w: p + 4 * w + 4]
-        rw = r[rows]
+        A, B, rw = A_all[rows], B_all[rows], r[rows]
         BtB = B.T @ B + 1e-12 * np.eye(4)
         AtB = A.T @ B
         S[w] = A.T @ A - AtB @ np.linalg.solve(BtB, AtB.T)
@@ -391,12 +402,13 @@ def identify(logs, names=pm.DEFAULT_FIT, *, window: float = 0.5, platform=None, 
     if progress:
         progress(f"fitting {len(names)} parameters and {windows.count} start states on {len(windows.window)} frames")
     solution = least_squares(problem.residuals, z0, jac=problem.jacobian, bounds=(low, high), method="trf",
-                             verbose=VERBOSE, x_scale="jac", max_nfev=max_iterations, xtol=1e-8, ftol=1e-8, gtol=1e-8)
+                             tr_solver="lsmr", verbose=VERBOSE, x_scale="jac", max_nfev=max_iterations,
+                             xtol=1e-7, ftol=1e-7, gtol=1e-8)
     z = solution.x
     theta, states = problem.split(z)
     r_after = problem.residuals(z)
-    J = problem.jacobian(z)
-    S, g = window_information(problem, J, r_after)
+    problem.jacobian(z)
+    S, g = window_information(problem, r_after)
     dof = max(len(r_after) - len(z), 1)
     s2 = float(r_after @ r_after) / dof
     H = S.sum(axis=0)
