@@ -143,14 +143,16 @@ def thesis_ch3(
     preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
     json_output: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
 ) -> None:
-    """Thesis Figs. 3.2 (responses), 3.3 (long-term star-shaped path), 3.5 (exact vs simplified, spin +-10 pi)."""
+    """Thesis Figs. 3.2 (responses), 3.3 (star-shaped path), 3.4 (verification), 3.5 (exact vs simplified)."""
     from magman.viz.dynamics_figures import write_thesis_ch3
 
     from .progress import progress_bar
 
     platform = config.load(preset)
+    from magman.viz.thesis_results import write_ch3
+
     with progress_bar("thesis chapter 3 figures") as report:
-        written = write_thesis_ch3(platform, out, progress=report)
+        written = write_thesis_ch3(platform, out, progress=report) + write_ch3(platform, out)
     if json_output:
         print_json({"files": [str(p) for p in written]})
     else:

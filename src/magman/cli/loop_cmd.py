@@ -227,14 +227,16 @@ def thesis_ch5(
     seed: int = typer.Option(0, "--seed", callback=checked("seed"), help="Seed of the simulated run."),
     json_output: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
 ) -> None:
-    """Thesis Figs. 5.3 (estimates vs true state) and 5.5 (phase portraits), plus the delay-compensated estimator."""
+    """Thesis Figs. 5.3 (estimates), 5.4 (reference), 5.5 (phase portraits), 5.6 (experiments)."""
     from magman.viz.loop_figures import write_thesis_ch5
 
     from .progress import progress_bar
 
     platform = config.load(preset)
+    from magman.viz.thesis_results import write_ch5
+
     with progress_bar("thesis chapter 5 figures") as report:
-        written = write_thesis_ch5(platform, out, seed=seed, progress=report)
+        written = write_thesis_ch5(platform, out, seed=seed, progress=report) + write_ch5(platform, out)
     if json_output:
         print_json({"files": [str(p) for p in written]})
     else:

@@ -454,13 +454,16 @@ def thesis_ch4(
     preset: str = typer.Option("filip2015", "--preset", help="Preset name or platform TOML file."),
     json_output: bool = typer.Option(False, "--json", help="Print the written files as JSON."),
 ) -> None:
-    """Thesis Figs. 4.1 (homography error on the rim) and 4.2 (eq. 4.8 correction), plus the exact ray cast."""
+    """Thesis Figs. 4.1 (homography error on the rim), 4.2 (correction), 4.4 (annotation errors), exact ray cast."""
     from magman.viz.vision_figures import write_thesis_ch4
+
+    from magman.viz.thesis_results import write_ch4
 
     from .progress import progress_bar
 
+    platform = config.load(preset)
     with progress_bar("thesis chapter 4 figures") as report:
-        written = write_thesis_ch4(config.load(preset), out, progress=report)
+        written = write_thesis_ch4(platform, out, progress=report) + write_ch4(platform, out)
     if json_output:
         print_json({"files": [str(p) for p in written]})
     else:
