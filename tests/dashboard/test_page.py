@@ -111,6 +111,7 @@ def test_a_second_page_cannot_take_control(browser, live, page):
     second.close()
 
 
+@pytest.mark.slow
 def test_lost_connection_is_explained_and_the_page_reconnects(browser, live):
     watcher = browser.new_page(viewport={"width": 1366, "height": 768})
     watcher.goto(live.url)

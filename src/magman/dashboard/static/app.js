@@ -258,8 +258,11 @@ function note(text, ok = false) { const m = $("message"); m.textContent = text; 
 function banner(text) { const b = $("banner"); b.classList.toggle("hidden", !text); b.textContent = text || ""; }
 function setBadge(id, text, kind) { $(id).textContent = text; $(id).className = "badge " + kind; }
 
-function frame() {
-  drawTop(); charts.forEach(c => c.draw()); showStatus();
+// Drawing at 20 frames per second is smooth enough for 54 snapshots/s and keeps a laptop's CPU free.
+const DRAW_PERIOD_MS = 50;
+let lastDraw = 0;
+function frame(now) {
+  if (now - lastDraw >= DRAW_PERIOD_MS) { lastDraw = now; drawTop(); charts.forEach(c => c.draw()); showStatus(); }
   requestAnimationFrame(frame);
 }
 
