@@ -34,10 +34,11 @@ url, pages, seconds, image_rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[
 
 async def page(i):
     counts = {"items": 0, "frames": 0}
+    frames = {"url": url + "api/frame.jpg"}
     async with websockets.connect(url.replace("http", "ws") + "ws", max_size=None) as ws:
         async def images():
             while True:
-                await asyncio.to_thread(lambda: urllib.request.urlopen(url + "api/frame.jpg").read())
+                await asyncio.to_thread(lambda: urllib.request.urlopen(frames["url"]).read())
                 counts["frames"] += 1
                 await asyncio.sleep(1.0 / image_rate)
         task = asyncio.create_task(images()) if image_rate > 0 else None
@@ -48,6 +49,8 @@ async def page(i):
                 message = json.loads(await asyncio.wait_for(ws.recv(), 1.0))
             except asyncio.TimeoutError:
                 continue
+            if message["type"] == "session" and message.get("frames_port"):  # as the page does
+                frames["url"] = f"http://127.0.0.1:{message['frames_port']}/frame.jpg"
             if message["type"] == "state":
                 if start is None:
                     start = time.monotonic()
@@ -88,7 +91,6 @@ def run_loop(seconds: float, root: Path, pages: int, image_rate: float = 4.0) ->
             hub.attach_run(attached, platform, "regulate")
             executor = attached.executor
             server = DashboardServer(hub, "127.0.0.1", free_port()).start()
-            hub.frame_jpeg()  # the render worker's start and first frame, before the clock
             clients = subprocess.Popen([sys.executable, "-c", PAGES_SCRIPT, server.url, str(pages),
                                         str(seconds + 4), str(image_rate)], stdout=subprocess.PIPE, text=True)
             time.sleep(3.0)  # the pages connect (and warm up) before the clock starts
@@ -108,7 +110,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--pages", type=int, default=3)
-    parser.add_argument("--images", type=float, default=4.0, help="camera images per second each page asks for")
+    parser.add_argument("--images", type=float, default=3.0, help="camera images per second each page asks for")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         root = Path(folder)

@@ -4,7 +4,7 @@ The image is made when a page asks for it (at most :data:`FRAME_RATE` new images
 pages together; pages asking in between get the cached JPEG), never in the loop's thread. A rendered
 frame costs ~25 ms of numpy work that holds the interpreter lock in pieces; in the loop's process that
 delayed ticks by milliseconds (measured: lateness median 0.2 us -> 350 us), so rendered frames are made
-in a separate worker process (:class:`RenderWorker`) and the server thread only waits for the bytes.
+and served by a separate process (:class:`RenderWorker`).
 Real frames (:class:`FrameKeeper`) are only annotated and encoded (OpenCV, which releases the lock).
 On the image: each detection of the newest frame (circle) and each estimate (cross), projected with
 the camera model onto the ball-centre surface's height.
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -94,55 +95,51 @@ class CameraView:
         ok, encoded = cv2.imencode(".jpg", self.annotated(state), [cv2.IMWRITE_JPEG_QUALITY, 80])
         return encoded.tobytes()
 
-    def jpeg(self, state: dict | None, worker: RenderWorker | None = None) -> bytes:
-        """The page's JPEG (annotated), remade at most :data:`FRAME_RATE` times per second.
-
-        With a ``worker`` a rendered frame is made in its process; real frames are made here.
-        """
+    def jpeg(self, state: dict | None) -> bytes:
+        """The page's JPEG (annotated), remade at most :data:`FRAME_RATE` times per second."""
         with self._lock:
             now = time.monotonic()
             if self._jpeg is not None and now - self._made < 1.0 / FRAME_RATE:
                 return self._jpeg
-            real = self.keeper is not None and self.keeper.image is not None
-            data = worker.jpeg(state) if worker is not None and not real else self.encoded(state)
-            self._jpeg, self._made = data, now
-            return data
+            self._jpeg, self._made = self.encoded(state), now
+            return self._jpeg
 
-
-
-_WORKER_VIEW: CameraView | None = None
-
-
-def _worker_start(platform: Any) -> None:
-    import os
-
-    global _WORKER_VIEW
-    try:  # pictures for people wait; the control loop's process must not
-        os.nice(10)
-    except OSError:
-        pass
-    _WORKER_VIEW = CameraView(platform)
-    _WORKER_VIEW.encoded(None)  # the renderer's background and first-call costs, before any page asks
-
-
-def _worker_jpeg(state: dict | None) -> bytes:
-    return _WORKER_VIEW.encoded(state)
 
 
 class RenderWorker:
-    """One process that renders and encodes the page's frames of ``platform`` (``spawn``: no inherited threads)."""
+    """The process that renders the page's simulated camera frames and serves them itself.
 
-    def __init__(self, platform: Any):
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+    ``python -m magman.dashboard.frame_process`` (at lowered priority): it watches the dashboard's
+    WebSocket like a page (``?role=frames``: no control, not counted as a page), renders the newest
+    snapshot at most :data:`FRAME_RATE` times per second and answers ``GET /frame.jpg`` on its own port,
+    so neither the rendering nor the image requests touch the loop's process.
+    """
+
+    def __init__(self, platform: Any, socket_url: str, host: str = "127.0.0.1"):
+        import subprocess
+        import sys
+        import tempfile
+
+        from magman import config
 
         self.platform = platform
-        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_worker_start, initargs=(platform,))
-        self.pool.submit(int, 0)  # start it now: importing and the first frame take seconds
-
-    def jpeg(self, state: dict | None, timeout: float = 60.0) -> bytes:
-        return self.pool.submit(_worker_jpeg, state).result(timeout)
+        self._folder = tempfile.TemporaryDirectory(prefix="magman-frames-")
+        description = Path(self._folder.name) / "platform.toml"
+        description.write_text(config.to_toml(platform))
+        self.process = subprocess.Popen([sys.executable, "-m", "magman.dashboard.frame_process", "--platform",
+                                         str(description), "--socket", socket_url, "--host", host],
+                                        stdout=subprocess.PIPE, text=True)
+        line = self.process.stdout.readline().strip()
+        if not line.startswith("port "):
+            self.process.kill()
+            raise RuntimeError(f"frame process did not start: {line!r}")
+        self.port = int(line.split()[1])
 
     def close(self) -> None:
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(5)
+            except Exception:
+                self.process.kill()
+        self._folder.cleanup()

@@ -4,9 +4,9 @@ Protocol (JSON text messages; every quantity in SI units, NaN sent as null):
 
 server -> page
     ``hello``    {client, mode: live|run|replay, geometry, choices, token_required}
-    ``state``    {items: [snapshot, ...], missed}: the loop's snapshots since the page's last batch, sent
-                 at :data:`SEND_RATE` batches per second (each snapshot: t, est, meas, plant, ref, u, force,
-                 alloc, innovation, lateness, coils_off, tripped, replay)
+    ``state``    {items: [snapshot, ...], missed}: the loop's snapshots since the last batch, encoded once
+                 for all pages and sent at :data:`SEND_RATE` batches per second (each snapshot: t, est,
+                 meas, plant, ref, u, force, alloc, innovation, lateness, coils_off, tripped, replay)
     ``control``  {owner, you, watchers}: who holds control (one page at a time)
     ``session``  {running, task, preset, plant, ended: {cause, message} | null, path, gains, folder, ...}
     ``error``    {message}: a refused request, in words
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import json
 import math
 import secrets
 import sys
@@ -45,10 +46,13 @@ from magman.errors import MagmanError
 from .buffer import StateBuffer
 
 #: State batches per second sent to each page.
-SEND_RATE = 30.0
+SEND_RATE = 25.0
 #: Most snapshots in one batch (a page that fell further behind skips the older ones).
 BATCH_LIMIT = 64
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+#: Interpreter switch interval while serving (s; Python's default 5 ms): how long the loop thread may wait
+#: for the interpreter lock while the server thread runs Python.
+SWITCH_INTERVAL = 0.0001
 
 
 def sanitize(value: Any) -> Any:
@@ -107,6 +111,12 @@ class Hub:
         self._wizard: Any = None
         self._worker: Any = None
         self.keeper: Any = None
+        self.host = host
+        self.socket_url: str | None = None
+        """ws:// address of this hub's server (set by :class:`DashboardServer`; the frame process follows it)."""
+        self.queues: dict[int, asyncio.Queue] = {}
+        """Each page's outgoing state batches (filled by one broadcaster task)."""
+        self.broadcaster: asyncio.Task | None = None
 
     # -- sources ------------------------------------------------------------------------------------------
     def attach_run(self, attached: Any, platform: Any, task: str, keeper: Any = None) -> None:
@@ -124,6 +134,7 @@ class Hub:
         self.replay_name = run.folder.name
         self.playback = Playback(ReplaySource(run), self.buffer).start()
         self._view = None
+        self.start_frames()
         self.bump()
 
     @property
@@ -134,21 +145,29 @@ class Hub:
             self._view = CameraView(self.platform, keeper=self.keeper)
         return self._view
 
-    @property
-    def worker(self) -> Any:
-        """The process that renders simulated camera frames (started on first use, remade for a new platform)."""
+    def start_frames(self) -> None:
+        """(Re)start the frame process for the present platform (needs :attr:`socket_url`, set by the server).
+
+        Not for a real camera (:attr:`keeper`): those frames exist only in this process.
+        """
         from .frames import RenderWorker
 
-        if self._worker is None or self._worker.platform is not self.platform:
-            if self._worker is not None:
-                self._worker.close()
-            self._worker = RenderWorker(self.platform)
-        return self._worker
+        if self.socket_url is None or self.keeper is not None:
+            return
+        if self._worker is not None:
+            if self._worker.platform is self.platform:
+                return
+            self._worker.close()
+        self._worker = RenderWorker(self.platform, self.socket_url + "?role=frames", self.host)
+        self.bump()
+
+    @property
+    def frames_port(self) -> int | None:
+        return None if self._worker is None else self._worker.port
 
     def frame_jpeg(self) -> bytes:
-        view = self.view
-        real = view.keeper is not None and view.keeper.image is not None
-        return view.jpeg(self.latest(), None if real else self.worker)
+        """The camera image made in this process (real frames; rendered ones when no frame process runs)."""
+        return self.view.jpeg(self.latest())
 
     @property
     def wizard(self) -> Any:
@@ -231,6 +250,7 @@ class Hub:
         message["path"] = None if steering is None or steering.path is None else steering.path.tolist()
         message["gains"] = None if steering is None else steering.current_gains()
         message["geometry"] = self.geometry()
+        message["frames_port"] = self.frames_port
         return sanitize(message)
 
     def geometry(self) -> dict:
@@ -345,6 +365,7 @@ class Hub:
             self.session = session
             self.platform = session.platform  # the task's (ball count, rates): the geometry the page draws
             self._view = None
+            await asyncio.to_thread(self.start_frames)
         finally:
             self.starting = False
             self.bump()
@@ -445,11 +466,17 @@ def create_app(hub: Hub):
     @app.websocket("/ws")
     async def socket(websocket: WebSocket):
         await websocket.accept()
+        if hub.broadcaster is None or hub.broadcaster.done():
+            hub.broadcaster = asyncio.create_task(_broadcast(hub))
+        if websocket.query_params.get("role") == "frames":  # the frame process: state only, no control
+            return await _follow_only(websocket, hub)
         client = hub.join(websocket.client.host if websocket.client else "?")
         await websocket.send_json({"type": "hello", "client": client.id, "mode": hub.mode,
                                    "geometry": hub.geometry(), "choices": hub.choices(),
                                    "token_required": hub.token is not None})
-        sender = asyncio.create_task(_send_state(websocket, hub, client))
+        queue: asyncio.Queue = asyncio.Queue(maxsize=8)
+        hub.queues[client.id] = queue
+        sender = asyncio.create_task(_send_state(websocket, hub, client, queue))
         try:
             while True:
                 message = await websocket.receive_json()
@@ -473,27 +500,65 @@ def create_app(hub: Hub):
             pass
         finally:
             sender.cancel()
+            hub.queues.pop(client.id, None)
             hub.leave(client)
 
     return app
 
 
-async def _send_state(websocket: Any, hub: Hub, client: Client) -> None:
-    """This page's sender: new snapshots every 1/SEND_RATE s, control and session whenever they change."""
-    last = hub.buffer.last_sequence - 1
-    seen_version = -1
+async def _broadcast(hub: Hub) -> None:
+    """Every 1/SEND_RATE s: the new snapshots, encoded once, queued for every page.
+
+    A page whose queue is full (it stalls) loses its oldest batch; nobody waits for it.
+    """
+    last = hub.buffer.last_sequence
     period = 1.0 / SEND_RATE
+    while True:
+        await asyncio.sleep(period)
+        items, newest, missed = hub.buffer.since(last, BATCH_LIMIT)
+        if not items:
+            continue
+        last = newest
+        if not hub.queues:
+            continue
+        text = json.dumps({"type": "state", "items": sanitize(items), "missed": missed}, separators=(",", ":"))
+        for queue in list(hub.queues.values()):
+            if queue.full():
+                queue.get_nowait()
+            queue.put_nowait(text)
+
+
+async def _follow_only(websocket: Any, hub: Hub) -> None:
+    queue: asyncio.Queue = asyncio.Queue(maxsize=2)
+    key = -id(queue)
+    hub.queues[key] = queue
     try:
         while True:
+            await websocket.send_text(await queue.get())
+    except Exception:
+        return
+    finally:
+        hub.queues.pop(key, None)
+
+
+async def _send_state(websocket: Any, hub: Hub, client: Client, queue: asyncio.Queue) -> None:
+    """This page's sender: the broadcast batches, and control and session whenever they change."""
+    seen_version = -1
+    latest = hub.latest()
+    try:
+        if latest is not None:  # a new page draws the present state at once
+            await websocket.send_json({"type": "state", "items": [sanitize(latest)], "missed": 0})
+        while True:
+            try:
+                text = await asyncio.wait_for(queue.get(), 0.2)
+            except asyncio.TimeoutError:
+                text = None
             if hub.version != seen_version:
                 seen_version = hub.version
                 await websocket.send_json(hub.control_message(client))
                 await websocket.send_json(hub.session_message())
-            items, newest, missed = hub.buffer.since(last, BATCH_LIMIT)
-            if items:
-                last = newest
-                await websocket.send_json({"type": "state", "items": sanitize(items), "missed": missed})
-            await asyncio.sleep(period)
+            if text is not None:
+                await websocket.send_text(text)
     except Exception:  # the page went away: its receive loop ends the connection
         return
 
@@ -517,8 +582,8 @@ class DashboardServer:
         return f"http://{host}:{self.port}/"
 
     def start(self, timeout: float = 20.0) -> DashboardServer:
-        # The loop thread must get the interpreter back quickly from the server's thread (default 5 ms).
-        sys.setswitchinterval(0.0005)
+        # The loop thread must get the interpreter back quickly from the server's thread.
+        sys.setswitchinterval(SWITCH_INTERVAL)
         self._thread = threading.Thread(target=self.server.run, name="magman-dashboard", daemon=True)
         self._thread.start()
         deadline = time.monotonic() + timeout
@@ -526,6 +591,9 @@ class DashboardServer:
             if not self._thread.is_alive() or time.monotonic() > deadline:
                 raise MagmanError(f"dashboard: could not serve on {self.host}:{self.port} (port in use?)")
             time.sleep(0.02)
+        local = "127.0.0.1" if self.host in ("0.0.0.0", "::", "localhost") else self.host
+        self.hub.socket_url = f"ws://{local}:{self.port}/ws"
+        self.hub.start_frames()
         return self
 
     def stop(self) -> None:

@@ -172,9 +172,11 @@ function refreshCamera() {
   const next = new Image();
   next.onload = () => { camera.src = next.src; cameraBusy = false; };
   next.onerror = () => { cameraBusy = false; };
-  next.src = `/api/frame.jpg?n=${Date.now()}`;
+  const port = S.session.frames_port;  // rendered frames come from their own process and port
+  next.src = port ? `${location.protocol}//${location.hostname}:${port}/frame.jpg?n=${Date.now()}`
+                  : `/api/frame.jpg?n=${Date.now()}`;
 }
-setInterval(refreshCamera, 250);
+setInterval(refreshCamera, 330);
 
 // ---------------------------------------------------------------- controls and status
 function fillChoices() {
