@@ -155,7 +155,9 @@ class Hub:
         if self.socket_url is None or self.keeper is not None:
             return
         if self._worker is not None:
-            if self._worker.platform is self.platform:
+            from magman import config
+
+            if config.to_toml(self._worker.platform) == config.to_toml(self.platform):
                 return
             self._worker.close()
         self._worker = RenderWorker(self.platform, self.socket_url + "?role=frames", self.host)
