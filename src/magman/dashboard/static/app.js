@@ -172,9 +172,11 @@ function refreshCamera() {
   const next = new Image();
   next.onload = () => { camera.src = next.src; cameraBusy = false; };
   next.onerror = () => { cameraBusy = false; };
-  next.src = `/api/frame.jpg?n=${Date.now()}`;
+  const port = S.session.frames_port;  // rendered frames come from their own process and port
+  next.src = port ? `${location.protocol}//${location.hostname}:${port}/frame.jpg?n=${Date.now()}`
+                  : `/api/frame.jpg?n=${Date.now()}`;
 }
-setInterval(refreshCamera, 250);
+setInterval(refreshCamera, 330);
 
 // ---------------------------------------------------------------- controls and status
 function fillChoices() {
@@ -258,8 +260,11 @@ function note(text, ok = false) { const m = $("message"); m.textContent = text; 
 function banner(text) { const b = $("banner"); b.classList.toggle("hidden", !text); b.textContent = text || ""; }
 function setBadge(id, text, kind) { $(id).textContent = text; $(id).className = "badge " + kind; }
 
-function frame() {
-  drawTop(); charts.forEach(c => c.draw()); showStatus();
+// Drawing at 20 frames per second is smooth enough for 54 snapshots/s and keeps a laptop's CPU free.
+const DRAW_PERIOD_MS = 50;
+let lastDraw = 0;
+function frame(now) {
+  if (now - lastDraw >= DRAW_PERIOD_MS) { lastDraw = now; drawTop(); charts.forEach(c => c.draw()); showStatus(); }
   requestAnimationFrame(frame);
 }
 
