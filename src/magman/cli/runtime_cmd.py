@@ -119,16 +119,19 @@ def run_command(
     size = loop_log_bytes(platform, scenario.ball_count, duration)
     check_simulation_size(f"run {task} for {duration:g} s", memory=size, disk=size,
                           folder=out if out is not None else default_root())
-    terminate = signal.signal(signal.SIGTERM, _interrupt)  # until the supervisor takes the signals over
+    interruption = _Interruption()  # until the supervisor takes the signals over, and after it
+    previous = {number: signal.signal(number, interruption) for number in (signal.SIGINT, signal.SIGTERM)}
     try:
         result, metrics, folder = _run_logged(out, task, platform, meta, limits, coils=coils, camera=camera,
                                               seed=seed, estimator=estimator, mismatch=mismatch, spin=spin,
-                                              reply_timeout=reply_timeout, realtime=realtime, duration=duration)
+                                              reply_timeout=reply_timeout, realtime=realtime, duration=duration,
+                                              interruption=interruption)
     except KeyboardInterrupt:
         console.print("interrupted (the run folder records it)")
         return
     finally:
-        signal.signal(signal.SIGTERM, terminate)
+        for number, handler in previous.items():
+            signal.signal(number, handler)
     metrics["run_folder"] = str(folder)
     if json_output:
         print_json(metrics)
@@ -147,12 +150,30 @@ def run_command(
         raise SystemExit(1)  # (typer.Exit's status is lost by main() in non-standalone mode)
 
 
-def _interrupt(number: int, frame: Any) -> None:
-    raise KeyboardInterrupt(signal.Signals(number).name)
+class _Interruption:
+    """SIGINT/SIGTERM handler of ``magman run`` outside the supervised loop (the supervisor has its own).
+
+    A signal is held and acted on at the next safe point (:meth:`check`: after the run folder is made,
+    after the loop is built, after it ran), so it never cuts the making of the run folder (which would
+    then say "running") or a compilation (an interpreter stopped in the middle of one may crash on exit).
+    A second Ctrl-C interrupts at once.
+    """
+
+    def __init__(self) -> None:
+        self.pending: int | None = None
+
+    def __call__(self, number: int, frame: Any) -> None:
+        if self.pending is not None and number == signal.SIGINT:
+            raise KeyboardInterrupt("SIGINT")
+        self.pending = number
+
+    def check(self) -> None:
+        if self.pending is not None:
+            raise KeyboardInterrupt(signal.Signals(self.pending).name)
 
 
 def _run_logged(out: Path | None, task: str, platform: Any, meta: dict[str, Any], limits: Any, *, duration: float,
-                **options: Any) -> tuple[Any, dict[str, Any], Path]:
+                interruption: _Interruption, **options: Any) -> tuple[Any, dict[str, Any], Path]:
     """The supervised run in its run folder: (session result, metrics, folder).
 
     A stop by a signal, before the loop (set-up, warm-up) or in it, closes the log as interrupted
@@ -163,9 +184,11 @@ def _run_logged(out: Path | None, task: str, platform: Any, meta: dict[str, Any]
 
     realtime = options.pop("realtime")
     with RunLog.create(out, name=f"run-{task}", platform=platform, meta=meta) as log:
+        interruption.check()  # a signal held while the folder was made interrupts here, inside the log
         built = runtime_app.build(task, platform=platform, log=log, limits=limits, realtime_priority=realtime,
                                   **options)
-        result = built.loop.run(duration)
+        interruption.check()
+        result = built.loop.run(duration)  # the supervisor takes the signals over while it runs
         log.flush()
         metrics = dict(result.metrics)
         metrics.update(runtime_app.task_metrics(built, log.folder, result))
@@ -174,6 +197,8 @@ def _run_logged(out: Path | None, task: str, platform: Any, meta: dict[str, Any]
             _save_summary(log, built, task)
         if result.cause == "signal":
             log.close("interrupted", result.message)
+            interruption.pending = None  # the supervisor acted on it (it adopts a signal held back for it)
+        interruption.check()
         return result, metrics, log.folder
 
 

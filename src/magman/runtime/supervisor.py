@@ -185,9 +185,13 @@ class Supervisor:
             return self
         for number in (signal.SIGINT, signal.SIGTERM):
             try:
-                self._previous_handlers[number] = signal.signal(number, self._on_signal)
+                previous = signal.signal(number, self._on_signal)
             except ValueError:  # not the main thread: signals stay with the caller
-                pass
+                continue
+            self._previous_handlers[number] = previous
+            held = getattr(previous, "pending", None)  # a caller's handler that held a signal back for us
+            if held is not None and self._pending_signal is None:
+                self._pending_signal = signal.Signals(held).name
         atexit.register(self._at_exit)
         self._installed = True
         return self
