@@ -170,6 +170,11 @@ def _limits(spec: StudySpec, metric: str) -> list[tuple[float, str]]:
                 lines.append((criterion.min, f"criterion min {format_value(metric, criterion.min)}"))
             if criterion.max is not None:
                 lines.append((criterion.max, f"criterion max {format_value(metric, criterion.max)}"))
+    if spec.scenario in ("sync2", "sync3") and metric in ("sync_time", "phase_error_max_deg"):
+        from magman.loop.multiball_metrics import PHASE_TOLERANCE_DEG, SYNC_DEADLINE
+
+        lines.append((SYNC_DEADLINE, f"deadline ({SYNC_DEADLINE:g} s)") if metric == "sync_time"
+                     else (PHASE_TOLERANCE_DEG, f"tolerance ({PHASE_TOLERANCE_DEG:g} deg)"))
     if metric == "min_distance":
         from magman import config
         from magman.loop.scenarios import get_scenario
