@@ -52,6 +52,12 @@ STATE_SCALE = np.array([1e-3, 1e-3, 1e-2, 1e-2])
 STATE_STEP = np.array([1e-6, 1e-6, 1e-5, 1e-5])
 #: Relative finite-difference step of the parameters (of their typical size).
 PARAMETER_STEP = 1e-4
+#: Relative cost change at which the fit stops. One standard deviation of a parameter changes the cost
+#: (half the sum of squared scaled residuals) by 0.5; with costs of 10^2-10^4 (a few thousand frames) a
+#: step changing it by 1e-5 of that moves every parameter by well under a tenth of its deviation. The
+#: inexact (LSMR) steps keep finding such crumbs long after that, so a tighter tolerance only burns the
+#: evaluation budget and then reports a converged fit as unconverged.
+FTOL = 1e-5
 #: Frames of each window that verification uses to estimate its start state.
 ESTIMATE_FRAMES = 6
 
@@ -403,7 +409,7 @@ def identify(logs, names=pm.DEFAULT_FIT, *, window: float = 0.5, platform=None, 
         progress(f"fitting {len(names)} parameters and {windows.count} start states on {len(windows.window)} frames")
     solution = least_squares(problem.residuals, z0, jac=problem.jacobian, bounds=(low, high), method="trf",
                              tr_solver="lsmr", verbose=VERBOSE, x_scale="jac", max_nfev=max_iterations,
-                             xtol=1e-7, ftol=1e-7, gtol=1e-8)
+                             xtol=1e-7, ftol=FTOL, gtol=1e-8)
     z = solution.x
     theta, states = problem.split(z)
     r_after = problem.residuals(z)
