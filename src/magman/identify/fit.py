@@ -268,6 +268,8 @@ class _Problem:
         self.plant_indices = [i for i, n in enumerate(names) if pm.PARAMETERS[n].in_plant]
         self._cache: tuple[bytes, np.ndarray, np.ndarray] | None = None
         self.evaluations = 0
+        self.jacobians = 0
+        self.progress = None
 
     def split(self, z):
         theta = z[: self.p] * self.scale
@@ -327,6 +329,9 @@ class _Problem:
         self._cache = (z.tobytes(), r0, trajectories[0])
         self.blocks = (A, B)
         self.evaluations += 1
+        self.jacobians += 1
+        if self.progress is not None:
+            self.progress(f"step {self.jacobians}: RMS {1e3 * _rms_distance(r0):.3f} mm")
         return self.sparse(A, B)
 
     def sparse(self, A: np.ndarray, B: np.ndarray):
@@ -395,6 +400,7 @@ def identify(logs, names=pm.DEFAULT_FIT, *, window: float = 0.5, platform=None, 
     names = pm.resolve_fit(names)
     windows = cut_windows(logs, window, platform=platform)
     problem = _Problem(windows, platform, names)
+    problem.progress = progress
     theta0 = pm.current_values(platform, names)
     latency0 = platform.camera.latency
     guess = guess_states(windows, latency0)
@@ -413,6 +419,7 @@ def identify(logs, names=pm.DEFAULT_FIT, *, window: float = 0.5, platform=None, 
     z = solution.x
     theta, states = problem.split(z)
     r_after = problem.residuals(z)
+    problem.progress = None
     problem.jacobian(z)
     S, g = window_information(problem, r_after)
     dof = max(len(r_after) - len(z), 1)
