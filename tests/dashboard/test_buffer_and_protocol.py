@@ -87,9 +87,10 @@ def test_live_run_streams_state_and_all_off_acts_within_one_control_period(tmp_p
     with client.websocket_connect("/ws") as ws:
         ws.receive_json()
         ws.send_json({"type": "command", "name": "start", "task": "regulate"})
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 600  # a cold numba cache compiles the control stack first
         while not (hub.session is not None and hub.session.running):
             assert time.monotonic() < deadline, "the run did not start"
+            assert hub.session is None or hub.session.error is None, hub.session.error
             time.sleep(0.05)
         state = _receive(ws, "state")["items"][-1]
         assert {"t", "est", "meas", "u", "plant", "ref", "lateness", "coils_off"} <= set(state)

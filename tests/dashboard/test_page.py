@@ -62,7 +62,7 @@ def distance_to(page, target) -> float:
 def test_regulate_then_a_clicked_target_is_reached(page):
     page.select_option("#taskchoice", "regulate")
     page.click("#start")
-    page.wait_for_function("window.magman.session.running === true && window.magman.last", timeout=120_000)
+    page.wait_for_function("window.magman.session.running === true && window.magman.last", timeout=600_000)
     page.wait_for_timeout(2500)  # settle at the centre
     box = page.locator("#top").bounding_box()
     size = page.evaluate("document.getElementById('top').width")

@@ -117,7 +117,7 @@ class LiveSession:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def start(self, timeout: float = 120.0) -> LiveSession:
+    def start(self, timeout: float = 600.0) -> LiveSession:
         """Build the loop (numba warm-up included) and start it; returns when the clock runs."""
         self._thread = threading.Thread(target=self._run, name="magman-live-loop", daemon=True)
         self._thread.start()
