@@ -585,6 +585,7 @@ class DashboardServer:
 
     def start(self, timeout: float = 20.0) -> DashboardServer:
         # The loop thread must get the interpreter back quickly from the server's thread.
+        self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL)
         self._thread = threading.Thread(target=self.server.run, name="magman-dashboard", daemon=True)
         self._thread.start()
@@ -603,6 +604,7 @@ class DashboardServer:
         if self._thread is not None:
             self._thread.join(5.0)
         self.hub.close()
+        sys.setswitchinterval(getattr(self, "_switch_interval", sys.getswitchinterval()))
 
 
 def free_port(host: str = "127.0.0.1") -> int:
