@@ -25,8 +25,8 @@ def free(
     plant: str = typer.Option("ideal", "--plant", help="ideal | realistic."),
     engine: str = typer.Option("accurate", "--engine", help="accurate (adaptive, events) | fast (fixed-step RK4)."),
     dt: float = typer.Option(None, "--dt", help="Sample period (s), default 1 / rates.plant."),
-    omega: tuple[float, float, float] = typer.Option(
-        (None, None, None), "--omega", help="Initial angular velocity WX WY WZ (rad/s, world frame); default the "
+    omega: tuple[float, float, float] | None = typer.Option(
+        None, "--omega", help="Initial angular velocity WX WY WZ (rad/s, world frame); default the "
         "rolling one. One that makes the contact point move starts the ball sliding.", show_default=False),
     sliding: bool = typer.Option(None, "--sliding/--no-sliding",
                                  help="Let the ball slide when friction runs out (default: on for the realistic "
