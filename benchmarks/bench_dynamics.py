@@ -95,7 +95,7 @@ def rolling_figures(repeats: int = 3) -> dict[str, float]:
     platform = config.load("filip2015")
     system = PackedSystem.build(platform, 10_000, plant="ideal")
     initial = starts(10_000, seed=10_000)
-    kernel_run(system, initial[:128], STEPS // 10)
+    kernel_run(PackedSystem.build(platform, 128, plant="ideal"), initial[:128], STEPS // 10)
     batch, _ = best_of(repeats, lambda: kernel_run(system, initial, STEPS))
     one = starts(1, seed=1)
     simulate(platform, one, 0.01, engine="fast", dt=DT)

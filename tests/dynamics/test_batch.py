@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from magman import config
+from magman.dynamics.sliding import SLIDE_SIZE
 from magman.dynamics import PlantSimulator, fast, simulate
 from magman.dynamics import exact as ex
 from magman.dynamics.column_step import Columns, LeanBall, lean_case, uniform_step
@@ -38,7 +39,8 @@ def _run(system, initial, steps, dt, weights, *, lone, parallel=False):
         return states, active, out["event_count"], lean_case(system.profiles, system.effects.bumps, env, ball)
     p = system.profiles
     saved, log = fast.new_outputs(2, count, 1)
-    batch = fast.Batch(ball, p.kind, p.par, p.table, system.effects.bumps, env, system.coils, w)
+    batch = fast.Batch(ball, p.kind, p.par, p.table, system.effects.bumps, env, system.coils, w,
+                       np.zeros((count, 1, SLIDE_SIZE)))
     fast.run_fixed_step_serial(states, active, np.zeros((count, 1, 1), dtype=bool), (0.0, dt, steps, steps, True),
                                tuple(batch), tuple(saved), tuple(log))
     return states, active, log.event_count, None
