@@ -189,7 +189,7 @@ def test_a_copied_or_pickled_plant_steps_like_the_original(bowl):
 
 
 def test_plant_reports_slip_once_per_episode_of_slipping(bowl):
-    slippery = config.replace(bowl, plant={"static_friction": 0.02})
+    slippery = config.replace(bowl, plant={"static_friction": 0.02, "kinetic_friction": 0.015})
     plant = PlantSimulator(slippery, [[0.0, 0.0, 0.0, 0.0, 0.0]], plant="ideal")
     strong = np.zeros(16)
     strong[5] = plant.system.coil_model.w_max

@@ -123,7 +123,7 @@ def test_slip_ratio_on_the_flat_is_two_sevenths_of_force_over_friction_times_loa
     w = np.zeros(16)
     w[5] = 0.95
     start = np.array([[-0.0125 + 0.0065, -0.0125, 0.0, 0.0, 0.0]])  # 6.5 mm from coil 5's axis: peak force
-    slippery = config.replace(bowl, plant={"static_friction": 0.15})
+    slippery = config.replace(bowl, plant={"static_friction": 0.15, "kinetic_friction": 0.12})
     result = simulate(slippery, start, 1e-3, engine="fast", plant="ideal", dt=1e-3, weights=w)
     force = np.linalg.norm(CoilModel.from_platform(bowl).force(start[:, :2], w))
     expected = 2 / 7 * force / (0.15 * bowl.ball.mass * G)

@@ -58,7 +58,10 @@ class PlantSimulator:
         if seed is not None and seed != platform.plant.seed:
             platform = platform.model_copy(update={"plant": platform.plant.model_copy(update={"seed": int(seed)})})
         self.platform = platform
-        self.system = PackedSystem.build(platform, count, plant=plant, model=model, sliding=sliding)
+        if model != "exact" and sliding:
+            raise MagmanError(f"model = {model!r}: sliding (physics.md §6a) is simulated with the exact model only")
+        self.system = PackedSystem.build(platform, count, plant=plant, model=model,
+                                         sliding=sliding if model == "exact" else False)
         states = validate_states(self.system, states)
         if model == "simplified":
             states[:, 4] = 0.0

@@ -74,7 +74,8 @@ def simulate(platform, initial_states, duration: float, *, model: str = "exact",
     euler_orientation : initial ZXZ Euler angles (phi, theta, psi) for model="euler"
         (default the thesis's (pi/4, pi/4, pi/4)).
     sliding : None: the realistic plant slides as ``platform.plant.sliding`` says, the ideal one
-        never; True / False switch sliding (physics.md §6a) on or off for either plant.
+        never; True / False switch sliding (physics.md §6a) on or off for either plant. The
+        simplified and Euler models never slide (True is refused for them).
     omega : initial angular velocities (B, 3) rad/s, world frame (default: the rolling ones,
         (1/r_b) n x v + s n). One that makes the contact point move starts the ball sliding (needs
         a plant that slides); ``s`` is then replaced by omega . n.
@@ -92,14 +93,14 @@ def simulate(platform, initial_states, duration: float, *, model: str = "exact",
         raise MagmanError(f"save_every = {save_every}: must be >= 1")
     states0 = np.array(initial_states, dtype=float)
     count = 1 if states0.ndim == 1 else states0.shape[0]
+    if model != "exact" and sliding:
+        raise MagmanError(f"model = {model!r}: sliding (physics.md §6a) is simulated with the exact model only")
     system = PackedSystem.build(platform, count, plant=plant, model="exact" if model == "euler" else model,
-                                sliding=sliding)
+                                sliding=sliding if model == "exact" else False)
     states0 = validate_states(system, states0)
     if model == "simplified":
         states0[:, 4] = 0.0
     slide0 = initial_slide(system, states0, omega)
-    if system.effects.sliding and model != "exact":
-        raise MagmanError(f"model = {model!r}: sliding (physics.md §6a) is simulated with the exact model only")
     n_steps = round(duration / dt)
     weights_at, varying = _weights_function(system, weights)
     if model == "euler":
