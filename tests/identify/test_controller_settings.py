@@ -39,9 +39,12 @@ def test_bad_controller_values_are_refused(tmp_path, capsys):
 
 def test_simulate_with_the_thesis_controller_writes_it_into_the_run(tmp_path, capsys):
     out = tmp_path / "runs"
-    assert main(["simulate", "oscillate-natural", "--controller", "thesis", "--duration", "2", "--out", str(out),
-                 "--json"]) == 0
-    metrics = json.loads(capsys.readouterr().out)
+    code = main(["simulate", "oscillate-natural", "--controller", "thesis", "--duration", "2", "--out", str(out),
+                 "--json"])
+    captured = capsys.readouterr()
+    metrics = json.loads(captured.out)
+    # The thesis's constant push never holds a reference speed: steady_time stays NaN, and simulate says so.
+    assert code == 1 and "steady_time NaN" in captured.err
     assert not metrics["escaped"]
     run = open_run(resolve_run("latest", out))
     assert run.platform.controller.gains == "thesis" and run.platform.controller.oscillation == "thesis"

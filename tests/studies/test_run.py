@@ -55,7 +55,9 @@ def test_serial_episode_reruns_alone_with_its_command(tmp_path, capsys):
     assert row["command"] == simulate_command(spec, episode(spec, 1, 1))
     command = shlex.split(row["command"])
     capsys.readouterr()
-    assert main([*command[1:], "--json", "--out", str(tmp_path / "runs")]) == 0
+    # A tiny episode may end before its headline metric exists: simulate then exits 1 and says why.
+    unscored = 1 if row["steady_time"] != row["steady_time"] else 0
+    assert main([*command[1:], "--json", "--out", str(tmp_path / "runs")]) == unscored
     alone = json.loads(capsys.readouterr().out)
     for name in ("cross_rms", "speed_mean", "coil_mean", "frames_dropped"):
         assert alone[name] == pytest.approx(row[name], rel=1e-12, abs=1e-15), name

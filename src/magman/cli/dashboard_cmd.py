@@ -12,6 +12,7 @@ from magman.errors import MagmanError
 
 from .groups import app
 from .output import console
+from .validation import checked
 
 
 def serve_until_interrupted(server, what: str) -> None:
@@ -43,7 +44,7 @@ def dashboard_command(
     preset: str = typer.Option("filip2015", "--preset", help="Platform preset or TOML drawn before a task starts."),
     host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on; any other than 127.0.0.1 needs "
                              "the printed token for control."),
-    port: int = typer.Option(8050, "--port", help="TCP port."),
+    port: int = typer.Option(8050, "--port", callback=checked("port"), help="TCP port."),
     out: Path | None = typer.Option(None, "--out", help="Folder of run folders for the runs started from the page "
                                     "(default $MAGMAN_RUNS or ./runs)."),
     calibration: Path = typer.Option(Path("calibration"), "--calibration-out",

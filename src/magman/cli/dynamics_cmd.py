@@ -33,7 +33,8 @@ def free(
     dt: float = typer.Option(None, "--dt", callback=checked("time-step"),
                              help="Sample period (s), default 1 / rates.plant."),
     omega: tuple[float, float, float] | None = typer.Option(
-        None, "--omega", help="Initial angular velocity WX WY WZ (rad/s, world frame); default the "
+        None, "--omega", callback=checked("angular-velocity"),
+        help="Initial angular velocity WX WY WZ (rad/s, world frame); default the "
         "rolling one. One that makes the contact point move starts the ball sliding.", show_default=False),
     sliding: bool = typer.Option(None, "--sliding/--no-sliding",
                                  help="Let the ball slide when friction runs out (default: on for the realistic "

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import typer
 
-from magman.errors import MagmanError
 
 from .groups import app
 from .output import console, print_json
+from .validation import checked
 
 
 def _logs(runs: list[str], csv_files: list[Path], preset: str | None):
@@ -18,28 +18,20 @@ def _logs(runs: list[str], csv_files: list[Path], preset: str | None):
     return load_logs(runs, csv_files, preset=preset)
 
 
-def _positive(value: float, option: str) -> float:
-    if not (value == value and 0 < value < 1e4):
-        raise MagmanError(f"{option} = {value}: must be a positive number of seconds")
-    return value
-
-
 @app.command("verify")
 def verify_command(
     runs: list[str] = typer.Argument(None, help="Run folders (path, name or 'latest'); or use --csv."),
     csv_files: list[Path] = typer.Option([], "--csv", help="CSV log t,x,y,i0..i15 (repeatable)."),
     preset: str | None = typer.Option(None, "--preset", help="Platform (preset or TOML) instead of the run's own."),
-    window: float = typer.Option(0.5, "--window", help="Window length (s)."),
-    estimate_frames: int = typer.Option(6, "--estimate-frames", help="Frames that estimate each window's start."),
+    window: float = typer.Option(0.5, "--window", callback=checked("window"), help="Window length (s)."),
+    estimate_frames: int = typer.Option(6, "--estimate-frames", callback=checked("estimate-frames"),
+                                         help="Frames that estimate each window's start."),
     plot: Path | None = typer.Option(None, "--plot", help="Write thesis Fig. 3.4 for this log to a PNG."),
     json_output: bool = typer.Option(False, "--json", help="Print the per-window and overall errors as JSON."),
 ) -> None:
     """The model (config's plant parameters, logged currents) from estimated start states against the measurement."""
     from magman.identify import verify
 
-    _positive(window, "--window")
-    if estimate_frames < 3:
-        raise MagmanError(f"--estimate-frames = {estimate_frames}: must be >= 3 (a position and a velocity)")
     logs = _logs(runs or [], csv_files, preset)
     check = verify(logs, window=window, estimate_frames=estimate_frames)
     summary = check.summary()
@@ -80,7 +72,8 @@ def identify_command(
                                       "tilt_azimuth_deg", "latency")), "--fit",
                             help="Parameters: viscous_drag, rolling_resistance, force_scale, tilt_deg, "
                                  "tilt_azimuth_deg, latency, force_constant, field_a, field_b, coil_law."),
-    window: float = typer.Option(0.5, "--window", help="Window length (s) of the multiple shooting."),
+    window: float = typer.Option(0.5, "--window", callback=checked("window"),
+                                 help="Window length (s) of the multiple shooting."),
     out: Path | None = typer.Option(None, "--out", help="Folder for the report (JSON, TOML, figures)."),
     json_output: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
@@ -90,7 +83,6 @@ def identify_command(
 
     from magman.identify.parameters import resolve_fit
 
-    _positive(window, "--window")
     names = [n for n in fit.split(",") if n.strip()]
     resolve_fit(names)  # a bad name before any log is read
     logs = _logs(runs or [], csv_files, preset)

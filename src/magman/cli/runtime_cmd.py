@@ -75,7 +75,8 @@ def run_command(
     dashboard: bool = typer.Option(False, "--dashboard", help="Serve the live page while the run goes "
                                    "(magman dashboard's page: watch, steer, all coils off)."),
     dashboard_host: str = typer.Option("127.0.0.1", "--dashboard-host", help="Address of the page's server."),
-    dashboard_port: int = typer.Option(8050, "--dashboard-port", help="TCP port of the page's server."),
+    dashboard_port: int = typer.Option(8050, "--dashboard-port", callback=checked("port"),
+                                        help="TCP port of the page's server."),
 ) -> None:
     """Run a task on the wall clock: supervised (coils off on any fault), logged to a run folder."""
     from magman.io import default_root
@@ -297,7 +298,8 @@ def replay_command(
     dashboard: bool = typer.Option(False, "--dashboard", help="Then serve the replay on the page (time slider, "
                                    "play/pause, speed) until Ctrl-C."),
     dashboard_host: str = typer.Option("127.0.0.1", "--dashboard-host", help="Address of the page's server."),
-    dashboard_port: int = typer.Option(8050, "--dashboard-port", help="TCP port of the page's server."),
+    dashboard_port: int = typer.Option(8050, "--dashboard-port", callback=checked("port"),
+                                        help="TCP port of the page's server."),
 ) -> None:
     """Re-run estimator and controller on a run's logged measurements; writes a replay run folder."""
     from magman.io import RunLog, open_run, resolve_run

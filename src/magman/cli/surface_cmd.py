@@ -241,7 +241,8 @@ def check_command(
     wall_mm: float = typer.Option(2.0, "--wall", callback=checked("wall-mm"), help="Shell wall thickness (mm)."),
     build_volume: str = typer.Option(",".join(f"{v:g}" for v in ULTIMAKER2_BUILD_VOLUME_MM), "--build-volume",
                                      help="Printer build volume x,y,z (mm)."),
-    rim_radius: float = typer.Option(None, "--rs", help="Rim arc radius r_s (m) instead of the platform's, e.g. "
+    rim_radius: float = typer.Option(None, "--rs", callback=checked("rim-radius"),
+                                     help="Rim arc radius r_s (m) instead of the platform's, e.g. "
                                      "0.05 for the thesis's first bowl."),
     json_output: bool = typer.Option(False, "--json", help="Print the checks as JSON."),
 ) -> None:

@@ -60,6 +60,10 @@ OPTION_RANGES: dict[str, Range] = {
     "balls-per-image": Range(1, 16),
     "rendered-balls": Range(0, 4),
     "evaluated-balls": Range(1, 4),
+    "angular-velocity": Range(-10000.0, 10000.0, "rad/s"),
+    "window": Range(0.05, 60.0, "s", expected="seconds", slips=MILLI),
+    "estimate-frames": Range(3, 1000),
+    "port": Range(1, 65535),
 }
 """The allowed interval of each kind of command-line number (``docs/reliability.md`` lists them)."""
 

@@ -1,9 +1,9 @@
 """The metrics a study can judge and plot: their names, how people see them, how a row stores them.
 
-The scenarios' metrics are defined in :mod:`magman.loop.metrics` (one ball) and
-:mod:`magman.loop.multiball_metrics` (several); this module lists their names so that a spec's
-criteria are checked before anything runs, and gives each its display unit (the Parquet rows
-stay SI). A test keeps the list in step with what the scenarios return.
+The scenarios' metrics are computed in :mod:`magman.loop.metrics` (one ball) and
+:mod:`magman.loop.multiball_metrics` (several) and described, with their display units, by the one
+metric schema :mod:`magman.quantities`; a spec's criteria are checked against it before anything
+runs (the Parquet rows stay SI). A test keeps the schema in step with what the scenarios return.
 """
 
 from __future__ import annotations
@@ -11,48 +11,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-#: metric -> (display unit, factor from SI to that unit)
-DISPLAY: dict[str, tuple[str, float]] = {
-    # one ball (magman.loop.metrics, scenarios.score)
-    "escaped": ("", 1.0),
-    "duration": ("s", 1.0),
-    "passes": ("", 1.0),
-    "reference_speed": ("mm/s", 1e3),
-    "steady_time": ("s", 1.0),
-    "speed_mean": ("mm/s", 1e3),
-    "speed_std": ("mm/s", 1e3),
-    "pass_speed_min": ("mm/s", 1e3),
-    "pass_speed_max": ("mm/s", 1e3),
-    "amplitude": ("mm", 1e3),
-    "period": ("s", 1.0),
-    "cross_rms": ("mm", 1e3),
-    "track_rms": ("mm", 1e3),
-    "track_max": ("mm", 1e3),
-    "settle_time": ("s", 1.0),
-    "apex_count": ("", 1.0),
-    "apex_error": ("mm", 1e3),
-    "apex_error_mean": ("mm", 1e3),
-    "apex_mean": ("mm", 1e3),
-    "coil_mean": ("%", 100.0),
-    "coil_max": ("%", 100.0),
-    "frames_taken": ("", 1.0),
-    "frames_dropped": ("", 1.0),
-    "frames_delivered": ("", 1.0),
-    # several balls (magman.loop.multiball_metrics, scenarios.score_several)
-    "collisions": ("", 1.0),
-    "min_distance": ("mm", 1e3),
-    "barrier_slack_max": ("", 1.0),
-    "estimate_rms": ("mm", 1e3),
-    "final_error": ("mm", 1e3),
-    "sync_time": ("s", 1.0),
-    "phase_error_deg": ("deg", 1.0),
-    "phase_error_max_deg": ("deg", 1.0),
-    "held_time": ("s", 1.0),
-    "success": ("", 1.0),
-    "barrier_active_fraction": ("", 1.0),
-    "association_misses": ("", 1.0),
-}
-KNOWN_METRICS = frozenset(DISPLAY)
+from magman.quantities import DISPLAY_UNITS, METRICS
+
+#: The metrics a spec may judge: every metric of the one schema (:mod:`magman.quantities`).
+KNOWN_METRICS = frozenset(METRICS)
 
 #: Metrics that count something: drawn with integer bins and printed without decimals.
 COUNTS = frozenset({"passes", "apex_count", "frames_taken", "frames_dropped", "frames_delivered", "collisions",
@@ -83,9 +45,12 @@ PARAMETER_DISPLAY: dict[str, tuple[str, float]] = {
 
 
 def display(name: str) -> tuple[str, float]:
-    """(unit, factor) of a metric or a parameter column."""
-    if name in DISPLAY:
-        return DISPLAY[name]
+    """(unit, factor) of a metric (from the metric schema) or a parameter column; "" for counts and flags."""
+    if name in METRICS:
+        known = METRICS[name]
+        unit = known.display
+        factor = DISPLAY_UNITS[unit].factor if unit in DISPLAY_UNITS and unit != known.unit else 1.0
+        return ("" if unit in ("count", "yes/no") else unit), factor
     return PARAMETER_DISPLAY.get(name, ("", 1.0))
 
 
