@@ -13,7 +13,7 @@ from magman.errors import MagmanError
 
 from .groups import figures_app, simulate_app
 from .number_lists import fixed_count
-from .output import console, print_json, print_table
+from .output import console, print_json, print_table, print_written
 from .validation import checked
 
 
@@ -146,19 +146,14 @@ def thesis_ch3(
 ) -> None:
     """Thesis Figs. 3.2 (responses), 3.3 (star-shaped path), 3.4 (verification), 3.5 (exact vs simplified)."""
     from magman.viz.dynamics_figures import write_thesis_ch3
+    from magman.viz.thesis_results import write_ch3
 
     from .progress import progress_bar
 
     platform = config.load(preset)
-    from magman.viz.thesis_results import write_ch3
-
     with progress_bar("thesis chapter 3 figures") as report:
         written = write_thesis_ch3(platform, out, progress=report) + write_ch3(platform, out)
-    if json_output:
-        print_json({"files": [str(p) for p in written]})
-    else:
-        for path in written:
-            console.print(str(path))
+    print_written(written, json_output)
 
 
 @figures_app.command("sliding")
@@ -172,8 +167,4 @@ def sliding_figure(
 
     platform = config.load(preset)
     written = write_sliding(platform, out)
-    if json_output:
-        print_json({"files": [str(p) for p in written]})
-    else:
-        for path in written:
-            console.print(str(path))
+    print_written(written, json_output)

@@ -11,7 +11,7 @@ from magman import config
 from magman.errors import MagmanError
 
 from .groups import figures_app, simulate_app
-from .output import console, print_json, print_table
+from .output import console, print_json, print_table, print_written
 from .validation import checked
 
 def metrics_rows(metrics: dict[str, Any]) -> list[tuple[str, Any, str]]:
@@ -237,8 +237,4 @@ def thesis_ch5(
 
     with progress_bar("thesis chapter 5 figures") as report:
         written = write_thesis_ch5(platform, out, seed=seed, progress=report) + write_ch5(platform, out)
-    if json_output:
-        print_json({"files": [str(p) for p in written]})
-    else:
-        for path in written:
-            console.print(str(path))
+    print_written(written, json_output)

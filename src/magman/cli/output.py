@@ -23,6 +23,15 @@ def print_json(value: Any) -> None:
     print(to_json(value))
 
 
+def print_written(paths: Any, json_output: bool) -> None:
+    """The files a figures command wrote: ``{"files": [...]}`` with ``--json``, else one path a line."""
+    if json_output:
+        print_json({"files": [str(p) for p in paths]})
+    else:
+        for path in paths:
+            console.print(str(path))
+
+
 def titled_table(title: str, **options: Any) -> Table:
     """A rich table whose title stays on one line when it fits the terminal (the table widens to it)."""
     return Table(title=title, min_width=min(len(title) + 2, console.width), **options)

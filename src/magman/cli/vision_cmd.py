@@ -13,7 +13,7 @@ from magman import config
 from magman.errors import MagmanError
 
 from .groups import figures_app, vision_app
-from .output import console, print_json, print_rows
+from .output import console, print_json, print_rows, print_written
 from .validation import checked
 
 
@@ -464,8 +464,4 @@ def thesis_ch4(
     platform = config.load(preset)
     with progress_bar("thesis chapter 4 figures") as report:
         written = write_thesis_ch4(platform, out, progress=report) + write_ch4(platform, out)
-    if json_output:
-        print_json({"files": [str(p) for p in written]})
-    else:
-        for path in written:
-            console.print(str(path))
+    print_written(written, json_output)
