@@ -24,10 +24,9 @@ def _keys(folder) -> list[int]:
 
 @pytest.fixture(scope="module")
 def client():
-    from distributed import Client, LocalCluster
+    from magman.studies import start_local_cluster
 
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
-    client = Client(cluster)
+    client, cluster = start_local_cluster(2)
     yield client
     client.close()
     cluster.close()
@@ -77,3 +76,26 @@ def test_local_cluster_runs_every_episode_once_and_grows(tmp_path, client):
     assert sorted(keys) == sorted(episode(spec, c, i).key for c in (0, 1) for i in range(5))
     pids = set(StudyFolder.existing(tmp_path / "s").table(["pid"]).column("pid").to_pylist())
     assert os.getpid() not in pids  # the episodes ran in the cluster's worker processes
+
+
+def test_batches_are_sized_to_the_work_then_shrink_with_what_is_left_to_hand_out():
+    from magman.studies.driver import BatchSizer
+
+    sizer = BatchSizer(target=2.0)
+    assert sizer.size(1000, 2) == 1  # no measurement yet
+    sizer.observe([{"wall_time": 0.1}] * 10)
+    assert sizer.size(1000, 2) == 20  # 2 s of 0.1 s episodes
+    assert sizer.size(40, 2) == 10  # a quarter of what no batch holds yet
+    assert [sizer.size(n, 2) for n in (7, 4, 3, 1)] == [1, 1, 1, 1]
+
+
+def test_local_cluster_workers_run_with_the_quiet_worker_settings(client):
+    import dask
+
+    from magman.studies.driver import WORKER_CONFIG
+
+    for key, value in WORKER_CONFIG.items():
+        seen = client.run(dask.config.get, key)
+        assert set(map(str, seen.values())) == {str(value)}, key
+    threads = client.run(lambda: os.environ.get("OPENBLAS_NUM_THREADS"))
+    assert set(threads.values()) == {"1"}

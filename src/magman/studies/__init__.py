@@ -14,11 +14,11 @@ docs/studies.md explains the design and how to run on one machine, a scheduler, 
 Kubernetes.
 """
 
-from .driver import run_study
+from .driver import run_study, start_local_cluster
 from .episodes import Episode, episode, plan, simulate_command
 from .spec import StudySpec, load_spec, parse_spec
 from .store import StudyFolder
 from .worker import run_batch
 
 __all__ = ["Episode", "StudyFolder", "StudySpec", "episode", "load_spec", "parse_spec", "plan", "run_batch",
-           "run_study", "simulate_command"]
+           "run_study", "simulate_command", "start_local_cluster"]

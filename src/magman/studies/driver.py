@@ -47,6 +47,18 @@ IN_FLIGHT_PER_WORKER = 2
 FLUSH_SECONDS = 10.0
 #: Part files are merged every this many (a week-long study stays a few hundred files).
 MERGE_EVERY = 200
+#: Dask settings of the LocalCluster's workers. A worker's event loop runs beside the task in the
+#: same process: by default it samples the task's stack 100 times a second for the profile view,
+#: checks for a blocked loop every 20 ms and polls memory every 100 ms, about 4 % of a core that
+#: the episodes lose on a machine whose cores all run workers. Studies don't use the profile view,
+#: and a 1 s memory poll still catches a leak long before it matters; the same settings for
+#: workers started by hand are in docs/studies.md.
+WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
 
 
 @dataclass
@@ -74,13 +86,18 @@ class BatchSizer:
     def observe(self, rows) -> None:
         self.times.extend(float(r["wall_time"]) for r in rows)
 
-    def size(self, remaining: int, workers: int) -> int:
+    def size(self, unassigned: int, workers: int) -> int:
+        """Episodes for the next batch, with ``unassigned`` episodes not yet in any batch.
+
+        Near the end the batches shrink with what is left to hand out (a share of
+        ``unassigned / (2 workers)``, guided self-scheduling), down to single episodes, so the
+        workers finish within about one episode of each other instead of one batch.
+        """
         if not self.times:
             return 1
         per_episode = max(statistics.median(self.times), 1e-4)
         size = math.ceil(self.target / per_episode)
-        # the last batches stay small enough that every worker has some (no one worker finishing alone)
-        share = max(1, remaining // max(2 * workers, 1))
+        share = max(1, unassigned // max(2 * workers, 1))
         return max(1, min(size, share, 10_000))
 
 
@@ -170,19 +187,27 @@ def run_study(spec: StudySpec, spec_text: str, out: Path, *, local: int | None =
 
 
 def _client(local: int | None, scheduler: str | None):
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler:
         try:
             return Client(scheduler, timeout="20s"), None
         except OSError as error:
             raise MagmanError(f"--scheduler {scheduler}: cannot connect ({error})") from None
+    return start_local_cluster(local if local is not None else default_workers())
+
+
+def start_local_cluster(workers: int):
+    """A ``LocalCluster`` of ``workers`` single-threaded processes with :data:`WORKER_CONFIG`, and its client."""
     import logging
+
+    import dask
+    from distributed import Client, LocalCluster
 
     # A worker still busy when the cluster closes is killed after a few seconds: not worth a warning.
     logging.getLogger("distributed.nanny").setLevel(logging.ERROR)
-    workers = local if local is not None else default_workers()
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
+    with dask.config.set(WORKER_CONFIG):  # the nannies hand the configuration to the workers they start
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
     return Client(cluster), cluster
 
 
@@ -205,26 +230,32 @@ def _run_distributed(worker, spec_json, todo, sizer, summary, finished, *, local
 
         summary.workers = workers()
         pending = as_completed()
-        in_flight = 0
+        in_flight = 0  # batches
+        flying = 0  # episodes in those batches
+        batch_of: dict[str, int] = {}  # future key -> its batch's episode count
 
         def submit() -> bool:
-            nonlocal in_flight
-            batch = _batches(todo, sizer.size(remaining(), summary.workers))
+            nonlocal in_flight, flying
+            batch = _batches(todo, sizer.size(remaining() - flying, summary.workers))
             if not batch:
                 return False
             summary.batch_sizes.append(len(batch))
             # pure=False: a batch submitted again after a resume is new work, never a cached result
-            pending.add(client.submit(worker, spec_json, batch, pure=False))
+            future = client.submit(worker, spec_json, batch, pure=False)
+            batch_of[future.key] = len(batch)
+            pending.add(future)
             in_flight += 1
+            flying += len(batch)
             return True
 
         for _ in range(IN_FLIGHT_PER_WORKER * summary.workers):
             if not submit():
                 break
         for future in pending:
-            in_flight -= 1
             rows = future.result()  # a task that killed several workers raises KilledWorker here
             future.release()
+            in_flight -= 1
+            flying -= batch_of.pop(future.key)
             finished(rows)
             if len(summary.batch_sizes) % 16 == 0:  # a cluster may grow or shrink while it runs
                 summary.workers = workers()
