@@ -202,7 +202,12 @@ def distributions_figure(data: StudyData, metrics: list[str]):
         finite = values[np.isfinite(values)] * factor
         missing = int((~np.isfinite(values)).sum())
         limits = _limits(data.spec, metric)
-        if finite.size:
+        constant = bool(finite.size) and not limits and finite.min() == finite.max()
+        if constant:
+            # one value in every episode: a bar of width zero says less than the words
+            ax.text(0.5, 0.5, f"every episode: {finite[0]:.4g} {unit}".rstrip(), transform=ax.transAxes,
+                    ha="center", va="center", fontsize=10)
+        elif finite.size:
             if metric in COUNTS:
                 edges = np.arange(np.floor(finite.min()) - 0.5, np.ceil(finite.max()) + 1.5)
             else:
@@ -219,6 +224,9 @@ def distributions_figure(data: StudyData, metrics: list[str]):
         ax.set_xlabel(label(metric))
         ax.set_ylabel("episodes")
         _integer_axis(ax.yaxis)
+        if constant:
+            ax.set_xticks([])
+            ax.yaxis.set_visible(False)
     for ax in list(axes.flat)[len(metrics):]:
         ax.set_visible(False)
     fig.suptitle(f"{data.spec.name}: distributions over {data.count} episodes", fontsize=10)
