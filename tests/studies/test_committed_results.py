@@ -20,11 +20,20 @@ RESULTS = Path(__file__).resolve().parents[2] / "studies" / "results"
 STUDIES = sorted(path.name for path in RESULTS.iterdir() if (path / "study.json").exists())
 
 
+def _study(name: str):
+    """The study as a test parameter: a several-ball episode (75 s of two or three balls) is slow."""
+    from magman.loop.scenarios import get_scenario
+
+    several = get_scenario(load_spec(RESULTS / name / "spec.toml").scenario).ball_count > 1
+    return pytest.param(name, marks=pytest.mark.slow) if several else name
+
+
 def test_the_robustness_studies_are_kept():
-    assert {"robust-oscillate-natural", "robust-track-circle", "robust-apex"} <= set(STUDIES)
+    assert {"robust-oscillate-natural", "robust-track-circle", "robust-apex", "swap-110g", "sync2-110g",
+            "sync3-110g"} <= set(STUDIES)
 
 
-@pytest.mark.parametrize("name", STUDIES)
+@pytest.mark.parametrize("name", [_study(name) for name in STUDIES])
 def test_worst_committed_episode_reruns_to_its_row(name):
     spec = load_spec(RESULTS / name / "spec.toml")
     assert spec.spec_hash() == load_spec(RESULTS.parent / f"{name}.toml").spec_hash()  # the spec file it came from
