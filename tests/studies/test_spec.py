@@ -116,3 +116,26 @@ def test_stack_items_parse_like_the_plant_items():
                          ("estimator_order=backwards", "allowed predict-correct")]:
         with pytest.raises(MagmanError, match=message.replace("[", r"\[")):
             parse_stack_options([bad])
+
+
+def test_controller_gains_are_stack_keys_a_study_can_sweep():
+    from magman import config
+    from magman.loop.scenarios import build_task
+    from magman.loop.stack_options import parse_stack_options, with_controller_options
+
+    options = parse_stack_options(["cross_bandwidth=4", "gains=tuned", "tracking_bandwidth=12.5"])
+    platform = with_controller_options(config.load("filip2015"), options)
+    assert (platform.controller.cross_bandwidth, platform.controller.tracking_bandwidth) == (4.0, 12.5)
+    assert with_controller_options(platform, parse_stack_options([])) is platform
+    # the controllers are built with them: K_P = M w^2 of the bandwidth-designed loop
+    ball = platform.ball
+    inertance = (1.0 + ball.inertia_factor) * ball.mass
+    task = build_task("oscillate-natural", platform, 0)
+    assert task.controller.cross_gains.kp == pytest.approx(inertance * 4.0**2)
+    tracker = build_task("track-circle", platform, 0).controller
+    assert tracker.gains.kp == pytest.approx(inertance * 12.5**2)
+    with pytest.raises(MagmanError, match=r"must be in \[0.5, 50\]"):
+        parse_stack_options(["cross_bandwidth=0.1"])
+    spec = _spec(grid={"stack": {"cross_bandwidth": [4, 8, 12]}})
+    assert [c["stack"]["cross_bandwidth"] for c in spec.cells] == [4.0, 8.0, 12.0]
+    assert "--stack cross_bandwidth=8" in simulate_command(spec, episode(spec, 1, 0))

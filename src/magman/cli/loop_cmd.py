@@ -76,7 +76,7 @@ def simulate_scenario(
     from magman.loop.plant_options import parse_plant_options
     from magman.loop.runner import PlantMismatch
     from magman.loop.scenarios import ESTIMATORS, build_task, get_scenario, run_scenario
-    from magman.loop.stack_options import parse_stack_options
+    from magman.loop.stack_options import parse_stack_options, with_controller_options
 
     scenario = get_scenario(name)
     if estimator is not None and estimator not in ESTIMATORS:
@@ -86,7 +86,8 @@ def simulate_scenario(
     if duration is not None and not duration > 0:
         raise MagmanError(f"--duration = {duration}: must be > 0 s")
     preset = preset or scenario.preset
-    platform = with_controller(config.load(preset), controller)
+    stack_options = parse_stack_options(stack or [], scenario.stack)
+    platform = with_controller_options(with_controller(config.load(preset), controller), stack_options)
     from .validation import check_simulation_size, loop_log_bytes
 
     planned = duration if duration is not None else scenario.duration
@@ -96,7 +97,6 @@ def simulate_scenario(
     # With the renderer and detector in the loop the measurement noise is the detector's own.
     base = PlantMismatch(noise=0.0) if vision else scenario.mismatch
     mismatch = parse_plant_options(plant or [], base)
-    stack_options = parse_stack_options(stack or [], scenario.stack)
     task = build_task(name, platform, seed)  # user errors (an unreachable path) before any run folder exists
     meta = {"scenario": name, "seed": seed, "estimator": estimator or scenario.stack.estimator,
             "plant_mismatch": mismatch.as_dict(), "preset": preset, "ball_count": scenario.ball_count,

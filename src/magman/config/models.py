@@ -285,10 +285,19 @@ class Controller(_Frozen):
     Tab. 5.1 gains K_P 0.065 N/pitch, K_I 0.025, K_D 0.015, N 30, |F| <= 0.2 N, scaled by m / 110 g).
     ``oscillation``: ``energy`` (default: the energy pump of ``oscillate-natural``) or ``thesis``
     (the thesis's constant push sign(v) F_m, F_m = 0.025 N).
+
+    The tuned gains are designed from bandwidths (rad/s; ``PIDGains.from_bandwidth``: the loop
+    M s^2 + (b + K_D) s + K_P with that natural frequency): ``cross_bandwidth`` for the cross axis
+    of the oscillation tasks (the thesis's gains are about 4 rad/s), ``along_bandwidth`` for the
+    along-axis reference tracking of ``oscillate-reference``, ``tracking_bandwidth`` for the path
+    tracker's two axes. Above about 20 rad/s the 26 ms camera latency leaves little phase margin.
     """
 
     gains: Literal["tuned", "thesis"] = "tuned"
     oscillation: Literal["energy", "thesis"] = "energy"
+    cross_bandwidth: real(0.5, 50, "rad/s") = 10.0
+    along_bandwidth: real(0.5, 50, "rad/s") = 6.0
+    tracking_bandwidth: real(0.5, 50, "rad/s") = 10.0
 
 
 class Platform(_Frozen):

@@ -87,13 +87,14 @@ class PIDGains:
 
     @classmethod
     def tracking(cls, platform, ball_index: int = 0) -> PIDGains:
-        """Default gains of the path tracker: bandwidth 10 rad/s, damping 0.8.
+        """Default gains of the path tracker: bandwidth ``[controller] tracking_bandwidth`` (10 rad/s), damping 0.8.
 
         Measured in the closed loop (realistic plant, 30 mm circle): RMS 2.0 mm at 6 rad/s,
         0.9 mm at 10 rad/s, still 1.5 mm with one extra frame of camera latency.
         """
         ball = platform.balls[ball_index]
-        return cls.from_bandwidth((1.0 + ball.inertia_factor) * ball.mass, 10.0, damping=0.8)
+        return cls.from_bandwidth((1.0 + ball.inertia_factor) * ball.mass, platform.controller.tracking_bandwidth,
+                                  damping=0.8)
 
     def scaled(self, factor: float) -> PIDGains:
         """All gains and the limit times ``factor`` (e.g. a mass ratio)."""

@@ -41,6 +41,7 @@ from . import metrics as m
 from .recorder import LoopRecord
 from .runner import PlantMismatch, simulated_loop
 from .stack import DEFAULT_ESTIMATOR, ESTIMATORS, StackOptions, make_estimator  # noqa: F401 (the scenarios' names)
+from .stack_options import with_controller_options
 
 #: Flat-region speed of the oscillation tasks (thesis §5.5.2: 24 cm/s).
 TARGET_SPEED = 0.24
@@ -56,10 +57,6 @@ EIGHT_SIZE, EIGHT_PERIOD = 0.035, 5.0
 MULTIBALL_CAMERA_RATE = 35.0
 MULTIBALL_CONTROL_RATE = 210.0
 MULTIBALL_PLANT_RATE = 1050.0
-#: Bandwidth (rad/s) of the cross-axis loop of the oscillation tasks (thesis gains: about 4 rad/s).
-CROSS_BANDWIDTH = 10.0
-#: Bandwidth (rad/s) of the along-axis loop of ``oscillate-reference`` (thesis gains: about 4 rad/s).
-ALONG_BANDWIDTH = 6.0
 
 
 @dataclass
@@ -147,22 +144,24 @@ def _regulate(platform, rng) -> Task:
     )
 
 
-def cross_axis_gains(platform, bandwidth: float = CROSS_BANDWIDTH):
+def cross_axis_gains(platform, bandwidth: float | None = None):
     """PID gains that make M s^2 + (b + K_D) s + K_P have natural frequency ``bandwidth`` rad/s.
 
-    Cross axis of the oscillation tasks: the thesis's Tab. 5.1 gains (about 4 rad/s) leave 1.1 mm
-    of cross-axis RMS on the realistic plant; with the delay-compensated estimate a 10 rad/s loop
-    is stable and halves it. The along-axis PID of ``oscillate-reference`` uses 6 rad/s: with
-    the thesis's gains the ball needs 14 s to lock onto the triangle reference, with 6 rad/s 1.4 s.
+    Default: ``[controller] cross_bandwidth`` (10 rad/s), the cross axis of the oscillation tasks:
+    the thesis's Tab. 5.1 gains (about 4 rad/s) leave 1.1 mm of cross-axis RMS on the realistic
+    plant; with the delay-compensated estimate a 10 rad/s loop is stable and halves it. The
+    along-axis PID of ``oscillate-reference`` uses ``along_bandwidth`` (6 rad/s): with the thesis's
+    gains the ball needs 14 s to lock onto the triangle reference, with 6 rad/s 1.4 s.
     """
     from magman.control import PIDGains
 
     ball = platform.ball
     inertance = (1.0 + ball.inertia_factor) * ball.mass
+    bandwidth = platform.controller.cross_bandwidth if bandwidth is None else bandwidth
     return PIDGains.from_bandwidth(inertance, bandwidth, damping=0.8, drag=platform.plant.viscous_drag)
 
 
-def task_gains(platform, bandwidth: float = CROSS_BANDWIDTH):
+def task_gains(platform, bandwidth: float | None = None):
     """The oscillation tasks' PID gains: ``cross_axis_gains`` or, with ``[controller] gains = "thesis"``, Tab. 5.1."""
     if platform.controller.gains == "thesis":
         from magman.control import PIDGains
@@ -174,8 +173,8 @@ def task_gains(platform, bandwidth: float = CROSS_BANDWIDTH):
 def _oscillate_reference(platform, rng) -> Task:
     from magman.control.oscillation import ReferenceOscillation
 
-    controller = ReferenceOscillation(platform, TARGET_SPEED, 0.0, gains=task_gains(platform, ALONG_BANDWIDTH),
-                                      cross_gains=task_gains(platform))
+    along = task_gains(platform, platform.controller.along_bandwidth)
+    controller = ReferenceOscillation(platform, TARGET_SPEED, 0.0, gains=along, cross_gains=task_gains(platform))
     return Task(controller, _at_rest(random_flat_point(platform, rng)), "oscillation", 0.0, TARGET_SPEED,
                 settle_time=6.0)
 
@@ -450,7 +449,7 @@ def run_scenario(
     stack = stack or scenario.stack
     if estimator is not None:
         stack = replace(stack, estimator=estimator)
-    platform = scenario.prepare(platform)
+    platform = scenario.prepare(with_controller_options(platform, stack))
     if task is None:
         task = scenario.build(platform, np.random.default_rng(seed))
     loop = simulated_loop(platform, task.controller, task.initial_states, mismatch=mismatch, seed=seed, options=stack,

@@ -51,6 +51,9 @@ class StackOptions:
         Gate (m) of the detection association (several balls only).
     estimator_order : str
         ``predict-correct`` or ``correct-predict`` (see :class:`~magman.loop.components.EstimatorBlock`).
+    gains, cross_bandwidth, along_bandwidth, tracking_bandwidth : str, float or None
+        The controllers' gains: a value replaces the platform's ``[controller]`` setting of the
+        same name (:class:`magman.config.models.Controller`) for this run; None keeps it.
     """
 
     estimator: str = DEFAULT_ESTIMATOR
@@ -59,6 +62,10 @@ class StackOptions:
     barrier_rate: float | None = None
     association_gate: float = 0.02
     estimator_order: str = "predict-correct"
+    gains: str | None = None
+    cross_bandwidth: float | None = None
+    along_bandwidth: float | None = None
+    tracking_bandwidth: float | None = None
 
 
 def make_estimator(name: str, platform, ball: int = 0, period: float | None = None):

@@ -11,6 +11,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import replace
 
+from magman import config
 from magman.errors import MagmanError
 
 from .stack import ESTIMATORS, StackOptions
@@ -21,13 +22,19 @@ NUMERIC_KEYS: dict[str, tuple[float, float, bool, str]] = {
     "lead": (0.0, 10.0, True, "allocation lead in control periods"),
     "barrier_rate": (0.0, 1000.0, False, "rate lam of the pair barrier (1/s), or none"),
     "association_gate": (0.0, 1.0, False, "gate of the detection association (m)"),
+    "cross_bandwidth": (0.5, 50.0, True, "cross-axis loop of the oscillation tasks (rad/s)"),
+    "along_bandwidth": (0.5, 50.0, True, "along-axis loop of oscillate-reference (rad/s)"),
+    "tracking_bandwidth": (0.5, 50.0, True, "the path tracker's loops (rad/s)"),
 }
 CHOICE_KEYS: dict[str, tuple[str, ...]] = {
     "estimator": ESTIMATORS,
     "estimator_order": ORDERS,
     "rim_heights": ("true", "false"),
+    "gains": ("tuned", "thesis"),
 }
 STACK_KEYS = (*CHOICE_KEYS, *NUMERIC_KEYS)
+#: The keys that stand for the platform's [controller] settings (the controllers' gains).
+CONTROLLER_KEYS = ("gains", "cross_bandwidth", "along_bandwidth", "tracking_bandwidth")
 
 
 def stack_value(key: str, text: str):
@@ -64,3 +71,9 @@ def parse_stack_options(items: Iterable[str], base: StackOptions | None = None) 
             raise MagmanError(f"--stack {item!r}: expected key=value (keys: {', '.join(STACK_KEYS)})")
         changes[key] = stack_value(key, text)
     return replace(base or StackOptions(), **changes)
+
+
+def with_controller_options(platform, options: StackOptions):
+    """``platform`` with the [controller] settings that ``options`` gives (the same platform if none)."""
+    changes = {key: getattr(options, key) for key in CONTROLLER_KEYS if getattr(options, key) is not None}
+    return config.replace(platform, controller=changes) if changes else platform
