@@ -41,6 +41,9 @@ PARAMETER_DISPLAY: dict[str, tuple[str, float]] = {
     "stack.lead": ("periods", 1.0),
     "stack.barrier_rate": ("1/s", 1.0),
     "stack.association_gate": ("mm", 1e3),
+    "stack.cross_bandwidth": ("rad/s", 1.0),
+    "stack.along_bandwidth": ("rad/s", 1.0),
+    "stack.tracking_bandwidth": ("rad/s", 1.0),
 }
 
 
