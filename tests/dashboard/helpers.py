@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -71,3 +72,30 @@ def require_browser() -> str:
     if path is None:
         pytest.skip(SKIP_BROWSER)
     return path
+
+
+@contextmanager
+def live_hub(runs: Path, **options):
+    """A ``magman dashboard`` in this process, for FastAPI's TestClient: the loop side (link, LiveHost) and the
+    server's hub on the two ends of the same pipe and shared memory the two processes use.
+
+    Yields ``(hub, host)``.
+    """
+    from magman.dashboard.link import LoopClient
+    from magman.dashboard.live import live_link
+    from magman.dashboard.server import Hub
+
+    link = live_link(runs=runs)
+    client = LoopClient(link.remote())
+    hub = Hub(loop=client, **options)
+    client.start()
+    link.start()
+    link.push_session()
+    try:
+        yield hub, link.host
+    finally:
+        link.host.close()
+        link.close()
+        client.closed.wait(5)
+        client.close()
+        link.free()

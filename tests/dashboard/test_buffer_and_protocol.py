@@ -1,4 +1,5 @@
-"""The state buffer, the WebSocket protocol (FastAPI's TestClient), the loop-side blocks, the wizard."""
+"""The state buffer and the shared ring, the WebSocket protocol (FastAPI's TestClient), the loop-side blocks,
+the wizard."""
 
 from __future__ import annotations
 
@@ -9,10 +10,10 @@ import cv2
 import numpy as np
 from fastapi.testclient import TestClient
 
-from magman.dashboard import Hub, StateBuffer, create_app
-from magman.dashboard.server import sanitize
+from magman.dashboard import StateBuffer
+from magman.dashboard.server import Hub, create_app, sanitize
 
-from .helpers import chessboards, logged_run
+from .helpers import chessboards, live_hub, logged_run
 
 
 def test_buffer_drops_the_oldest_and_tells_a_late_reader_what_it_missed():
@@ -27,6 +28,57 @@ def test_buffer_drops_the_oldest_and_tells_a_late_reader_what_it_missed():
     assert items == [8, 9] and missed == 0
     items, _, missed = buffer.since(5, limit=2)
     assert items == [8, 9] and missed == 2
+
+
+WRITE_NUMBERED = """
+import sys
+import numpy as np
+from magman.dashboard.shared import SnapshotRing
+
+ring = SnapshotRing.attach(sys.argv[1])
+ones = np.ones((2, 2))
+for n in range(int(sys.argv[2])):  # snapshot n has every number equal to n: a torn copy would mix two
+    ring.write(float(n), frame=n, innovation=n, lateness=n, coils_off=False, tripped=False, status=f"s{n}",
+               excitation=np.full(16, float(n)), positions=n * ones, velocities=n * ones, measurements=n * ones,
+               force=n * ones, plant=np.full((2, 5), float(n)), reference=n * ones)
+ring.close()
+"""
+
+
+def test_ring_keeps_the_newest_and_a_reader_never_gets_a_slot_torn_by_the_writer():
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from magman.dashboard.shared import SnapshotRing
+
+    ring = SnapshotRing.create(16, 2, slots=4)
+    try:
+        assert ring.since(-1) == ([], -1, 0) and ring.latest() is None
+        env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2] / "src")}
+        writer = subprocess.Popen([sys.executable, "-c", WRITE_NUMBERED, ring.name, "50000"], env=env)
+        last, seen, missed = -1, 0, 0
+        while writer.poll() is None or ring.last_sequence > last:
+            items, last, skipped = ring.since(last)
+            missed += skipped
+            for item in items:
+                n = item["t"]
+                values = [item["frame"], item["innovation"], item["lateness"], *item["u"],
+                          *(v for row in item["est"] + item["meas"] + item["force"] + item["plant"] + item["ref"]
+                            for v in row)]
+                assert values == [n] * len(values) and item["alloc"] == f"s{int(n)}", item
+                seen += 1
+        assert writer.wait() == 0
+        assert last == 49_999 and seen + missed == 50_000 and seen > 0
+        items, newest, skipped = ring.since(-1)  # a full ring: the newest slots - 1 (the next may be in writing)
+        assert [item["t"] for item in items] == [49_997.0, 49_998.0, 49_999.0] and skipped == 49_997
+        ring.coils_off = True  # the server's side sees the switch the loop's gate reads
+        other = SnapshotRing.attach(ring.name)
+        assert other.switch[0] == 1 and other.coils_off
+        other.close()
+    finally:
+        ring.close()
 
 
 def test_sanitize_turns_nan_into_null_for_json():
@@ -44,8 +96,8 @@ def _receive(ws, kind: str, seconds: float = 30.0):
 
 
 def test_first_page_holds_control_second_only_watches(tmp_path):
-    client = TestClient(create_app(Hub(runs=tmp_path)))
-    with client.websocket_connect("/ws") as first, client.websocket_connect("/ws") as second:
+    with live_hub(tmp_path) as (hub, _), TestClient(create_app(hub)) as client, \
+            client.websocket_connect("/ws") as first, client.websocket_connect("/ws") as second:
         hello = first.receive_json()
         assert hello["type"] == "hello" and hello["mode"] == "live" and not hello["token_required"]
         assert len(hello["geometry"]["coils"]) == 16
@@ -66,7 +118,7 @@ def test_first_page_holds_control_second_only_watches(tmp_path):
 
 
 def test_other_hosts_need_the_token(tmp_path):
-    hub = Hub(runs=tmp_path, host="0.0.0.0")
+    hub = Hub(host="0.0.0.0")
     assert hub.token
     client = TestClient(create_app(hub))
     with client.websocket_connect("/ws") as ws:
@@ -82,21 +134,20 @@ def test_other_hosts_need_the_token(tmp_path):
 
 
 def test_live_run_streams_state_and_all_off_acts_within_one_control_period(tmp_path):
-    hub = Hub(runs=tmp_path)
-    client = TestClient(create_app(hub))
-    with client.websocket_connect("/ws") as ws:
+    with live_hub(tmp_path) as (hub, host), TestClient(create_app(hub)) as client, \
+            client.websocket_connect("/ws") as ws:
         ws.receive_json()
         ws.send_json({"type": "command", "name": "start", "task": "regulate"})
         deadline = time.monotonic() + 600  # a cold numba cache compiles the control stack first
-        while not (hub.session is not None and hub.session.running):
+        while not (host.session is not None and host.session.running):
             assert time.monotonic() < deadline, "the run did not start"
-            assert hub.session is None or hub.session.error is None, hub.session.error
+            assert host.session is None or host.session.error is None, host.session.error
             time.sleep(0.05)
         state = _receive(ws, "state")["items"][-1]
         assert {"t", "est", "meas", "u", "plant", "ref", "lateness", "coils_off"} <= set(state)
         assert len(state["u"]) == 16 and state["ref"] == [[0.0, 0.0]]
-        executor = hub.session.attached.executor
-        gate = hub.session.attached.gate
+        executor = host.session.attached.executor
+        gate = host.session.attached.gate
         asked = time.monotonic() - executor.loop.start  # loop time of the request
         ws.send_json({"type": "command", "name": "all_off"})
         deadline = time.monotonic() + 5
@@ -105,17 +156,20 @@ def test_live_run_streams_state_and_all_off_acts_within_one_control_period(tmp_p
             time.sleep(0.001)
         # the first tick that starts after the request holds the coils off: within one period of it
         assert gate.engaged_at <= asked + 1.0 / 270 + 0.02  # + the WebSocket's own delivery time
-        assert not np.any(hub.session.attached.executor.driver.weights)
+        assert not np.any(executor.driver.weights)
         for _ in range(3):
             state = _receive(ws, "state")["items"][-1]
         assert state["coils_off"] and max(state["u"]) == 0.0
         ws.send_json({"type": "command", "name": "stop"})
         deadline = time.monotonic() + 10
-        while hub.session.running:
+        while host.session.running:
             assert time.monotonic() < deadline
             time.sleep(0.05)
-    assert hub.session.ended()["cause"] is None
-    assert (hub.session.folder / "channels" / "control.f64").stat().st_size > 0
+        while _receive(ws, "session")["running"]:  # the loop's host tells the page that the run ended
+            assert time.monotonic() < deadline
+        session = host.session
+    assert session.ended()["cause"] is None
+    assert (session.folder / "channels" / "control.f64").stat().st_size > 0
 
 
 def test_replay_seek_changes_the_time(tmp_path):

@@ -16,27 +16,34 @@ from .validation import checked
 
 
 def serve_until_interrupted(server, what: str) -> None:
-    """Print where the page is (and the token), then wait for Ctrl-C."""
-    hub = server.hub
-    console.print(f"dashboard ({what}) at {server.url}" + (f"?token={hub.token}" if hub.token else ""))
-    if hub.token:
-        console.print(f"control token: {hub.token}  (needed because the server listens on {server.host})")
+    """Print where the page is (and the token), then wait for Ctrl-C (or the end of the server's process)."""
+    announce(server, what)
     console.print("Ctrl-C stops it (any run is stopped with the coils off)")
     try:
-        while True:
+        while not server.link.lost.is_set():
             time.sleep(0.5)
+        console.print("dashboard: nothing left to serve; stopping")
     except KeyboardInterrupt:
         pass
     finally:
         server.stop()
 
 
-def start_server(hub, host: str, port: int):
+def announce(server, what: str) -> None:
+    console.print(f"dashboard ({what}) at {server.url}" + (f"?token={server.token}" if server.token else ""))
+    if server.token:
+        console.print(f"control token: {server.token}  (needed because the server listens on {server.host})")
+
+
+def start_server(options, link=None):
+    """The page's server in a process of its own (MagmanError when it cannot listen)."""
     from magman.dashboard import DashboardServer
 
-    if not 0 < port < 65536:
-        raise MagmanError(f"--port = {port}: must be between 1 and 65535")
-    return DashboardServer(hub, host, port).start()
+    def lost(server) -> None:
+        console.print(f"[yellow]dashboard: the page's server process ended (exit code {server.exit_code()}); "
+                      "the loop goes on without a page[/yellow]")
+
+    return DashboardServer(options, link, on_lost=lost).start()
 
 
 @app.command("dashboard")
@@ -52,20 +59,21 @@ def dashboard_command(
     task: str | None = typer.Option(None, "--start", help="Start this task right away (else choose on the page)."),
 ) -> None:
     """Serve the live dashboard: top view, camera, strip charts, controls, calibration wizard."""
-    import asyncio
-
-    from magman.dashboard import Hub
+    from magman.dashboard import ServerOptions
+    from magman.dashboard.live import live_link
     from magman.io import default_root
 
     config.load(preset)
-    hub = Hub(mode="live", preset=preset, host=host, runs=out if out is not None else default_root(),
-              calibration_out=calibration)
-    server = start_server(hub, host, port)
+    if not 0 < port < 65536:
+        raise MagmanError(f"--port = {port}: must be between 1 and 65535")
+    link = live_link(preset=preset, runs=out if out is not None else default_root())
+    server = start_server(ServerOptions(mode="live", preset=preset, host=host, port=port,
+                                        calibration_out=calibration), link)
     if task is not None:
-        from magman.dashboard.server import Client
-
-        owner = Client(0, "command line")
-        hub.owner = owner.id
-        asyncio.run(hub.command(owner, "start", {"task": task}))
-        hub.owner = None
+        try:
+            link.host.command("start", {"task": task})
+        except BaseException:
+            server.stop()
+            raise
+        link.push_session()
     serve_until_interrupted(server, "simulation")

@@ -226,24 +226,23 @@ def _run_logged(out: Path | None, task: str, platform: Any, meta: dict[str, Any]
 
 
 def _run_with_dashboard(built: Any, task: str, duration: float, host: str, port: int) -> Any:
-    """The run with the dashboard's blocks attached and its page served until the run ends."""
-    from magman.dashboard import Hub
+    """The run with the dashboard's blocks attached and its page served (in a process of its own) until it ends."""
+    from magman.dashboard import LoopLink, ServerOptions
     from magman.dashboard.frames import FrameKeeper
-    from magman.dashboard.live import attach
+    from magman.dashboard.live import RunHost, attach
 
-    from .dashboard_cmd import start_server
+    from .dashboard_cmd import announce, start_server
 
-    hub = Hub(mode="run", host=host)
-    keeper = None
-    for block in built.loop.blocks:
-        capture = getattr(block, "capture", None)
-        if capture is not None:  # a real camera: the page shows its frames
-            keeper = capture.locate = FrameKeeper(capture.locate)
-    attached = attach(built.loop, hub.buffer, task=task, ball_count=built.task.ball_count)
+    captures = [block.capture for block in built.loop.blocks if getattr(block, "capture", None) is not None]
+    link = LoopLink(coils=built.loop.coil_count, balls=built.loop.ball_count,
+                    frames=tuple(built.platform.camera.resolution) if captures else None)
+    for capture in captures:  # a real camera: the page shows its frames
+        capture.locate = FrameKeeper(capture.locate, link.frames)
+    attached = attach(built.loop, link.ring, task=task, ball_count=built.task.ball_count)
     built.loop = attached.executor
-    hub.attach_run(attached, built.platform, task, keeper)
-    server = start_server(hub, host, port)
-    console.print(f"dashboard at {server.url}" + (f"?token={hub.token}" if hub.token else ""))
+    link.host = RunHost(attached, built.platform, task)
+    server = start_server(ServerOptions(mode="run", platform=built.platform, host=host, port=port), link)
+    announce(server, "this run")
     try:
         return attached.executor.run(duration)
     finally:
@@ -329,13 +328,12 @@ def replay_command(
         print_metrics(f"replay of {source.folder.name}", shown, every=True)
         console.print(f"run folder: {folder}")
     if dashboard:
-        from magman.dashboard import Hub
+        from magman.dashboard import ServerOptions
 
         from .dashboard_cmd import serve_until_interrupted, start_server
 
-        hub = Hub(mode="replay", host=dashboard_host)
-        hub.open_replay(open_run(folder))
-        serve_until_interrupted(start_server(hub, dashboard_host, dashboard_port), f"replay of {source.folder.name}")
+        options = ServerOptions(mode="replay", host=dashboard_host, port=dashboard_port, replay=folder)
+        serve_until_interrupted(start_server(options), f"replay of {source.folder.name}")
 
 
 @runs_app.command("list")

@@ -1,9 +1,9 @@
-"""The bounded drop-oldest buffer between the control loop and the page.
+"""The bounded drop-oldest buffer between a replay and the page (a live loop writes into the shared ring).
 
-The loop thread calls :meth:`StateBuffer.publish` and never waits for a reader: a full buffer drops its
-oldest item. Readers (one task per connected page) ask for everything after the sequence number they
-last saw (:meth:`StateBuffer.since`); a reader that fell behind by more than the capacity simply
-misses the dropped items and is told how many (``dropped``), the loop is not slowed down.
+A replay's player (in the server's process) calls :meth:`StateBuffer.publish` and never waits for a
+reader: a full buffer drops its oldest item. Readers ask for everything after the sequence number they
+last saw (:meth:`StateBuffer.since`, the same call as the shared ring's); a reader that fell behind by
+more than the capacity simply misses the dropped items and is told how many (``dropped``).
 """
 
 from __future__ import annotations
@@ -64,6 +64,11 @@ class StateBuffer:
             missed += len(items) - limit
             items = items[-limit:]
         return items, newest, missed
+
+    def latest(self) -> Any:
+        """The newest item (None when empty)."""
+        with self._lock:
+            return self._items[-1][1] if self._items else None
 
     def clear(self) -> None:
         """Forget every item (numbering continues, so readers are not confused)."""

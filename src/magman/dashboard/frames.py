@@ -1,11 +1,11 @@
 """The camera image the page shows: rendered frames in simulation and replay, the real frames on hardware.
 
 The image is made when a page asks for it (at most :data:`FRAME_RATE` new images per second for all
-pages together; pages asking in between get the cached JPEG), never in the loop's thread. A rendered
-frame costs ~25 ms of numpy work that holds the interpreter lock in pieces; in the loop's process that
-delayed ticks by milliseconds (measured: lateness median 0.2 us -> 350 us), so rendered frames are made
-and served by a separate process (:class:`RenderWorker`).
-Real frames (:class:`FrameKeeper`) are only annotated and encoded (OpenCV, which releases the lock).
+pages together; pages asking in between get the cached JPEG), never in the loop's process. A rendered
+frame costs ~25 ms of numpy work, so rendered frames are made and served by a process of their own
+(:class:`RenderWorker`, at lowered priority), which keeps the server's process free for the pages.
+Real frames are copied by the loop's capture thread into shared memory (:class:`FrameKeeper`, at most
+:data:`FRAME_RATE` per second) and annotated and encoded in the server's process.
 On the image: each detection of the newest frame (circle) and each estimate (cross), projected with
 the camera model onto the ball-centre surface's height.
 """
@@ -27,21 +27,24 @@ ESTIMATE_COLOUR = (30, 120, 255)
 
 
 class FrameKeeper:
-    """Wraps a frame locator (``locate(image) -> centres``) and keeps the newest real image it saw."""
+    """Wraps a frame locator (``locate(image) -> centres``, in the capture thread of the loop's process) and
+    copies the real images it sees into ``slot`` (a :class:`~magman.dashboard.shared.FrameSlot`, at most
+    :data:`FRAME_RATE` per second) for the server's process."""
 
-    def __init__(self, locate: Any):
+    def __init__(self, locate: Any, slot: Any):
         self.locate = locate
-        self.image: np.ndarray | None = None
+        self.slot = slot
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
-        self.image = image
+        self.slot.put(image)
         return self.locate(image)
 
 
 class CameraView:
-    """Images for the page from a state snapshot (``plant`` rows rendered) or from a :class:`FrameKeeper`."""
+    """Images for the page from a state snapshot (``plant`` rows rendered) or from ``keeper`` (anything with
+    an ``image`` attribute: the real camera's :class:`~magman.dashboard.shared.FrameSlot`)."""
 
-    def __init__(self, platform: Any, camera: Any = None, keeper: FrameKeeper | None = None):
+    def __init__(self, platform: Any, camera: Any = None, keeper: Any = None):
         from magman.geometry import centre_profile
         from magman.vision import CameraModel
 
@@ -61,8 +64,8 @@ class CameraView:
 
     def raw(self, state: dict | None) -> np.ndarray:
         """The bare image (BGR) for ``state``: the real camera's newest frame, else a rendered one."""
-        if self.keeper is not None and self.keeper.image is not None:
-            image = self.keeper.image
+        image = None if self.keeper is None else self.keeper.image
+        if image is not None:
             return image if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
         from magman.vision import render_frame
 

@@ -1,11 +1,16 @@
-"""The loop the page watches and steers: any scenario on the wall-clock executor, in its own thread.
+"""The loop the page watches and steers, in the loop's process, and what answers the page's requests.
 
 :func:`attach` gives a built wall-clock loop (``magman.runtime.app.build``) the dashboard's two blocks
 (:class:`~magman.dashboard.tap.CoilGate` before the driver, :class:`~magman.dashboard.tap.DashboardTap`
-after it) and returns the executor that runs them; ``magman run --dashboard`` uses it on the real (or
-emulated) platform. :class:`LiveSession` does the same for a simulated platform started from the page
-(``--coils sim --camera sim``: the simulated plant advanced to the wall clock at every tick, the
-simulated camera block, the same supervisor), so what the page shows runs in real time by construction.
+after it, both on the link's shared ring) and returns the executor that runs them; ``magman run
+--dashboard`` uses it on the real (or emulated) platform and answers the page with a :class:`RunHost`.
+:class:`LiveSession` does the same for a simulated platform started from the page (``--coils sim
+--camera sim``: the simulated plant advanced to the wall clock at every tick, the simulated camera
+block, the same supervisor), so what the page shows runs in real time by construction;
+:class:`LiveHost` starts, stops and resets those sessions for ``magman dashboard``.
+
+The hosts run in the link's thread (:class:`~magman.dashboard.link.LoopLink`), never in the loop's:
+they build what the page asks for there and hand it to the tap, which applies it between two ticks.
 """
 
 from __future__ import annotations
@@ -23,6 +28,10 @@ from .tap import CoilGate, DashboardTap
 
 #: Snapshots per second the tap aims at (the decimation is rounded from the control rate).
 SNAPSHOT_RATE = 54.0
+#: Longest wait (s) for the loop to apply a change (it does so within one tick while it runs).
+APPLY_TIMEOUT = 2.0
+#: Ring capacity of ``magman dashboard``, whose tasks and presets are chosen on the page.
+LIVE_COILS, LIVE_BALLS = 64, 8
 
 
 @dataclass
@@ -35,21 +44,24 @@ class Attached:
     steering: Any = None
 
 
-def attach(loop: Any, buffer: Any, *, task: str = "", ball_count: int = 1) -> Attached:
+def attach(loop: Any, ring: Any, *, task: str = "", ball_count: int = 1) -> Attached:
     """A new :class:`~magman.runtime.session.WallClockExecutor` of ``loop``'s blocks with the gate and the tap.
 
     Same driver, rate, limits, log, spin and signal handling as ``loop``; the gate sits right before the
-    driver block, the tap after it.
+    driver block and reads the ring's coil switch, the tap after it writes into ``ring``.
     """
     from magman.loop.components import ControllerBlock
     from magman.runtime.session import DriverBlock, WallClockExecutor
 
     from .steering import Steering
 
+    if not ring.fits(loop.coil_count, loop.ball_count):
+        raise MagmanError(f"dashboard: {loop.coil_count} coils and {loop.ball_count} balls; the page's ring holds "
+                          f"at most {ring.layout.coils} and {ring.layout.balls}")
     blocks = [b for b in loop.blocks if not isinstance(b, DriverBlock)]
     driver_block = next(b for b in loop.blocks if isinstance(b, DriverBlock))
     period = driver_block.period
-    gate = CoilGate(period, loop.coil_count, loop.ball_count)
+    gate = CoilGate(period, loop.coil_count, loop.ball_count, switch=ring.switch)
     controller = next((b for b in blocks if isinstance(b, ControllerBlock)), None)
     steering = Steering(loop.platform, controller) if controller is not None and loop.ball_count == 1 else None
     decimation = max(1, round(loop.rate / SNAPSHOT_RATE))
@@ -59,11 +71,10 @@ def attach(loop: Any, buffer: Any, *, task: str = "", ball_count: int = 1) -> At
         executor = holder["executor"]
         return executor.tick_started - (executor.loop.start + t)
 
-    def status() -> dict[str, Any]:
-        supervisor = holder["executor"].supervisor
-        return {"coils_off": gate.off, "tripped": supervisor.tripped}
+    def tripped() -> bool:
+        return holder["executor"].supervisor.tripped
 
-    tap = DashboardTap(buffer, period, decimation=decimation, lateness=lateness, status=status,
+    tap = DashboardTap(ring, period, decimation=decimation, lateness=lateness, tripped=tripped, gate=gate,
                        reference=steering.reference if steering is not None else None)
     executor = WallClockExecutor(loop.platform, loop.driver, [*blocks, gate, driver_block, tap], rate=loop.rate,
                                  limits=loop.limits, log=loop.log, spin=loop.loop.spin,
@@ -71,6 +82,76 @@ def attach(loop: Any, buffer: Any, *, task: str = "", ball_count: int = 1) -> At
                                  realtime_priority=loop.loop.realtime_priority)
     holder["executor"] = executor
     return Attached(executor, tap, gate, steering)
+
+
+def steer(attached: Attached, name: str, args: dict) -> None:
+    """The page's ``target``, ``path``, ``oscillate`` or ``gains``: built here, applied by the loop's tap
+    between two ticks (waits until it is applied; a refusal raises MagmanError with its reason)."""
+    steering = attached.steering
+    if steering is None:
+        raise MagmanError(f"{name}: this task drives several balls; targets, paths and gains are for one")
+    if name == "target":
+        change = steering.target(float(args["x"]), float(args["y"]))
+    elif name == "path":
+        change = steering.follow(args["points"], float(args.get("speed", 0.05)))
+    elif name == "oscillate":
+        amplitude, speed = args.get("amplitude"), args.get("speed")
+        change = steering.oscillate(speed=None if speed is None else float(speed),
+                                    amplitude=None if amplitude is None else float(amplitude),
+                                    angle_deg=float(args.get("angle_deg", 0.0)))
+    elif name == "gains":
+        change = steering.gains(float(args["kp"]), float(args["ki"]), float(args["kd"]))
+    else:
+        raise MagmanError(f"unknown command {name!r}")
+    applied = threading.Event()
+    failure: list[BaseException] = []
+
+    def apply(t: float) -> None:
+        try:
+            change(t)
+        except Exception as error:
+            failure.append(error)
+        finally:
+            applied.set()
+
+    attached.tap.submit(apply)
+    if not applied.wait(APPLY_TIMEOUT):
+        raise MagmanError(f"{name}: the loop did not take it within {APPLY_TIMEOUT:g} s (is it running?)")
+    if failure:
+        raise MagmanError(str(failure[0]))
+
+
+def _steering_session(attached: Attached | None) -> dict[str, Any]:
+    steering = None if attached is None else attached.steering
+    return {"path": None if steering is None or steering.path is None else steering.path.tolist(),
+            "gains": None if steering is None else steering.current_gains()}
+
+
+class RunHost:
+    """Answers the page for a ``magman run`` loop (attached with :func:`attach`): steering and stop."""
+
+    def __init__(self, attached: Attached, platform: Any, task: str, camera: str):
+        self.attached, self.platform, self.task, self.camera = attached, platform, task, camera
+
+    def command(self, name: str, args: dict) -> None:
+        executor = self.attached.executor
+        if name == "stop":
+            executor.loop.stop()
+        elif name in ("start", "reset"):
+            raise MagmanError(f"{name}: this dashboard watches a `magman run`; start and reset are its own")
+        elif not executor.loop.running:
+            raise MagmanError(f"{name}: the run is not going")
+        else:
+            steer(self.attached, name, args)
+
+    def describe(self) -> dict[str, Any]:
+        executor = self.attached.executor
+        supervisor = executor.supervisor
+        return {"running": bool(executor.loop.running), "task": self.task, "platform": self.platform,
+                "camera": self.camera,
+                "ended": None if executor.loop.running or not supervisor.tripped else
+                {"cause": supervisor.cause, "message": supervisor.message},
+                **_steering_session(self.attached)}
 
 
 @dataclass
@@ -91,13 +172,15 @@ class LiveSession:
     the 3 periods hardware gets, and the page is about watching, not about that test).
     """
 
-    def __init__(self, choice: SessionChoice, buffer: Any, *, runs: Path | None = None, frame_timeout: float = 10.0):
+    def __init__(self, choice: SessionChoice, ring: Any, *, runs: Path | None = None, frame_timeout: float = 10.0,
+                 on_end: Any = None):
         from magman import config
         from magman.loop.plant_options import parse_plant_options
         from magman.loop.scenarios import get_scenario
 
         self.choice = choice
-        self.buffer = buffer
+        self.ring = ring
+        self.on_end = on_end
         self.runs = runs
         self.scenario = get_scenario(choice.task)
         preset = choice.preset or self.scenario.preset
@@ -153,7 +236,7 @@ class LiveSession:
                                           seed=choice.seed, mismatch=self.mismatch, log=log, limits=limits,
                                           install_signals=False)
                 self.built = built
-                self.attached = attach(built.loop, self.buffer, task=choice.task, ball_count=built.task.ball_count)
+                self.attached = attach(built.loop, self.ring, task=choice.task, ball_count=built.task.ball_count)
                 self.folder = None if log is None else log.folder
                 self._ready.set()
                 self.result = self.attached.executor.run(None)
@@ -161,6 +244,8 @@ class LiveSession:
             self.error = f"{type(error).__name__}: {error}"
         finally:
             self._ready.set()
+            if self.on_end is not None:
+                self.on_end()
 
     def stop(self, timeout: float = 5.0) -> None:
         """End the run after the current tick (coils off, run log closed)."""
@@ -168,11 +253,6 @@ class LiveSession:
             self.attached.executor.loop.stop()
         if self._thread is not None:
             self._thread.join(timeout)
-
-    def submit(self, command: Any) -> None:
-        if self.attached is None:
-            raise MagmanError("no run: press start first")
-        self.attached.tap.submit(command)
 
     def ended(self) -> dict[str, Any] | None:
         """Why the run ended (None while it runs)."""
@@ -183,3 +263,78 @@ class LiveSession:
         if self.result is None:
             return {"cause": None, "message": "not started"}
         return {"cause": self.result.cause, "message": self.result.message or "stopped"}
+
+
+class LiveHost:
+    """Answers the page for ``magman dashboard``: starts, stops and resets simulated runs, steers them.
+
+    ``ring``: the link's snapshot ring (sized :data:`LIVE_COILS`, :data:`LIVE_BALLS`); ``runs``: where the
+    runs are logged; ``changed()``: called when a run ends by itself (the link tells the server).
+    """
+
+    def __init__(self, ring: Any, *, preset: str = "filip2015", runs: Path | None = None, changed: Any = None):
+        from magman import config
+
+        self.ring = ring
+        self.runs = runs
+        self.changed = changed
+        self.platform = config.load(preset)
+        self.session: LiveSession | None = None
+        self.choice: SessionChoice | None = None
+        self.task = ""
+
+    def command(self, name: str, args: dict) -> None:
+        if name in ("start", "reset", "stop"):
+            self._lifecycle(name, args)
+            return
+        session = self.session
+        if session is None or not session.running:
+            raise MagmanError(f"{name}: no run is going: press start")
+        steer(session.attached, name, args)
+
+    def _lifecycle(self, name: str, args: dict) -> None:
+        if self.session is not None:
+            self.session.stop()
+        if name == "stop":
+            return
+        if name == "start":
+            plant = {str(k): v for k, v in (args.get("plant") or {}).items() if v not in (None, "")}
+            choice = SessionChoice(task=str(args.get("task") or "regulate"), preset=args.get("preset") or None,
+                                   plant=plant, seed=int(args.get("seed", 0)))
+        else:
+            if self.choice is None:
+                raise MagmanError("reset: nothing was started yet")
+            choice = SessionChoice(self.choice.task, self.choice.preset, self.choice.plant, self.choice.seed + 1)
+        session = LiveSession(choice, self.ring, runs=self.runs, on_end=self._ended)  # checks task, preset, plant
+        self.choice, self.task, self.session = choice, choice.task, None
+        self.ring.coils_off = False  # a new run starts with the coils on, as its own gate would
+        session.start()
+        self.session = session
+        self.platform = session.platform  # the task's (ball count, rates): the geometry the page draws
+
+    def _ended(self) -> None:
+        if self.changed is not None and self.session is not None:
+            self.changed()
+
+    def describe(self) -> dict[str, Any]:
+        session, choice = self.session, self.choice
+        return {"running": bool(session is not None and session.running), "task": self.task,
+                "ended": None if session is None else session.ended(), "platform": self.platform, "camera": "sim",
+                "choice": None if choice is None else {"task": choice.task, "preset": choice.preset,
+                                                       "plant": choice.plant},
+                "folder": None if session is None or session.folder is None else str(session.folder),
+                **_steering_session(None if session is None else session.attached)}
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.stop()
+
+
+def live_link(*, preset: str = "filip2015", runs: Path | None = None) -> Any:
+    """The loop side of ``magman dashboard``: a :class:`~magman.dashboard.link.LoopLink` whose ring fits any
+    task and preset of the page, answered by a :class:`LiveHost`."""
+    from .link import LoopLink
+
+    link = LoopLink(coils=LIVE_COILS, balls=LIVE_BALLS)
+    link.host = LiveHost(link.ring, preset=preset, runs=runs, changed=link.push_session)
+    return link

@@ -1,5 +1,10 @@
 """The dashboard's web server: FastAPI on uvicorn, the page's files, one WebSocket per page.
 
+It runs in a process of its own (:mod:`magman.dashboard.process`), never in the loop's: it reads the
+loop's snapshots from the shared ring and sends the page's requests to the loop's process through the
+link (:class:`~magman.dashboard.link.LoopClient`); "all coils off" it sets itself, in the ring's coil
+switch. A replay and the calibration wizard run here too (they do not touch any loop).
+
 Protocol (JSON text messages; every quantity in SI units, NaN sent as null):
 
 server -> page
@@ -18,8 +23,8 @@ page -> server
 
 Every command needs control. Bound to 127.0.0.1 any page may take control when it is free; on any
 other host control needs the token the command printed at start (HTTP posts send it as
-``X-Magman-Token``). The loop never waits for a page: it publishes into the hub's
-:class:`~magman.dashboard.buffer.StateBuffer` and each page's sender task reads from there.
+``X-Magman-Token``). The loop never waits for a page: it writes into the ring, one broadcaster task
+reads from there for all pages, and each page's sender task only sends what the broadcaster queued.
 """
 
 from __future__ import annotations
@@ -29,7 +34,6 @@ import itertools
 import json
 import math
 import secrets
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -50,9 +54,10 @@ SEND_RATE = 25.0
 #: Most snapshots in one batch (a page that fell further behind skips the older ones).
 BATCH_LIMIT = 64
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
-#: Interpreter switch interval while serving (s; Python's default 5 ms): how long the loop thread may wait
-#: for the interpreter lock while the server thread runs Python.
-SWITCH_INTERVAL = 0.0001
+#: Longest wait (s) for the loop's process to start a run (a cold numba cache compiles first) or to take
+#: any other request.
+START_TIMEOUT = 900.0
+COMMAND_TIMEOUT = 10.0
 
 
 def sanitize(value: Any) -> Any:
@@ -76,23 +81,28 @@ class Client:
 
 
 class Hub:
-    """What the pages share: the state source, the buffer, who holds control, the camera view, the wizard.
+    """What the pages share: the state source, who holds control, the session, the camera view, the wizard.
 
-    ``mode``: ``live`` (runs started from the page, :class:`~magman.dashboard.live.LiveSession`), ``run``
-    (a ``magman run`` loop attached from outside, :meth:`attach_run`), ``replay`` (a logged run,
-    :meth:`open_replay`).
+    ``mode``: ``live`` (runs started from the page, :class:`~magman.dashboard.live.LiveHost` in the loop's
+    process), ``run`` (a ``magman run`` loop, :class:`~magman.dashboard.live.RunHost`), ``replay`` (a logged
+    run played here, :meth:`open_replay`). ``loop``: the :class:`~magman.dashboard.link.LoopClient` of the
+    loop's process (None for a replay); its ring is the state source, else this hub's own
+    :class:`~magman.dashboard.buffer.StateBuffer`.
     """
 
-    def __init__(self, *, mode: str = "live", preset: str = "filip2015", host: str = "127.0.0.1",
-                 runs: Path | None = None, calibration_out: Path | None = None, token: str | None = None,
-                 buffer_capacity: int = 512):
+    def __init__(self, *, mode: str = "live", preset: str = "filip2015", platform: Any = None,
+                 host: str = "127.0.0.1", calibration_out: Path | None = None, token: str | None = None,
+                 loop: Any = None, buffer_capacity: int = 512):
         from magman import config
 
         self.mode = mode
         self.preset = preset
-        self.platform = config.load(preset)
-        self.buffer = StateBuffer(buffer_capacity)
-        self.runs = runs
+        self.platform = platform if platform is not None else config.load(preset)
+        self.loop = loop
+        self.source: Any = loop.ring if loop is not None and loop.ring is not None else StateBuffer(buffer_capacity)
+        """Where the snapshots come from: ``since(sequence, limit)``, ``last_sequence``, ``latest()``."""
+        self.keeper = None if loop is None else loop.frames
+        """The real camera's newest image (a :class:`~magman.dashboard.shared.FrameSlot`), or None."""
         self.token = token if token is not None else (None if host in LOOPBACK_HOSTS else secrets.token_urlsafe(12))
         self.clients: dict[int, Client] = {}
         self.owner: int | None = None
@@ -100,29 +110,44 @@ class Hub:
         """Bumped whenever control or the session changes: each page's sender then sends both."""
         self._ids = itertools.count(1)
         self._lock = threading.Lock()
-        self.session: Any = None
-        self.attached: Any = None
+        self._frames_lock = threading.Lock()
         self.playback: Any = None
+        self.replay_name = self._replay_task = ""
         self.starting = False
-        self.task = ""
-        self.choice: Any = None
         self.calibration_out = Path(calibration_out) if calibration_out is not None else Path("calibration")
         self._view: Any = None
         self._wizard: Any = None
         self._worker: Any = None
-        self.keeper: Any = None
         self.host = host
         self.socket_url: str | None = None
-        """ws:// address of this hub's server (set by :class:`DashboardServer`; the frame process follows it)."""
+        """ws:// address of this hub's server (set once it listens; the frame process follows it)."""
         self.queues: dict[int, asyncio.Queue] = {}
         """Each page's outgoing state batches (filled by one broadcaster task)."""
         self.broadcaster: asyncio.Task | None = None
+        if loop is not None:
+            loop.on_session = self.session_changed
+            if loop.session:
+                self.session_changed(loop.session)
 
     # -- sources ------------------------------------------------------------------------------------------
-    def attach_run(self, attached: Any, platform: Any, task: str, keeper: Any = None) -> None:
-        """A ``magman run`` loop (already attached with :func:`~magman.dashboard.live.attach`)."""
-        self.mode, self.attached, self.platform, self.task, self.keeper = "run", attached, platform, task, keeper
-        self._view = None
+    @property
+    def session(self) -> dict[str, Any]:
+        """The loop host's newest description of its session (empty until it sent one)."""
+        return {} if self.loop is None else self.loop.session
+
+    @property
+    def task(self) -> str:
+        return str(self.session.get("task", "")) if self.mode != "replay" else self._replay_task
+
+    def session_changed(self, session: dict[str, Any]) -> None:
+        """The loop's host described its session anew (from the link's reader thread)."""
+        platform = session.get("platform")
+        if platform is not None and platform is not self.platform:
+            from magman import config
+
+            if config.to_toml(platform) != config.to_toml(self.platform):
+                self.platform, self._view = platform, None
+                threading.Thread(target=self.start_frames, name="magman-frames-start", daemon=True).start()
         self.bump()
 
     def open_replay(self, run: Any) -> None:
@@ -130,9 +155,9 @@ class Hub:
 
         self.mode = "replay"
         self.platform = run.platform
-        self.task = str(run.meta.get("scenario", ""))
+        self._replay_task = str(run.meta.get("scenario", ""))
         self.replay_name = run.folder.name
-        self.playback = Playback(ReplaySource(run), self.buffer).start()
+        self.playback = Playback(ReplaySource(run), self.source).start()
         self._view = None
         self.start_frames()
         self.bump()
@@ -146,21 +171,22 @@ class Hub:
         return self._view
 
     def start_frames(self) -> None:
-        """(Re)start the frame process for the present platform (needs :attr:`socket_url`, set by the server).
+        """(Re)start the frame process for the present platform (needs :attr:`socket_url`).
 
-        Not for a real camera (:attr:`keeper`): those frames exist only in this process.
+        Not for a real camera (:attr:`keeper`): those frames come from the loop's process.
         """
         from .frames import RenderWorker
 
-        if self.socket_url is None or self.keeper is not None:
-            return
-        if self._worker is not None:
-            from magman import config
-
-            if config.to_toml(self._worker.platform) == config.to_toml(self.platform):
+        with self._frames_lock:
+            if self.socket_url is None or self.keeper is not None:
                 return
-            self._worker.close()
-        self._worker = RenderWorker(self.platform, self.socket_url + "?role=frames", self.host)
+            if self._worker is not None:
+                from magman import config
+
+                if config.to_toml(self._worker.platform) == config.to_toml(self.platform):
+                    return
+                self._worker.close()
+            self._worker = RenderWorker(self.platform, self.socket_url + "?role=frames", self.host)
         self.bump()
 
     @property
@@ -180,8 +206,7 @@ class Hub:
         return self._wizard
 
     def latest(self) -> dict | None:
-        items, _, _ = self.buffer.since(self.buffer.last_sequence - 1)
-        return items[-1] if items else None
+        return self.source.latest()
 
     def bump(self) -> None:
         with self._lock:
@@ -224,33 +249,15 @@ class Hub:
                 "watchers": len(self.clients)}
 
     # -- what runs ----------------------------------------------------------------------------------------
-    def _steering(self) -> Any:
-        attached = self.session.attached if self.session is not None else self.attached
-        return None if attached is None else attached.steering
-
-    def _attached(self) -> Any:
-        return self.session.attached if self.session is not None else self.attached
-
     def session_message(self) -> dict:
-        message: dict[str, Any] = {"type": "session", "mode": self.mode, "task": self.task, "starting": self.starting}
-        steering = self._steering()
-        if self.mode == "live":
-            session = self.session
-            message.update(running=bool(session is not None and session.running),
-                           ended=None if session is None else session.ended(),
-                           choice=None if self.choice is None else {"task": self.choice.task,
-                                                                    "preset": self.choice.preset,
-                                                                    "plant": self.choice.plant},
-                           folder=None if session is None or session.folder is None else str(session.folder))
-        elif self.mode == "run":
-            executor = self.attached.executor
-            message.update(running=bool(executor.loop.running),
-                           ended=None if executor.loop.running or not executor.supervisor.tripped else
-                           {"cause": executor.supervisor.cause, "message": executor.supervisor.message})
+        message: dict[str, Any] = {"type": "session", "mode": self.mode, "task": self.task, "starting": self.starting,
+                                   "running": False, "ended": None, "path": None, "gains": None}
+        if self.mode == "replay":
+            message.update(replay=self.playback.status(), run=self.replay_name)
         else:
-            message.update(running=False, ended=None, replay=self.playback.status(), run=self.replay_name)
-        message["path"] = None if steering is None or steering.path is None else steering.path.tolist()
-        message["gains"] = None if steering is None else steering.current_gains()
+            if self.mode == "live":
+                message.update(choice=None, folder=None)
+            message.update({k: v for k, v in self.session.items() if k != "platform"})
         message["geometry"] = self.geometry()
         message["frames_port"] = self.frames_port
         return sanitize(message)
@@ -289,39 +296,23 @@ class Hub:
                               f"this page only watches: control is held by page #{self.owner}")
         if self.mode == "replay":
             return self._replay_command(name, args)
-        if name in ("start", "reset", "stop"):
-            if self.mode != "live":
-                if name == "stop":
-                    self.attached.executor.loop.stop()
-                    return
-                raise MagmanError(f"{name}: this dashboard watches a `magman run`; start and reset are its own")
-            return await self._session_command(name, args)
-        attached = self._attached()
-        if attached is None or (self.session is not None and not self.session.running):
-            raise MagmanError(f"{name}: no run is going: press start")
-        if name == "all_off":
-            attached.gate.off = True  # the gate zeroes the coils in the next tick the loop runs
-        elif name == "coils_on":
-            attached.gate.off = False
+        if self.loop is None:
+            raise MagmanError(f"{name}: no loop to steer")
+        if name in ("all_off", "coils_on"):
+            if not self.session.get("running"):
+                raise MagmanError(f"{name}: no run is going: press start")
+            self.loop.set_coils_off(name == "all_off")  # the gate reads it in the next tick the loop runs
+        elif self.starting:
+            raise MagmanError("a run is being started: wait a moment")
+        elif name in ("start", "reset"):
+            self.starting = True
+            self.bump()
+            try:
+                await self.loop.request(name, args, START_TIMEOUT)
+            finally:
+                self.starting = False
         else:
-            steering = attached.steering
-            if steering is None:
-                raise MagmanError(f"{name}: this task drives several balls; targets, paths and gains are for one")
-            if name == "target":
-                change = steering.target(float(args["x"]), float(args["y"]))
-            elif name == "path":
-                change = steering.follow(args["points"], float(args.get("speed", 0.05)))
-            elif name == "oscillate":
-                amplitude = args.get("amplitude")
-                change = steering.oscillate(speed=None if args.get("speed") is None else float(args["speed"]),
-                                            amplitude=None if amplitude is None else float(amplitude),
-                                            angle_deg=float(args.get("angle_deg", 0.0)))
-            elif name == "gains":
-                change = steering.gains(float(args["kp"]), float(args["ki"]), float(args["kd"]))
-            else:
-                raise MagmanError(f"unknown command {name!r}")
-            attached.tap.submit(change)
-            await asyncio.sleep(0.05)  # the loop applies it within a tick; the session message shows it
+            await self.loop.request(name, args, COMMAND_TIMEOUT)
         self.bump()
 
     def _replay_command(self, name: str, args: dict) -> None:
@@ -338,48 +329,12 @@ class Hub:
             raise MagmanError(f"{name}: not available in a replay (play, pause, speed, seek)")
         self.bump()
 
-    async def _session_command(self, name: str, args: dict) -> None:
-        from .live import LiveSession, SessionChoice
-
-        if self.starting:
-            raise MagmanError("a run is being started: wait a moment")
-        if name == "stop" or self.session is not None:
-            session = self.session
-            if session is not None:
-                await asyncio.to_thread(session.stop)
-            if name == "stop":
-                self.bump()
-                return
-        if name == "start":
-            plant = {str(k): v for k, v in (args.get("plant") or {}).items() if v not in (None, "")}
-            choice = SessionChoice(task=str(args.get("task") or "regulate"), preset=args.get("preset") or None,
-                                   plant=plant, seed=int(args.get("seed", 0)))
-        else:
-            if self.choice is None:
-                raise MagmanError("reset: nothing was started yet")
-            choice = SessionChoice(self.choice.task, self.choice.preset, self.choice.plant, self.choice.seed + 1)
-        session = LiveSession(choice, self.buffer, runs=self.runs)  # validates task, preset and plant keys
-        self.choice, self.task, self.starting = choice, choice.task, True
-        self.session = None
-        self.bump()
-        try:
-            await asyncio.to_thread(session.start)
-            self.session = session
-            self.platform = session.platform  # the task's (ball count, rates): the geometry the page draws
-            self._view = None
-            await asyncio.to_thread(self.start_frames)
-        finally:
-            self.starting = False
-            self.bump()
-
     def authorize(self, token: str | None) -> None:
         """HTTP requests that change something: the token when the server is not on loopback."""
         if self.token is not None and not (token and secrets.compare_digest(str(token), self.token)):
             raise MagmanError("this needs the token printed by `magman dashboard` (header X-Magman-Token)")
 
     def close(self) -> None:
-        if self.session is not None:
-            self.session.stop()
         if self.playback is not None:
             self.playback.close()
         if self._worker is not None:
@@ -513,11 +468,11 @@ async def _broadcast(hub: Hub) -> None:
 
     A page whose queue is full (it stalls) loses its oldest batch; nobody waits for it.
     """
-    last = hub.buffer.last_sequence
+    last = hub.source.last_sequence
     period = 1.0 / SEND_RATE
     while True:
         await asyncio.sleep(period)
-        items, newest, missed = hub.buffer.since(last, BATCH_LIMIT)
+        items, newest, missed = hub.source.since(last, BATCH_LIMIT)
         if not items:
             continue
         last = newest
@@ -565,8 +520,9 @@ async def _send_state(websocket: Any, hub: Hub, client: Client, queue: asyncio.Q
         return
 
 
-class DashboardServer:
-    """uvicorn serving ``create_app(hub)`` in a background thread (``start`` returns once it listens)."""
+class AppServer:
+    """uvicorn serving ``create_app(hub)`` in a thread of the server's process (``start`` returns once it
+    listens; a thread, so that uvicorn leaves the process's signals alone: its parent decides when it ends)."""
 
     def __init__(self, hub: Hub, host: str = "127.0.0.1", port: int = 8050, *, log_level: str = "warning"):
         import uvicorn
@@ -578,15 +534,7 @@ class DashboardServer:
         self.server = uvicorn.Server(config)
         self._thread: threading.Thread | None = None
 
-    @property
-    def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
-        return f"http://{host}:{self.port}/"
-
-    def start(self, timeout: float = 20.0) -> DashboardServer:
-        # The loop thread must get the interpreter back quickly from the server's thread.
-        self._switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(SWITCH_INTERVAL)
+    def start(self, timeout: float = 20.0) -> AppServer:
         self._thread = threading.Thread(target=self.server.run, name="magman-dashboard", daemon=True)
         self._thread.start()
         deadline = time.monotonic() + timeout
@@ -604,7 +552,6 @@ class DashboardServer:
         if self._thread is not None:
             self._thread.join(5.0)
         self.hub.close()
-        sys.setswitchinterval(getattr(self, "_switch_interval", sys.getswitchinterval()))
 
 
 def free_port(host: str = "127.0.0.1") -> int:

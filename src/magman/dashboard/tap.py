@@ -1,15 +1,16 @@
 """The loop-side pieces of the dashboard: two blocks the live diagram gains, and nothing that waits.
 
 ``CoilGate`` (after the allocator, before the driver) holds every coil off while "all coils off" is
-engaged: in the tick where the flag is first seen, the board's excitation, weights and applied force
-are replaced by zeros, so the driver sends zeros in that very tick (the page's request takes effect
-within one control period) and the estimator is told next tick that no force acted.
+engaged: in the tick where the switch is first seen set, the board's excitation, weights and applied
+force are replaced by zeros, so the driver sends zeros in that very tick (the page's request takes
+effect within one control period) and the estimator is told next tick that no force acted. The switch
+is one integer in the shared memory of :class:`~magman.dashboard.shared.SnapshotRing`, set by the
+server process itself (no message to wait for).
 
 ``DashboardTap`` (last, after the driver) runs the page's queued commands between ticks (a new target,
 path or gains are applied in the loop thread, never while a block is stepping) and every
-``decimation`` ticks publishes one small snapshot (plain floats and lists, SI units) into the
-:class:`~magman.dashboard.buffer.StateBuffer`. Nothing here blocks: the buffer drops its oldest item
-when full, and a page that stalls is not even known to the loop.
+``decimation`` ticks writes one snapshot (float64 numbers, SI units) into the ring. Nothing here
+blocks: the ring overwrites its oldest slot, and a page that stalls is not even known to the loop.
 
 Both are marked ``hardware`` so that the wall-clock executor's warm-up (which steps the controller
 side on synthetic frames) leaves them out.
@@ -18,7 +19,6 @@ side on synthetic frames) leaves them out.
 from __future__ import annotations
 
 import math
-import threading
 from collections import deque
 from collections.abc import Callable
 from typing import Any
@@ -29,30 +29,41 @@ from magman.loop.blocks import exact_period
 
 
 class CoilGate:
-    """"All coils off" as a block: while ``off`` is set the board's coil signals are zero."""
+    """"All coils off" as a block: while the switch is set the board's coil signals are zero.
+
+    ``switch``: a writable one-integer buffer (the ring's :attr:`~magman.dashboard.shared.SnapshotRing.switch`);
+    by default one of its own.
+    """
 
     name = "coil_gate"
     inputs = ("excitation", "force_applied")
     outputs: tuple[str, ...] = ()
     hardware = True
 
-    def __init__(self, period: float, coil_count: int, ball_count: int):
+    def __init__(self, period: float, coil_count: int, ball_count: int, switch: Any = None):
         self.period = exact_period(period)
-        self.off = False
+        self.switch = switch if switch is not None else memoryview(bytearray(8)).cast("q")
         self.engaged_at = math.nan
         """Loop time of the first tick that held the coils off (NaN when not engaged)."""
         self._zeros = np.zeros(coil_count)
         self._no_force = np.zeros((ball_count, 2))
 
+    @property
+    def off(self) -> bool:
+        return bool(self.switch[0])
+
+    @off.setter
+    def off(self, off: bool) -> None:
+        self.switch[0] = 1 if off else 0
+
     def reset(self) -> None:
-        self.off = False
         self.engaged_at = math.nan
 
     def initial_outputs(self) -> dict[str, Any]:
         return {}
 
     def step(self, t: float, board: Any) -> dict[str, Any]:
-        if self.off:
+        if self.switch[0]:
             if math.isnan(self.engaged_at):
                 self.engaged_at = t
             board["excitation"] = self._zeros
@@ -64,21 +75,18 @@ class CoilGate:
         return {}
 
 
-def _pairs(array: Any) -> list[list[float]]:
-    return [[float(row[0]), float(row[1])] for row in array]
-
-
 class DashboardTap:
-    """Publishes the loop's state into a buffer and applies the page's commands, between ticks.
+    """Writes the loop's state into the ring and applies the page's commands, between ticks.
 
     Parameters
     ----------
-    buffer : a :class:`~magman.dashboard.buffer.StateBuffer`.
+    ring : a :class:`~magman.dashboard.shared.SnapshotRing` (created by this process).
     period : the control period (s); the tap steps every tick.
     decimation : publish every this many ticks (270 Hz / 5 = 54 snapshots per second).
     reference : ``reference(t) -> (B, 2) array or None``: where the task wants the balls now.
-    status : ``status() -> dict`` merged into each snapshot (supervisor state, gate, ...).
     lateness : ``lateness(t) -> float`` s, how late this tick started (NaN when unknown).
+    tripped : ``tripped() -> bool``, the supervisor's state.
+    gate : the :class:`CoilGate` whose state the snapshots show (``coils_off``: it held them off).
     """
 
     name = "dashboard"
@@ -86,21 +94,20 @@ class DashboardTap:
     outputs: tuple[str, ...] = ()
     hardware = True
 
-    def __init__(self, buffer: Any, period: float, *, decimation: int = 5,
-                 reference: Callable[[float], Any] | None = None, status: Callable[[], dict] | None = None,
-                 lateness: Callable[[float], float] | None = None):
-        self.buffer = buffer
+    def __init__(self, ring: Any, period: float, *, decimation: int = 5,
+                 reference: Callable[[float], Any] | None = None, lateness: Callable[[float], float] | None = None,
+                 tripped: Callable[[], bool] | None = None, gate: CoilGate | None = None):
+        self.ring = ring
         self.period = exact_period(period)
         self.decimation = max(1, int(decimation))
         self.reference = reference
-        self.status = status
         self.lateness = lateness
+        self.tripped = tripped
+        self.gate = gate
         self.commands: deque[Callable[[float], Any]] = deque()
-        self.errors: deque[str] = deque(maxlen=16)
         self._count = 0
         self._last_frame = -1
         self._innovation = math.nan
-        self._lock = threading.Lock()
 
     def reset(self) -> None:
         self._count = 0
@@ -119,8 +126,8 @@ class DashboardTap:
             command = commands.popleft()
             try:
                 command(t)
-            except Exception as error:  # a refused path or gain: the page is told, the loop goes on
-                self.errors.append(str(error))
+            except Exception:  # noqa: S110 (the command reports its own failure; the loop goes on)
+                pass
         measurement = board["measurement"]
         estimate = board["estimate"]
         if measurement.sequence != self._last_frame and measurement.sequence >= 0:
@@ -129,36 +136,17 @@ class DashboardTap:
         self._count += 1
         if (self._count - 1) % self.decimation:
             return {}
-        self.buffer.publish(self.snapshot(t, board))
+        gate = self.gate
+        self.ring.write(
+            t, frame=measurement.sequence, innovation=self._innovation,
+            lateness=self.lateness(t) if self.lateness is not None else math.nan,
+            coils_off=gate is not None and not math.isnan(gate.engaged_at),
+            tripped=self.tripped is not None and self.tripped(),
+            status=str(board.get("allocation_status", "")), excitation=board["excitation"],
+            positions=estimate.positions, velocities=estimate.velocities, measurements=measurement.positions,
+            force=board.get("force_desired", ()), plant=board.get("plant_state"),
+            reference=self.reference(t) if self.reference is not None else None)
         return {}
-
-    def snapshot(self, t: float, board: Any) -> dict[str, Any]:
-        """One state message: SI units, plain Python numbers (NaN becomes None when sent)."""
-        measurement = board["measurement"]
-        estimate = board["estimate"]
-        state: dict[str, Any] = {
-            "t": float(t),
-            "est": [[float(p[0]), float(p[1]), float(v[0]), float(v[1])]
-                    for p, v in zip(estimate.positions, estimate.velocities)],
-            "meas": _pairs(measurement.positions),
-            "frame": int(measurement.sequence),
-            "u": [float(u) for u in board["excitation"]],
-            "force": _pairs(board.get("force_desired", ())),
-            "alloc": str(board.get("allocation_status", "")),
-            "innovation": self._innovation,
-            "lateness": self.lateness(t) if self.lateness is not None else math.nan,
-        }
-        plant = board.get("plant_state")
-        if plant is not None:
-            state["plant"] = [[float(s[0]), float(s[1]), float(s[2]), float(s[3])] for s in plant]
-        if self.reference is not None:
-            reference = self.reference(t)
-            state["ref"] = None if reference is None else _pairs(reference)
-        if self.status is not None:
-            state.update(self.status())
-        if self.errors:
-            state["refused"] = self.errors.popleft()
-        return state
 
 
 def _innovation(measurement: Any, estimate: Any, t: float) -> float:
