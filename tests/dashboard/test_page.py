@@ -1,4 +1,4 @@
-"""End to end in a real headless Chromium (the distribution's, driven by Playwright), real uvicorn server.
+"""End to end in a real headless Chromium (the distribution's, driven by Playwright), the real server process.
 
 One browser for the module, pages reused; screenshots go to tests/artifacts/dashboard/.
 """
@@ -12,7 +12,8 @@ import cv2
 import numpy as np
 import pytest
 
-from magman.dashboard import DashboardServer, Hub
+from magman.dashboard import DashboardServer, ServerOptions
+from magman.dashboard.live import live_link
 from magman.dashboard.server import free_port
 
 from .helpers import ARTIFACTS, chessboards, logged_run, require_browser
@@ -31,8 +32,9 @@ def browser():
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    hub = Hub(runs=tmp_path_factory.mktemp("runs"), calibration_out=tmp_path_factory.mktemp("calibration"))
-    server = DashboardServer(hub, "127.0.0.1", free_port()).start()
+    link = live_link(runs=tmp_path_factory.mktemp("runs"))
+    options = ServerOptions(mode="live", port=free_port(), calibration_out=tmp_path_factory.mktemp("calibration"))
+    server = DashboardServer(options, link).start()
     yield server
     server.stop()
 
@@ -169,9 +171,8 @@ def test_calibration_steps_on_rendered_frames(page, tmp_path):
 
 @pytest.fixture(scope="module")
 def replay_server(tmp_path_factory):
-    hub = Hub(mode="replay")
-    hub.open_replay(logged_run(tmp_path_factory.mktemp("logged")))
-    server = DashboardServer(hub, "127.0.0.1", free_port()).start()
+    folder = logged_run(tmp_path_factory.mktemp("logged")).folder
+    server = DashboardServer(ServerOptions(mode="replay", port=free_port(), replay=folder)).start()
     yield server
     server.stop()
 

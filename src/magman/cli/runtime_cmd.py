@@ -236,12 +236,16 @@ def _run_with_dashboard(built: Any, task: str, duration: float, host: str, port:
     captures = [block.capture for block in built.loop.blocks if getattr(block, "capture", None) is not None]
     link = LoopLink(coils=built.loop.coil_count, balls=built.loop.ball_count,
                     frames=tuple(built.platform.camera.resolution) if captures else None)
-    for capture in captures:  # a real camera: the page shows its frames
-        capture.locate = FrameKeeper(capture.locate, link.frames)
-    attached = attach(built.loop, link.ring, task=task, ball_count=built.task.ball_count)
-    built.loop = attached.executor
-    link.host = RunHost(attached, built.platform, task)
-    server = start_server(ServerOptions(mode="run", platform=built.platform, host=host, port=port), link)
+    try:
+        for capture in captures:  # a real camera: the page shows its frames
+            capture.locate = FrameKeeper(capture.locate, link.frames)
+        attached = attach(built.loop, link.ring, task=task, ball_count=built.task.ball_count)
+        built.loop = attached.executor
+        link.host = RunHost(attached, built.platform, task)
+        server = start_server(ServerOptions(mode="run", platform=built.platform, host=host, port=port), link)
+    except BaseException:
+        link.free()
+        raise
     announce(server, "this run")
     try:
         return attached.executor.run(duration)

@@ -130,8 +130,8 @@ def _steering_session(attached: Attached | None) -> dict[str, Any]:
 class RunHost:
     """Answers the page for a ``magman run`` loop (attached with :func:`attach`): steering and stop."""
 
-    def __init__(self, attached: Attached, platform: Any, task: str, camera: str):
-        self.attached, self.platform, self.task, self.camera = attached, platform, task, camera
+    def __init__(self, attached: Attached, platform: Any, task: str):
+        self.attached, self.platform, self.task = attached, platform, task
 
     def command(self, name: str, args: dict) -> None:
         executor = self.attached.executor
@@ -148,7 +148,6 @@ class RunHost:
         executor = self.attached.executor
         supervisor = executor.supervisor
         return {"running": bool(executor.loop.running), "task": self.task, "platform": self.platform,
-                "camera": self.camera,
                 "ended": None if executor.loop.running or not supervisor.tripped else
                 {"cause": supervisor.cause, "message": supervisor.message},
                 **_steering_session(self.attached)}
@@ -319,7 +318,7 @@ class LiveHost:
     def describe(self) -> dict[str, Any]:
         session, choice = self.session, self.choice
         return {"running": bool(session is not None and session.running), "task": self.task,
-                "ended": None if session is None else session.ended(), "platform": self.platform, "camera": "sim",
+                "ended": None if session is None else session.ended(), "platform": self.platform,
                 "choice": None if choice is None else {"task": choice.task, "preset": choice.preset,
                                                        "plant": choice.plant},
                 "folder": None if session is None or session.folder is None else str(session.folder),

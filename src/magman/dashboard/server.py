@@ -486,15 +486,26 @@ async def _broadcast(hub: Hub) -> None:
 
 
 async def _follow_only(websocket: Any, hub: Hub) -> None:
+    """The frame process's socket: the broadcast batches only; it ends when the socket closes."""
     queue: asyncio.Queue = asyncio.Queue(maxsize=2)
     key = -id(queue)
     hub.queues[key] = queue
+
+    async def send() -> None:
+        try:
+            while True:
+                await websocket.send_text(await queue.get())
+        except Exception:  # the frame process went away: the receive below sees it
+            return
+
+    sender = asyncio.create_task(send())
     try:
-        while True:
-            await websocket.send_text(await queue.get())
+        while (await websocket.receive())["type"] != "websocket.disconnect":
+            pass
     except Exception:
-        return
+        pass
     finally:
+        sender.cancel()
         hub.queues.pop(key, None)
 
 
@@ -530,7 +541,8 @@ class AppServer:
         self.hub = hub
         self.host, self.port = host, int(port)
         config = uvicorn.Config(create_app(hub), host=host, port=self.port, log_level=log_level,
-                                ws_ping_interval=5.0, ws_ping_timeout=10.0, lifespan="off")
+                                ws_ping_interval=5.0, ws_ping_timeout=10.0, lifespan="off",
+                                timeout_graceful_shutdown=1.0)
         self.server = uvicorn.Server(config)
         self._thread: threading.Thread | None = None
 
@@ -548,10 +560,10 @@ class AppServer:
         return self
 
     def stop(self) -> None:
+        self.hub.close()  # the frame process first: its socket would hold uvicorn's graceful shutdown
         self.server.should_exit = True
         if self._thread is not None:
             self._thread.join(5.0)
-        self.hub.close()
 
 
 def free_port(host: str = "127.0.0.1") -> int:
