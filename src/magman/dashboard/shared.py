@@ -134,8 +134,9 @@ class SnapshotRing:
     def write(self, t: float, *, frame: int, innovation: float, lateness: float, coils_off: bool, tripped: bool,
               status: str, excitation: Any, positions: Any, velocities: Any, measurements: Any, force: Any,
               plant: Any, reference: Any) -> None:
-        """One snapshot (arrays as the loop has them: (B, 2) positions, (C,) excitation, (B, >=4) plant or
-        None, (B, 2) reference or None). Never waits; overwrites the oldest slot when the ring is full."""
+        """One snapshot (numpy arrays as the loop has them: (B, 2) positions, (C,) excitation, (B, >=4) plant
+        or None, (B, 2) reference or None). Never waits; overwrites the oldest slot when the ring is full.
+        About ten slice copies into the slot: ~10 us, every ``decimation`` ticks."""
         layout = self.layout
         written = int(self._header[_WRITTEN])
         slot = written % self.slots
@@ -146,16 +147,16 @@ class SnapshotRing:
         row[:_FIXED] = (t, frame, innovation, lateness, coils_off, tripped, n_coils, n_est, n_meas, n_force,
                         0 if plant is None else len(plant), -1 if reference is None else len(reference))
         row[layout.u:layout.u + n_coils] = excitation
-        row[layout.position:layout.position + 2 * n_est] = np.ravel(positions)
-        row[layout.velocity:layout.velocity + 2 * n_est] = np.ravel(velocities)
+        row[layout.position:layout.position + 2 * n_est] = positions.reshape(-1)
+        row[layout.velocity:layout.velocity + 2 * n_est] = velocities.reshape(-1)
         if n_meas:
-            row[layout.meas:layout.meas + 2 * n_meas] = np.ravel(measurements)
+            row[layout.meas:layout.meas + 2 * n_meas] = measurements.reshape(-1)
         if n_force:
-            row[layout.force:layout.force + 2 * n_force] = np.ravel(force)
+            row[layout.force:layout.force + 2 * n_force] = np.reshape(force, -1)
         if plant is not None:
-            row[layout.plant:layout.plant + 4 * len(plant)] = np.ravel(plant[:, :4])
+            row[layout.plant:layout.plant + 4 * len(plant)] = plant[:, :4].reshape(-1)
         if reference is not None:
-            row[layout.ref:layout.ref + 2 * len(reference)] = np.ravel(reference)
+            row[layout.ref:layout.ref + 2 * len(reference)] = reference.reshape(-1)
         code = self._status_codes.get(status)
         if code is None:
             code = self._status_codes[status] = np.frombuffer(
