@@ -4,8 +4,9 @@
 ``snapshot(t)`` from its channels (``control``: estimates, desired forces, allocation status, frame;
 ``coils``: excitations; ``camera``: the newest frame delivered by ``t``; ``plant``: the true state, when
 the run had a simulated plant; ``timing``: the loop's lateness, wall-clock runs). :class:`Playback`
-moves the time on at a chosen speed in its own thread and publishes into the same
-:class:`~magman.dashboard.buffer.StateBuffer` as a live loop; a seek publishes at once, also when paused.
+moves the time on at a chosen speed in its own thread (in the server's process) and publishes the live
+loop's snapshots into a :class:`~magman.dashboard.buffer.StateBuffer`; a seek publishes at once, also when
+paused.
 """
 
 from __future__ import annotations
