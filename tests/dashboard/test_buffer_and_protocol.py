@@ -172,6 +172,34 @@ def test_live_run_streams_state_and_all_off_acts_within_one_control_period(tmp_p
     assert (session.folder / "channels" / "control.f64").stat().st_size > 0
 
 
+def test_a_target_for_the_chosen_ball_of_a_two_ball_run_moves_that_ball_and_holds_the_other(tmp_path):
+    with live_hub(tmp_path) as (hub, host), TestClient(create_app(hub)) as client, \
+            client.websocket_connect("/ws") as ws:
+        ws.receive_json()
+        ws.send_json({"type": "command", "name": "start", "task": "swap"})
+        deadline = time.monotonic() + 900  # a cold numba cache compiles the two-ball stack first
+        while not (host.session is not None and host.session.running):
+            assert time.monotonic() < deadline, "the run did not start"
+            assert host.session is None or host.session.error is None, host.session.error
+            time.sleep(0.05)
+        ws.send_json({"type": "command", "name": "target", "x": 0.0, "y": 0.0, "ball": 2})
+        assert "ball 3 of 2" in _receive(ws, "error")["message"]
+        held = np.array(_receive(ws, "state")["items"][-1]["plant"][0][:2])
+        target = np.array([0.02, -0.01]) if np.linalg.norm(held - [0.02, -0.01]) > 0.015 else np.array([-0.02, 0.01])
+        ws.send_json({"type": "command", "name": "target", "x": target[0], "y": target[1], "ball": 1})
+        started = time.monotonic()
+        while True:
+            state = _receive(ws, "state")["items"][-1]
+            if state["ref"] and state["ref"][1] == list(target):
+                break
+            assert time.monotonic() < started + 5, state["ref"]
+        assert hub.session_message()["gains"][1] is not None  # the chosen ball's regulator, tunable
+        while np.linalg.norm(np.array(state["plant"][1][:2]) - target) > 0.003:
+            assert time.monotonic() < started + 6, f"ball 2 at {state['plant'][1][:2]}, target {target}"
+            state = _receive(ws, "state")["items"][-1]
+        assert np.linalg.norm(np.array(state["plant"][0][:2]) - held) < 0.005  # the other ball held its place
+
+
 def test_replay_seek_changes_the_time(tmp_path):
     hub = Hub(mode="replay")
     hub.open_replay(logged_run(tmp_path))

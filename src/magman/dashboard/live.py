@@ -63,7 +63,7 @@ def attach(loop: Any, ring: Any, *, task: str = "", ball_count: int = 1) -> Atta
     period = driver_block.period
     gate = CoilGate(period, loop.coil_count, loop.ball_count, switch=ring.switch)
     controller = next((b for b in blocks if isinstance(b, ControllerBlock)), None)
-    steering = Steering(loop.platform, controller) if controller is not None and loop.ball_count == 1 else None
+    steering = Steering(loop.platform, controller) if controller is not None else None
     decimation = max(1, round(loop.rate / SNAPSHOT_RATE))
     holder: dict[str, Any] = {}
 
@@ -85,30 +85,32 @@ def attach(loop: Any, ring: Any, *, task: str = "", ball_count: int = 1) -> Atta
 
 
 def steer(attached: Attached, name: str, args: dict) -> None:
-    """The page's ``target``, ``path``, ``oscillate`` or ``gains``: built here, applied by the loop's tap
-    between two ticks (waits until it is applied; a refusal raises MagmanError with its reason)."""
+    """The page's ``target``, ``path``, ``oscillate`` or ``gains`` (each for ``ball``, the first by default):
+    built here, applied by the loop's tap between two ticks (waits until it is applied; a refusal raises
+    MagmanError with its reason)."""
     steering = attached.steering
     if steering is None:
-        raise MagmanError(f"{name}: this task drives several balls; targets, paths and gains are for one")
+        raise MagmanError(f"{name}: this task has no controller block to steer")
+    ball = int(args.get("ball") or 0)
     if name == "target":
-        change = steering.target(float(args["x"]), float(args["y"]))
+        change = steering.target(float(args["x"]), float(args["y"]), ball=ball)
     elif name == "path":
-        change = steering.follow(args["points"], float(args.get("speed", 0.05)))
+        change = steering.follow(args["points"], float(args.get("speed", 0.05)), ball=ball)
     elif name == "oscillate":
         amplitude, speed = args.get("amplitude"), args.get("speed")
         change = steering.oscillate(speed=None if speed is None else float(speed),
                                     amplitude=None if amplitude is None else float(amplitude),
-                                    angle_deg=float(args.get("angle_deg", 0.0)))
+                                    angle_deg=float(args.get("angle_deg", 0.0)), ball=ball)
     elif name == "gains":
-        change = steering.gains(float(args["kp"]), float(args["ki"]), float(args["kd"]))
+        change = steering.gains(float(args["kp"]), float(args["ki"]), float(args["kd"]), ball=ball)
     else:
         raise MagmanError(f"unknown command {name!r}")
     applied = threading.Event()
     failure: list[BaseException] = []
 
-    def apply(t: float) -> None:
+    def apply(t: float, board: Any) -> None:
         try:
-            change(t)
+            change(t, board)
         except Exception as error:
             failure.append(error)
         finally:
@@ -123,7 +125,7 @@ def steer(attached: Attached, name: str, args: dict) -> None:
 
 def _steering_session(attached: Attached | None) -> dict[str, Any]:
     steering = None if attached is None else attached.steering
-    return {"path": None if steering is None or steering.path is None else steering.path.tolist(),
+    return {"paths": None if steering is None else [None if p is None else p.tolist() for p in steering.paths],
             "gains": None if steering is None else steering.current_gains()}
 
 

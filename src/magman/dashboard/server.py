@@ -13,12 +13,12 @@ server -> page
                  for all pages and sent at :data:`SEND_RATE` batches per second (each snapshot: t, est,
                  meas, plant, ref, u, force, alloc, innovation, lateness, coils_off, tripped, replay)
     ``control``  {owner, you, watchers}: who holds control (one page at a time)
-    ``session``  {running, task, preset, plant, ended: {cause, message} | null, path, gains, folder, ...}
+    ``session``  {running, task, choice, ended: {cause, message} | null, paths and gains (per ball), folder, ...}
     ``error``    {message}: a refused request, in words
 page -> server
     ``claim`` {token?}, ``release``
-    ``command`` {name, ...}: start {task, preset, plant}, stop, reset, all_off, coils_on, target {x, y},
-                 path {points, speed}, oscillate {speed | amplitude, angle_deg}, gains {kp, ki, kd},
+    ``command`` {name, ...}: start {task, preset, plant}, stop, reset, all_off, coils_on, target {x, y, ball},
+                 path {points, speed, ball}, oscillate {speed | amplitude, angle_deg, ball}, gains {kp, ki, kd, ball},
                  play, pause, speed {value}, seek {t}
 
 Every command needs control. Bound to 127.0.0.1 any page may take control when it is free; on any
@@ -251,7 +251,7 @@ class Hub:
     # -- what runs ----------------------------------------------------------------------------------------
     def session_message(self) -> dict:
         message: dict[str, Any] = {"type": "session", "mode": self.mode, "task": self.task, "starting": self.starting,
-                                   "running": False, "ended": None, "path": None, "gains": None}
+                                   "running": False, "ended": None, "paths": None, "gains": None}
         if self.mode == "replay":
             message.update(replay=self.playback.status(), run=self.replay_name)
         else:

@@ -4,9 +4,11 @@ Each request builds the controller it needs with the control layer's own classes
 (:class:`~magman.control.regulation.PositionRegulator`,
 :class:`~magman.control.trajectory.TrajectoryTracker` along a :class:`DrawnPath`,
 :class:`~magman.control.oscillation.NaturalOscillation`) and hands it to the loop's controller block
-between two ticks (the tap runs it in the loop thread). A request that cannot be met (a path the coils
-cannot drive, an amplitude that does not reach the rim) raises :class:`~magman.errors.MagmanError`
-with one line, which the page shows; the running controller is kept.
+between two ticks (the tap runs it in the loop thread). Every request names its ball (the first by
+default); in a several-ball run the balls not asked about keep their controllers
+(:class:`BallwiseController`). A request that cannot be met (a path the coils cannot drive, an
+amplitude that does not reach the rim) raises :class:`~magman.errors.MagmanError` with one line, which
+the page shows; the running controller is kept.
 """
 
 from __future__ import annotations
@@ -123,111 +125,175 @@ def oscillation_amplitude(platform: Any, speed: float) -> float:
     return float(np.interp(height, z, rho))
 
 
+class BallwiseController:
+    """Several balls, each under a one-ball controller of its own: what the page's requests build in a
+    several-ball run (the ball asked about gets the new controller; the others keep theirs)."""
+
+    def __init__(self, controllers: list):
+        self.controllers = list(controllers)
+        self.ball_count = len(self.controllers)
+        self._force = np.zeros((self.ball_count, 2))
+
+    def update(self, t: float, positions: Any, velocities: Any) -> np.ndarray:
+        force = self._force
+        for b, controller in enumerate(self.controllers):
+            force[b] = controller.update(t, positions[b], velocities[b])
+        return force
+
+    def reset(self) -> None:
+        for controller in self.controllers:
+            controller.reset()
+
+
 class Steering:
-    """Builds the controllers of the page's requests for one ball on ``platform`` (the run's nominal one)."""
+    """Builds the controllers of the page's requests on ``platform`` (the run's nominal one), for ball
+    ``ball`` of the run.
+
+    With one ball the request's controller drives the block. With several, the first request replaces
+    the task's controller by a :class:`BallwiseController`: the ball asked about gets the new controller,
+    every other ball a regulator holding it where it is at that tick (the allocator's pair barrier keeps
+    them apart); later requests change one ball's controller each.
+
+    Each request returns ``apply(t, board)``, which the tap runs in the loop thread between two ticks.
+    """
 
     def __init__(self, platform: Any, controller_block: Any):
         self.platform = platform
         self.block = controller_block
-        self.path: np.ndarray | None = None
-        """(N, 2) outline of the planned path for the page, or None."""
-        self.path_start = 0.0
+        self.ball_count = int(controller_block.ball_count)
+        self.paths: list[np.ndarray | None] = [None] * self.ball_count
+        """Per ball: (N, 2) outline of its planned path for the page, or None."""
 
     @property
-    def controller(self) -> Any:
-        return self.block.controller
+    def path(self) -> np.ndarray | None:
+        """The first ball's planned path (the one-ball view)."""
+        return self.paths[0]
 
-    def _one_ball(self, what: str) -> None:
-        if self.block.ball_count != 1:
-            raise MagmanError(f"{what}: only for one ball (this task drives {self.block.ball_count})")
+    def controller_of(self, ball: int) -> Any:
+        """The controller driving ``ball`` alone (None while a several-ball controller drives them all)."""
+        controller = self.block.controller
+        if isinstance(controller, BallwiseController):
+            return controller.controllers[ball]
+        return controller if self.ball_count == 1 else None
 
-    def target(self, x: float, y: float) -> Any:
-        """A regulator to (x, y) m (the running one keeps its gains and integrator state)."""
+    def _ball(self, ball: Any, what: str) -> int:
+        b = int(ball)
+        if not 0 <= b < self.ball_count:
+            raise MagmanError(f"{what}: ball {b + 1} of {self.ball_count}: no such ball")
+        return b
+
+    def target(self, x: float, y: float, ball: int = 0) -> Any:
+        """A regulator of ``ball`` to (x, y) m (a running one keeps its gains and integrator state)."""
         from magman.control.regulation import PositionRegulator
 
-        self._one_ball("target")
+        b = self._ball(ball, "target")
         target = np.array([float(x), float(y)])
         self._check_inside(target, "target")
-        controller = self.controller
+        controller = self.controller_of(b)
         if isinstance(controller, PositionRegulator):
-            return lambda t: setattr(controller, "target", target)
-        regulator = PositionRegulator(self.platform, target, gains=getattr(controller, "gains", None))
-        return self._switch(regulator, path=None)
+            def retarget(t: float, board: Any) -> None:
+                controller.target = target
+                self.paths[b] = None
 
-    def follow(self, points: Any, speed: float = PATH_SPEED) -> Any:
-        """A tracker along the drawn ``points`` (N, 2) m, starting when the loop applies it."""
+            return retarget
+        regulator = PositionRegulator(self.platform, target, gains=getattr(controller, "gains", None), ball_index=b)
+        return self._switch(b, regulator, path=None)
+
+    def follow(self, points: Any, speed: float = PATH_SPEED, ball: int = 0) -> Any:
+        """A tracker of ``ball`` along the drawn ``points`` (N, 2) m, starting when the loop applies it."""
         from magman.control.trajectory import TrajectoryTracker
 
-        self._one_ball("path")
+        b = self._ball(ball, "path")
         path = DrawnPath.through(points, speed)
         for point in (path.outline(24)):
             self._check_inside(point, "path")
-        TrajectoryTracker(self.platform, path, check=True)  # refuses a path the coils cannot drive
+        TrajectoryTracker(self.platform, path, check=True, ball_index=b)  # refuses a path the coils cannot drive
 
-        def apply(t: float) -> None:
-            tracker = TrajectoryTracker(self.platform, path, check=False, start_time=t)
-            self.block.use_controller(tracker)
-            self.path, self.path_start = path.outline(), t
+        def apply(t: float, board: Any) -> None:
+            tracker = TrajectoryTracker(self.platform, path, check=False, start_time=t, ball_index=b)
+            self._use(b, tracker, board)
+            self.paths[b] = path.outline()
 
         return apply
 
-    def oscillate(self, speed: float | None = None, amplitude: float | None = None, angle_deg: float = 0.0) -> Any:
-        """A natural oscillation along ``angle_deg`` at flat ``speed`` (m/s), or turning at ``amplitude`` (m)."""
+    def oscillate(self, speed: float | None = None, amplitude: float | None = None, angle_deg: float = 0.0,
+                  ball: int = 0) -> Any:
+        """A natural oscillation of ``ball`` along ``angle_deg`` at flat ``speed`` (m/s), or turning at
+        ``amplitude`` (m)."""
         from magman.control.oscillation import NaturalOscillation
         from magman.loop.scenarios import cross_axis_gains
 
-        self._one_ball("oscillation")
+        b = self._ball(ball, "oscillation")
         if amplitude is not None:
             speed = oscillation_speed(self.platform, float(amplitude))
         if speed is None or not 0 < speed <= 1.0:
             raise MagmanError(f"oscillation speed = {speed}: must be in (0, 1] m/s")
         controller = NaturalOscillation(self.platform, float(speed), math.radians(float(angle_deg)),
-                                        cross_gains=cross_axis_gains(self.platform))
+                                        cross_gains=cross_axis_gains(self.platform), ball_index=b)
         reach = oscillation_amplitude(self.platform, float(speed))
         direction = np.array([math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))])
         end = min(reach, 0.2)
-        return self._switch(controller, path=np.array([-end * direction, end * direction]))
+        return self._switch(b, controller, path=np.array([-end * direction, end * direction]))
 
-    def gains(self, kp: float, ki: float, kd: float) -> Any:
-        """New PID gains (N/m, N/(m s), N s/m) for the running regulator or tracker."""
+    def gains(self, kp: float, ki: float, kd: float, ball: int = 0) -> Any:
+        """New PID gains (N/m, N/(m s), N s/m) for the regulator or tracker driving ``ball``."""
         from dataclasses import replace
 
+        b = self._ball(ball, "gains")
         for name, value in (("kp", kp), ("ki", ki), ("kd", kd)):
             if not (math.isfinite(value) and value >= 0):
                 raise MagmanError(f"gain {name} = {value}: must be a finite number >= 0")
-        controller = self.controller
+        controller = self.controller_of(b)
         if not hasattr(controller, "pid") or not hasattr(controller, "gains"):
-            raise MagmanError(f"gains: the running controller ({type(controller).__name__}) has no PID to tune")
+            what = "the task's" if controller is None else f"the running controller ({type(controller).__name__})"
+            raise MagmanError(f"gains: {what} has no PID to tune for ball {b + 1}: set a target or path first")
         gains = replace(controller.gains, kp=float(kp), ki=float(ki), kd=float(kd))
 
-        def apply(t: float) -> None:
+        def apply(t: float, board: Any) -> None:
             controller.gains = gains
             controller.pid = gains.make(controller.period)
 
         return apply
 
-    def current_gains(self) -> dict[str, float] | None:
-        gains = getattr(self.controller, "gains", None)
-        if gains is None or not hasattr(gains, "kp"):
-            return None
-        return {"kp": float(gains.kp), "ki": float(gains.ki), "kd": float(gains.kd)}
+    def current_gains(self) -> list[dict[str, float] | None]:
+        """Per ball: its controller's PID gains, or None."""
+        found: list[dict[str, float] | None] = []
+        for b in range(self.ball_count):
+            gains = getattr(self.controller_of(b), "gains", None)
+            found.append({"kp": float(gains.kp), "ki": float(gains.ki), "kd": float(gains.kd)}
+                         if gains is not None and hasattr(gains, "kp") else None)
+        return found
 
     def reference(self, t: float) -> np.ndarray | None:
-        """Where the controller wants the ball at loop time ``t`` ((1, 2) m), or None."""
-        controller = self.controller
-        target = getattr(controller, "target", None)
-        if target is not None and np.shape(target) == (2,):
-            return np.asarray(target, dtype=float).reshape(1, 2)
-        path = getattr(controller, "path", None)
-        if path is not None and hasattr(path, "sample"):
-            p, _, _ = path.sample(np.array(t - float(getattr(controller, "start_time", 0.0))))
-            return np.asarray(p, dtype=float).reshape(1, 2)
-        return None
+        """Where the controllers want the balls at loop time ``t`` ((B, 2) m, NaN rows for none), or None."""
+        rows = [_reference_of(self.controller_of(b), t) for b in range(self.ball_count)]
+        if all(row is None for row in rows):
+            return None
+        if self.ball_count == 1:
+            return rows[0].reshape(1, 2)
+        return np.array([row if row is not None else (math.nan, math.nan) for row in rows], dtype=float)
 
-    def _switch(self, controller: Any, *, path: np.ndarray | None) -> Any:
-        def apply(t: float) -> None:
+    def _use(self, ball: int, controller: Any, board: Any) -> None:
+        """Drive ``ball`` by ``controller`` from the next tick (in the loop thread, between ticks)."""
+        if self.ball_count == 1:
             self.block.use_controller(controller)
-            self.path = path
+            return
+        running = self.block.controller
+        if isinstance(running, BallwiseController):
+            running.controllers[ball] = controller
+            return
+        from magman.control.regulation import PositionRegulator
+
+        held = np.array(board["estimate"].positions, dtype=float)
+        controllers = [controller if b == ball else PositionRegulator(self.platform, held[b], ball_index=b)
+                       for b in range(self.ball_count)]
+        self.block.use_controller(BallwiseController(controllers))
+        self.paths = [None] * self.ball_count
+
+    def _switch(self, ball: int, controller: Any, *, path: np.ndarray | None) -> Any:
+        def apply(t: float, board: Any) -> None:
+            self._use(ball, controller, board)
+            self.paths[ball] = path
 
         return apply
 
@@ -239,3 +305,15 @@ class Steering:
         if not rho < 0.95 * reach:
             raise MagmanError(f"{what} at {rho * 1e3:.1f} mm from the centre: the ball's reach is "
                               f"{0.95 * reach * 1e3:.1f} mm")
+
+
+def _reference_of(controller: Any, t: float) -> np.ndarray | None:
+    """Where a one-ball controller wants its ball at loop time ``t`` ((2,) m), or None."""
+    target = getattr(controller, "target", None)
+    if target is not None and np.shape(target) == (2,):
+        return np.asarray(target, dtype=float)
+    path = getattr(controller, "path", None)
+    if path is not None and hasattr(path, "sample"):
+        p, _, _ = path.sample(np.array(t - float(getattr(controller, "start_time", 0.0))))
+        return np.asarray(p, dtype=float).reshape(2)
+    return None

@@ -104,7 +104,7 @@ class DashboardTap:
         self.lateness = lateness
         self.tripped = tripped
         self.gate = gate
-        self.commands: deque[Callable[[float], Any]] = deque()
+        self.commands: deque[Callable[[float, Any], Any]] = deque()
         self._count = 0
         self._last_frame = -1
         self._innovation = math.nan
@@ -116,8 +116,8 @@ class DashboardTap:
     def initial_outputs(self) -> dict[str, Any]:
         return {}
 
-    def submit(self, command: Callable[[float], Any]) -> None:
-        """Run ``command(t)`` in the loop thread after the current tick (from any thread)."""
+    def submit(self, command: Callable[[float, Any], Any]) -> None:
+        """Run ``command(t, board)`` in the loop thread at the end of the current tick (from any thread)."""
         self.commands.append(command)
 
     def step(self, t: float, board: Any) -> dict[str, Any]:
@@ -125,7 +125,7 @@ class DashboardTap:
         while commands:
             command = commands.popleft()
             try:
-                command(t)
+                command(t, board)
             except Exception:  # noqa: S110 (the command reports its own failure; the loop goes on)
                 pass
         measurement = board["measurement"]

@@ -58,6 +58,7 @@ function hello(m) {
   S.client = m.client; S.mode = m.mode; S.geometry = m.geometry; S.choices = m.choices; S.tokenRequired = m.token_required;
   $("mode").textContent = { live: "simulation (live)", run: "magman run", replay: "replay" }[m.mode] || m.mode;
   fillChoices();
+  fillBalls();
   $("replay-controls").classList.toggle("hidden", m.mode !== "replay");
   $("run-controls").classList.toggle("hidden", m.mode !== "live");
   $("steer").classList.toggle("hidden", m.mode === "replay");
@@ -130,8 +131,12 @@ function drawTop() {
   g.beginPath(); g.moveTo(10, size - 10); g.lineTo(10 + 0.01 * W.scale, size - 10); g.stroke();
   g.font = "11px system-ui"; g.fillText("10 mm", 12, size - 14);
   g.fillText("x →", size - 30, size / 2 - 4); g.fillText("↑ y", size / 2 + 4, 12);
-  const path = S.session.path;
-  if (path && path.length) { g.strokeStyle = "#d11"; g.lineWidth = 1.2; g.setLineDash([6, 4]); g.beginPath(); path.forEach((p, i) => { const [x, y] = P(p[0], p[1]); if (i) g.lineTo(x, y); else g.moveTo(x, y); }); g.stroke(); g.setLineDash([]); }
+  (S.session.paths || []).forEach(path => {
+    if (!path || !path.length) return;
+    g.strokeStyle = "#d11"; g.lineWidth = 1.2; g.setLineDash([6, 4]); g.beginPath();
+    path.forEach((p, i) => { const [x, y] = P(p[0], p[1]); if (i) g.lineTo(x, y); else g.moveTo(x, y); });
+    g.stroke(); g.setLineDash([]);
+  });
   if (S.drag && S.drag.points.length > 1) { g.strokeStyle = "#d11"; g.lineWidth = 2; g.beginPath(); S.drag.points.forEach((p, i) => { const [x, y] = P(p[0], p[1]); if (i) g.lineTo(x, y); else g.moveTo(x, y); }); g.stroke(); }
   const s = S.last; if (!s) return;
   const r = geo.ball_radius * W.scale;
@@ -159,8 +164,8 @@ topView.addEventListener("mousemove", ev => {
 window.addEventListener("mouseup", ev => {
   const drag = S.drag; S.drag = null;
   if (!drag) return;
-  if (drag.moved < 6) { const [x, y] = drag.points[0]; command("target", { x, y }); note(`target (${(x * MM).toFixed(1)}, ${(y * MM).toFixed(1)}) mm`, true); }
-  else { command("path", { points: drag.points, speed: Number($("path-speed").value) / MM }); note(`path of ${drag.points.length} points`, true); }
+  if (drag.moved < 6) { const [x, y] = drag.points[0]; command("target", { x, y, ball: ball() }); note(`target (${(x * MM).toFixed(1)}, ${(y * MM).toFixed(1)}) mm for ${ballName()}`, true); }
+  else { command("path", { points: drag.points, speed: Number($("path-speed").value) / MM, ball: ball() }); note(`path of ${drag.points.length} points for ${ballName()}`, true); }
 });
 
 // ---------------------------------------------------------------- camera image
@@ -201,13 +206,27 @@ $("claim").onclick = () => {
 };
 $("oscillate").onclick = () => {
   const amp = $("osc-amp").value.trim();
-  command("oscillate", amp ? { amplitude: Number(amp) / MM, angle_deg: Number($("osc-angle").value) }
-                           : { speed: Number($("osc-speed").value) / MM, angle_deg: Number($("osc-angle").value) });
+  command("oscillate", amp ? { amplitude: Number(amp) / MM, angle_deg: Number($("osc-angle").value), ball: ball() }
+                           : { speed: Number($("osc-speed").value) / MM, angle_deg: Number($("osc-angle").value), ball: ball() });
 };
 ["kp", "ki", "kd"].forEach(k => {
   $(k).addEventListener("input", () => { $(`${k}-v`).textContent = Number($(k).value).toFixed(2); });
-  $(k).addEventListener("change", () => command("gains", { kp: Number($("kp").value), ki: Number($("ki").value), kd: Number($("kd").value) }));
+  $(k).addEventListener("change", () => command("gains", { kp: Number($("kp").value), ki: Number($("ki").value), kd: Number($("kd").value), ball: ball() }));
 });
+// which ball a click, a drawn path, an oscillation or the gains are for (shown with several balls)
+function ball() { return Number($("ball").value || 0); }
+function ballName() { const b = ball(), c = (S.geometry && S.geometry.balls[b]) || ""; return `ball ${b + 1}${c ? ` (${c})` : ""}`; }
+function fillBalls() {
+  const balls = (S.geometry && S.geometry.balls) || [], chosen = ball();
+  const options = balls.map((c, b) => `<option value="${b}">${b + 1}${c ? ` (${c})` : ""}</option>`).join("");
+  if ($("ball").innerHTML !== options) { $("ball").innerHTML = options; $("ball").value = String(Math.min(chosen, Math.max(0, balls.length - 1))); }
+  $("ball-row").classList.toggle("hidden", balls.length < 2);
+}
+function showGains() {
+  const all = S.session.gains || [], gains = all[ball()];
+  if (gains) ["kp", "ki", "kd"].forEach(k => { if (document.activeElement !== $(k)) { $(k).value = gains[k]; $(`${k}-v`).textContent = Number(gains[k]).toFixed(2); } });
+}
+$("ball").onchange = showGains;
 $("play").onclick = () => command("play");
 $("pause").onclick = () => command("pause");
 $("speed").onchange = () => command("speed", { value: Number($("speed").value) });
@@ -225,7 +244,7 @@ function showControl() {
 function showSession() {
   const s = S.session;
   $("task").textContent = s.task ? `task ${s.task}` : "no task";
-  if (s.gains) ["kp", "ki", "kd"].forEach(k => { if (document.activeElement !== $(k)) { $(k).value = s.gains[k]; $(`${k}-v`).textContent = Number(s.gains[k]).toFixed(2); } });
+  showGains();
   if (s.replay) $("replay-name").textContent = s.run || "";
   const sup = $("supervisor");
   if (s.starting) { sup.textContent = "starting (compiling the loop)…"; sup.className = "badge warn"; }
@@ -233,7 +252,7 @@ function showSession() {
   else if (s.ended && s.ended.cause && s.ended.cause !== "signal") { sup.textContent = `stopped: ${FAULTS[s.ended.cause] || s.ended.cause}`; sup.className = "badge bad"; note(`Fault: ${FAULTS[s.ended.cause] || s.ended.cause}. ${s.ended.message}`); }
   else if (s.ended) { sup.textContent = s.ended.message || "stopped"; sup.className = "badge"; }
   else { sup.textContent = S.mode === "replay" ? "replay" : "idle: choose a task and press start"; sup.className = "badge"; }
-  if (s.geometry) S.geometry = s.geometry;
+  if (s.geometry) { S.geometry = s.geometry; fillBalls(); }
 }
 function showStatus() {
   const s = S.last;
@@ -251,7 +270,6 @@ function showStatus() {
   ];
   if (s.force && s.force[0]) lines.push(`force asked  ${fmt(s.force[0][0] * 1e3)}, ${fmt(s.force[0][1] * 1e3)} mN`);
   if (s.tripped) lines.push("SUPERVISOR TRIPPED: coils off");
-  if (s.refused) note(s.refused);
   $("status").textContent = lines.join("\n");
   $("alloff").classList.toggle("engaged", !!s.coils_off);
 }
