@@ -112,3 +112,30 @@ def test_run_with_dashboard_streams_the_run_and_goes_on_when_the_server_dies(tmp
     assert "the loop goes on without a page" in " ".join((out + err).split())  # (the console wraps lines)
     metrics = json.loads(out[out.index("{"):])
     assert metrics["ticks"] > 7 * 270  # the loop ran its 8 s to the end
+
+
+def test_vision_detect_reads_the_colour_thresholds_the_wizard_wrote(tmp_path, capsys):
+    import cv2
+
+    from magman import config
+    from magman.dashboard.calibration import CalibrationWizard
+    from magman.dashboard.frames import CameraView
+
+    platform = config.load("filip2015")
+    image = CameraView(platform).raw({"plant": [[0.01, -0.005, 0.0, 0.0]]})  # one blue ball, rendered
+    cv2.imwrite(str(tmp_path / "frame.png"), image)
+    found = {}
+    for name, hue in (("right", (95, 130)), ("wrong", (40, 60))):
+        wizard = CalibrationWizard(platform, tmp_path / name)
+        wizard.capture(image)
+        wizard.mask("blue", *hue, 90, 40)
+        colors = wizard.save()["colors"]
+        assert main(["vision", "detect", str(tmp_path / "frame.png"), "--colors", "blue", "--thresholds", colors,
+                     "--json"]) == 0
+        found[name] = json.loads(capsys.readouterr().out)[0]["balls"]  # one object per image
+    right, wrong = found["right"], found["wrong"]
+    assert len(right) == 1 and abs(right[0]["x"] - 0.01) < 0.002
+    assert not wrong  # green hues only: the blue ball is not accepted
+    (tmp_path / "bad.toml").write_text("[blue]\nhue_low = 400\nhue_high = 130\nsaturation_min = 90\nvalue_min = 40\n")
+    assert main(["vision", "detect", str(tmp_path / "frame.png"), "--thresholds", str(tmp_path / "bad.toml")]) == 2
+    assert "hue_low = 400" in capsys.readouterr().err

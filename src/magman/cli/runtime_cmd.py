@@ -44,6 +44,9 @@ def run_command(
                              "oscillate-natural, track-circle, track-eight, apex, identify, sync2, sync3, swap."),
     coils: str = typer.Option("sim", "--coils", help="sim, or serial:PORT (e.g. serial:/dev/ttyACM0)."),
     camera: str = typer.Option("sim", "--camera", help="sim, a device (0, /dev/video0) or a video file."),
+    thresholds: str = typer.Option("default", "--thresholds", help="Ball colour thresholds of a real camera: "
+                                   "default, permissive, strict, or a colors.toml (the dashboard's calibration "
+                                   "wizard writes one)."),
     duration: float | None = typer.Option(None, "--duration", callback=checked("wall-duration"),
                                           help="Wall-clock seconds (default: the task's)."),
     out: Path | None = typer.Option(None, "--out", help=ROOT_HELP),
@@ -107,6 +110,10 @@ def run_command(
         from magman.runtime.protocol import MagmanProtocol
 
         config.check_serial_coil_count(platform, MagmanProtocol.MAX_COILS)
+    if camera != "sim":
+        from magman.vision.colors import color_table
+
+        color_table(thresholds)  # an unknown preset or a bad colors.toml: refused before the run
     if camera != "sim" and Path(camera).exists():  # a folder or video without frames: refused before the run
         from magman.runtime.capture import open_frame_source
 
@@ -129,6 +136,7 @@ def run_command(
     previous = {number: signal.signal(number, interruption) for number in (signal.SIGINT, signal.SIGTERM)}
     try:
         result, metrics, folder, task_spec = _run_logged(out, task, platform, meta, limits, coils=coils, camera=camera,
+                                              thresholds=thresholds,
                                               seed=seed, estimator=estimator, mismatch=mismatch, spin=spin,
                                               reply_timeout=reply_timeout, realtime=realtime, duration=duration,
                                               dashboard=(dashboard_host, dashboard_port) if dashboard else None,

@@ -53,7 +53,8 @@ def detect_command(
                                       help="Comma-separated ball colours, one per ball (default: any of blue, red, "
                                            "green, yellow)."),
     thresholds: str = typer.Option("default", "--thresholds",
-                                   help="Colour threshold preset: default, permissive, strict."),
+                                   help="Colour threshold preset: default, permissive, strict, or a colors.toml "
+                                        "(the dashboard's calibration wizard writes one)."),
     detector: str = typer.Option("tracker", "--detector", help="tracker (fast sub-pixel) or thesis (row/column sums)."),
     annotate: Path | None = typer.Option(None, "--annotate",
                                          help="Write each image with its detections and world positions drawn: "
@@ -341,7 +342,8 @@ def evaluate_command(
                                   help="truth (rendered ground truth), hough (cv2.HoughCircles annotation) "
                                        "or auto."),
     detector: str = typer.Option("tracker", "--detector", help="tracker or thesis."),
-    thresholds: str = typer.Option("default", "--thresholds", help="Colour threshold preset."),
+    thresholds: str = typer.Option("default", "--thresholds", help="Colour threshold preset (default, permissive, "
+                                   "strict) or a colors.toml."),
     pick: bool = typer.Option(False, "--pick-thresholds",
                               help="Also choose the thesis detector's saturation/value thresholds per colour."),
     preset: str = typer.Option("filip2015", "--preset", help="Platform preset (ball radius, default camera)."),

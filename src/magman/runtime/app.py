@@ -82,7 +82,8 @@ class Built:
 
 def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int = 0, estimator: str | None = None,
           mismatch: Any = None, log: Any = None, limits: SafetyLimits | None = None, spin: float | None = None,
-          reply_timeout: float = 0.0025, install_signals: bool = True, realtime_priority: bool = False) -> Built:
+          reply_timeout: float = 0.0025, install_signals: bool = True, realtime_priority: bool = False,
+          thresholds: str = "default") -> Built:
     """Assemble the wall-clock loop of ``magman run`` (see the module docstring), for any scenario."""
     from dataclasses import replace
 
@@ -122,7 +123,7 @@ def build(task_name: str, *, coils: str, camera: str, platform: Any, seed: int =
 
         source = open_frame_source(camera, platform)
         pace = None if stamps_on_the_wall_clock(source) else platform.camera.rate  # files play at the camera rate
-        capture = FrameCapture(source, VisionLocator(platform), latency=platform.camera.latency,
+        capture = FrameCapture(source, VisionLocator(platform, thresholds=thresholds), latency=platform.camera.latency,
                                exposure=platform.camera.exposure, pace=pace)
         sensing = [CaptureBlock(capture, period, ball_count=B)]
         driver = SerialCoilDriver(port, len(platform.coil_positions), reply_timeout=reply_timeout)

@@ -45,12 +45,13 @@ class VisionLocator:
     ----------
     platform : the platform (camera model, surface, balls and their colours).
     camera : a :class:`magman.vision.CameraModel` (default from ``platform.camera``).
+    thresholds : the colour thresholds: a preset name or a ``colors.toml`` (``magman.vision.colors.color_table``).
     """
 
-    def __init__(self, platform: Any, camera: Any = None):
+    def __init__(self, platform: Any, camera: Any = None, thresholds: str = "default"):
         from magman.vision import BallLocator
 
-        self.locator = BallLocator(platform, camera)
+        self.locator = BallLocator(platform, camera, preset=thresholds)
         self.camera = self.locator.camera
         self.profile = self.locator.profile
         self.ball_count = self.locator.ball_count

@@ -10,6 +10,7 @@ neutral background keeps the hue, which the sub-pixel edge search relies on.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -65,11 +66,45 @@ PRESETS: dict[str, dict[str, ColorClass]] = {
 }
 
 
+THRESHOLD_KEYS = {"hue_low": 180, "hue_high": 180, "saturation_min": 255, "value_min": 255}
+"""The keys of one colour in a thresholds file, and their largest values (OpenCV HSV units)."""
+
+
+def load_thresholds(path: str | Path) -> dict[str, ColorClass]:
+    """The colour classes of a thresholds file (``colors.toml``, as the dashboard's calibration wizard writes
+    it): one table per colour with :data:`THRESHOLD_KEYS`; colours it does not name keep the defaults."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        tables = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as error:
+        raise MagmanError(f"{path}: cannot read colour thresholds ({error})") from None
+    found = dict(DEFAULT_COLORS)
+    for name, table in tables.items():
+        if not isinstance(table, dict) or set(table) != set(THRESHOLD_KEYS):
+            raise MagmanError(f"{path}: [{name}] needs exactly {', '.join(THRESHOLD_KEYS)}")
+        for key, top in THRESHOLD_KEYS.items():
+            value = table[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= top:
+                raise MagmanError(f"{path}: [{name}] {key} = {value!r}: must be a number between 0 and {top}")
+        found[name] = ColorClass(name, *(float(table[key]) for key in THRESHOLD_KEYS))
+    return found
+
+
+def color_table(preset: str = "default") -> dict[str, ColorClass]:
+    """The classes of a threshold preset (:data:`PRESETS`) or of a thresholds file (a path ending in .toml)."""
+    if preset in PRESETS:
+        return PRESETS[preset]
+    if str(preset).endswith(".toml"):
+        return load_thresholds(preset)
+    raise MagmanError(f"preset = {preset!r}: unknown (known: {', '.join(PRESETS)}, or a colors.toml)")
+
+
 def color_classes(names: list[str] | tuple[str, ...] | None = None, preset: str = "default") -> list[ColorClass]:
-    """The classes of ``names`` (all four when None) from ``preset``; MagmanError for unknown names."""
-    if preset not in PRESETS:
-        raise MagmanError(f"preset = {preset!r}: unknown (known: {', '.join(PRESETS)})")
-    table = PRESETS[preset]
+    """The classes of ``names`` (all four when None) from ``preset`` (see :func:`color_table`); MagmanError
+    for unknown names."""
+    table = color_table(preset)
     names = list(table) if names is None else list(names)
     unknown = [n for n in names if n not in table]
     if unknown:

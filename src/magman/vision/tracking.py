@@ -109,7 +109,8 @@ class BallTracker:
     ball_radius : float
         Ball radius (m), for the expected image radius and the perspective correction.
     preset : str
-        Colour threshold preset (:data:`magman.vision.colors.PRESETS`).
+        Colour threshold preset (:data:`magman.vision.colors.PRESETS`) or a thresholds file (``colors.toml``,
+        :func:`magman.vision.colors.load_thresholds`).
     min_quality : float
         Detections below this quality are dropped.
     min_chroma : float
