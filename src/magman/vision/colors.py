@@ -98,7 +98,7 @@ def color_table(preset: str = "default") -> dict[str, ColorClass]:
         return PRESETS[preset]
     if str(preset).endswith(".toml"):
         return load_thresholds(preset)
-    raise MagmanError(f"preset = {preset!r}: unknown (known: {', '.join(PRESETS)}, or a colors.toml)")
+    raise MagmanError(f"colour thresholds {preset!r}: unknown (known: {', '.join(PRESETS)}, or a colors.toml)")
 
 
 def color_classes(names: list[str] | tuple[str, ...] | None = None, preset: str = "default") -> list[ColorClass]:
