@@ -6,7 +6,10 @@ thread of its own (``magman-dashboard-link``) waits on the pipe, and when the pa
 hands it to the loop *host* (:class:`~magman.dashboard.live.RunHost` for ``magman run``,
 :class:`~magman.dashboard.live.LiveHost` for the runs started from the page): the host builds what is
 asked (a regulator, a checked path, gains) in that thread and the loop's tap applies it between two
-ticks. While no page asks, the thread sleeps in the pipe's read and costs the loop nothing.
+ticks. While no page asks, the thread sleeps in the pipe's read and costs the loop nothing; while it
+builds something (a path's check takes milliseconds) it shares the interpreter lock with the loop, so the
+link lowers the interpreter's switch interval to :data:`SWITCH_INTERVAL` (the longest the loop thread then
+waits for the lock; with one thread running it costs nothing).
 
 The server's process holds a :class:`LoopClient`: the same shared memory attached by name, the other end
 of the pipe, and a reader thread that matches replies to requests and keeps the host's newest
@@ -37,6 +40,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from magman.errors import MagmanError
+
+#: Interpreter switch interval (s; Python's default 5 ms) while the link serves.
+SWITCH_INTERVAL = 0.0001
 
 
 @dataclass
@@ -75,6 +81,7 @@ class LoopLink:
         self._ready = threading.Event()
         self._send_lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        self._switch_interval: float | None = None
 
     def remote(self) -> RemoteEnd:
         return RemoteEnd(self._remote, None if self.ring is None else self.ring.name,
@@ -86,6 +93,10 @@ class LoopLink:
         self._remote.close()
 
     def start(self) -> LoopLink:
+        import sys
+
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(SWITCH_INTERVAL, self._switch_interval))
         self._thread = threading.Thread(target=self._serve, name="magman-dashboard-link", daemon=True)
         self._thread.start()
         return self
@@ -150,6 +161,11 @@ class LoopLink:
         self.send(("shutdown",))
 
     def free(self) -> None:
+        import sys
+
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
         for part in (self.ring, self.frames):
             if part is not None:
                 part.close()
