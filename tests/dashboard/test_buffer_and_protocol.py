@@ -81,6 +81,31 @@ def test_ring_keeps_the_newest_and_a_reader_never_gets_a_slot_torn_by_the_writer
         ring.close()
 
 
+def test_real_camera_frames_reach_the_page_through_the_frame_slot():
+    from magman.dashboard.frames import FrameKeeper
+    from magman.dashboard.link import LoopClient, LoopLink
+
+    link = LoopLink(coils=16, balls=1, frames=(640, 480))
+    client = LoopClient(link.remote())
+    try:
+        located = []
+        keeper = FrameKeeper(lambda image: located.append(image.shape) or np.zeros((1, 2)), link.frames)
+        rng = np.random.default_rng(1)
+        image = cv2.GaussianBlur(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), (9, 9), 3)
+        keeper(image)
+        keeper(np.zeros_like(image))  # within 1/4 s of the first: located, not copied again
+        assert located == [image.shape, image.shape]
+        np.testing.assert_array_equal(client.frames.image, image)
+        hub = Hub(mode="run", loop=client)
+        with TestClient(create_app(hub)) as http:
+            response = http.get("/api/frame.jpg")
+        shown = cv2.imdecode(np.frombuffer(response.content, np.uint8), cv2.IMREAD_COLOR)
+        assert shown.shape == image.shape and np.abs(shown.astype(int) - image).mean() < 8  # JPEG of that image
+    finally:
+        client.close()
+        link.free()
+
+
 def test_sanitize_turns_nan_into_null_for_json():
     assert sanitize({"a": [float("nan"), 1.0, float("inf")], "b": np.array([2.0])}) == {"a": [None, 1.0, None],
                                                                                       "b": [2.0]}
