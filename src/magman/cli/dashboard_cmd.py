@@ -40,8 +40,9 @@ def start_server(options, link=None):
     from magman.dashboard import DashboardServer
 
     def lost(server) -> None:
-        console.print(f"[yellow]dashboard: the page's server process ended (exit code {server.exit_code()}); "
-                      "the loop goes on without a page[/yellow]")
+        goes_on = "; the loop goes on without a page" if options.mode == "run" else ""
+        console.print(f"[yellow]dashboard: the page's server process ended (exit code {server.exit_code()})"
+                      f"{goes_on}[/yellow]")
 
     return DashboardServer(options, link, on_lost=lost).start()
 

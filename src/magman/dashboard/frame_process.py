@@ -68,7 +68,10 @@ def main() -> None:
 
     server = ThreadingHTTPServer((args.host, 0), Handler)
     server.daemon_threads = True
-    print(f"port {server.server_address[1]}", flush=True)
+    try:
+        print(f"port {server.server_address[1]}", flush=True)
+    except BrokenPipeError:  # the server's process ended while this one started
+        return
     parent = os.getppid()
 
     def watch_parent() -> None:

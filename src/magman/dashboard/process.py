@@ -89,7 +89,7 @@ class DashboardServer:
         self.link.start()
         try:
             self.port, self.token = self.link.wait_listening(timeout)
-        except MagmanError:
+        except BaseException:  # refused, or Ctrl-C while it starts: nothing is left running
             self.stop()
             raise
         return self
