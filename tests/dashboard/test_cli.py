@@ -100,7 +100,7 @@ def test_run_with_dashboard_streams_the_run_and_goes_on_when_the_server_dies(tmp
             assert hello["mode"] == "run"
             items = []
             while len(items) < 20:
-                message = json.loads(connection.recv(timeout=20))
+                message = json.loads(connection.recv(timeout=20 if items else 600))  # a cold numba cache compiles
                 if message["type"] == "state":
                     items += message["items"]
             assert items[-1]["t"] > items[0]["t"] and len(items[-1]["u"]) == 16
