@@ -44,6 +44,9 @@ def run_command(
                              "oscillate-natural, track-circle, track-eight, apex, identify, sync2, sync3, swap."),
     coils: str = typer.Option("sim", "--coils", help="sim, or serial:PORT (e.g. serial:/dev/ttyACM0)."),
     camera: str = typer.Option("sim", "--camera", help="sim, a device (0, /dev/video0) or a video file."),
+    thresholds: str = typer.Option("default", "--thresholds", help="Ball colour thresholds of a real camera: "
+                                   "default, permissive, strict, or a colors.toml (the dashboard's calibration "
+                                   "wizard writes one)."),
     duration: float | None = typer.Option(None, "--duration", callback=checked("wall-duration"),
                                           help="Wall-clock seconds (default: the task's)."),
     out: Path | None = typer.Option(None, "--out", help=ROOT_HELP),
@@ -107,6 +110,10 @@ def run_command(
         from magman.runtime.protocol import MagmanProtocol
 
         config.check_serial_coil_count(platform, MagmanProtocol.MAX_COILS)
+    if camera != "sim":
+        from magman.vision.colors import color_table
+
+        color_table(thresholds)  # an unknown preset or a bad colors.toml: refused before the run
     if camera != "sim" and Path(camera).exists():  # a folder or video without frames: refused before the run
         from magman.runtime.capture import open_frame_source
 
@@ -129,6 +136,7 @@ def run_command(
     previous = {number: signal.signal(number, interruption) for number in (signal.SIGINT, signal.SIGTERM)}
     try:
         result, metrics, folder, task_spec = _run_logged(out, task, platform, meta, limits, coils=coils, camera=camera,
+                                              thresholds=thresholds,
                                               seed=seed, estimator=estimator, mismatch=mismatch, spin=spin,
                                               reply_timeout=reply_timeout, realtime=realtime, duration=duration,
                                               dashboard=(dashboard_host, dashboard_port) if dashboard else None,
@@ -226,24 +234,27 @@ def _run_logged(out: Path | None, task: str, platform: Any, meta: dict[str, Any]
 
 
 def _run_with_dashboard(built: Any, task: str, duration: float, host: str, port: int) -> Any:
-    """The run with the dashboard's blocks attached and its page served until the run ends."""
-    from magman.dashboard import Hub
+    """The run with the dashboard's blocks attached and its page served (in a process of its own) until it ends."""
+    from magman.dashboard import LoopLink, ServerOptions
     from magman.dashboard.frames import FrameKeeper
-    from magman.dashboard.live import attach
+    from magman.dashboard.live import RunHost, attach
 
-    from .dashboard_cmd import start_server
+    from .dashboard_cmd import announce, start_server
 
-    hub = Hub(mode="run", host=host)
-    keeper = None
-    for block in built.loop.blocks:
-        capture = getattr(block, "capture", None)
-        if capture is not None:  # a real camera: the page shows its frames
-            keeper = capture.locate = FrameKeeper(capture.locate)
-    attached = attach(built.loop, hub.buffer, task=task, ball_count=built.task.ball_count)
-    built.loop = attached.executor
-    hub.attach_run(attached, built.platform, task, keeper)
-    server = start_server(hub, host, port)
-    console.print(f"dashboard at {server.url}" + (f"?token={hub.token}" if hub.token else ""))
+    captures = [block.capture for block in built.loop.blocks if getattr(block, "capture", None) is not None]
+    link = LoopLink(coils=built.loop.coil_count, balls=built.loop.ball_count,
+                    frames=tuple(built.platform.camera.resolution) if captures else None)
+    try:
+        for capture in captures:  # a real camera: the page shows its frames
+            capture.locate = FrameKeeper(capture.locate, link.frames)
+        attached = attach(built.loop, link.ring, task=task, ball_count=built.task.ball_count)
+        built.loop = attached.executor
+        link.host = RunHost(attached, built.platform, task)
+        server = start_server(ServerOptions(mode="run", platform=built.platform, host=host, port=port), link)
+    except BaseException:
+        link.free()
+        raise
+    announce(server, "this run")
     try:
         return attached.executor.run(duration)
     finally:
@@ -329,13 +340,12 @@ def replay_command(
         print_metrics(f"replay of {source.folder.name}", shown, every=True)
         console.print(f"run folder: {folder}")
     if dashboard:
-        from magman.dashboard import Hub
+        from magman.dashboard import ServerOptions
 
         from .dashboard_cmd import serve_until_interrupted, start_server
 
-        hub = Hub(mode="replay", host=dashboard_host)
-        hub.open_replay(open_run(folder))
-        serve_until_interrupted(start_server(hub, dashboard_host, dashboard_port), f"replay of {source.folder.name}")
+        options = ServerOptions(mode="replay", host=dashboard_host, port=dashboard_port, replay=folder)
+        serve_until_interrupted(start_server(options), f"replay of {source.folder.name}")
 
 
 @runs_app.command("list")
