@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import tracemalloc
+
 import numpy as np
 import pytest
 
@@ -40,6 +42,60 @@ def test_the_cap_keeps_the_ball_rolling_and_says_so(position, force):
     direction = np.asarray(force) / np.linalg.norm(force)
     applied = capped.force[0]
     assert applied @ direction / np.linalg.norm(applied) > 0.95
+
+
+def rim_point(platform, angle_deg):
+    """A point on the rim's centre surface where its slope is ``angle_deg``."""
+    from magman.geometry.profiles import centre_profile
+
+    profile = centre_profile(platform.surface, platform.balls[0].radius)
+    rho = np.linspace(platform.surface.flat_radius, profile.rho_max, 20001)
+    angle = np.degrees(np.arctan(profile.slope(rho)))
+    return float(np.interp(angle_deg, angle, rho))
+
+
+@pytest.mark.parametrize("angle_deg, inward", [(2.0, True), (2.0, False), (4.0, True)])
+def test_on_the_rim_the_cap_holds_the_plants_own_demand_with_gravity(angle_deg, inward):
+    """Inward (with the weight's downhill part) or along the rim (across it); outward the coils cannot pull."""
+    platform = smooth_platform()
+    rho = rim_point(platform, angle_deg)
+    position = (rho * np.cos(np.pi / 4 + 0.3), rho * np.sin(np.pi / 4 + 0.3))  # near the corner coil (12.5, 37.5) mm
+    outward = np.asarray(position) / rho
+    along = np.array([-outward[1], outward[0]])
+    force = 0.6 * (-outward if inward else along)
+    free = Allocator(platform, 1).solve([position], [force])
+    capped = Allocator(platform, 1, no_slip=True).solve([position], [force])
+    assert free.ok and demand(platform, position, free.w) > 1.0
+    assert capped.status == "slip-capped"
+    # the plant's demand (its slope, its weight's tangential part, the coils' 3-D law on the rim)
+    limit = platform.allocation.no_slip_margin * platform.plant.kinetic_friction / platform.plant.static_friction
+    assert limit * 0.97 <= demand(platform, position, capped.w) <= limit * 1.02
+
+
+def test_the_cap_allocates_nothing_per_solve():
+    platform = smooth_platform()
+    allocator = Allocator(platform, 1, reuse_results=True, no_slip=True)
+    position, binding, free = np.array([[0.02, 0.0125]]), np.array([[0.4, 0.0]]), np.array([[0.01, 0.0]])
+    for _ in range(20):  # compiled, warm
+        allocator.solve(position, binding)
+        allocator.solve(position, free)
+    peaks = {}
+    tracemalloc.start()
+    try:
+        for name, force in (("binding", binding), ("free", free)):
+            worst = 0
+            for _ in range(50):
+                tracemalloc.reset_peak()
+                start = tracemalloc.get_traced_memory()[0]
+                status = allocator.solve(position, force).status
+                worst = max(worst, tracemalloc.get_traced_memory()[1] - start)
+            peaks[name] = (worst, status)
+    finally:
+        tracemalloc.stop()
+    assert peaks["binding"][1] == "slip-capped" and peaks["free"][1] == "optimal"
+    # transient Python objects of the calls (the compiled check's dispatch), no arrays: the bound of the
+    # real-time tick's block steps (tests/runtime/test_tick_allocation.py); a numpy check takes ~4 kB
+    assert peaks["binding"][0] <= 1024 and peaks["free"][0] <= 1024, peaks
 
 
 def test_a_request_friction_can_carry_is_left_alone():

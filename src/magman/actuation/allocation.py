@@ -256,8 +256,7 @@ class Allocator:
             self._excitation[0], self._excitation[1], self._excitation[2], self._pairs[0], "optimal",
             self._pairs[1], math.nan, 0, self._excluded, _NO_SLACK,
         )
-        self.no_slip = (NoSlipCap(self.platform, self.coil_positions, self.scale, self.model.height,
-                                  platform.allocation.no_slip_margin) if no_slip else None)
+        self.no_slip = NoSlipCap(self.platform, B, platform.allocation.no_slip_margin) if no_slip else None
         self._requested = np.zeros((B, 2))
 
     def reset(self) -> None:
@@ -306,11 +305,9 @@ class Allocator:
         requested[...] = self._as_pairs(forces, "forces")
         capped = False
         for _ in range(CAP_ITERATIONS):
-            factors = self.no_slip.factors(p, heights, result.w, result.force)
-            if np.all(factors >= 1.0 - 1e-9):
+            if not self.no_slip.cap(p, heights, result.w, result.force, requested):
                 break
             capped = True
-            requested *= factors[:, None]
             result = self._solve_once(p, requested, constraints, heights)
             if not result.ok:
                 return result

@@ -1,28 +1,49 @@
 """The no-slip cap: keep the requested force inside what friction lets a rolling ball take (physics.md §6, §6a).
 
 A ball rolls while the friction its rolling needs, |N_t|, stays below mu_s times the normal load.
-Through its centre act the coils and gravity; with the rolling inertance the contact has to carry
+Through its centre act the coils C (the 3-D coil law at the ball's true height, physics.md §3,
+which has a downward pull the allocation's own planar model does not contain) and its weight W.
+With the rolling inertance, a ball at rest on the centre surface of normal n needs
 
-    |N_t| = (k / (1 + k)) |F_t|,     F_t = F_coil,t + F_gravity,t
+    N_t = -(k / (1 + k)) F_t,     N = -F . n,     F = C + W,  F_t = F - (F . n) n
 
-(the spin's gyroscopic term and the centripetal load are left out: on the flat they vanish, on the
-bowl the centripetal term only adds load, so leaving it out is on the safe side). The normal load
-is the weight's normal part plus the coils' downward pull P of the 3-D coil law at the ball's true
-height (physics.md §3), which the allocation's own planar model does not contain:
+which is the plant's own friction demand (:func:`magman.dynamics.exact.rolling_rhs`) at zero
+velocity and spin: the velocity terms are left out (on the flat they vanish; on the bowl the
+centripetal load only adds to N, so leaving it out is on the safe side; the spin's gyroscopic term
+is small at the speeds the coils reach). The surface and the coil law are the plant's kernels
+(:func:`~magman.dynamics.exact.surface_point` on the packed profiles of
+:func:`~magman.dynamics.system.pack_profiles`, :func:`~magman.dynamics.exact.coil_force`), so the
+cap and the plant cannot disagree about the geometry.
 
-    N = m g cos(alpha) + P(w),    P(w) = |c| sum_k w_k z / (|p - c_k|^2 + z^2)^3.
+The cap asks that (k / (1 + k)) |F_t| <= margin mu N for the allocated weights, with ``margin`` a
+fraction below 1 for model error and mu = min(mu_s, mu_k), the kinetic coefficient (mu_k <= mu_s),
+not the rolling limit mu_s. Two things make mu_s the wrong target:
 
-The cap asks that (k / (1 + k)) |F + G_t| <= margin mu_k N for the allocated force F (``margin`` a
-fraction below 1 for model error): mu_k <= mu_s rather than mu_s, because a ball that slides all the
-same (a disturbance, an estimate off by a millimetre near a coil) grips again only where kinetic
-friction can carry what rolling needs (a fast figure eight on the realistic plant with mu_s = 0.03
-slid 2.9 s of 8 with a cap at mu_s, 1.2 s with one at mu_k; without the effects the cap does not
-model, drag, rolling resistance, bumps and tilt, none). The pull depends on the weights and the weights on the request,
-so it is a fixed point: :class:`NoSlipCap` checks an allocation, and when a ball would slip the
-allocator scales that ball's request by the largest factor s in [0, 1] with
-(k / (1 + k)) |s F + G_t| = margin mu_k (m g cos(alpha) + s P) (the pull taken proportional to the
-force, as it is for a fixed set of coils) and solves again, a few times at most
-(:data:`CAP_ITERATIONS`); the result's status is then "slip-capped".
+* the cap's demand is a prediction: the weights hold over a control period while the ball moves
+  (near a coil the force changes by ~10 % per millimetre), the estimate lags, the velocity terms are
+  left out, so the plant's demand overshoots the predicted one by more than 10 % at times;
+* friction has a hysteresis: a rolling ball starts to slide above mu_s N, a sliding one grips again
+  only once the slip has died out, which needs the friction rolling asks for below mu_k N (the slip
+  velocity decays at a rate proportional to mu_k N - |N_t|). A cap between mu_k N and mu_s N holds
+  a ball that slid all the same in the band where it cannot grip again.
+
+Measured on the loop with mu_s = 0.03, mu_k = 0.8 mu_s, margin 0.9 (a 35 mm figure eight in 2 s,
+8 s; docs/physics.md §6a has the table): uncapped the ball slides 3.5 s; a cap at margin x mu_s
+leaves one slide of 0.48 s (with mu_k = mu_s, no hysteresis: 0.11 s, so both effects count), and
+with the realistic plant's drag, rolling resistance, bumps and tilt 4.8 s, longer than without a
+cap; at margin x mu_k none, with or without those effects, and none starts on the flat in the apex
+launches either.
+
+The pull depends on the weights and the weights on the request, so it is a fixed point: the
+allocator solves, :meth:`NoSlipCap.cap` checks the answer, and for each ball that would slip it
+takes the largest factor s in [0, 1] with (k / (1 + k)) |s C_t + W_t| <= margin mu (s N_C + N_W)
+(the coil force taken proportional to s, as it is for a fixed set of coils), sets that ball's
+request to s times its allocated force and the allocator solves again, a few rounds at most
+(:data:`CAP_ITERATIONS`); the result's status is then "slip-capped". Where no s makes the ball
+roll (beyond the rim angle atan((1 + k) mu / k) gravity alone asks too much), s is the one of 0
+and 1 that asks less of friction.
+
+Everything runs in one compiled kernel on buffers made once: no allocation per solve.
 """
 
 from __future__ import annotations
@@ -32,100 +53,150 @@ import math
 import numba as nb
 import numpy as np
 
-from magman.geometry.profiles import centre_profile
+from magman.dynamics import exact as ex
 
-GRAVITY = 9.81
 CAP_ITERATIONS = 3
+SEARCH_STEPS = 48  # golden-section / bisection steps on s in [0, 1]: 1e-10 (golden) and 4e-15 (bisection)
+BINDING = 1e-9  # relative excess of the demand over the limit that counts as binding
+
+# entries of the per-ball rows the kernel reads (the plant's packed ball rows)
+_MASS, _K, _SCALE, _PROFILE = ex.BALL_MASS, ex.BALL_K, ex.BALL_COIL_SCALE, ex.BALL_PROFILE
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+@ex.inline_jit
+def _excess(s, ctx, cty, ctz, wtx, wty, wtz, coil_load, weight_load, limit):
+    """|s C_t + W_t| - limit (s N_C + N_W), ``limit`` = margin mu (1 + k) / k: > 0 where the ball would slip."""
+    tx = s * ctx + wtx
+    ty = s * cty + wty
+    tz = s * ctz + wtz
+    return math.sqrt(tx * tx + ty * ty + tz * tz) - limit * (s * coil_load + weight_load)
+
+
+@ex.inline_jit
+def _largest_rolling_factor(ctx, cty, ctz, wtx, wty, wtz, coil_load, weight_load, limit):
+    """The largest s in [0, 1] with :func:`_excess` <= 0 (convex in s, > 0 at 1); where none, the one of 0, 1
+    asking less."""
+    zero = _excess(0.0, ctx, cty, ctz, wtx, wty, wtz, coil_load, weight_load, limit)
+    inside = 0.0
+    if zero > 0.0:
+        # gravity alone asks too much: look for a rolling s by golden section towards the convex minimum
+        lo = 0.0
+        hi = 1.0
+        a = hi - _GOLDEN
+        b = lo + _GOLDEN
+        fa = _excess(a, ctx, cty, ctz, wtx, wty, wtz, coil_load, weight_load, limit)
+        fb = _excess(b, ctx, cty, ctz, wtx, wty, wtz, coil_load, weight_load, limit)
+        for _ in range(SEARCH_STEPS):
+            if fa <= 0.0 or fb <= 0.0:
+                break
+            if fa < fb:
+                hi = b
+                b = a
+                fb = fa
+                a = hi - _GOLDEN * (hi - lo)
+                fa = _excess(a, ctx, cty, ctz, wtx, wty, wtz, coil_load, weight_load, limit)
+            else:
+                lo = a
+                a = b
+                fa = fb
+                b = lo + _GOLDEN * (hi - lo)
+                fb = _excess(b, ctx, cty, ctz, wtx, wty, wtz, coil_load, weight_load, limit)
+        if fb <= 0.0:
+            inside = b
+        elif fa <= 0.0:
+            inside = a
+        else:
+            one = _excess(1.0, ctx, cty, ctz, wtx, wty, wtz, coil_load, weight_load, limit)
+            return 0.0 if zero < one else 1.0
+    # the excess crosses zero once between a rolling s and 1 (where the ball would slip): bisection
+    lo = inside
+    hi = 1.0
+    for _ in range(SEARCH_STEPS):
+        mid = 0.5 * (lo + hi)
+        if _excess(mid, ctx, cty, ctz, wtx, wty, wtz, coil_load, weight_load, limit) <= 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 @nb.njit(cache=True, error_model="numpy")
-def pull_and_force(positions, heights, w, coils, scale):
-    """(B,) downward pull P and (B, 2) horizontal force of the 3-D coil law under weights ``w`` (K,).
+def cap_requests(positions, heights, weights, applied, requested, balls, kind, par, table, bumps, coils, limits):
+    """Scale ``requested`` (B, 2) in place where the allocation would make a ball slip; True when any was.
 
-    ``heights`` (B,) centre heights above the coil plane, ``scale`` (B,) c * force_scale per ball.
+    ``positions`` (B, 2) m, ``heights`` (B,) ball-centre heights above the coil plane or (0,) for
+    d + the centre surface's height, ``weights`` (K,) the allocation's, ``applied`` (B, 2) its force
+    (the allocation's planar model), ``balls`` the plant's packed ball rows, ``kind, par, table`` its
+    packed profiles, ``bumps`` (0, 4), ``coils`` (K, 2), ``limits`` (margin mu, g, d).
     """
-    count = positions.shape[0]
-    pull = np.zeros(count)
-    force = np.zeros((count, 2))
-    for b in range(count):
-        z = heights[b]
-        for j in range(coils.shape[0]):
-            if w[j] == 0.0:
-                continue
-            rx = positions[b, 0] - coils[j, 0]
-            ry = positions[b, 1] - coils[j, 1]
-            q = rx * rx + ry * ry + z * z
-            gain = scale[b] * w[j] / (q * q * q)
-            force[b, 0] += gain * rx
-            force[b, 1] += gain * ry
-            pull[b] -= gain * z
-    return pull, force
+    margin_mu = limits[0]
+    gravity = limits[1]
+    coil_height = limits[2]
+    weight_row = weights.reshape((1, weights.shape[0]))
+    capped = False
+    for b in range(positions.shape[0]):
+        x = positions[b, 0]
+        y = positions[b, 1]
+        p = int(balls[b, _PROFILE])
+        rho = math.sqrt(x * x + y * y)
+        branch = ex.branch_at(rho, x, y, 0.0, 0.0, kind, par, p)
+        z, fx, fy, _, _, _ = ex.surface_point(kind, par, table, p, bumps, x, y, branch, True)
+        height = heights[b] if heights.shape[0] > 0 else coil_height + z
+        cx, cy, cz = ex.coil_force(coils, weight_row, 0, x, y, height, 2.0, 0.0, balls[b, _SCALE])
+        inv_w = 1.0 / math.sqrt(1.0 + fx * fx + fy * fy)
+        nx = -fx * inv_w
+        ny = -fy * inv_w
+        nz = inv_w
+        weight = -balls[b, _MASS] * gravity
+        coil_n = cx * nx + cy * ny + cz * nz
+        weight_n = weight * nz
+        k = balls[b, _K]
+        limit = margin_mu * (1.0 + k) / k
+        ctx, cty, ctz = cx - coil_n * nx, cy - coil_n * ny, cz - coil_n * nz
+        wtx, wty, wtz = -weight_n * nx, -weight_n * ny, weight - weight_n * nz
+        allowed = limit * (-coil_n - weight_n)
+        demand = math.sqrt((ctx + wtx) ** 2 + (cty + wty) ** 2 + (ctz + wtz) ** 2)
+        if demand <= allowed * (1.0 + BINDING):
+            continue
+        s = _largest_rolling_factor(ctx, cty, ctz, wtx, wty, wtz, -coil_n, -weight_n, limit)
+        if s < 1.0 - BINDING:
+            requested[b, 0] = s * applied[b, 0]
+            requested[b, 1] = s * applied[b, 1]
+            capped = True
+    return capped
 
 
 class NoSlipCap:
-    """The rolling friction limit of each ball of an allocation (one Allocator's balls), with mu = min(mu_s, mu_k).
+    """The rolling friction limit of each ball of one Allocator's balls (margin x mu_s of the normal load).
 
-    ``platform``: the platform with its balls (mass, radius, inertia factor, coil force scale),
-    ``plant.static_friction`` and the centre surfaces; ``margin`` the fraction of mu N allowed.
+    ``platform``: the platform with its ``ball_count`` balls (mass, inertia factor, coil force scale),
+    ``plant.static_friction``, the centre surfaces and the coils; ``margin`` the fraction of mu_s N allowed.
     """
 
-    def __init__(self, platform, coils: np.ndarray, scale: np.ndarray, coil_height: float, margin: float):
-        balls = platform.balls
-        self.mass = np.array([b.mass for b in balls])
-        self.share = np.array([b.inertia_factor / (1.0 + b.inertia_factor) for b in balls])
-        # the kinetic coefficient (<= mu_s): a ball that slid all the same grips again only where
-        # kinetic friction can carry what rolling needs
-        self.mu = float(min(platform.plant.static_friction, platform.plant.kinetic_friction))
+    def __init__(self, platform, ball_count: int, margin: float):
+        # imported here: magman.dynamics.system imports the coil model of this package
+        from magman.dynamics.system import PackedSystem
+
+        system = PackedSystem.build(platform, ball_count, plant="ideal")
+        # the regrip limit mu_k (<= mu_s), not the rolling limit mu_s: module docstring
+        self.coefficient = float(min(platform.plant.static_friction, platform.plant.kinetic_friction))
         self.margin = float(margin)
-        self.profiles = [centre_profile(platform.surface, b.radius) for b in balls]
-        self.coils = np.ascontiguousarray(coils, dtype=float)
-        self.scale = np.ascontiguousarray(scale, dtype=float)
-        self.coil_height = float(coil_height)
+        self._balls = system.ball
+        self._kind, self._par, self._table = system.profiles.kind, system.profiles.par, system.profiles.table
+        self._bumps = np.zeros((0, 4))
+        self._coils = system.coils
+        self._no_heights = np.zeros(0)
+        self._limits = np.array([self.margin * self.coefficient, -float(system.effects.gravity[2]),
+                                 system.coil_model.height])
 
-    def slopes(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(B,) slope angle alpha and (B, 2) horizontal unit vector outward at each ball."""
-        rho = np.hypot(positions[:, 0], positions[:, 1])
-        slope = np.array([math.atan(float(p.slope(np.array(r)))) for p, r in zip(self.profiles, rho)])
-        outward = np.zeros_like(positions)
-        inside = rho > 1e-12
-        outward[inside] = positions[inside] / rho[inside, None]
-        return slope, outward
+    def cap(self, positions, heights, weights, applied, requested) -> bool:
+        """Scale ``requested`` (B, 2) in place for the balls the allocation (``weights`` (K,), ``applied``
+        (B, 2)) would make slip: each to the largest rolling fraction of its applied force. True when any was.
 
-    def factors(self, positions, heights, w, applied) -> np.ndarray:
-        """(B,) scale factors in [0, 1] for the requests (1 where the allocation ``w`` keeps the ball rolling).
-
-        ``heights`` (B,) above the coil plane at which the plant feels the coils (the 3-D law),
-        ``applied`` (B, 2) the allocation's horizontal force.
+        ``heights`` (B,) above the coil plane at which the plant feels the coils (None: d + the centre
+        surface's height at each ball).
         """
-        positions = np.ascontiguousarray(positions, dtype=float)
-        alpha, outward = self.slopes(positions)
-        true_heights = self.coil_height + np.array([float(p.height(np.array(r))) for p, r in
-                                                    zip(self.profiles, np.hypot(positions[:, 0], positions[:, 1]))])
-        if heights is not None:
-            true_heights = np.asarray(heights, dtype=float)
-        pull, _ = pull_and_force(positions, true_heights, np.ascontiguousarray(w, dtype=float), self.coils,
-                                 self.scale)
-        pull = np.maximum(pull, 0.0)
-        # gravity's tangential part, horizontal projection, downhill (inward on the bowl)
-        gravity_t = -(self.mass * GRAVITY * np.sin(alpha) * np.cos(alpha))[:, None] * outward
-        limit0 = self.margin * self.mu * self.mass * GRAVITY * np.cos(alpha) / self.share
-        limit1 = self.margin * self.mu * pull / self.share
-        factors = np.ones(len(positions))
-        for b in range(len(positions)):
-            F, G = np.asarray(applied[b], dtype=float), gravity_t[b]
-            if np.hypot(*(F + G)) <= limit0[b] + limit1[b]:
-                continue
-            # |s F + G| = limit0 + s limit1: (F.F - l1^2) s^2 + 2 (F.G - l0 l1) s + G.G - l0^2 = 0
-            a = F @ F - limit1[b] ** 2
-            half_b = F @ G - limit0[b] * limit1[b]
-            c = G @ G - limit0[b] ** 2
-            if c >= 0.0:  # gravity alone demands more than friction gives: no coil force helps
-                factors[b] = 0.0
-                continue
-            if abs(a) < 1e-300:
-                root = -c / (2.0 * half_b) if half_b > 0 else 1.0
-            else:
-                disc = max(half_b * half_b - a * c, 0.0)
-                root = (-half_b + math.sqrt(disc)) / a if a > 0 else (-half_b - math.sqrt(disc)) / a
-            factors[b] = min(max(root, 0.0), 1.0)
-        return factors
+        z = self._no_heights if heights is None else np.ascontiguousarray(heights, dtype=np.float64)
+        return bool(cap_requests(positions, z, weights, applied, requested, self._balls, self._kind, self._par,
+                                 self._table, self._bumps, self._coils, self._limits))

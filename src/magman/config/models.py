@@ -270,11 +270,12 @@ class Plant(_Frozen):
 class Allocation(_Frozen):
     """Settings of the force allocation that belong to the platform, not to one controller."""
 
-    no_slip_cap: bool = False
-    """Cap the requested force so the ball keeps rolling (status "slip-capped" when it binds). Off by
-    default: at the presets' mu_s it never binds, and its check allocates (a real-time tick does not)."""
+    no_slip_cap: bool = True
+    """Cap the requested force so the ball keeps rolling (status "slip-capped" when it binds;
+    docs/actuation.md). At the presets' mu_s = 0.3 the coils stay below the limit on the flat, so it
+    binds only where a manoeuvre meets a steep rim or a smoother surface."""
     no_slip_margin: real(0, 1, "", low_open=True) = 0.9
-    """Fraction of the friction limit mu_s N the cap allows (the rest covers model error)."""
+    """Fraction of the rolling limit mu_s N the cap allows (the rest covers model error)."""
 
 
 class Controller(_Frozen):
