@@ -50,3 +50,27 @@ def test_an_allocator_that_returns_fresh_arrays_is_caught(tmp_path):
         built.loop.control[2].allocator = Allocator(platform, 1)  # reuse_results=False: new arrays per solve
         found = measure_tick_allocation(built.loop, warm_up=300, measured=10, traced=50)
     assert np.median(found.peaks["allocator"]) > STEP_PEAK_LIMIT
+
+
+def test_the_tick_allocates_nothing_while_the_no_slip_cap_binds(tmp_path):
+    from magman.io import open_run
+    from magman.loop.channels import status_code
+
+    platform = config.load("filip2015")
+    assert platform.allocation.no_slip_cap  # on by default
+    # The allocator believes in a smooth surface, so its cap scales the oscillation's forces down; the
+    # plant keeps the preset's friction, so the ball never slips (a slipping plant keeps an event per slip).
+    smooth = config.replace(platform, plant={"static_friction": 0.005, "kinetic_friction": 0.004})
+    with RunLog.create(tmp_path, name="allocation", platform=platform, meta={}) as log:
+        built = build("oscillate-natural", coils="sim", camera="sim", platform=platform, log=log,
+                      install_signals=False)
+        built.loop.control[2].allocator = Allocator(smooth, 1, reuse_results=True, no_slip=True)
+        found = measure_tick_allocation(built.loop, warm_up=1500, measured=1000, traced=150)
+        folder = log.folder
+    assert found.result.cause is None, found.result.message
+    assert not built.simulator.events
+    codes = open_run(folder).channels["control"]["status"]
+    capped = int(np.sum(codes[1500:] == status_code("slip-capped")))
+    assert capped >= 500, capped  # the cap binds through the measured ticks
+    assert abs(found.growth) <= 20, found.growth
+    assert max(found.peaks["allocator"]) <= STEP_PEAK_LIMIT, max(found.peaks["allocator"])

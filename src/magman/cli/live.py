@@ -20,7 +20,10 @@ REFRESH = 0.25
 
 
 def status_line(session: Any, duration: float | None) -> str:
-    """``t 3.2/30 s | ball 0 (12.3, -4.0) mm | coils 3 on, max 80 % | supervisor ok``."""
+    """``t 3.2/30 s | ball 0 (12.3, -4.0) mm | coils 3 on, max 80 % | supervisor ok``.
+
+    An allocation status other than "optimal" (``saturated``, ``slip-capped``, ...) shows before the supervisor.
+    """
     start = getattr(session.loop, "start", math.nan)
     t = session.loop.now() if math.isfinite(start) else 0.0
     parts = [f"t {max(t, 0.0):5.1f}" + (f"/{duration:g} s" if duration else " s")]
@@ -37,6 +40,9 @@ def status_line(session: Any, duration: float | None) -> str:
         u = np.asarray(excitation, dtype=float)
         on = int(np.count_nonzero(u > 0.01))
         parts.append(f"coils {on} on, max {100 * float(u.max(initial=0.0)):3.0f} %")
+    status = session.board.get("allocation_status")
+    if status not in (None, "optimal", "off"):  # e.g. "saturated", "slip-capped" (the no-slip cap binds)
+        parts.append(f"allocation {status}")
     supervisor = session.supervisor
     parts.append(f"supervisor {'TRIPPED: ' + str(supervisor.cause) if supervisor.cause else 'ok'}")
     return " | ".join(parts)
