@@ -10,7 +10,11 @@ problems, is ``scipy.optimize.lsq_linear(method="bvls")`` on the exactly equival
 (``Allocator.reference_problem(...).least_squares()``, whose G(p) comes from the same kernel), also
 timed including the building of G(p). Both optima are compared by their objective values.
 
-Also timed (no target): two balls with one soft constraint row, the multi-ball barrier's use.
+Also timed (no target): two balls with one soft constraint row, the multi-ball barrier's use; and
+the no-slip cap (``no_slip=True``, on by default in the loops) against the same allocator without
+it, both ``reuse_results=True`` and timed alternately on the same cases so that the machine's load
+falls on both alike: on the preset's friction (mu_s = 0.3, where the cap checks every answer and
+seldom binds) and on a smooth surface (mu_s = 0.05, where it binds on many cases and solves again).
 
 Targets: 1 ball median <= 25 us, 2 balls <= 50 us, >= 8x faster than lsq_linear, the same optimum
 (relative objective difference <= 1e-6). Exit status 1 only if the optima differ.
@@ -128,10 +132,38 @@ def run_constrained(platform) -> None:
           f"p99 {np.percentile(times, 99) * 1e6:.1f} us ({relaxed} of {CASES} relaxed); no target")
 
 
+def run_no_slip_cap(platform, balls: int, label: str) -> None:
+    """The loops' allocator with and without the no-slip cap, alternately on the same cases."""
+    allocators = {cap: Allocator(platform, balls, reuse_results=True, no_slip=cap) for cap in (False, True)}
+    rng = np.random.default_rng(31 + balls)
+    positions, forces = cases(rng, CASES, balls)
+    clock = time.perf_counter
+    for p, F in zip(positions[:200], forces[:200]):  # warm up (numba, caches)
+        for allocator in allocators.values():
+            allocator.solve(p, F)
+    times = {cap: np.empty(CASES) for cap in allocators}
+    capped = 0
+    for n, (p, F) in enumerate(zip(positions, forces)):
+        for cap, allocator in allocators.items():
+            start = clock()
+            status = allocator.solve(p, F).status
+            times[cap][n] = clock() - start
+            capped += cap and status == "slip-capped"
+    off, on = (np.median(times[cap]) * 1e6 for cap in (False, True))
+    print(f"{balls} ball(s), reuse_results=True, {label}: cap off median {off:.1f} us "
+          f"(p99 {np.percentile(times[False], 99) * 1e6:.1f}), cap on median {on:.1f} us "
+          f"(p99 {np.percentile(times[True], 99) * 1e6:.1f}), +{on - off:.1f} us; capped {capped} of {CASES}; "
+          "no target")
+
+
 def main() -> int:
     platform = config.load("filip2015")
     same = [run(platform, balls) for balls in (1, 2)]
     run_constrained(platform)
+    smooth = config.replace(platform, plant={"static_friction": 0.05, "kinetic_friction": 0.04})
+    for balls in (1, 2):
+        run_no_slip_cap(platform, balls, "mu_s 0.3")
+        run_no_slip_cap(smooth, balls, "mu_s 0.05")
     return 0 if all(same) else 1
 
 

@@ -54,10 +54,11 @@ def rim_point(platform, angle_deg):
     return float(np.interp(angle_deg, angle, rho))
 
 
+@pytest.mark.parametrize("kind", ["bowl", "parabolic"])  # an analytic and a tabulated centre surface
 @pytest.mark.parametrize("angle_deg, inward", [(2.0, True), (2.0, False), (4.0, True)])
-def test_on_the_rim_the_cap_holds_the_plants_own_demand_with_gravity(angle_deg, inward):
+def test_on_the_rim_the_cap_holds_the_plants_own_demand_with_gravity(angle_deg, inward, kind):
     """Inward (with the weight's downhill part) or along the rim (across it); outward the coils cannot pull."""
-    platform = smooth_platform()
+    platform = config.replace(smooth_platform(), surface={"kind": kind})
     rho = rim_point(platform, angle_deg)
     position = (rho * np.cos(np.pi / 4 + 0.3), rho * np.sin(np.pi / 4 + 0.3))  # near the corner coil (12.5, 37.5) mm
     outward = np.asarray(position) / rho

@@ -43,7 +43,8 @@ request to s times its allocated force and the allocator solves again, a few rou
 roll (beyond the rim angle atan((1 + k) mu / k) gravity alone asks too much), s is the one of 0
 and 1 that asks less of friction.
 
-Everything runs in one compiled kernel on buffers made once: no allocation per solve.
+Everything runs in one compiled kernel on arrays made once (the constants in one arena): no
+allocation per solve.
 """
 
 from __future__ import annotations
@@ -121,18 +122,48 @@ def _largest_rolling_factor(ctx, cty, ctz, wtx, wty, wtz, coil_load, weight_load
     return lo
 
 
+# the constant arena of a cap: a header of counts, then the limits and the plant's packed arrays
+_HEADER = 4  # ball count B, profile count P, table nodes T, coil count K
+_LIMITS = 3  # margin mu, g, d
+_PROFILE_WIDTH = 6  # columns of the packed profile parameters (exact.PROF_*)
+
+
+def pack_arena(balls, kind, par, table, coils, limits) -> np.ndarray:
+    """One float array with everything constant :func:`cap_requests` reads (one argument to dispatch,
+    not seven: numba's dispatch cost grows with the argument count)."""
+    header = [balls.shape[0], par.shape[0], table.shape[1], coils.shape[0]]
+    parts = [header, limits, balls.ravel(), kind.astype(np.float64), par.ravel(), coils.ravel(), table.ravel()]
+    return np.concatenate([np.asarray(part, dtype=np.float64).ravel() for part in parts])
+
+
 @nb.njit(cache=True, error_model="numpy")
-def cap_requests(positions, heights, weights, applied, requested, balls, kind, par, table, bumps, coils, limits):
+def cap_requests(positions, heights, weights, applied, requested, arena):
     """Scale ``requested`` (B, 2) in place where the allocation would make a ball slip; True when any was.
 
     ``positions`` (B, 2) m, ``heights`` (B,) ball-centre heights above the coil plane or (0,) for
     d + the centre surface's height, ``weights`` (K,) the allocation's, ``applied`` (B, 2) its force
-    (the allocation's planar model), ``balls`` the plant's packed ball rows, ``kind, par, table`` its
-    packed profiles, ``bumps`` (0, 4), ``coils`` (K, 2), ``limits`` (margin mu, g, d).
+    (the allocation's planar model), ``arena`` from :func:`pack_arena`: the limits (margin mu, g, d),
+    the plant's packed ball rows, profiles and coils (views into it, no copies).
     """
-    margin_mu = limits[0]
-    gravity = limits[1]
-    coil_height = limits[2]
+    count = int(arena[0])
+    profiles = int(arena[1])
+    nodes = int(arena[2])
+    coil_count = int(arena[3])
+    at = _HEADER
+    margin_mu = arena[at]
+    gravity = arena[at + 1]
+    coil_height = arena[at + 2]
+    at += _LIMITS
+    balls = arena[at : at + count * ex.BALL_SIZE].reshape((count, ex.BALL_SIZE))
+    at += count * ex.BALL_SIZE
+    kind = arena[at : at + profiles]
+    at += profiles
+    par = arena[at : at + profiles * _PROFILE_WIDTH].reshape((profiles, _PROFILE_WIDTH))
+    at += profiles * _PROFILE_WIDTH
+    coils = arena[at : at + coil_count * 2].reshape((coil_count, 2))
+    at += coil_count * 2
+    table = arena[at : at + profiles * nodes * 3].reshape((profiles, nodes, 3))
+    bumps = arena[:0].reshape((0, 4))
     weight_row = weights.reshape((1, weights.shape[0]))
     capped = False
     for b in range(positions.shape[0]):
@@ -168,10 +199,11 @@ def cap_requests(positions, heights, weights, applied, requested, balls, kind, p
 
 
 class NoSlipCap:
-    """The rolling friction limit of each ball of one Allocator's balls (margin x mu_s of the normal load).
+    """The rolling friction limit of each ball of one Allocator's balls (margin x min(mu_s, mu_k) of the normal load).
 
     ``platform``: the platform with its ``ball_count`` balls (mass, inertia factor, coil force scale),
-    ``plant.static_friction``, the centre surfaces and the coils; ``margin`` the fraction of mu_s N allowed.
+    ``plant.static_friction`` and ``kinetic_friction``, the centre surfaces and the coils; ``margin`` the
+    fraction of mu N allowed.
     """
 
     def __init__(self, platform, ball_count: int, margin: float):
@@ -182,13 +214,10 @@ class NoSlipCap:
         # the regrip limit mu_k (<= mu_s), not the rolling limit mu_s: module docstring
         self.coefficient = float(min(platform.plant.static_friction, platform.plant.kinetic_friction))
         self.margin = float(margin)
-        self._balls = system.ball
-        self._kind, self._par, self._table = system.profiles.kind, system.profiles.par, system.profiles.table
-        self._bumps = np.zeros((0, 4))
-        self._coils = system.coils
+        limits = [self.margin * self.coefficient, -float(system.effects.gravity[2]), system.coil_model.height]
+        profiles = system.profiles
+        self._arena = pack_arena(system.ball, profiles.kind, profiles.par, profiles.table, system.coils, limits)
         self._no_heights = np.zeros(0)
-        self._limits = np.array([self.margin * self.coefficient, -float(system.effects.gravity[2]),
-                                 system.coil_model.height])
 
     def cap(self, positions, heights, weights, applied, requested) -> bool:
         """Scale ``requested`` (B, 2) in place for the balls the allocation (``weights`` (K,), ``applied``
@@ -198,5 +227,4 @@ class NoSlipCap:
         surface's height at each ball).
         """
         z = self._no_heights if heights is None else np.ascontiguousarray(heights, dtype=np.float64)
-        return bool(cap_requests(positions, z, weights, applied, requested, self._balls, self._kind, self._par,
-                                 self._table, self._bumps, self._coils, self._limits))
+        return cap_requests(positions, z, weights, applied, requested, self._arena)
