@@ -12,8 +12,8 @@ timed including the building of G(p). Both optima are compared by their objectiv
 
 Also timed (no target): two balls with one soft constraint row, the multi-ball barrier's use; and
 the no-slip cap (``no_slip=True``, on by default in the loops) against the same allocator without
-it, both ``reuse_results=True`` and timed alternately on the same cases so that the machine's load
-falls on both alike: on the preset's friction (mu_s = 0.3, where the cap checks every answer and
+it, both ``reuse_results=True`` and timed alternately on the same cases (either first in turn) so
+that the machine's load falls on both alike: on the preset's friction (mu_s = 0.3, where the cap checks every answer and
 seldom binds) and on a smooth surface (mu_s = 0.05, where it binds on many cases and solves again).
 
 Targets: 1 ball median <= 25 us, 2 balls <= 50 us, >= 8x faster than lsq_linear, the same optimum
@@ -144,7 +144,8 @@ def run_no_slip_cap(platform, balls: int, label: str) -> None:
     times = {cap: np.empty(CASES) for cap in allocators}
     capped = 0
     for n, (p, F) in enumerate(zip(positions, forces)):
-        for cap, allocator in allocators.items():
+        for cap in ((False, True) if n % 2 else (True, False)):  # either first on every other case
+            allocator = allocators[cap]
             start = clock()
             status = allocator.solve(p, F).status
             times[cap][n] = clock() - start
@@ -152,7 +153,7 @@ def run_no_slip_cap(platform, balls: int, label: str) -> None:
     off, on = (np.median(times[cap]) * 1e6 for cap in (False, True))
     print(f"{balls} ball(s), reuse_results=True, {label}: cap off median {off:.1f} us "
           f"(p99 {np.percentile(times[False], 99) * 1e6:.1f}), cap on median {on:.1f} us "
-          f"(p99 {np.percentile(times[True], 99) * 1e6:.1f}), +{on - off:.1f} us; capped {capped} of {CASES}; "
+          f"(p99 {np.percentile(times[True], 99) * 1e6:.1f}), {on - off:+.1f} us; capped {capped} of {CASES}; "
           "no target")
 
 

@@ -297,28 +297,28 @@ class Allocator:
         Never raises for bad numbers: see the module docstring for the statuses. With the no-slip
         cap, a request that would make a ball slide is scaled down (status "slip-capped").
         """
-        result = self._solve_once(positions, forces, constraints, heights)
-        if self.no_slip is None or not result.ok:
-            return result
         p = self._as_pairs(positions, "positions")
+        F = self._as_pairs(forces, "forces")
+        result = self._solve_once(p, F, constraints, heights)
+        cap = self.no_slip
+        if cap is None or result.status not in USABLE_STATUSES:
+            return result
         requested = self._requested
-        requested[...] = self._as_pairs(forces, "forces")
         capped = False
         for _ in range(CAP_ITERATIONS):
-            if not self.no_slip.cap(p, heights, result.w, result.force, requested):
+            if not cap.cap(p, heights, result.w, result.force, F, requested):
                 break
             capped = True
-            result = self._solve_once(p, requested, constraints, heights)
-            if not result.ok:
+            F = requested
+            result = self._solve_once(p, F, constraints, heights)
+            if result.status not in USABLE_STATUSES:
                 return result
         if capped:
             result.status = "slip-capped"
         return result
 
-    def _solve_once(self, positions, forces, constraints, heights) -> AllocationResult:
-        """One solve of the allocation QP (:meth:`solve` without the no-slip cap)."""
-        p = self._as_pairs(positions, "positions")
-        F = self._as_pairs(forces, "forces")
+    def _solve_once(self, p, F, constraints, heights) -> AllocationResult:
+        """One solve of the allocation QP (:meth:`solve` without the no-slip cap) for checked (B, 2) arrays."""
         if heights is not None or self._custom_heights:
             self._set_heights(heights)
         arena, excluded = self._arena, self._excluded

@@ -137,8 +137,10 @@ def pack_arena(balls, kind, par, table, coils, limits) -> np.ndarray:
 
 
 @nb.njit(cache=True, error_model="numpy")
-def cap_requests(positions, heights, weights, applied, requested, arena):
-    """Scale ``requested`` (B, 2) in place where the allocation would make a ball slip; True when any was.
+def cap_requests(positions, heights, weights, applied, forces, requested, arena):
+    """The next requests into ``requested`` (B, 2): ``forces`` (B, 2, the requests just solved; may be
+    ``requested`` itself) where the allocation keeps a ball rolling, a fraction of ``applied`` where it
+    would make it slip. True when any ball would slip.
 
     ``positions`` (B, 2) m, ``heights`` (B,) ball-centre heights above the coil plane or (0,) for
     d + the centre surface's height, ``weights`` (K,) the allocation's, ``applied`` (B, 2) its force
@@ -167,6 +169,8 @@ def cap_requests(positions, heights, weights, applied, requested, arena):
     weight_row = weights.reshape((1, weights.shape[0]))
     capped = False
     for b in range(positions.shape[0]):
+        requested[b, 0] = forces[b, 0]
+        requested[b, 1] = forces[b, 1]
         x = positions[b, 0]
         y = positions[b, 1]
         p = int(balls[b, _PROFILE])
@@ -219,12 +223,13 @@ class NoSlipCap:
         self._arena = pack_arena(system.ball, profiles.kind, profiles.par, profiles.table, system.coils, limits)
         self._no_heights = np.zeros(0)
 
-    def cap(self, positions, heights, weights, applied, requested) -> bool:
-        """Scale ``requested`` (B, 2) in place for the balls the allocation (``weights`` (K,), ``applied``
-        (B, 2)) would make slip: each to the largest rolling fraction of its applied force. True when any was.
+    def cap(self, positions, heights, weights, applied, forces, requested) -> bool:
+        """The next requests into ``requested`` (B, 2): the requests ``forces`` (B, 2) just solved, but for
+        the balls the allocation (``weights`` (K,), ``applied`` (B, 2)) would make slip the largest rolling
+        fraction of their applied force. True when any ball would slip.
 
         ``heights`` (B,) above the coil plane at which the plant feels the coils (None: d + the centre
         surface's height at each ball).
         """
         z = self._no_heights if heights is None else np.ascontiguousarray(heights, dtype=np.float64)
-        return cap_requests(positions, z, weights, applied, requested, self._arena)
+        return cap_requests(positions, z, weights, applied, forces, requested, self._arena)
