@@ -116,6 +116,7 @@ METRICS: dict[str, Metric] = {
         _m("escaped", "bool", "the ball left the surface (over the rim)", "yes/no", 0),
         _m("duration", "s", "simulated (or wall-clock) time of the run", "s", 2, shown=False),
         _m("sliding_time", "s", "time the ball spent sliding (friction ran out; 0 while it rolls)", "ms", 1),
+        _m("slip_capped_fraction", "1", "share of control steps whose force the no-slip cap scaled down", "%", 1),
         # oscillations
         _m("steady_time", "s", "start of the first pass from which every pass has the reference speed (5 %)",
            "s", 2, headline=True),

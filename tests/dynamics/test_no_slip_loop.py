@@ -54,8 +54,10 @@ def test_a_fast_figure_eight_slides_without_the_cap_and_not_with_it():
     assert capped_steps(runs[False]) == 0
     assert runs[True].metrics["sliding_time"] == 0.0
     assert capped_steps(runs[True]) > 100
-    # the run's metrics report the binding cap (the allocation status per control step)
-    assert runs[True].metrics["allocation_statuses"]["slip-capped"] == capped_steps(runs[True])
+    # the run's metrics report the binding cap (the share of control steps with status "slip-capped")
+    steps = len(runs[True].record.channels["control"]["status"])
+    assert runs[True].metrics["slip_capped_fraction"] == capped_steps(runs[True]) / steps
+    assert runs[False].metrics["slip_capped_fraction"] == 0.0
     assert not runs[True].metrics["escaped"]
 
 

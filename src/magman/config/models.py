@@ -275,7 +275,8 @@ class Allocation(_Frozen):
     docs/actuation.md). At the presets' mu_s = 0.3 the coils stay below the limit on the flat, so it
     binds only where a manoeuvre meets a steep rim or a smoother surface."""
     no_slip_margin: real(0, 1, "", low_open=True) = 0.9
-    """Fraction of the rolling limit mu_s N the cap allows (the rest covers model error)."""
+    """Fraction of min(mu_s, mu_k) N the cap allows: the kinetic limit, below which a ball that slid grips
+    again; the rest covers model error (docs/physics.md §6a)."""
 
 
 class Controller(_Frozen):

@@ -206,3 +206,11 @@ def status_counts(codes) -> dict[str, int]:
 
     values, counts = np.unique(np.asarray(codes, dtype=float), return_counts=True)
     return {status_name(v): int(c) for v, c in zip(values, counts)}
+
+
+def slip_capped_fraction(codes) -> float:
+    """Share of the control steps whose allocation the no-slip cap scaled down (status "slip-capped")."""
+    from .channels import status_code
+
+    codes = np.asarray(codes, dtype=float)
+    return float(np.mean(codes == status_code("slip-capped"))) if codes.size else NAN

@@ -296,6 +296,7 @@ def score_several(task: Task, record: LoopRecord, platform, *, name: str = "", s
     view = run_view(name, seed, platform, task, record)
     metrics = scenario_metrics(view)
     metrics["allocation_statuses"] = m.status_counts(record.channels["control"]["status"])
+    metrics["slip_capped_fraction"] = m.slip_capped_fraction(record.channels["control"]["status"])
     barrier = record.channels.get("barrier")
     metrics["barrier_active_fraction"] = float(np.mean(barrier["active"])) if barrier and len(barrier["t"]) else 0.0
     metrics["association_misses"] = int(record.summaries.get("estimator", {}).get("association_misses", 0))
@@ -403,8 +404,7 @@ def score(task: Task, record: LoopRecord, platform) -> dict[str, Any]:
         launch_side = p @ np.asarray(axis) > platform.surface.flat_radius
         result.update(m.apex_metrics(t, plant["z"], task.apex_height, task.settle_time, where=launch_side))
     result.update(m.coil_metrics(excitation))
-    # control steps per allocation status ("slip-capped": the no-slip cap bound, docs/actuation.md)
-    result["allocation_statuses"] = m.status_counts(record.channels["control"]["status"])
+    result["slip_capped_fraction"] = m.slip_capped_fraction(record.channels["control"]["status"])
     if "sliding" in plant:  # time the ball slid (physics.md §6a), counted over the plant rows
         result["sliding_time"] = float(np.sum(plant["sliding"] > 0.5) * (t[1] - t[0])) if len(t) > 1 else 0.0
     result.update(record.camera_stats)
