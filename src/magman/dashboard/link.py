@@ -8,8 +8,9 @@ hands it to the loop *host* (:class:`~magman.dashboard.live.RunHost` for ``magma
 asked (a regulator, a checked path, gains) in that thread and the loop's tap applies it between two
 ticks. While no page asks, the thread sleeps in the pipe's read and costs the loop nothing; while it
 builds something (a path's check takes milliseconds) it shares the interpreter lock with the loop, so the
-link lowers the interpreter's switch interval to :data:`SWITCH_INTERVAL` (the longest the loop thread then
-waits for the lock; with one thread running it costs nothing).
+link lowers the interpreter's switch interval to :data:`SWITCH_INTERVAL` for as long as it handles the
+request (the longest the loop thread then waits for the lock) and puts it back after: kept low all the
+time, it makes the loop's process hand the lock between its threads more often, at a cost to every step.
 
 The server's process holds a :class:`LoopClient`: the same shared memory attached by name, the other end
 of the pipe, and a reader thread that matches replies to requests and keeps the host's newest
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import sys
 import threading
 from concurrent.futures import Future
 from dataclasses import dataclass
@@ -41,7 +43,11 @@ from typing import Any
 
 from magman.errors import MagmanError
 
-#: Interpreter switch interval (s; Python's default 5 ms) while the link serves.
+#: Interpreter switch interval (s; Python's default 5 ms) while the link thread carries out a request.
+#: Building a change (a path and its reachability check, a new controller) is Python that holds the
+#: interpreter lock for up to tens of milliseconds; at 0.1 ms the loop thread waits at most that long
+#: for the lock. Only while a request is handled: a short interval all the time makes every thread
+#: of the loop's process hand the lock over more often, which costs each control step 10-20 %.
 SWITCH_INTERVAL = 0.0001
 
 
@@ -93,10 +99,8 @@ class LoopLink:
         self._remote.close()
 
     def start(self) -> LoopLink:
-        import sys
 
         self._switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(min(SWITCH_INTERVAL, self._switch_interval))
         self._thread = threading.Thread(target=self._serve, name="magman-dashboard-link", daemon=True)
         self._thread.start()
         return self
@@ -131,6 +135,7 @@ class LoopLink:
             kind = message[0]
             if kind == "command":
                 _, number, name, args = message
+                sys.setswitchinterval(min(SWITCH_INTERVAL, self._switch_interval))
                 try:
                     if self.host is None:
                         raise MagmanError(f"{name}: nothing to steer here")
@@ -140,6 +145,8 @@ class LoopLink:
                     error = f"missing {failure}" if isinstance(failure, KeyError) else str(failure)
                 except Exception as failure:  # the host's own bug: the page is told, this thread goes on
                     error = f"{type(failure).__name__}: {failure}"
+                finally:
+                    sys.setswitchinterval(self._switch_interval)
                 self.send(("reply", number, error))
                 self.push_session()
             elif kind == "listening":
@@ -161,7 +168,6 @@ class LoopLink:
         self.send(("shutdown",))
 
     def free(self) -> None:
-        import sys
 
         if self._switch_interval is not None:
             sys.setswitchinterval(self._switch_interval)
