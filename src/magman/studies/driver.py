@@ -230,22 +230,18 @@ def _run_distributed(worker, spec_json, todo, sizer, summary, finished, *, local
 
         summary.workers = workers()
         pending = as_completed()
-        in_flight = 0  # batches
-        flying = 0  # episodes in those batches
-        batch_of: dict[str, int] = {}  # future key -> its batch's episode count
+        in_flight: dict[str, int] = {}  # future key -> its batch's episode count
 
         def submit() -> bool:
-            nonlocal in_flight, flying
-            batch = _batches(todo, sizer.size(remaining() - flying, summary.workers))
+            unassigned = remaining() - sum(in_flight.values())
+            batch = _batches(todo, sizer.size(unassigned, summary.workers))
             if not batch:
                 return False
             summary.batch_sizes.append(len(batch))
             # pure=False: a batch submitted again after a resume is new work, never a cached result
             future = client.submit(worker, spec_json, batch, pure=False)
-            batch_of[future.key] = len(batch)
+            in_flight[future.key] = len(batch)
             pending.add(future)
-            in_flight += 1
-            flying += len(batch)
             return True
 
         for _ in range(IN_FLIGHT_PER_WORKER * summary.workers):
@@ -254,12 +250,11 @@ def _run_distributed(worker, spec_json, todo, sizer, summary, finished, *, local
         for future in pending:
             rows = future.result()  # a task that killed several workers raises KilledWorker here
             future.release()
-            in_flight -= 1
-            flying -= batch_of.pop(future.key)
+            del in_flight[future.key]
             finished(rows)
             if len(summary.batch_sizes) % 16 == 0:  # a cluster may grow or shrink while it runs
                 summary.workers = workers()
-            while in_flight < IN_FLIGHT_PER_WORKER * summary.workers and submit():
+            while len(in_flight) < IN_FLIGHT_PER_WORKER * summary.workers and submit():
                 pass
     finally:
         if own:
