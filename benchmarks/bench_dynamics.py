@@ -13,11 +13,12 @@ Closed loop: ``PlantSimulator.advance(1/270, weights)`` for one ball on the real
 4 plant steps; target <= 20 us per call, median), and the same on the ideal plant.
 
 Sliding (physics.md §6a): the rolling-only figures (10 000 batch on 2 threads, one 10 s
-trajectory, the realistic advance, which now slides when friction runs out) are measured again in a
-subprocess on an untouched checkout given by ``--baseline SRC`` (its ``src`` folder) in the same
-run, and the ratio printed (target: within 5 %). Then the cost of a sliding step and of a
-transition: 1000 lone balls on the level board, ideal plant with sliding on, one thread, rolling
-throughout / sliding throughout / gripping once half-way.
+trajectory, the realistic advance, which now slides when friction runs out, and the ideal one) of
+this checkout and of an untouched checkout given by ``--baseline SRC`` (its ``src`` folder) are
+measured in the same run, each in fresh processes taken in turn, and the ratio of the medians
+printed (target: within 5 %). Then the cost of a sliding step and of a transition: 1000 lone balls
+on the level board, ideal plant with sliding on, one thread, rolling throughout / sliding
+throughout / gripping once half-way.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from magman.dynamics.system import PackedSystem
 DURATION = 10.0
 DT = 1e-3
 STEPS = round(DURATION / DT)
+BASELINE_ROUNDS = 5  # fresh processes of each checkout in the comparison with --baseline
 
 
 def starts(count: int, seed: int = 0) -> np.ndarray:
@@ -105,13 +107,29 @@ def rolling_figures(repeats: int = 3) -> dict[str, float]:
             "advance_ideal": advance_timing(platform, "ideal")[0]}
 
 
-def baseline_figures(source: str) -> dict[str, float]:
-    """:func:`rolling_figures` of the checkout whose package sources are in ``source``, in a subprocess."""
+def checkout_figures(source: str) -> dict[str, float]:
+    """:func:`rolling_figures` of the checkout whose package sources are in ``source``, in a fresh subprocess."""
     code = (f"import sys, json; sys.path.insert(0, {str(Path(__file__).parent)!r}); "
             "import bench_dynamics; print(json.dumps(bench_dynamics.rolling_figures()))")
     env = {**os.environ, "PYTHONPATH": source}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def compare_with_baseline(source: str, rounds: int = BASELINE_ROUNDS) -> tuple[dict, dict]:
+    """Median :func:`rolling_figures` of this checkout and of ``source``, each in ``rounds`` fresh processes in turn.
+
+    Both sides run in processes of their own: the figures of one process move by a few per cent
+    from one process to the next (where its arrays and compiled code land), and a process that
+    has just run the parallel batch starts the advance with the worker threads still spinning.
+    """
+    here = str(Path(__file__).resolve().parent.parent / "src")
+    ours, theirs = [], []
+    for _ in range(rounds):
+        ours.append(checkout_figures(here))
+        theirs.append(checkout_figures(source))
+    return ({key: float(np.median([run[key] for run in ours])) for key in ours[0]},
+            {key: float(np.median([run[key] for run in theirs])) for key in theirs[0]})
 
 
 def sliding_costs(count: int = 1000, steps: int = 400) -> dict[str, float]:
@@ -242,9 +260,9 @@ def main() -> None:
           f"(transition, located by regula falsi) {costs['transition'] / 1e3:.1f} us extra "
           f"({costs['grips']} of 1000 balls gripped)")
     if baseline_source:
-        ours = rolling_figures()
-        theirs = baseline_figures(baseline_source)
-        print(f"rolling-only against the baseline {baseline_source} (same run, best of 3 / median):")
+        ours, theirs = compare_with_baseline(baseline_source)
+        print(f"rolling-only against the baseline {baseline_source} (same run, {BASELINE_ROUNDS} fresh processes "
+              "each, alternated; median over them of each process's best of 3 / median):")
         for key, unit, higher in (("batch", "M ball-steps/s", True), ("single", "ms", False),
                                   ("advance_realistic", "us", False), ("advance_ideal", "us", False)):
             ratio = ours[key] / theirs[key] if higher else theirs[key] / ours[key]

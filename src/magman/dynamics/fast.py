@@ -100,9 +100,7 @@ class Saved(NamedTuple):
     energy: np.ndarray
     slip: np.ndarray  # friction demand / mu_s (only with record_contact)
     load: np.ndarray  # normal load N.n (only with record_contact)
-    sliding: np.ndarray  # 1.0 while the ball slides, else 0.0
-    work: np.ndarray  # friction work of the sliding phases so far (J, <= 0)
-    omega: np.ndarray  # (S, E, B, 3) angular velocity of a sliding ball (zero while it rolls)
+    slide: np.ndarray  # (S, E, B, SLIDE_SIZE) the sliding row of each ball (all zero on a plant that never slides)
 
 
 @ex.inline_jit
@@ -129,8 +127,13 @@ def _kind(general: bool) -> str:
     return "general" if general else "lean"
 
 
-def _lone_step_kernel(general: bool):
-    """The hot loop of :func:`general_lone_chunk`: one plain RK4 step of a chunk of lone balls."""
+def _lone_step_kernel(general: bool, sliding: bool):
+    """The hot loop of :func:`general_lone_chunk`: one plain RK4 step of a chunk of lone balls.
+
+    ``sliding`` (compile-time): the plant can slide, so the step checks the onset from its first
+    stage; without it the friction demand of the first stage is dead code that the compiler drops,
+    and a rolling-only plant steps as if sliding did not exist.
+    """
 
     def lone_step(states, active, rho, crossing, first, last, dt, batch, environment):
         """One plain RK4 step of balls first..last-1; returns how many crossed (their indices in ``crossing``).
@@ -141,7 +144,6 @@ def _lone_step_kernel(general: bool):
         ball, kind, par, table, bumps, env, coils, weights, slide = batch
         # a sliding ball, or one whose friction demand exceeds mu_s at the step's start (the first
         # stage computes it), is listed like a crossing: the sliding stepper takes it
-        sliding = env[ex.ENV_SLIDING] > 0.5
         mu_s = env[ex.ENV_MU_S]
         half = 0.5 * dt
         sixth = dt / 6.0
@@ -195,10 +197,13 @@ def _lone_step_kernel(general: bool):
                 rho[e - first] = rho1
         return crossings
 
-    return nb.njit(cache=True, error_model="numpy", fastmath={"contract"})(_variant(lone_step, _kind(general)))
+    variant = _variant(lone_step, _kind(general), "sliding" if sliding else "rolling")
+    return nb.njit(cache=True, error_model="numpy", fastmath={"contract"})(variant)
 
 
-_lone_step_general = _lone_step_kernel(True)  # the lean case has its own column step (uniform_step)
+# the lean case has its own column step (uniform_step)
+_lone_step_rolling = _lone_step_kernel(True, False)
+_lone_step_sliding = _lone_step_kernel(True, True)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -248,6 +253,12 @@ def _redo_refused(columns, live, good, states, active, first, t, dt, batch, log)
             live[i] = 1.0 if active[e, 0] else 0.0
 
 
+@nb.njit(cache=True, error_model="numpy")
+def _lone_sliding_energy(states, batch, e):
+    """Mechanical energy of the sliding lone ball of episode e (its own function: see :func:`_lone_chunk_kernel`)."""
+    return sliding_energy(states[e], batch.slide[e], 0, episode_of(batch, e))
+
+
 def _lone_chunk_kernel(general: bool):
     """Lone balls first..last-1 over the whole schedule: one chunk of :func:`_lone_balls_kernel`.
 
@@ -265,14 +276,17 @@ def _lone_chunk_kernel(general: bool):
     general step's namedtuples themselves (crossings are rare). The lean loop looks for a refused
     step itself and calls :func:`_redo_refused` only when there is one: a call every step, with its
     six arrays and three groups of arrays as arguments, doubled the time of a one-ball trajectory.
+    The energy of a sliding ball needs the ball's :class:`.episode.Episode`, so it too is a function
+    of its own called with this function's arguments (:func:`_lone_sliding_energy`).
     """
 
     def lone_chunk(states, active, schedule, batch, saved, log, first, last):
         t0, dt, n_steps, save_every, record_contact = schedule
         ball, kind, par, table, bumps, env, coils, weights, slide = batch
-        states_out, energy_out, slip_out, load_out, sliding_out, work_out, omega_out = saved
+        states_out, energy_out, slip_out, load_out, slide_out = saved
         environment = environment_scalars(env)
         mu_s = env[ex.ENV_MU_S]
+        sliding = env[ex.ENV_SLIDING] > 0.5
         n = last - first
         if general:
             rho = np.empty(n)  # |(x, y)| of each ball, carried from step to step
@@ -289,7 +303,12 @@ def _lone_chunk_kernel(general: bool):
         for step in range(n_steps + 1):
             if step > 0:
                 if general:
-                    crossings = _lone_step_general(states, active, rho, crossing, first, last, dt, batch, environment)
+                    if sliding:
+                        crossings = _lone_step_sliding(states, active, rho, crossing, first, last, dt, batch,
+                                                       environment)
+                    else:
+                        crossings = _lone_step_rolling(states, active, rho, crossing, first, last, dt, batch,
+                                                       environment)
                     if crossings:
                         _redo_crossings(states, active, rho, crossing, crossings, first, t0 + (step - 1) * dt, dt,
                                         batch, log)
@@ -314,15 +333,13 @@ def _lone_chunk_kernel(general: bool):
                     for c in range(STATE_SIZE):
                         states_out[slot, e, 0, c] = states[e, 0, c]
                     z, fx, fy, _, _, _ = surface_point(kind, par, table, p, bumps, x, y, branch, general)
-                    phase = slide[e, 0, SLIDE_PHASE]
-                    if general and phase > 0.5:
-                        energy_out[slot, e, 0] = sliding_energy(states[e], slide[e], 0, episode_of(batch, e))
+                    if general and sliding and slide[e, 0, SLIDE_PHASE] > 0.5:
+                        energy_out[slot, e, 0] = _lone_sliding_energy(states, batch, e)
                     else:
                         energy_out[slot, e, 0] = point_energy(x, y, vx, vy, s, z, fx, fy, m, rb, k, environment)
-                    sliding_out[slot, e, 0] = phase
-                    work_out[slot, e, 0] = slide[e, 0, SLIDE_WORK]
-                    for c in range(3):
-                        omega_out[slot, e, 0, c] = slide[e, 0, SLIDE_WX + c] if phase > 0.5 else 0.0
+                    if general and sliding:  # the outputs start zeroed: a plant that never slides leaves them so
+                        for c in range(SLIDE_SIZE):
+                            slide_out[slot, e, 0, c] = slide[e, 0, c]
                     if record_contact:
                         if active[e, 0]:
                             _, _, _, load, tangential, _ = point_derivative(
@@ -377,7 +394,7 @@ def run_episode(states, active, touching, schedule, batch, saved, log, e):
     """
     t0, dt, n_steps, save_every, record_contact = schedule
     _, kind, par, table, bumps, env, _, _, slides = batch
-    states_out, energy_out, slip_out, load_out, sliding_out, work_out, omega_out = saved
+    states_out, energy_out, slip_out, load_out, slide_out = saved
     mu_s = env[ex.ENV_MU_S]
     sliding = env[ex.ENV_SLIDING] > 0.5
     count = states.shape[1]
@@ -410,10 +427,9 @@ def run_episode(states, active, touching, schedule, batch, saved, log, e):
                 else:
                     energy_out[slot, e, b] = ball_energy(st[b, 0], st[b, 1], st[b, 2], st[b, 3], st[b, 4], balls, b,
                                                          kind, par, table, bumps, env, branches[b])
-                sliding_out[slot, e, b] = slide[b, SLIDE_PHASE]
-                work_out[slot, e, b] = slide[b, SLIDE_WORK]
-                for c in range(3):
-                    omega_out[slot, e, b, c] = slide[b, SLIDE_WX + c] if slide[b, SLIDE_PHASE] > 0.5 else 0.0
+                if sliding:
+                    for c in range(SLIDE_SIZE):
+                        slide_out[slot, e, b, c] = slide[b, c]
             if record_contact:
                 episode_derivative(st, model, act, work, work.k1)
                 for b in range(count):
@@ -490,12 +506,17 @@ run_lone_balls = ((_lone_balls_kernel(False, False), _lone_balls_kernel(False, T
                   (_lone_balls_kernel(True, False), _lone_balls_kernel(True, True)))
 
 
-def new_outputs(slots: int, episodes: int, count: int, record_contact: bool = True) -> tuple[Saved, EventLog]:
-    """Zeroed output buffers of a run saving ``slots`` samples of E episodes of B balls."""
+def new_outputs(slots: int, episodes: int, count: int, record_contact: bool = True,
+                sliding: bool = True) -> tuple[Saved, EventLog]:
+    """Zeroed output buffers of a run saving ``slots`` samples of E episodes of B balls.
+
+    Without ``record_contact`` the contact outputs, and without ``sliding`` (a plant that never
+    slides) the sliding rows, are placeholders of one element that the kernels leave alone.
+    """
     contact_shape = (slots, episodes, count) if record_contact else (1, 1, 1)
+    slide_shape = (slots, episodes, count, SLIDE_SIZE) if sliding else (1, 1, 1, SLIDE_SIZE)
     saved = Saved(np.empty((slots, episodes, count, STATE_SIZE)), np.empty((slots, episodes, count)),
-                  np.zeros(contact_shape), np.zeros(contact_shape), np.zeros((slots, episodes, count)),
-                  np.zeros((slots, episodes, count)), np.zeros((slots, episodes, count, 3)))
+                  np.zeros(contact_shape), np.zeros(contact_shape), np.zeros(slide_shape))
     log = EventLog(np.zeros((episodes, MAX_EVENTS, EVENT_FIELDS)), np.zeros(episodes, dtype=np.int64),
                    np.zeros(episodes, dtype=np.int64), np.full(episodes, np.inf))
     return saved, log
@@ -516,7 +537,9 @@ def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, 
     episodes, count = states.shape[:2]
     if slide is None:
         slide = np.zeros((episodes, count, SLIDE_SIZE))
-    saved, log = new_outputs(n_steps // save_every + 1, episodes, count, record_contact)
+    slots = n_steps // save_every + 1
+    can_slide = bool(env[ex.ENV_SLIDING] > 0.5)
+    saved, log = new_outputs(slots, episodes, count, record_contact, can_slide)
     schedule = (float(t0), float(dt), int(n_steps), int(save_every), bool(record_contact))
     batch = tuple(Batch(ball, profiles.kind, profiles.par, profiles.table, bumps, env, coils, weights, slide))
     use_parallel = episodes >= 64 if parallel is None else parallel
@@ -533,4 +556,12 @@ def run_fixed_step(states, active, touching, t0, dt, n_steps, save_every, ball, 
     else:
         kernel = run_fixed_step_parallel if use_parallel else run_fixed_step_serial
         kernel(states, active, touching, schedule, batch, tuple(saved), tuple(log))
-    return {**saved._asdict(), **log._asdict()}
+    if can_slide:
+        rows = saved.slide
+        sliding, work = rows[..., SLIDE_PHASE], rows[..., SLIDE_WORK]
+        omega = np.where(sliding[..., None] > 0.5, rows[..., SLIDE_WX : SLIDE_WX + 3], 0.0)
+    else:  # nothing slid: zeros (untouched pages, no cost until read)
+        shape = (slots, episodes, count)
+        sliding, work, omega = np.zeros(shape), np.zeros(shape), np.zeros(shape + (3,))
+    return {"states": saved.states, "energy": saved.energy, "slip": saved.slip, "load": saved.load,
+            "sliding": sliding, "work": work, "omega": omega, **log._asdict()}

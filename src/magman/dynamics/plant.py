@@ -30,7 +30,7 @@ from .system import PackedSystem, validate_states
 _FIELD_ATTRIBUTES = {"_w": "w", "_states": "states", "_active": "active", "_ball": "ball", "_touching": "touching",
                      "_slipping": "slipping", "_states_out": "states_out", "_slip_out": "slip_out",
                      "_load_out": "load_out", "_event_buffer": "events", "_event_count": "event_count",
-                     "_slide": "slide", "_sliding_out": "sliding_out"}
+                     "_slide": "slide", "_slide_out": "slide_out"}
 
 
 class PlantSimulator:
@@ -145,7 +145,7 @@ class PlantSimulator:
     @property
     def last_sliding(self) -> np.ndarray:
         """(B,) bool: the ball slid at the end of the last advance (as ``sliding``)."""
-        return self._sliding_out[self._last_step, 0] > 0.5
+        return self._slide_out[self._last_step, 0, :, SLIDE_PHASE] > 0.5
 
     @property
     def omega(self) -> np.ndarray:

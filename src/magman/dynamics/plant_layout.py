@@ -11,8 +11,11 @@ four scalars.
 
 The field names, their arena and their order are the ``*_FIELDS`` tuples below; the kernel's row
 numbers are derived from them, so adding a field is one name here and one array in
-:func:`plant_fields` (the sliding rows ``slide`` and the per-step ``sliding_out`` / ``work_out``
-were added that way); nothing outside this module knows where a field lives.
+:func:`plant_fields` (the sliding rows ``slide`` and their per-step copy ``slide_out`` were
+added that way); nothing outside this module knows where a field lives. Each field the kernel
+takes out of an arena is a reshaped view, about 0.1 us of every advance (the reshape and the
+reference counts): a new quantity goes into an existing field's rows where it can (the sliding
+phase, angular velocity and friction work are all one row of ``slide_out``).
 """
 
 from __future__ import annotations
@@ -31,13 +34,12 @@ from .fast import Batch, Saved, Schedule, general_lone_chunk, run_fixed_step_ser
 from .sliding import SLIDE_SIZE
 
 FLOAT_FIELDS = ("w", "env_coils_on", "env_coils_off", "states", "min_distance", "events", "ball", "par", "table",
-                "bumps", "coils", "slide", "states_out", "energy_out", "slip_out", "load_out", "sliding_out",
-                "work_out", "omega_out")
+                "bumps", "coils", "slide", "states_out", "energy_out", "slip_out", "load_out", "slide_out")
 INT_FIELDS = ("event_count", "contacts", "kind")
 FLAG_FIELDS = ("active", "touching", "slipping")
 ARENAS = ((FLOAT_FIELDS, np.float64), (INT_FIELDS, np.int64), (FLAG_FIELDS, np.bool_))
 # sized by the steps of one advance
-OUTPUT_FIELDS = ("states_out", "energy_out", "slip_out", "load_out", "sliding_out", "work_out", "omega_out")
+OUTPUT_FIELDS = ("states_out", "energy_out", "slip_out", "load_out", "slide_out")
 
 # the kernel's row of each field in the stacked table (float fields, then int, then bool)
 _ROW = {name: row for row, name in enumerate(FLOAT_FIELDS + INT_FIELDS + FLAG_FIELDS)}
@@ -50,8 +52,8 @@ def _rows(*names: str) -> tuple[int, ...]:
 _W, _ENV_ON, _ENV_OFF, _STATES, _MIN_DISTANCE, _EVENTS = _rows("w", "env_coils_on", "env_coils_off", "states",
                                                                "min_distance", "events")
 _BALL, _PAR, _TABLE, _BUMPS, _COILS, _SLIDE = _rows("ball", "par", "table", "bumps", "coils", "slide")
-_STATES_OUT, _ENERGY_OUT, _SLIP_OUT, _LOAD_OUT, _SLIDING_OUT, _WORK_OUT, _OMEGA_OUT = _rows(
-    "states_out", "energy_out", "slip_out", "load_out", "sliding_out", "work_out", "omega_out")
+_STATES_OUT, _ENERGY_OUT, _SLIP_OUT, _LOAD_OUT, _SLIDE_OUT = _rows("states_out", "energy_out", "slip_out",
+                                                                    "load_out", "slide_out")
 _EVENT_COUNT, _CONTACTS, _KIND = _rows("event_count", "contacts", "kind")
 _ACTIVE, _TOUCHING, _SLIPPING = _rows("active", "touching", "slipping")
 
@@ -82,8 +84,7 @@ def output_fields(count: int, steps: int) -> dict[str, np.ndarray]:
     slots = steps + 1
     return {"states_out": np.zeros((slots, 1, count, STATE_SIZE)), "energy_out": np.zeros((slots, 1, count)),
             "slip_out": np.zeros((slots, 1, count)), "load_out": np.zeros((slots, 1, count)),
-            "sliding_out": np.zeros((slots, 1, count)), "work_out": np.zeros((slots, 1, count)),
-            "omega_out": np.zeros((slots, 1, count, 3))}
+            "slide_out": np.zeros((slots, 1, count, SLIDE_SIZE))}
 
 
 class PlantArenas:
@@ -153,8 +154,7 @@ def advance_plant_packed(weights, floats, ints, flags, table, eddy_drag, t0, dt,
                   w_buffer, field3(floats, table, _SLIDE))
     saved = Saved(field4(floats, table, _STATES_OUT), field3(floats, table, _ENERGY_OUT),
                   field3(floats, table, _SLIP_OUT), field3(floats, table, _LOAD_OUT),
-                  field3(floats, table, _SLIDING_OUT), field3(floats, table, _WORK_OUT),
-                  field4(floats, table, _OMEGA_OUT))
+                  field4(floats, table, _SLIDE_OUT))
     count = states.shape[1]
     # One ball: the chunk kernel itself (the batch entry point run_lone_balls rebuilds its namedtuples
     # from plain tuples, ~70 ns per step more here). Several: the batch entry point, not the episode
