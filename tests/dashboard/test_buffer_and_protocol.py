@@ -8,12 +8,18 @@ import time
 
 import cv2
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 
 from magman.dashboard import StateBuffer
 from magman.dashboard.server import Hub, create_app, sanitize
 
 from .helpers import chessboards, live_hub, logged_run
+
+# TestClient's receive has no deadline: a message that never comes fails the test (pytest-timeout)
+# instead of stalling the suite; the live runs may first compile the control stack from cold
+pytestmark = pytest.mark.timeout(1200)
+PROTOCOL_ONLY = pytest.mark.timeout(120)  # tests that start no run
 
 
 def test_buffer_drops_the_oldest_and_tells_a_late_reader_what_it_missed():
@@ -120,6 +126,7 @@ def _receive(ws, kind: str, seconds: float = 30.0):
     raise AssertionError(f"no {kind!r} message in {seconds} s")
 
 
+@PROTOCOL_ONLY
 def test_first_page_holds_control_second_only_watches(tmp_path):
     with live_hub(tmp_path) as (hub, _), TestClient(create_app(hub)) as client, \
             client.websocket_connect("/ws") as first, client.websocket_connect("/ws") as second:
@@ -142,6 +149,7 @@ def test_first_page_holds_control_second_only_watches(tmp_path):
             assert time.monotonic() < deadline
 
 
+@PROTOCOL_ONLY
 def test_other_hosts_need_the_token(tmp_path):
     hub = Hub(host="0.0.0.0")
     assert hub.token
@@ -225,6 +233,7 @@ def test_a_target_for_the_chosen_ball_of_a_two_ball_run_moves_that_ball_and_hold
         assert np.linalg.norm(np.array(state["plant"][0][:2]) - held) < 0.005  # the other ball held its place
 
 
+@PROTOCOL_ONLY
 def test_replay_seek_changes_the_time(tmp_path):
     hub = Hub(mode="replay")
     hub.open_replay(logged_run(tmp_path))
