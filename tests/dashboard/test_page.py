@@ -61,18 +61,23 @@ def distance_to(page, target) -> float:
     return math.hypot(plant[0] - target[0], plant[1] - target[1])
 
 
+def click_on_top_view(page, target) -> None:
+    """Click the top view at the platform point ``target`` (x, y) m."""
+    box = page.locator("#top").bounding_box()
+    size = page.evaluate("document.getElementById('top').width")
+    scale = (size / 2 - 14) / page.evaluate("window.magman.geometry.outer_radius")
+    x = box["x"] + (size / 2 + target[0] * scale) * box["width"] / size
+    y = box["y"] + (size / 2 - target[1] * scale) * box["height"] / size
+    page.mouse.click(x, y)
+
+
 def test_regulate_then_a_clicked_target_is_reached(page):
     page.select_option("#taskchoice", "regulate")
     page.click("#start")
     page.wait_for_function("window.magman.session.running === true && window.magman.last", timeout=600_000)
     page.wait_for_timeout(2500)  # settle at the centre
-    box = page.locator("#top").bounding_box()
-    size = page.evaluate("document.getElementById('top').width")
-    scale = (size / 2 - 14) / page.evaluate("window.magman.geometry.outer_radius")
     target = (0.02, -0.015)
-    x = box["x"] + (size / 2 + target[0] * scale) * box["width"] / size
-    y = box["y"] + (size / 2 - target[1] * scale) * box["height"] / size
-    page.mouse.click(x, y)
+    click_on_top_view(page, target)
     clicked = time.monotonic()
     page.wait_for_function("window.magman.last.ref && Math.abs(window.magman.last.ref[0][0] - 0.02) < 1e-3")
     reached = None
@@ -167,6 +172,39 @@ def test_calibration_steps_on_rendered_frames(page, tmp_path):
     camera_file = next(line for line in saved if line.endswith("camera.toml"))
     assert abs(CameraModel.load(camera_file).t[2] - 0.385) < 0.01
     page.click("#tab-live")
+
+
+def test_the_ball_selector_sends_a_clicked_target_to_the_chosen_ball(page):
+    page.click("#stop")
+    page.wait_for_function("window.magman.session.running === false", timeout=20_000)
+    assert not page.is_visible("#ball-row")  # one ball: no selector
+    page.select_option("#taskchoice", "swap")
+    page.click("#start")
+    page.wait_for_function("window.magman.session.running === true && window.magman.last"
+                           " && window.magman.last.plant.length === 2", timeout=900_000)
+    page.wait_for_function("!document.getElementById('ball-row').classList.contains('hidden')")
+    page.wait_for_timeout(1500)  # the swap's balls take their places
+    page.select_option("#ball", "1")
+    held = np.array(page.evaluate("window.magman.last.plant[0]")[:2])
+    target = (0.02, -0.01) if np.linalg.norm(held - [0.02, -0.01]) > 0.015 else (-0.02, 0.01)
+    click_on_top_view(page, target)
+    clicked = time.monotonic()
+    assert "for ball 2" in page.inner_text("#message")
+    page.wait_for_function(f"(r => r && r.length === 2 && Math.abs(r[1][0] - {target[0]}) < 1e-3"
+                           f" && Math.abs(r[1][1] - {target[1]}) < 1e-3)(window.magman.last.ref)", timeout=5000)
+    # a 40 mm step: the ball overshoots by up to 4 mm, then the integral brings it in (~0.5 mm after 5 s)
+    page.wait_for_timeout(max(0.0, clicked + 6.0 - time.monotonic()) * 1e3)
+    plant = np.array(page.evaluate("window.magman.last.plant"))
+    assert np.linalg.norm(plant[1, :2] - target) < 0.0015, f"ball 2 at {plant[1, :2] * 1e3} mm, target {target}"
+    assert np.linalg.norm(plant[0, :2] - held) < 0.005  # the other ball held its place
+    # the charts follow the chosen ball: its measurement (the nearest detection) stays near its estimate
+    x_values = page.evaluate("window.magman.charts.x.values")
+    measured, estimated = np.array(x_values[0][-100:]), np.array(x_values[1][-100:])
+    assert page.evaluate("window.magman.charts.x.title").startswith("ball 2")
+    assert np.nanmax(np.abs(measured - estimated)) < 3.0, "mm: the x chart mixes the balls' detections"
+    shot(page, "two-balls-chosen-ball")
+    page.click("#stop")
+    page.wait_for_function("window.magman.session.running === false", timeout=20_000)
 
 
 @pytest.fixture(scope="module")

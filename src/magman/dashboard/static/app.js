@@ -73,7 +73,9 @@ function ingest(state) {
   S.last = state;
   S.trail.push({ t: state.t, est: state.est.map(e => [e[0], e[1]]) });
   while (S.trail.length && S.trail[0].t < state.t - 3) S.trail.shift();
-  const e = state.est[0] || [], mm = state.meas[0] || [], r = (state.ref || [])[0] || [], p = (state.plant || [])[0] || [];
+  // the charts follow the chosen ball; detections come in any order, so its measurement is the nearest one
+  const b = ball(), e = state.est[b] || [], r = (state.ref || [])[b] || [], p = (state.plant || [])[b] || [];
+  const mm = nearestDetection(state.meas, e);
   const v = x => (x == null ? NaN : x * MM);
   chart.x.push(state.t, [v(mm[0]), v(e[0]), v(r[0]), v(p[0])]);
   chart.y.push(state.t, [v(mm[1]), v(e[1]), v(r[1]), v(p[1])]);
@@ -101,6 +103,7 @@ const chart = {
   innovation: new StripChart(chartsBox, "estimator innovation |meas − est|", "mm", [{ name: "", color: "#8c564b" }]),
 };
 const charts = Object.values(chart);
+S.charts = chart;  // for the page tests and the browser console
 
 // ---------------------------------------------------------------- top view
 const topView = $("top");
@@ -213,20 +216,37 @@ $("oscillate").onclick = () => {
   $(k).addEventListener("input", () => { $(`${k}-v`).textContent = Number($(k).value).toFixed(2); });
   $(k).addEventListener("change", () => command("gains", { kp: Number($("kp").value), ki: Number($("ki").value), kd: Number($("kd").value), ball: ball() }));
 });
-// which ball a click, a drawn path, an oscillation or the gains are for (shown with several balls)
+// which ball a click, a drawn path, an oscillation, the gains and the charts are for (shown with several balls)
 function ball() { return Number($("ball").value || 0); }
+function nearestDetection(detections, estimate) {
+  if (estimate[0] == null) return [];
+  let best = [], closest = Infinity;
+  for (const m of detections || []) {
+    if (m[0] == null) continue;
+    const d = Math.hypot(m[0] - estimate[0], m[1] - estimate[1]);
+    if (d < closest) { closest = d; best = m; }
+  }
+  return best;
+}
 function ballName() { const b = ball(), c = (S.geometry && S.geometry.balls[b]) || ""; return `ball ${b + 1}${c ? ` (${c})` : ""}`; }
 function fillBalls() {
   const balls = (S.geometry && S.geometry.balls) || [], chosen = ball();
   const options = balls.map((c, b) => `<option value="${b}">${b + 1}${c ? ` (${c})` : ""}</option>`).join("");
   if ($("ball").innerHTML !== options) { $("ball").innerHTML = options; $("ball").value = String(Math.min(chosen, Math.max(0, balls.length - 1))); }
   $("ball-row").classList.toggle("hidden", balls.length < 2);
+  labelCharts();
 }
 function showGains() {
   const all = S.session.gains || [], gains = all[ball()];
   if (gains) ["kp", "ki", "kd"].forEach(k => { if (document.activeElement !== $(k)) { $(k).value = gains[k]; $(`${k}-v`).textContent = Number(gains[k]).toFixed(2); } });
 }
-$("ball").onchange = showGains;
+function labelCharts() {
+  const prefix = ((S.geometry && S.geometry.balls) || []).length > 1 ? `${ballName()}: ` : "";
+  chart.x.title = `${prefix}x`;
+  chart.y.title = `${prefix}y`;
+  chart.speed.title = `${prefix}speed`;
+}
+$("ball").onchange = () => { showGains(); charts.forEach(c => c.clear()); labelCharts(); };
 $("play").onclick = () => command("play");
 $("pause").onclick = () => command("pause");
 $("speed").onchange = () => command("speed", { value: Number($("speed").value) });
@@ -258,7 +278,7 @@ function showStatus() {
   const s = S.last;
   if (!s) { $("status").textContent = "no data yet"; return; }
   $("clock").textContent = `t = ${s.t.toFixed(2)} s`;
-  const e = s.est[0] || [];
+  const b = ball(), e = s.est[b] || [], force = (s.force || [])[b];  // of the chosen ball
   const lines = [
     `updates      ${S.updatesPerSecond} /s`,
     `allocation   ${s.alloc}`,
@@ -268,7 +288,7 @@ function showStatus() {
     `lateness     ${fmt(s.lateness * 1e3, 3)} ms`,
     `innovation   ${fmt(s.innovation * MM, 2)} mm`,
   ];
-  if (s.force && s.force[0]) lines.push(`force asked  ${fmt(s.force[0][0] * 1e3)}, ${fmt(s.force[0][1] * 1e3)} mN`);
+  if (force) lines.push(`force asked  ${fmt(force[0] * 1e3)}, ${fmt(force[1] * 1e3)} mN`);
   if (s.tripped) lines.push("SUPERVISOR TRIPPED: coils off");
   $("status").textContent = lines.join("\n");
   $("alloff").classList.toggle("engaged", !!s.coils_off);
