@@ -80,6 +80,8 @@ class Metric:
     """The scenario's outcome rests on it: shown in the tables, and NaN there fails the run."""
     shown: bool = True
     """In the metric table of a simulation (metrics.json and ``runs show`` hold every metric)."""
+    worse: str = "high"
+    """Which way is worse, for a study's worst cases: "high" (errors, times, forces) or "low" (clearances)."""
 
     def value(self, value: Any) -> Any:
         """The value in the display unit (booleans and strings unchanged)."""
@@ -105,8 +107,8 @@ class Metric:
         return str(value)
 
 
-def _m(name, unit, description, display, digits, headline=False, shown=True) -> Metric:
-    return Metric(name, unit, description, display, digits, headline, shown)
+def _m(name, unit, description, display, digits, headline=False, shown=True, worse="high") -> Metric:
+    return Metric(name, unit, description, display, digits, headline, shown, worse)
 
 
 METRICS: dict[str, Metric] = {
@@ -126,7 +128,7 @@ METRICS: dict[str, Metric] = {
            shown=False),
         _m("pass_speed_min", "m/s", "slowest pass after steady_time", "mm/s", 0, shown=False),
         _m("pass_speed_max", "m/s", "fastest pass after steady_time", "mm/s", 0, shown=False),
-        _m("passes", "count", "traverses of the flat region", "count", 0, shown=False),
+        _m("passes", "count", "traverses of the flat region", "count", 0, shown=False, worse="low"),
         _m("amplitude", "m", "mean distance from the centre at the turning points", "mm", 1),
         _m("period", "s", "mean time between turning points on the same side", "s", 3),
         _m("cross_rms", "m", "RMS of the cross-axis coordinate after steady_time", "mm", 2),
@@ -134,7 +136,7 @@ METRICS: dict[str, Metric] = {
         _m("track_rms", "m", "RMS distance from the reference after the settle time", "mm", 2, headline=True),
         _m("track_max", "m", "largest distance from the reference after the settle time", "mm", 2),
         _m("settle_time", "s", "time after which the error stays below 2 mm", "s", 2),
-        _m("apex_count", "count", "climbs counted on the launch side", "count", 0, shown=False),
+        _m("apex_count", "count", "climbs counted on the launch side", "count", 0, shown=False, worse="low"),
         _m("apex_error", "m", "largest |apex height - commanded height| after the settle time", "mm", 2,
            headline=True),
         _m("apex_error_mean", "m", "signed mean apex height error", "mm", 2, shown=False),
@@ -144,16 +146,17 @@ METRICS: dict[str, Metric] = {
         _m("coil_max", "1", "largest excitation of any coil (share of i_max)", "%", 0),
         _m("frames_taken", "count", "camera frames exposed", "count", 0, shown=False),
         _m("frames_dropped", "count", "camera frames lost on the way", "count", 0),
-        _m("frames_delivered", "count", "camera frames that reached the estimator", "count", 0, shown=False),
+        _m("frames_delivered", "count", "camera frames that reached the estimator", "count", 0, shown=False,
+           worse="low"),
         # several balls
         _m("success", "bool", "the task was done: in sync in time and held (sync), or swapped, no contact", "yes/no",
            0, headline=True),
         _m("sync_time", "s", "time after which every phase error stays within tolerance", "s", 2),
         _m("phase_error_deg", "deg", "RMS phase error after sync_time", "deg", 1),
         _m("phase_error_max_deg", "deg", "largest phase error after sync_time", "deg", 1, shown=False),
-        _m("held_time", "s", "time from sync_time to the end or the first contact", "s", 2),
+        _m("held_time", "s", "time from sync_time to the end or the first contact", "s", 2, worse="low"),
         _m("collisions", "count", "ball-ball contacts", "count", 0),
-        _m("min_distance", "m", "smallest centre distance of any two balls", "mm", 1),
+        _m("min_distance", "m", "smallest centre distance of any two balls", "mm", 1, worse="low"),
         _m("final_error", "m", "largest distance of a ball from its goal at the end (swap)", "mm", 1),
         _m("estimate_rms", "m", "RMS error of the position estimates", "mm", 2),
         _m("barrier_slack_max", "N", "largest slack of the collision barrier", "mN", 1, shown=False),

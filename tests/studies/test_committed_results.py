@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from magman.studies import StudyFolder, episode, load_spec
+from magman.studies.report import worse_direction
 from magman.studies.worker import run_episode
 
 RESULTS = Path(__file__).resolve().parents[2] / "studies" / "results"
@@ -41,7 +42,7 @@ def test_worst_committed_episode_reruns_to_its_row(name):
     rows = StudyFolder.existing(RESULTS / name).table().to_pylist()
     assert len(rows) == spec.seed_count() * len(spec.cells)
     finite = [r for r in rows if isinstance(r.get(rank), float) and math.isfinite(r[rank])]
-    worst = (min if spec.report.worst_is == "low" else max)(finite, key=lambda r: r[rank])
+    worst = (min if worse_direction(spec, rank) == "low" else max)(finite, key=lambda r: r[rank])
     again = run_episode(spec, episode(spec, worst["cell"], worst["seed_index"]))
     assert again["seed"] == worst["seed"] and again["command"] == worst["command"]
     assert again[rank] == pytest.approx(worst[rank], rel=0.02), (name, worst["seed"])

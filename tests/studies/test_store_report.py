@@ -9,7 +9,7 @@ import pytest
 
 from magman.errors import MagmanError
 from magman.studies import StudyFolder, episode
-from magman.studies.report import wilson_interval, write_report
+from magman.studies.report import worse_direction, wilson_interval, write_report
 
 
 def _rows(spec, pairs, rng):
@@ -73,3 +73,15 @@ def test_report_of_a_partial_study(tmp_path, tiny_spec):
     for name in ("cells.png", "distributions.png", "trend-mass_scale.png", "trend-latency.png"):
         assert (tmp_path / "report" / name).stat().st_size > 5000
     assert max(len(line) for line in text.splitlines() if line.startswith("|")) <= 80
+
+
+def test_worst_is_the_low_end_for_clearances_and_the_high_end_for_errors(tiny_spec):
+    spec, _ = tiny_spec
+    assert worse_direction(spec, "cross_rms") == "high"  # the spec's max bound
+    assert worse_direction(spec, "sync_time") == "high"  # the schema: a time
+    assert worse_direction(spec, "min_distance") == "low"  # the schema: a clearance
+    assert worse_direction(spec, "held_time") == "low"
+    assert worse_direction(spec, "a_column_of_my_own") == "high"
+    chosen = spec.model_copy(update={"report": spec.report.model_copy(update={"worst": "min_distance",
+                                                                             "worst_is": "high"})})
+    assert worse_direction(chosen, "min_distance") == "high"  # the spec's own choice wins

@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from .episodes import episode, simulate_command
+from magman.quantities import METRICS
+
 from .metrics import COUNTS, contact_limit, display, label
 from .spec import StudySpec
 from .store import StudyFolder
@@ -100,13 +102,16 @@ def report_metrics(spec: StudySpec, columns) -> list[str]:
 
 
 def worse_direction(spec: StudySpec, metric: str) -> str:
-    """``high`` if larger values of ``metric`` are worse (a max bound, or by default), else ``low``."""
+    """``high`` if larger values of ``metric`` are worse, else ``low``: the spec's ``worst_is``, then a
+    criterion with a min bound only (low is worse), then the metric schema's ``worse`` (high for
+    errors and times, low for clearances such as ``min_distance``)."""
     if spec.report.worst == metric and spec.report.worst_is:
         return spec.report.worst_is
     for criterion in spec.criteria:
         if criterion.metric == metric and criterion.min is not None and criterion.max is None:
             return "low"
-    return "high"
+    known = METRICS.get(metric)
+    return known.worse if known is not None else "high"
 
 
 def ranking(spec: StudySpec) -> tuple[str | None, str]:
