@@ -125,19 +125,18 @@ class CalibrationWizard:
     def mask(self, color: str, hue_low: float, hue_high: float, saturation_min: float,
              value_min: float) -> tuple[bytes, float]:
         """PNG of the thresholds' mask on the captured image, and the share of pixels it accepts."""
-        from magman.vision.colors import ColorClass
+        from magman.vision.colors import THRESHOLD_KEYS, ColorClass
 
         if self.image is None:
             raise MagmanError("colour: capture a camera image first")
-        for name, value, top in (("hue_low", hue_low, 180), ("hue_high", hue_high, 180),
-                                 ("saturation_min", saturation_min, 255), ("value_min", value_min, 255)):
-            if not 0 <= value <= top:
-                raise MagmanError(f"{name} = {value}: must be between 0 and {top}")
-        colour = ColorClass(color, float(hue_low), float(hue_high), float(saturation_min), float(value_min))
+        values = dict(zip(THRESHOLD_KEYS, (hue_low, hue_high, saturation_min, value_min)))
+        for name, top in THRESHOLD_KEYS.items():
+            if not 0 <= values[name] <= top:
+                raise MagmanError(f"{name} = {values[name]}: must be between 0 and {top}")
+        colour = ColorClass(color, *(float(values[name]) for name in THRESHOLD_KEYS))
         hsv = cv2.cvtColor(self.image, cv2.COLOR_BGR2HSV)
         mask = colour.mask(hsv)
-        self.colors[color] = {"hue_low": float(hue_low), "hue_high": float(hue_high),
-                              "saturation_min": float(saturation_min), "value_min": float(value_min)}
+        self.colors[color] = {name: float(value) for name, value in values.items()}
         preview = self.image.copy() // 3
         preview[mask > 0] = (255, 255, 255)
         ok, encoded = cv2.imencode(".png", preview)

@@ -99,7 +99,6 @@ class LoopLink:
         self._remote.close()
 
     def start(self) -> LoopLink:
-
         self._switch_interval = sys.getswitchinterval()
         self._thread = threading.Thread(target=self._serve, name="magman-dashboard-link", daemon=True)
         self._thread.start()
@@ -168,7 +167,6 @@ class LoopLink:
         self.send(("shutdown",))
 
     def free(self) -> None:
-
         if self._switch_interval is not None:
             sys.setswitchinterval(self._switch_interval)
             self._switch_interval = None

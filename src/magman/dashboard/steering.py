@@ -164,11 +164,6 @@ class Steering:
         self.paths: list[np.ndarray | None] = [None] * self.ball_count
         """Per ball: (N, 2) outline of its planned path for the page, or None."""
 
-    @property
-    def path(self) -> np.ndarray | None:
-        """The first ball's planned path (the one-ball view)."""
-        return self.paths[0]
-
     def controller_of(self, ball: int) -> Any:
         """The controller driving ``ball`` alone (None while a several-ball controller drives them all)."""
         controller = self.block.controller

@@ -48,14 +48,6 @@ class CoilGate:
         self._zeros = np.zeros(coil_count)
         self._no_force = np.zeros((ball_count, 2))
 
-    @property
-    def off(self) -> bool:
-        return bool(self.switch[0])
-
-    @off.setter
-    def off(self, off: bool) -> None:
-        self.switch[0] = 1 if off else 0
-
     def reset(self) -> None:
         self.engaged_at = math.nan
 

@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .episodes import episode, simulate_command
 from magman.quantities import METRICS
 
+from .episodes import episode, simulate_command
 from .metrics import COUNTS, contact_limit, display, label
 from .spec import StudySpec
 from .store import StudyFolder
